@@ -1,0 +1,26 @@
+# The two commands: `make demo` serves the inspector on the sample logs (http://127.0.0.1:8080),
+# `make test` runs lint, format check and the test suite. Both bootstrap what they need.
+PORT ?= 8080
+LOGS ?= sample_logs
+VENV := .venv
+BIN := $(VENV)/bin
+
+.PHONY: demo test bootstrap bench sample-logs
+
+bootstrap:
+	@bash scripts/bootstrap.sh
+
+demo: bootstrap
+	$(BIN)/priorlens inspect $(LOGS) --host 127.0.0.1 --port $(PORT)
+
+test: bootstrap
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+	$(BIN)/python -m pytest -q
+
+bench: bootstrap
+	$(BIN)/python bench/synth_fps.py
+
+# Regenerates the committed sample logs (two logs of the test preset).
+sample-logs: bootstrap
+	$(BIN)/priorlens synth --preset test --logs 2 --frames 40 --seed 0 --out sample_logs --sample

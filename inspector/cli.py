@@ -1,0 +1,90 @@
+"""The ``priorlens`` command line. Each subcommand is a thin shell over a function elsewhere.
+
+Errors a user can cause (bad files, bad flags) print one line, ``priorlens: error: ...``, and exit
+with status 2; no traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from model.data.log import LogFormatError
+
+
+class CommandError(Exception):
+    """A user-facing error: printed as one line, exit status 2."""
+
+
+def _add_synth(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("synth", help="generate synthetic multi-camera logs")
+    p.add_argument("--preset", choices=["train", "val", "test"], required=True)
+    p.add_argument("--logs", type=int, default=1, help="number of logs (default 1)")
+    p.add_argument("--frames", type=int, default=40, help="frames per log (default 40)")
+    p.add_argument("--seed", type=int, default=0, help="index of the first log within the preset")
+    p.add_argument("--out", required=True, help="folder that receives one sub-folder per log")
+    p.add_argument("--width", type=int, default=None, help="image width in pixels (default 448)")
+    p.add_argument("--height", type=int, default=None, help="image height in pixels (default 256)")
+    p.add_argument("--no-dense", action="store_true", help="skip depth and instance maps")
+    p.add_argument("--no-lidar", action="store_true", help="skip the lidar sweep")
+    p.add_argument("--sample", action="store_true", help="compact storage for committed sample logs")
+    p.add_argument("--workers", type=int, default=1, help="logs generated in parallel (default 1)")
+
+    def run(a: argparse.Namespace) -> int:
+        from model.data.synth.generate import run_synth_command
+
+        return run_synth_command(a)
+
+    p.set_defaults(func=run)
+
+
+def _add_info(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("info", help="validate a log and print its rig, frames and objects")
+    p.add_argument("log", help="a log folder")
+    p.add_argument("--quick", action="store_true", help="check the manifest only, not every file")
+
+    def run(a: argparse.Namespace) -> int:
+        from inspector.info import run_info
+
+        return run_info(a.log, quick=a.quick)
+
+    p.set_defaults(func=run)
+
+
+def _add_inspect(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("inspect", help="serve the browser inspector on logs")
+    p.add_argument("logs", nargs="+", help="log folders, or folders that contain logs")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=8080)
+
+    def run(a: argparse.Namespace) -> int:
+        from inspector.app import serve
+
+        return serve(a.logs, host=a.host, port=a.port)
+
+    p.set_defaults(func=run)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="priorlens", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    _add_synth(sub)
+    _add_info(sub)
+    _add_inspect(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (LogFormatError, CommandError) as e:
+        print(f"priorlens: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""priorlens.model: everything that computes (geometry, logs, synthetic world, priors, detector)."""
