@@ -52,7 +52,9 @@ BOX_EDGES = np.array(
 
 def wrap_yaw(yaw: np.ndarray | float) -> np.ndarray:
     """Wrap angles (radians) to [-pi, pi)."""
-    return (np.asarray(yaw, dtype=np.float64) + np.pi) % (2.0 * np.pi) - np.pi
+    out = (np.asarray(yaw, dtype=np.float64) + np.pi) % (2.0 * np.pi) - np.pi
+    # The modulo rounds up to exactly 2 pi for angles a hair below -pi (e.g. nextafter(-pi, -inf)).
+    return out - 2.0 * np.pi * (out >= np.pi)
 
 
 def rotation_z(yaw: np.ndarray | float) -> np.ndarray:
@@ -196,16 +198,12 @@ def unproject(uv: np.ndarray, depth: np.ndarray, K: np.ndarray) -> np.ndarray:
     return rays * depth[..., None]
 
 
-def project_ego_points(
-    points_ego: np.ndarray, K: np.ndarray, T_ego_cam: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+def project_ego_points(points_ego: np.ndarray, K: np.ndarray, T_ego_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Pixels ``[..., 2]`` and z-depths ``[...]`` of ego-frame points ``[..., 3]`` in one camera."""
     return project(transform_points(invert_transform(T_ego_cam), points_ego), K)
 
 
-def pixel_rays(
-    uv: np.ndarray, K: np.ndarray, T_ego_cam: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+def pixel_rays(uv: np.ndarray, K: np.ndarray, T_ego_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Rays through pixels ``uv`` [..., 2], in the ego frame.
 
     Returns the origin ``[3]`` (the camera centre) and directions ``[..., 3]`` scaled so that the

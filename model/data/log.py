@@ -174,14 +174,26 @@ class Log:
         return len(self.frames)
 
     def validate_files(self, progress=None) -> None:
-        """Open every file the manifest names and check it decodes with the rig's size."""
+        """Open every file the manifest names and check it decodes with the rig's size.
+
+        ``progress`` optionally wraps the list of frames (e.g. ``tqdm``). An error names the file,
+        the problem and the manifest field that names the file.
+        """
         frames = progress(self.frames) if progress else self.frames
-        for fr in frames:
+        for i, fr in enumerate(frames):
             for cam in self.rig.camera_names:
-                fr.image(cam)
-                fr.depth(cam)
-                fr.instances(cam)
-            fr.lidar()
+                _named_by(f"frames[{i}].images.{cam}", fr.image, cam)
+                _named_by(f"frames[{i}].depth.{cam}", fr.depth, cam)
+                _named_by(f"frames[{i}].instances.{cam}", fr.instances, cam)
+            _named_by(f"frames[{i}].lidar", fr.lidar)
+
+
+def _named_by(where: str, read, *args) -> None:
+    """Call ``read(*args)``; add the manifest field ``where`` to a :class:`LogFormatError`."""
+    try:
+        read(*args)
+    except LogFormatError as e:
+        raise LogFormatError(f"{e} (named by {MANIFEST} {where})") from None
 
 
 # --- file readers -------------------------------------------------------------------------------
@@ -229,8 +241,10 @@ def read_lidar(path: Path) -> np.ndarray:
     data = _read_bytes(path)
     try:
         arr = np.load(io.BytesIO(data), allow_pickle=False)
-    except ValueError as e:
+    except (ValueError, EOFError) as e:
         raise LogFormatError(f"{path}: not a numeric .npy array ({e})") from None
+    if not isinstance(arr, np.ndarray):  # an .npz archive
+        raise LogFormatError(f"{path}: expected a .npy array, got an .npz archive")
     if arr.ndim != 2 or arr.shape[1] not in (3, 4) or arr.dtype not in (np.float16, np.float32):
         raise LogFormatError(f"{path}: expected float16/float32 points [P, 3 or 4], got {arr.dtype} {arr.shape}")
     arr = arr.astype(np.float32)
@@ -244,12 +258,14 @@ def read_lidar(path: Path) -> np.ndarray:
 def _check_size(path: Path, img: np.ndarray, cam: Camera) -> None:
     if img.shape[0] != cam.height or img.shape[1] != cam.width:
         raise LogFormatError(
-            f"{path}: image is {img.shape[1]}x{img.shape[0]} but rig camera {cam.name} is "
-            f"{cam.width}x{cam.height}"
+            f"{path}: image is {img.shape[1]}x{img.shape[0]} but rig camera {cam.name} is {cam.width}x{cam.height}"
         )
 
 
 # --- manifest parsing ---------------------------------------------------------------------------
+
+
+_NOT_SHOWN = object()  # ``got`` of a failure that shows no value (JSON null is a value worth showing)
 
 
 class _Fields:
@@ -258,8 +274,8 @@ class _Fields:
     def __init__(self, file: Path):
         self.file = file
 
-    def fail(self, where: str, expected: str, got: Any = None) -> None:
-        shown = "" if got is None else f", got {json.dumps(got)[:80]}"
+    def fail(self, where: str, expected: str, got: Any = _NOT_SHOWN) -> None:
+        shown = "" if got is _NOT_SHOWN else f", got {json.dumps(got)[:80]}"
         raise LogFormatError(f"{self.file}: {where}: expected {expected}{shown}")
 
     def get(self, obj: dict, key: str, where: str) -> Any:
@@ -334,7 +350,7 @@ def _parse_rig(f: _Fields, raw: Any) -> Rig:
 def _parse_box(f: _Fields, raw: Any, where: str) -> tuple:
     track = f.integer(f.get(raw, "track_id", where), f"{where}.track_id", minimum=1)
     cls = f.get(raw, "class", where)
-    if cls not in CLASS_IDS:
+    if not isinstance(cls, str) or cls not in CLASS_IDS:
         f.fail(f"{where}.class", f"one of {list(CLASS_NAMES)}", cls)
     center = f.get(raw, "center", where)
     if not isinstance(center, list) or len(center) != 3:
@@ -365,7 +381,7 @@ def _parse_boxes_2d(f: _Fields, raw: Any, where: str, width: int, height: int) -
         w = f"{where}[{j}]"
         tracks.append(f.integer(f.get(b, "track_id", w), f"{w}.track_id", minimum=1))
         cls = f.get(b, "class", w)
-        if cls not in CLASS_IDS:
+        if not isinstance(cls, str) or cls not in CLASS_IDS:
             f.fail(f"{w}.class", f"one of {list(CLASS_NAMES)}", cls)
         classes.append(CLASS_IDS[cls])
         box = f.get(b, "xyxy", w)
@@ -375,7 +391,8 @@ def _parse_boxes_2d(f: _Fields, raw: Any, where: str, width: int, height: int) -
         if not (x1 > x0 and y1 > y0):
             f.fail(f"{w}.xyxy", "x1 > x0 and y1 > y0", box)
         xyxy.append([x0, y0, x1, y1])
-        frac.append(f.number(b.get("visible_fraction", float("nan")), f"{w}.visible_fraction"))
+        vf = b.get("visible_fraction")
+        frac.append(float("nan") if vf is None else f.number(vf, f"{w}.visible_fraction"))
         pix.append(f.integer(b.get("pixels", 0), f"{w}.pixels", minimum=0))
     return Boxes2D(
         np.array(tracks, np.int64),
@@ -410,7 +427,10 @@ def _parse_frame(f: _Fields, raw: Any, i: int, rig: Rig, log_dir: Path) -> Frame
     parsed = [_parse_box(f, b, f"{where}.boxes[{j}]") for j, b in enumerate(boxes_raw)]
     lidar = raw.get("lidar")
     boxes_2d = {}
-    for cam, lst in (raw.get("boxes_2d") or {}).items():
+    boxes_2d_raw = raw.get("boxes_2d") or {}
+    if not isinstance(boxes_2d_raw, dict):
+        f.fail(f"{where}.boxes_2d", "an object mapping camera name to a list of 2D boxes", boxes_2d_raw)
+    for cam, lst in boxes_2d_raw.items():
         if cam not in rig.camera_names:
             f.fail(f"{where}.boxes_2d.{cam}", f"a camera of the rig {list(rig.camera_names)}", cam)
         c = rig.camera(cam)
@@ -447,7 +467,7 @@ def read_log(path: str | Path) -> Log:
     if not manifest.is_file():
         raise LogFormatError(f"{manifest}: manifest is missing (not a priorlens log?)")
     try:
-        raw = json.loads(manifest.read_text(encoding="utf-8"))
+        raw = json.loads(_read_bytes(manifest).decode("utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise LogFormatError(f"{manifest}: not valid JSON ({e})") from None
     f = _Fields(manifest)
@@ -458,6 +478,11 @@ def read_log(path: str | Path) -> Log:
     version = raw.get("version")
     if version != FORMAT_VERSION:
         f.fail("version", f"schema version {FORMAT_VERSION} (this priorlens reads version 1 only)", version)
+    # Version 1 fixes the depth encoding; a log that says otherwise would be read wrongly.
+    if raw.get("depth_scale", DEPTH_SCALE) != DEPTH_SCALE:
+        f.fail(
+            "depth_scale", f"{DEPTH_SCALE:g} (version 1 stores depth as metres * {DEPTH_SCALE:g})", raw["depth_scale"]
+        )
     rig = _parse_rig(f, f.get(raw, "rig", ""))
     frames_raw = f.get(raw, "frames", "")
     if not isinstance(frames_raw, list) or not frames_raw:
@@ -587,8 +612,12 @@ class LogWriter:
 
     def close(self) -> Path:
         """Write the manifest and move the finished log to ``path`` (replacing an old one)."""
-        atomic_write_text(self.staging / MANIFEST, json.dumps(self.manifest(), indent=1) + "\n")
-        replace_directory(self.staging, self.path)
+        try:
+            atomic_write_text(self.staging / MANIFEST, json.dumps(self.manifest(), indent=1) + "\n")
+            replace_directory(self.staging, self.path)
+        except BaseException:
+            self.abort()
+            raise
         return self.path
 
     def abort(self) -> None:

@@ -1,0 +1,1 @@
+"""The synthetic driving world: layout, assets, ray-cast rendering, presets and log generation."""

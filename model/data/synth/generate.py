@@ -1,0 +1,122 @@
+"""Presets and log generation: ``priorlens synth``.
+
+Each preset owns a disjoint range of seeds, so train, validation and test logs never share a
+world. Log ``i`` of a preset uses seed ``PRESET_BASE[preset] + i``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from model.data.log import LogWriter
+from model.data.synth.render import Renderer
+from model.data.synth.rig import DEFAULT_HEIGHT, DEFAULT_WIDTH, make_rig
+from model.data.synth.world import draw_world
+
+PRESET_BASE = {"train": 1_000_000, "val": 2_000_000, "test": 3_000_000}
+PRESET_SPAN = 1_000_000  # logs per preset
+
+
+@dataclass(frozen=True)
+class SynthOptions:
+    """What to write for each log. ``compact`` stores lidar as float16 and JPEGs at quality 85
+    (the committed sample logs)."""
+
+    frames: int = 40
+    width: int = DEFAULT_WIDTH
+    height: int = DEFAULT_HEIGHT
+    dense: bool = True
+    lidar: bool = True
+    compact: bool = False
+
+
+def preset_seed(preset: str, index: int) -> int:
+    if preset not in PRESET_BASE:
+        raise ValueError(f"--preset: expected one of {sorted(PRESET_BASE)}, got {preset!r}")
+    if not 0 <= index < PRESET_SPAN:
+        raise ValueError(f"--seed: expected 0 <= seed < {PRESET_SPAN}, got {index}")
+    return PRESET_BASE[preset] + index
+
+
+def log_name(preset: str, index: int) -> str:
+    return f"{preset}-{index:06d}"
+
+
+def generate_log(preset: str, index: int, out_dir: Path, opts: SynthOptions, progress=None) -> Path:
+    """Draw, render and write one log; returns its folder. ``progress`` is called once a frame."""
+    seed = preset_seed(preset, index)
+    world = draw_world(seed, opts.frames)
+    rig = make_rig(np.random.default_rng([seed, 1]), opts.width, opts.height)
+    renderer = Renderer(world, rig, lidar_beams=32 if opts.lidar else 0)
+    source = {
+        "kind": "synthetic",
+        "preset": preset,
+        "seed": seed,
+        "lighting": world.lighting.name,
+        "lanes_per_direction": world.layout.lanes_per_direction,
+        "clutter": world.clutter_counts,
+    }
+    path = Path(out_dir) / log_name(preset, index)
+    with LogWriter(path, rig, name=path.name, source=source, jpeg_quality=85 if opts.compact else 90) as w:
+        for i in range(opts.frames):
+            fr = renderer.render(i)
+            lidar = None
+            if opts.lidar:
+                lidar = fr.lidar.astype(np.float16) if opts.compact else fr.lidar
+            w.add_frame(
+                index=i,
+                timestamp=fr.timestamp,
+                T_world_ego=fr.T_world_ego,
+                boxes=fr.boxes,
+                images={n: c.rgb for n, c in fr.cameras.items()},
+                lidar=lidar,
+                depth={n: c.depth for n, c in fr.cameras.items()} if opts.dense else None,
+                instances={n: c.instances for n, c in fr.cameras.items()} if opts.dense else None,
+                boxes_2d={n: c.boxes_2d for n, c in fr.cameras.items()},
+            )
+            if progress:
+                progress()
+    return path
+
+
+def _generate_quiet(args: tuple) -> Path:
+    return generate_log(*args)
+
+
+def run_synth_command(a: argparse.Namespace) -> int:
+    """``priorlens synth``: generate ``--logs`` logs of ``--preset`` into ``--out``."""
+    from inspector.cli import CommandError
+
+    for flag, value, lo in (("--logs", a.logs, 1), ("--frames", a.frames, 1), ("--workers", a.workers, 1)):
+        if value < lo:
+            raise CommandError(f"{flag}: expected an integer >= {lo}, got {value}")
+    try:
+        preset_seed(a.preset, a.seed)
+        preset_seed(a.preset, a.seed + a.logs - 1)
+    except ValueError as e:
+        raise CommandError(str(e)) from None
+    width, height = a.width or DEFAULT_WIDTH, a.height or DEFAULT_HEIGHT
+    if width < 32 or height < 32:
+        raise CommandError(f"--width/--height: expected at least 32 pixels, got {width}x{height}")
+    out = Path(a.out)
+    if out.exists() and not out.is_dir():
+        raise CommandError(f"--out: {out} exists and is not a folder")
+    opts = SynthOptions(a.frames, width, height, not a.no_dense, not a.no_lidar, a.sample)
+    jobs = [(a.preset, a.seed + i, out, opts) for i in range(a.logs)]
+    with tqdm(total=a.logs * a.frames, unit="frame", desc=f"synth {a.preset}") as bar:
+        if a.workers == 1:
+            for job in jobs:
+                path = generate_log(*job, progress=bar.update)
+                bar.write(f"wrote {path}")
+        else:
+            with ProcessPoolExecutor(a.workers) as pool:
+                for path in pool.map(_generate_quiet, jobs):
+                    bar.update(a.frames)
+                    bar.write(f"wrote {path}")
+    return 0
