@@ -57,7 +57,10 @@ def main() -> None:
     render, enc, t_world = run(0, a.frames)
     print(f"  draw world:              {t_world:6.2f} s per log")
     print(f"  render only:             {a.frames / render:6.2f} frames/s ({1000 * render / a.frames:.0f} ms/frame)")
-    print(f"  render + encode:         {a.frames / (render + enc):6.2f} frames/s (encode {1000 * enc / a.frames:.0f} ms/frame)")
+    print(
+        f"  render + encode:         {a.frames / (render + enc):6.2f} frames/s "
+        f"(encode {1000 * enc / a.frames:.0f} ms/frame)"
+    )
     if a.workers > 1:
         t = time.perf_counter()
         with ProcessPoolExecutor(a.workers) as pool:

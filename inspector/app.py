@@ -25,20 +25,25 @@ from inspector.scene import (
 )
 from model.data.log import MANIFEST, Log, read_log
 
-FRUSTUM_SCALE = 0.8  # viser's frustum size (about the depth of the image plane, metres)
+FRUSTUM_SCALE = 0.8  # viser normalises a frustum's volume to this size (about metres)
 FRUSTUM_COLOR = (60, 60, 60)
 JPEG_QUALITY = 80
 
 
 def find_logs(paths: list[str]) -> list[Path]:
-    """Log folders named by ``paths``: each is a log (holds the manifest) or a folder of logs."""
+    """Log folders named by ``paths``: each is a log (holds the manifest) or a folder of logs.
+
+    Hidden sub-folders are skipped: ``LogWriter`` stages unfinished logs in ``.NAME.*.staging``.
+    """
     found = []
     for arg in paths:
         path = Path(arg)
         if (path / MANIFEST).is_file():
             found.append(path)
             continue
-        inner = sorted(p for p in path.iterdir() if (p / MANIFEST).is_file()) if path.is_dir() else []
+        if not path.is_dir():
+            raise CommandError(f"{path}: no such folder")
+        inner = [p for p in sorted(path.iterdir()) if not p.name.startswith(".") and (p / MANIFEST).is_file()]
         if not inner:
             raise CommandError(f"{path}: no log found (a log is a folder with {MANIFEST}, or a folder of such)")
         found.extend(inner)

@@ -54,7 +54,7 @@ def test_2d_boxes_enclose_exactly_their_instance_pixels(rendered):
     rig, frames = rendered
     checked = 0
     for fr in frames:
-        for name, cam in fr.cameras.items():
+        for cam in fr.cameras.values():
             ids_in_mask = set(np.unique(cam.instances)) - {0}
             assert {b["track_id"] for b in cam.boxes_2d} == ids_in_mask
             for b in cam.boxes_2d:
@@ -138,9 +138,7 @@ def test_objects_move_smoothly_and_keep_their_track_ids(tmp_path):
     frames = [renderer.render(i) for i in range(4)]
     world_centres = []
     for fr in frames:
-        world_centres.append(
-            {b["track_id"]: transform_points(fr.T_world_ego, np.array(b["center"])) for b in fr.boxes}
-        )
+        world_centres.append({b["track_id"]: transform_points(fr.T_world_ego, np.array(b["center"])) for b in fr.boxes})
     common = set(world_centres[0]) & set(world_centres[-1])
     assert len(common) > 10
     for a, b in zip(world_centres, world_centres[1:]):

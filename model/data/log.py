@@ -613,7 +613,7 @@ class LogWriter:
     def close(self) -> Path:
         """Write the manifest and move the finished log to ``path`` (replacing an old one)."""
         try:
-            atomic_write_text(self.staging / MANIFEST, json.dumps(self.manifest(), indent=1) + "\n")
+            atomic_write_text(self.staging / MANIFEST, json.dumps(self.manifest(), separators=(",", ":")) + "\n")
             replace_directory(self.staging, self.path)
         except BaseException:
             self.abort()

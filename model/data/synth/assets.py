@@ -223,12 +223,16 @@ def building(rng: np.random.Generator, x0: float, x1: float, y_near: float, side
     (+1 left, -1 right); its walls carry a procedural window grid (FACADE material)."""
     depth = rng.uniform(8.0, 20.0)
     h = rng.uniform(5.0, 28.0)
-    colour = _jitter(rng, [[0.6, 0.55, 0.5], [0.7, 0.68, 0.62], [0.45, 0.35, 0.3], [0.5, 0.52, 0.55]][rng.integers(4)], 0.04)
+    colour = _jitter(
+        rng, [[0.6, 0.55, 0.5], [0.7, 0.68, 0.62], [0.45, 0.35, 0.3], [0.5, 0.52, 0.55]][rng.integers(4)], 0.04
+    )
     cy = y_near + side * depth / 2
     parts = [box(((x0 + x1) / 2, cy, h / 2), (x1 - x0, depth, h), colour, FACADE)]
     if rng.random() < 0.4:  # a setback storey on top
         h2 = rng.uniform(2.5, 6.0)
-        parts.append(box(((x0 + x1) / 2, cy + side * 1.5, h + h2 / 2), ((x1 - x0) * 0.8, depth - 3.0, h2), colour * 0.9, FACADE))
+        parts.append(
+            box(((x0 + x1) / 2, cy + side * 1.5, h + h2 / 2), ((x1 - x0) * 0.8, depth - 3.0, h2), colour * 0.9, FACADE)
+        )
     return merge(parts)
 
 

@@ -25,8 +25,8 @@ PRESET_SPAN = 1_000_000  # logs per preset
 
 @dataclass(frozen=True)
 class SynthOptions:
-    """What to write for each log. ``compact`` stores lidar as float16 and JPEGs at quality 85
-    (the committed sample logs)."""
+    """What to write for each log. ``compact`` (the committed sample logs) halves the lidar's
+    azimuth steps, stores its points as float16 and JPEGs at quality 80."""
 
     frames: int = 40
     width: int = DEFAULT_WIDTH
@@ -53,7 +53,7 @@ def generate_log(preset: str, index: int, out_dir: Path, opts: SynthOptions, pro
     seed = preset_seed(preset, index)
     world = draw_world(seed, opts.frames)
     rig = make_rig(np.random.default_rng([seed, 1]), opts.width, opts.height)
-    renderer = Renderer(world, rig, lidar_beams=32 if opts.lidar else 0)
+    renderer = Renderer(world, rig, lidar_beams=32 if opts.lidar else 0, lidar_azimuths=512 if opts.compact else 1024)
     source = {
         "kind": "synthetic",
         "preset": preset,
@@ -63,7 +63,7 @@ def generate_log(preset: str, index: int, out_dir: Path, opts: SynthOptions, pro
         "clutter": world.clutter_counts,
     }
     path = Path(out_dir) / log_name(preset, index)
-    with LogWriter(path, rig, name=path.name, source=source, jpeg_quality=85 if opts.compact else 90) as w:
+    with LogWriter(path, rig, name=path.name, source=source, jpeg_quality=80 if opts.compact else 90) as w:
         for i in range(opts.frames):
             fr = renderer.render(i)
             lidar = None

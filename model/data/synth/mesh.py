@@ -132,12 +132,17 @@ def cylinder(base, radius: float, height: float, albedo, material=SOLID, segment
     j = (i + 1) % segments
     sides = np.concatenate([np.stack([i, j, j + segments], 1), np.stack([i, j + segments, i + segments], 1)])
     caps = np.concatenate(
-        [np.stack([np.full(segments, 2 * segments), j, i], 1), np.stack([np.full(segments, 2 * segments + 1), i + segments, j + segments], 1)]
+        [
+            np.stack([np.full(segments, 2 * segments), j, i], 1),
+            np.stack([np.full(segments, 2 * segments + 1), i + segments, j + segments], 1),
+        ]
     )
     return _mesh(v + np.asarray(base, np.float32), np.concatenate([sides, caps]), albedo, material)
 
 
-def sphere(center, radius: float, albedo, material=SOLID, rings: int = 5, segments: int = 8, squash: float = 1.0) -> Mesh:
+def sphere(
+    center, radius: float, albedo, material=SOLID, rings: int = 5, segments: int = 8, squash: float = 1.0
+) -> Mesh:
     """UV sphere of ``radius`` metres (``squash`` scales its height)."""
     lat = np.linspace(0, np.pi, rings + 1)[1:-1]
     lon = np.linspace(0, 2 * np.pi, segments, endpoint=False)
@@ -165,5 +170,7 @@ def cone(base, radius: float, height: float, albedo, material=SOLID, segments: i
     v = np.concatenate([ring, [[0, 0, height]], [[0, 0, 0]]])
     i = np.arange(segments)
     j = (i + 1) % segments
-    tris = np.concatenate([np.stack([i, j, np.full(segments, segments)], 1), np.stack([np.full(segments, segments + 1), j, i], 1)])
+    tris = np.concatenate(
+        [np.stack([i, j, np.full(segments, segments)], 1), np.stack([np.full(segments, segments + 1), j, i], 1)]
+    )
     return _mesh(v + np.asarray(base, np.float32), tris, albedo, material)

@@ -262,7 +262,7 @@ class Renderer:
             d = lamp - p_world
             dist2 = (d**2).sum(1)
             cos = np.maximum(0.0, (d * n_world).sum(1) / np.sqrt(dist2 + 1e-6))
-            light += 30.0 * cos / (dist2 + 4.0)
+            light += 20.0 * cos / (dist2 + 4.0)
         return light[:, None] * LAMP_RGB
 
     # --- frames ---------------------------------------------------------------------------------
@@ -338,7 +338,9 @@ class Renderer:
             inst = inst_all[sl].reshape(shape)
             boxes_2d = self._boxes_2d(cam, inst, mesh, agents_by_id)
             cameras[cam.name] = RenderedCamera(rgb, depth[sl].reshape(shape), inst, boxes_2d)
-        lidar = self._lidar(scene, mesh, T_world_ego, rng) if self.lidar_rays is not None else np.zeros((0, 4), np.float32)
+        lidar = (
+            self._lidar(scene, mesh, T_world_ego, rng) if self.lidar_rays is not None else np.zeros((0, 4), np.float32)
+        )
         boxes = self._boxes_3d(near, t, T_ego_world, cameras, lidar)
         return RenderedFrame(index, t, T_world_ego, cameras, lidar, boxes)
 
@@ -421,7 +423,9 @@ class Renderer:
         albedo[m] = mesh.albedo[prim[m]]
         pw = transform_points(T_world_ego, pts[~m])
         albedo[~m] = self.ground_albedo(pw[:, 0], pw[:, 1])
-        intensity = np.clip(albedo @ np.array([0.3, 0.59, 0.11], np.float32) * 1.3 + rng.normal(0, 0.03, len(pts)), 0, 1)
+        intensity = np.clip(
+            albedo @ np.array([0.3, 0.59, 0.11], np.float32) * 1.3 + rng.normal(0, 0.03, len(pts)), 0, 1
+        )
         return np.concatenate([pts, intensity[:, None]], 1).astype(np.float32)
 
     def _boxes_3d(self, near: list, t: float, T_ego_world: np.ndarray, cameras: dict, lidar: np.ndarray) -> list[dict]:

@@ -8,8 +8,8 @@ import numpy as np
 from model.data.log import Camera, Rig
 from model.geometry import camera_rotation, intrinsics_from_fov, make_transform
 
-DEFAULT_WIDTH = 448
-DEFAULT_HEIGHT = 256
+DEFAULT_WIDTH = 384
+DEFAULT_HEIGHT = 224
 LIDAR_HEIGHT = 1.85  # metres above the ground
 
 # name, position in the ego frame (m), heading (deg, counter-clockwise from forward), h-FOV (deg)

@@ -57,7 +57,7 @@ def draw_lighting(rng: np.random.Generator) -> Lighting:
         elev = rng.uniform(0.3, 0.9)  # moonlight
         sun_rgb, ambient = np.array([0.12, 0.14, 0.2]), np.array([0.05, 0.055, 0.08])
         top, horizon = np.array([0.01, 0.015, 0.04]), np.array([0.06, 0.06, 0.09])
-        exposure, noise = rng.uniform(1.6, 2.2), rng.uniform(5.0, 8.0)
+        exposure, noise = rng.uniform(1.3, 1.7), rng.uniform(5.0, 8.0)
     sun = np.array([np.cos(elev) * np.cos(azimuth), np.cos(elev) * np.sin(azimuth), np.sin(elev)])
     return Lighting(str(kind), sun, sun_rgb, ambient, top, horizon, float(exposure), float(noise), kind != "day")
 
@@ -250,7 +250,7 @@ def _draw_scenery(rng: np.random.Generator, lay: StreetLayout) -> tuple[Mesh, np
         for k in range(rng.integers(1, 4)):
             parts.append(assets.barrier(rng, 0.0).placed(x + 3.5 * k, y, 0.0))
             counts["barrier"] += 1
-    for xc, wc in lay.cross_streets:
+    for xc, _ in lay.cross_streets:
         if rng.random() < 0.5:
             side = rng.choice([1, -1])
             y = side * (kerb + lay.sidewalk + rng.uniform(8, 25))
@@ -280,7 +280,9 @@ def _draw_agents(rng: np.random.Generator, lay: StreetLayout, ego: Motion, durat
         for k in range(lay.lanes_per_direction):
             y = lay.lane_center(direction, k)
             is_ego_lane = direction == 1 and abs(y - ego_lane_y) < 0.1
-            speed = ego.speed if is_ego_lane else max(1.0, ego.speed + rng.uniform(-3, 4))
+            # Other lanes go at least 2 m/s faster or slower, so nobody rides beside the ego for
+            # a whole log and hides a side camera.
+            speed = ego.speed if is_ego_lane else max(1.0, ego.speed + rng.choice([-1, 1]) * rng.uniform(2, 4))
             span_lo = lay.x_min - (speed * duration if direction == 1 else 0)
             span_hi = lay.x_max + (speed * duration if direction == -1 else 0)
             x = span_lo + rng.uniform(0, 20)
@@ -293,7 +295,15 @@ def _draw_agents(rng: np.random.Generator, lay: StreetLayout, ego: Motion, durat
                     sway = rng.uniform(0, 0.25)
                     add(
                         sub,
-                        Motion(x, y, 0.0 if direction == 1 else np.pi, speed, sway, rng.uniform(0.1, 0.3), rng.uniform(0, 6)),
+                        Motion(
+                            x,
+                            y,
+                            0.0 if direction == 1 else np.pi,
+                            speed,
+                            sway,
+                            rng.uniform(0.1, 0.3),
+                            rng.uniform(0, 6),
+                        ),
                         model,
                         seed,
                     )
@@ -324,13 +334,16 @@ def _draw_agents(rng: np.random.Generator, lay: StreetLayout, ego: Motion, durat
     # main sidewalk line, and a few standing between parked cars (partly hidden).
     length = lay.x_max - lay.x_min
     for side in (1, -1):
-        n = int(crowd * length / 9)
+        n = int(crowd * length / 20)
         for _ in range(n):
             x = rng.uniform(lay.x_min, lay.x_max)
             y = side * (lay.road_half + rng.uniform(0.4, lay.sidewalk - 0.3))
             if rng.random() < 0.7:
                 heading = 0.0 if rng.random() < 0.5 else np.pi
-                add("pedestrian", Motion(x, y, heading, rng.uniform(0.7, 1.7), rng.uniform(0, 0.15), 0.5, rng.uniform(0, 6)))
+                add(
+                    "pedestrian",
+                    Motion(x, y, heading, rng.uniform(0.7, 1.7), rng.uniform(0, 0.15), 0.5, rng.uniform(0, 6)),
+                )
             else:
                 for g in range(rng.integers(1, 4)):
                     facing = rng.uniform(-np.pi, np.pi)
@@ -358,7 +371,9 @@ def draw_world(seed: int, num_frames: int) -> World:
     speed = float(rng.uniform(3.0, 11.0))
     lay = _draw_layout(rng, speed * duration)
     lane = int(rng.integers(lay.lanes_per_direction))
-    ego = Motion(0.0, lay.lane_center(1, lane), 0.0, speed, rng.uniform(0.0, 0.3), rng.uniform(0.15, 0.4), rng.uniform(0, 6))
+    ego = Motion(
+        0.0, lay.lane_center(1, lane), 0.0, speed, rng.uniform(0.0, 0.3), rng.uniform(0.15, 0.4), rng.uniform(0, 6)
+    )
     lighting = draw_lighting(rng)
     static, lamps, counts = _draw_scenery(rng, lay)
     agents = _draw_agents(rng, lay, ego, duration)

@@ -1,0 +1,102 @@
+"""The served inspector: log discovery, and the real CLI driven from Debian's Chromium."""
+
+from __future__ import annotations
+
+import re
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from playwright.sync_api import expect, sync_playwright
+
+from inspector.app import find_logs
+from inspector.cli import CommandError
+
+REPO = Path(__file__).resolve().parents[1]
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--disable-background-networking",
+]
+START_TIMEOUT_S = 20.0  # generous for a loaded CI machine; not a performance bound
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait_for_port(proc: subprocess.Popen, port: int, log: Path) -> None:
+    deadline = time.monotonic() + START_TIMEOUT_S
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            pytest.fail(f"inspector exited with {proc.returncode}:\n{log.read_text()}")
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
+            return
+        except OSError:
+            time.sleep(0.1)
+    pytest.fail(f"inspector did not answer on port {port}:\n{log.read_text()}")
+
+
+@pytest.fixture
+def inspector_url(tiny_log, tmp_path):
+    """URL of ``priorlens inspect`` serving the tiny log from a subprocess, stopped afterwards."""
+    port = _free_port()
+    log = tmp_path / "inspector.out"
+    cmd = [sys.executable, "-m", "inspector.cli", "inspect", str(tiny_log), "--host", "127.0.0.1", "--port", str(port)]
+    with open(log, "w") as out:
+        proc = subprocess.Popen(cmd, cwd=REPO, stdout=out, stderr=subprocess.STDOUT)
+    try:
+        _wait_for_port(proc, port, log)
+        yield f"http://127.0.0.1:{port}"
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def test_find_logs_takes_log_folders_and_folders_of_logs(tiny_log):
+    other = shutil.copytree(tiny_log, tiny_log.parent / "other")
+    shutil.copytree(tiny_log, tiny_log.parent / ".other.x1.staging")  # a LogWriter's unfinished log
+    assert find_logs([str(tiny_log.parent)]) == [other, tiny_log]  # sorted by name
+    assert find_logs([str(tiny_log), str(other)]) == [tiny_log, other]
+
+
+def test_find_logs_rejects_a_folder_without_logs_in_one_line(tmp_path):
+    with pytest.raises(CommandError, match="no log found") as e:
+        find_logs([str(tmp_path)])
+    assert "\n" not in str(e.value)
+    with pytest.raises(CommandError, match="no such folder"):
+        find_logs([str(tmp_path / "missing")])
+
+
+@pytest.mark.browser
+@pytest.mark.skipif(not CHROMIUM.exists(), reason="Debian's /usr/bin/chromium is not installed")
+def test_frame_slider_moves_the_server_to_the_next_frame(inspector_url):
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page()
+            page.goto(inspector_url)
+            # The info panel is written by the server: seeing it change proves the server moved.
+            expect(page.get_by_text(re.compile(r"Frame 0 / 2 · index 0 · t = 0\.00 s"))).to_be_visible(timeout=20_000)
+            # viser labels the slider's root element; its thumb carries the slider role.
+            slider_id = page.locator("label", has_text=re.compile(r"^Frame$")).get_attribute("for")
+            thumb = page.locator(f'[id="{slider_id}"] [role="slider"]')
+            thumb.focus()
+            thumb.press("ArrowRight")
+            expect(thumb).to_have_attribute("aria-valuenow", "1")
+            expect(page.get_by_text(re.compile(r"Frame 1 / 2 · index 1 · t = 0\.50 s"))).to_be_visible(timeout=10_000)
+        finally:
+            browser.close()
