@@ -14,7 +14,6 @@ from pathlib import Path
 import numpy as np
 import viser
 
-from inspector.cli import CommandError
 from inspector.scene import (
     camera_frustum_pose,
     ego_segments,
@@ -24,6 +23,7 @@ from inspector.scene import (
     lidar_colors,
 )
 from model.data.log import MANIFEST, Log, read_log
+from model.errors import UserError
 
 FRUSTUM_SCALE = 0.8  # viser normalises a frustum's volume to this size (about metres)
 FRUSTUM_COLOR = (60, 60, 60)
@@ -42,10 +42,10 @@ def find_logs(paths: list[str]) -> list[Path]:
             found.append(path)
             continue
         if not path.is_dir():
-            raise CommandError(f"{path}: no such folder")
+            raise UserError(f"{path}: no such folder")
         inner = [p for p in sorted(path.iterdir()) if not p.name.startswith(".") and (p / MANIFEST).is_file()]
         if not inner:
-            raise CommandError(f"{path}: no log found (a log is a folder with {MANIFEST}, or a folder of such)")
+            raise UserError(f"{path}: no log found (a log is a folder with {MANIFEST}, or a folder of such)")
         found.extend(inner)
     return found
 

@@ -9,11 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from model.data.log import LogFormatError
-
-
-class CommandError(Exception):
-    """A user-facing error: printed as one line, exit status 2."""
+from model.errors import UserError
 
 
 def _add_synth(sub: argparse._SubParsersAction) -> None:
@@ -79,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (LogFormatError, CommandError) as e:
+    except UserError as e:
         print(f"priorlens: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

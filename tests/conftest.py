@@ -38,7 +38,8 @@ def write_tiny_log(path, frames: int = 3, dense: bool = True, lidar: bool = True
                                "visible_fraction": 0.9, "pixels": 200}],
                 "CAM_BACK": [],
             }  # fmt: skip
-            pts = rng.normal(0, 5, (100, 4)).astype(np.float32) if lidar else None
+            pts = np.concatenate([rng.uniform(-20, 20, (100, 2)), rng.uniform(0, 3, (100, 1)), rng.random((100, 1))], 1)
+            pts = pts.astype(np.float32) if lidar else None
             w.add_frame(i, 0.5 * i, make_transform(np.eye(3), np.array([float(i), 0, 0])), boxes, images,
                         lidar=pts, depth=depth, instances=inst, boxes_2d=boxes_2d)  # fmt: skip
     return path

@@ -14,7 +14,7 @@ import pytest
 from playwright.sync_api import expect, sync_playwright
 
 from inspector.app import find_logs
-from inspector.cli import CommandError
+from model.errors import UserError
 
 REPO = Path(__file__).resolve().parents[1]
 CHROMIUM = Path("/usr/bin/chromium")
@@ -74,10 +74,10 @@ def test_find_logs_takes_log_folders_and_folders_of_logs(tiny_log):
 
 
 def test_find_logs_rejects_a_folder_without_logs_in_one_line(tmp_path):
-    with pytest.raises(CommandError, match="no log found") as e:
+    with pytest.raises(UserError, match="no log found") as e:
         find_logs([str(tmp_path)])
     assert "\n" not in str(e.value)
-    with pytest.raises(CommandError, match="no such folder"):
+    with pytest.raises(UserError, match="no such folder"):
         find_logs([str(tmp_path / "missing")])
 
 

@@ -29,6 +29,7 @@ import numpy as np
 
 from model.atomic import atomic_write_text, replace_directory
 from model.classes import CLASS_IDS, CLASS_NAMES
+from model.errors import UserError
 from model.geometry import is_rotation
 
 FORMAT_NAME = "priorlens-log"
@@ -38,7 +39,7 @@ MANIFEST = "manifest.json"
 DEPTH_SCALE = 256.0
 
 
-class LogFormatError(ValueError):
+class LogFormatError(UserError, ValueError):
     """A log that does not follow the format; the message is one line naming file and field."""
 
 

@@ -18,6 +18,7 @@ from model.data.log import LogWriter
 from model.data.synth.render import Renderer
 from model.data.synth.rig import DEFAULT_HEIGHT, DEFAULT_WIDTH, make_rig
 from model.data.synth.world import draw_world
+from model.errors import UserError
 
 PRESET_BASE = {"train": 1_000_000, "val": 2_000_000, "test": 3_000_000}
 PRESET_SPAN = 1_000_000  # logs per preset
@@ -91,22 +92,20 @@ def _generate_quiet(args: tuple) -> Path:
 
 def run_synth_command(a: argparse.Namespace) -> int:
     """``priorlens synth``: generate ``--logs`` logs of ``--preset`` into ``--out``."""
-    from inspector.cli import CommandError
-
     for flag, value, lo in (("--logs", a.logs, 1), ("--frames", a.frames, 1), ("--workers", a.workers, 1)):
         if value < lo:
-            raise CommandError(f"{flag}: expected an integer >= {lo}, got {value}")
+            raise UserError(f"{flag}: expected an integer >= {lo}, got {value}")
     try:
         preset_seed(a.preset, a.seed)
         preset_seed(a.preset, a.seed + a.logs - 1)
     except ValueError as e:
-        raise CommandError(str(e)) from None
+        raise UserError(str(e)) from None
     width, height = a.width or DEFAULT_WIDTH, a.height or DEFAULT_HEIGHT
     if width < 32 or height < 32:
-        raise CommandError(f"--width/--height: expected at least 32 pixels, got {width}x{height}")
+        raise UserError(f"--width/--height: expected at least 32 pixels, got {width}x{height}")
     out = Path(a.out)
     if out.exists() and not out.is_dir():
-        raise CommandError(f"--out: {out} exists and is not a folder")
+        raise UserError(f"--out: {out} exists and is not a folder")
     opts = SynthOptions(a.frames, width, height, not a.no_dense, not a.no_lidar, a.sample)
     jobs = [(a.preset, a.seed + i, out, opts) for i in range(a.logs)]
     with tqdm(total=a.logs * a.frames, unit="frame", desc=f"synth {a.preset}") as bar:
