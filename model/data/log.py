@@ -514,7 +514,7 @@ def encode_jpeg(rgb: np.ndarray, quality: int = 90) -> bytes:
 
 
 def encode_png16(img: np.ndarray) -> bytes:
-    ok, buf = cv2.imencode(".png", img.astype(np.uint16), [cv2.IMWRITE_PNG_COMPRESSION, 9])
+    ok, buf = cv2.imencode(".png", img.astype(np.uint16), [cv2.IMWRITE_PNG_COMPRESSION, 6])
     assert ok
     return buf.tobytes()
 

@@ -26,13 +26,16 @@ GROUND = 6
 @dataclass
 class Mesh:
     """``vertices`` [V, 3] float32 metres; ``triangles`` [T, 3] int32; ``albedo`` [T, 3] float32;
-    ``material`` [T] uint8; ``instance`` [T] int32 (track id, 0 = not an object)."""
+    ``material`` [T] uint8; ``instance`` [T] int32 (track id, 0 = not an object); ``part`` [V]
+    int32, the convex primitive (box, prism, sphere, cone) each vertex belongs to, so silhouettes
+    can be filled part by part."""
 
     vertices: np.ndarray
     triangles: np.ndarray
     albedo: np.ndarray
     material: np.ndarray
     instance: np.ndarray
+    part: np.ndarray
 
     @property
     def num_triangles(self) -> int:
@@ -44,7 +47,7 @@ class Mesh:
         v = self.vertices.copy()
         v[:, :2] = v[:, :2] @ R.T + np.array([x, y], np.float32)
         v[:, 2] += z
-        return Mesh(v, self.triangles, self.albedo, self.material, self.instance)
+        return Mesh(v, self.triangles, self.albedo, self.material, self.instance, self.part)
 
     def with_instance(self, instance_id: int) -> Mesh:
         return Mesh(
@@ -53,6 +56,7 @@ class Mesh:
             self.albedo,
             self.material,
             np.full(len(self.triangles), instance_id, np.int32),
+            self.part,
         )
 
 
@@ -62,12 +66,14 @@ def merge(meshes: list[Mesh]) -> Mesh:
     if not meshes:
         return empty_mesh()
     offsets = np.cumsum([0] + [len(m.vertices) for m in meshes[:-1]])
+    part_offsets = np.cumsum([0] + [int(m.part.max()) + 1 for m in meshes[:-1]])
     return Mesh(
         np.concatenate([m.vertices for m in meshes]).astype(np.float32),
         np.concatenate([m.triangles + o for m, o in zip(meshes, offsets)]).astype(np.int32),
         np.concatenate([m.albedo for m in meshes]).astype(np.float32),
         np.concatenate([m.material for m in meshes]).astype(np.uint8),
         np.concatenate([m.instance for m in meshes]).astype(np.int32),
+        np.concatenate([m.part + o for m, o in zip(meshes, part_offsets)]).astype(np.int32),
     )
 
 
@@ -77,6 +83,7 @@ def empty_mesh() -> Mesh:
         np.zeros((0, 3), np.int32),
         np.zeros((0, 3), np.float32),
         np.zeros(0, np.uint8),
+        np.zeros(0, np.int32),
         np.zeros(0, np.int32),
     )
 
@@ -89,6 +96,7 @@ def _mesh(vertices, triangles, albedo, material) -> Mesh:
         np.tile(np.asarray(albedo, np.float32), (n, 1)),
         np.full(n, material, np.uint8),
         np.zeros(n, np.int32),
+        np.zeros(len(vertices), np.int32),
     )
 
 

@@ -109,14 +109,26 @@ class Renderer:
         self.cam_slices = [slice(e - len(r), e) for e, r in zip(ends, cam_rays)]
         # Everything that depends on the rays alone is computed once per log: the rays stay fixed
         # in the ego frame and the ground is the plane z = 0 of every ego frame.
-        o, d = self.all_rays[:, :3], self.all_rays[:, 3:]
+        self.origins = np.ascontiguousarray(self.all_rays[:, :3])
+        self.dirs = np.ascontiguousarray(self.all_rays[:, 3:])
+        o, d = self.origins, self.dirs
         self.ray_norm = np.linalg.norm(d, axis=1)
         self.dir_unit = d / self.ray_norm[:, None]
         with np.errstate(divide="ignore"):
             t_ground = np.where(d[:, 2] < -1e-6, -o[:, 2] / d[:, 2], np.inf).astype(np.float32)
         t_ground[t_ground * self.ray_norm > GROUND_LIMIT] = np.inf
         self.t_ground = t_ground
-        self.ground_visible = np.isfinite(t_ground)
+        self.ground_rays = np.flatnonzero(np.isfinite(t_ground))  # rays that reach the ground plane
+        self.ground_points = np.zeros_like(d)
+        self.ground_points[self.ground_rays] = (
+            o[self.ground_rays] + t_ground[self.ground_rays, None] * d[self.ground_rays]
+        )
+        self.ground_points[:, 2] = 0.0
+        self.ground_haze = np.zeros((len(d), 1), np.float32)
+        self.ground_haze[self.ground_rays, 0] = 0.8 * (
+            1 - np.exp(-t_ground[self.ground_rays] * self.ray_norm[self.ground_rays] / 450.0)
+        )
+        self.up = np.array([0.0, 0.0, 1.0], np.float32)
         lighting = world.lighting
         f32 = np.float32
         self.exposure = f32(lighting.exposure)
@@ -218,31 +230,31 @@ class Renderer:
         out[verge] = green + 0.05 * fine[verge, None]
         return out
 
-    def surface_albedo(self, mesh: Mesh, prim: np.ndarray, p_world: np.ndarray, n_world: np.ndarray) -> tuple:
-        """Albedo ``[N, 3]`` and emission ``[N, 3]`` of mesh hits, with procedural facades and
-        foliage; also the material ids ``[N]``."""
-        albedo = mesh.albedo[prim].copy()
+    def surface_albedo(
+        self, mesh: Mesh, prim: np.ndarray, p_ego: np.ndarray, n_ego: np.ndarray, T_world_ego: np.ndarray
+    ) -> tuple:
+        """Albedo ``[N, 3]``, emission ``[N, 3]`` and material ids ``[N]`` of mesh hits (triangle
+        ids ``prim``, ego-frame points and normals), with procedural facades and foliage."""
+        albedo = mesh.albedo[prim]
         material = mesh.material[prim]
         emission = np.zeros_like(albedo)
         lamps_on = self.world.lighting.lamps_on
-        fac = material == FACADE
-        if fac.any():
-            p, n = p_world[fac], n_world[fac]
+        fac = np.flatnonzero(material == FACADE)
+        if len(fac):
+            p = _turn_about_z(p_ego[fac], T_world_ego)
+            n = _turn_about_z(n_ego[fac], T_world_ego, translate=False)
             u = np.where(np.abs(n[:, 1]) > np.abs(n[:, 0]), p[:, 0], p[:, 1])
-            col, row = np.floor(u / 3.0), np.floor(p[:, 2] / 3.2)
-            window = (np.mod(u, 3.0) > 0.7) & (np.mod(u, 3.0) < 2.3) & (np.mod(p[:, 2], 3.2) > 1.0)
-            window &= (np.mod(p[:, 2], 3.2) < 2.6) & (p[:, 2] > 1.0) & (np.abs(n[:, 2]) < 0.5)
-            a = albedo[fac]
-            a[window] = (0.1, 0.12, 0.15)
-            albedo[fac] = a
+            u_in, z_in = np.mod(u, 3.0), np.mod(p[:, 2], 3.2)
+            window = (u_in > 0.7) & (u_in < 2.3) & (z_in > 1.0) & (z_in < 2.6) & (p[:, 2] > 1.0)
+            window &= np.abs(n[:, 2]) < 0.5
+            albedo[fac[window]] = (0.1, 0.12, 0.15)
             if lamps_on:
+                col, row = np.floor(u / 3.0), np.floor(p[:, 2] / 3.2)
                 lit = window & (_hash2(col, row + 1000 * np.round(p[:, 1] + p[:, 0])) < 0.25)
-                e = np.zeros_like(a)
-                e[lit] = (0.9, 0.7, 0.4)
-                emission[fac] = e
-        fol = material == FOLIAGE
-        if fol.any():
-            p = p_world[fol]
+                emission[fac[lit]] = (0.9, 0.7, 0.4)
+        fol = np.flatnonzero(material == FOLIAGE)
+        if len(fol):
+            p = _turn_about_z(p_ego[fol], T_world_ego)
             noise = _hash2(np.floor(p[:, 0] * 3 + p[:, 2] * 5), np.floor(p[:, 1] * 3 - p[:, 2] * 4))
             albedo[fol] *= (0.6 + 0.8 * noise)[:, None]
         emi = material == EMISSIVE
@@ -277,59 +289,65 @@ class Renderer:
         scene = o3d.t.geometry.RaycastingScene()
         scene.add_triangles(o3d.core.Tensor(mesh.vertices), o3d.core.Tensor(mesh.triangles.astype(np.uint32)))
         rng = np.random.default_rng([world.seed, index, 7])
+        f32 = np.float32
 
         hits = scene.cast_rays(o3d.core.Tensor(self.all_rays))
         t_mesh = hits["t_hit"].numpy()
         on_mesh = t_mesh < self.t_ground  # misses are +inf
-        on_ground = ~on_mesh & self.ground_visible
-        depth = np.where(on_mesh, t_mesh, np.where(on_ground, self.t_ground, 0.0)).astype(np.float32)
-        hit_idx = np.flatnonzero(on_mesh | on_ground)
-        is_mesh = on_mesh[hit_idx]  # [N_hit]
-        prim = hits["primitive_ids"].numpy()[hit_idx[is_mesh]].astype(np.int64)
+        mi = np.flatnonzero(on_mesh)  # rays whose first hit is a mesh
+        gi = self.ground_rays[~on_mesh[self.ground_rays]]  # rays whose first hit is the ground
+        depth = np.zeros(len(t_mesh), f32)
+        depth[mi] = t_mesh[mi]
+        depth[gi] = self.t_ground[gi]
 
-        # Positions and normals of the hit points (ego and world frames), normals facing the ray.
-        o, d = self.all_rays[hit_idx, :3], self.all_rays[hit_idx, 3:]
-        p_ego = o + depth[hit_idx, None] * d
-        n_ego = np.zeros_like(d)
-        n_ego[:, 2] = 1.0
-        normals = hits["primitive_normals"].numpy()[hit_idx[is_mesh]]
-        normals *= np.where(np.einsum("ij,ij->i", normals, d[is_mesh]) > 0, -1.0, 1.0).astype(np.float32)[:, None]
-        n_ego[is_mesh] = normals
-        R_we = T_world_ego[:3, :3].astype(np.float32)
-        p_world = _turn_about_z(p_ego, T_world_ego)
-        n_world = _turn_about_z(n_ego, T_world_ego, translate=False)
-
-        albedo = np.empty_like(d)
-        emission = np.zeros_like(d)
-        albedo[~is_mesh] = self.ground_albedo(p_world[~is_mesh, 0], p_world[~is_mesh, 1])
-        a, e, material = self.surface_albedo(mesh, prim, p_world[is_mesh], n_world[is_mesh])
-        albedo[is_mesh], emission[is_mesh] = a, e
+        # Mesh hits: position and normal (turned towards the camera) in the ego frame, albedo.
+        d_m = self.dirs[mi]
+        p_m = self.origins[mi] + t_mesh[mi, None] * d_m
+        prim = hits["primitive_ids"].numpy()[mi].astype(np.int64)
+        n_m = hits["primitive_normals"].numpy()[mi]
+        n_m *= np.where(np.einsum("ij,ij->i", n_m, d_m) > 0, f32(-1), f32(1))[:, None]
+        albedo_m, emission_m, material = self.surface_albedo(mesh, prim, p_m, n_m, T_world_ego)
+        # Ground hits: fixed points of the ego frame, normal +z, albedo by world position.
+        p_g = self.ground_points[gi]
+        pw_g = _turn_about_z(p_g, T_world_ego)
+        albedo_g = self.ground_albedo(pw_g[:, 0], pw_g[:, 1])
 
         # Sun with shadows (one occlusion ray per sunlit point), sky ambient, street lamps.
-        sun_ego = (R_we.T @ lighting.sun).astype(np.float32)
-        cos_sun = np.maximum(0.0, n_ego @ sun_ego)
-        lit = np.flatnonzero(cos_sun > 0)
-        if len(lit):
-            shadow = np.concatenate([p_ego[lit] + 0.03 * n_ego[lit], np.broadcast_to(sun_ego, (len(lit), 3))], 1)
+        sun_ego = (T_world_ego[:3, :3].T @ lighting.sun).astype(f32)
+        cos_m = np.maximum(f32(0), n_m @ sun_ego)
+        lit_m = np.flatnonzero(cos_m > 0)
+        cos_g = np.full(len(gi), max(0.0, float(sun_ego[2])), f32)
+        lit_g = np.flatnonzero(cos_g > 0)
+        starts = np.concatenate([p_m[lit_m] + f32(0.03) * n_m[lit_m], p_g[lit_g] + f32(0.03) * self.up])
+        if len(starts):
+            shadow = np.concatenate([starts, np.broadcast_to(sun_ego, starts.shape)], 1)
             blocked = scene.test_occlusions(o3d.core.Tensor(np.ascontiguousarray(shadow))).numpy()
-            cos_sun[lit[blocked]] = 0.0
-        light = self.ambient * (0.6 + 0.4 * n_ego[:, 2:3]) + self.sun_rgb * cos_sun[:, None]
+            cos_m[lit_m[blocked[: len(lit_m)]]] = 0.0
+            cos_g[lit_g[blocked[len(lit_m) :]]] = 0.0
+        light_m = self.ambient * (f32(0.6) + f32(0.4) * n_m[:, 2:3]) + self.sun_rgb * cos_m[:, None]
+        light_g = self.ambient + self.sun_rgb * cos_g[:, None]
         if lighting.lamps_on:
-            light += self._lamp_light(p_world, n_world) * (1.0 if lighting.name == "night" else 0.3)
-        colour = (albedo * light + emission) * self.exposure
-        glass = np.zeros(len(hit_idx), bool)
-        glass[np.flatnonzero(is_mesh)[material == GLASS]] = True
-        if glass.any():
-            cos_view = np.abs((n_ego[glass] * self.dir_unit[hit_idx[glass]]).sum(1))
-            fresnel = 0.15 + 0.6 * (1 - cos_view) ** 3
-            colour[glass] += fresnel[:, None] * self.sky_horizon * (1.5 if lighting.name == "day" else 0.6)
+            strength = 1.0 if lighting.name == "night" else 0.3
+            n_w = _turn_about_z(n_m, T_world_ego, translate=False)
+            light_m += self._lamp_light(_turn_about_z(p_m, T_world_ego), n_w) * strength
+            light_g += self._lamp_light(pw_g, self.up) * strength
+        colour_m = (albedo_m * light_m + emission_m) * self.exposure
+        colour_g = albedo_g * light_g * self.exposure
+        glass = np.flatnonzero(material == GLASS)
+        if len(glass):
+            cos_view = np.abs(np.einsum("ij,ij->i", n_m[glass], self.dir_unit[mi[glass]]))
+            fresnel = f32(0.15) + f32(0.6) * (1 - cos_view) ** 3
+            colour_m[glass] += fresnel[:, None] * self.sky_horizon * f32(1.5 if lighting.name == "day" else 0.6)
+
         # Distance haze towards the horizon colour; the sky is the same for every frame.
-        haze = 0.8 * (1.0 - np.exp(-depth[hit_idx] * self.ray_norm[hit_idx] / 450.0))[:, None]
+        haze_m = f32(0.8) * (1 - np.exp(-depth[mi] * self.ray_norm[mi] / f32(450.0)))[:, None]
+        haze_g = self.ground_haze[gi]
         linear = self.sky.copy()
-        linear[hit_idx] = colour * (1 - haze) + self.sky_horizon * haze
+        linear[mi] = colour_m + (self.sky_horizon - colour_m) * haze_m
+        linear[gi] = colour_g + (self.sky_horizon - colour_g) * haze_g
 
         inst_all = np.zeros(len(depth), np.uint16)
-        inst_all[hit_idx[is_mesh]] = mesh.instance[prim]
+        inst_all[mi] = mesh.instance[prim]
         agents_by_id = {a.track_id: a for a in near}
         cameras = {}
         for cam, sl, vignette in zip(self.rig.cameras, self.cam_slices, self.vignettes):
@@ -374,22 +392,27 @@ class Renderer:
         return out
 
     def _silhouette_pixels(self, cam: Camera, mesh: Mesh, track_id: int, budget: int = 40_000) -> float:
-        """Pixels the object would cover alone, in an image without borders: its triangles are
-        projected and filled (on a grid coarsened to ``budget`` cells for huge silhouettes).
-        Objects reaching behind the camera are ray-cast instead (they cannot be projected)."""
+        """Pixels the object would cover alone, in an image without borders: each convex part is
+        projected and its hull filled (on a grid coarsened to ``budget`` cells for huge
+        silhouettes, supersampled for small ones). Objects reaching behind the camera are ray-cast
+        instead (they cannot be projected)."""
         tris = mesh.triangles[mesh.instance == track_id]
-        p_cam = transform_points(self._cam_from_ego[cam.name], mesh.vertices[tris.ravel()])
+        used = np.unique(tris)
+        p_cam = transform_points(self._cam_from_ego[cam.name], mesh.vertices[used])
         if (p_cam[:, 2] < 0.05).any():
             return self._silhouette_by_rays(cam, mesh, tris)
         uv = (p_cam @ cam.K.T)[:, :2] / p_cam[:, 2:3]
         lo, hi = np.floor(uv.min(0)), np.ceil(uv.max(0)) + 1
-        step = max(0.25, float(np.sqrt(np.prod(hi - lo) / budget)))  # small ones supersampled
+        step = max(0.25, float(np.sqrt(np.prod(hi - lo) / budget)))
         size = np.ceil((hi - lo) / step).astype(int) + 1
         canvas = np.zeros((size[1], size[0]), np.uint8)
-        # Pixel centres at integers: a pixel is covered when its centre lies inside a triangle.
-        pts = np.round((uv - lo) / step * 16).astype(np.int32).reshape(-1, 3, 2)
-        for tri in pts:  # one call per triangle: fillPoly's even-odd rule would cancel overlaps
-            cv2.fillConvexPoly(canvas, tri, 1, lineType=cv2.LINE_8, shift=4)
+        # Pixel centres at integers; 4 bits of sub-pixel precision.
+        pts = np.round((uv - lo) / step * 16).astype(np.int32)
+        part = mesh.part[used]
+        order = np.argsort(part, kind="stable")
+        for group in np.split(order, np.flatnonzero(np.diff(part[order])) + 1):
+            hull = cv2.convexHull(pts[group])
+            cv2.fillConvexPoly(canvas, hull, 1, lineType=cv2.LINE_8, shift=4)
         return float(np.count_nonzero(canvas)) * step * step
 
     def _silhouette_by_rays(self, cam: Camera, mesh: Mesh, tris: np.ndarray, budget: int = 1500) -> float:
