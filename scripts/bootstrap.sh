@@ -27,9 +27,13 @@ stamp=.venv/.priorlens-installed
 want=$(cat pyproject.toml scripts/bootstrap.sh | sha256sum | cut -d' ' -f1)
 if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
   echo "bootstrap: installing Python packages into .venv"
-  .venv/bin/pip install -q --upgrade pip
+  pip_install() {  # quiet, without the notes this machine's pip config prints about absent indexes
+    .venv/bin/pip install -q "$@" 2>&1 | { grep -v "^WARNING: Location '.*' is ignored" || true; }
+    return "${PIPESTATUS[0]}"
+  }
+  pip_install --upgrade pip
   # The pinned CPU build first: an unpinned torch would pull a multi-GB CUDA build.
-  .venv/bin/pip install -q torch==2.13.0
-  .venv/bin/pip install -q -e '.[dev]'
+  pip_install torch==2.13.0
+  pip_install -e '.[dev]'
   echo "$want" > "$stamp"
 fi

@@ -46,17 +46,25 @@ def _wait_for_port(proc: subprocess.Popen, port: int, log: Path) -> None:
     pytest.fail(f"inspector did not answer on port {port}:\n{log.read_text()}")
 
 
-@pytest.fixture
-def inspector_url(tiny_log, tmp_path):
-    """URL of ``priorlens inspect`` serving the tiny log from a subprocess, stopped afterwards."""
+SAMPLE_LOGS = REPO / "sample_logs"
+
+
+@pytest.fixture(params=["tiny", "sample_logs"])
+def inspector_url(request, tiny_log, tmp_path):
+    """URL and last frame position of ``priorlens inspect`` serving a log from a subprocess
+    (the tiny log, or the sample logs that ``make demo`` opens), stopped afterwards."""
+    if request.param == "tiny":
+        target, last = tiny_log, 2
+    else:
+        target, last = SAMPLE_LOGS, 39
     port = _free_port()
     log = tmp_path / "inspector.out"
-    cmd = [sys.executable, "-m", "inspector.cli", "inspect", str(tiny_log), "--host", "127.0.0.1", "--port", str(port)]
+    cmd = [sys.executable, "-m", "inspector.cli", "inspect", str(target), "--host", "127.0.0.1", "--port", str(port)]
     with open(log, "w") as out:
         proc = subprocess.Popen(cmd, cwd=REPO, stdout=out, stderr=subprocess.STDOUT)
     try:
         _wait_for_port(proc, port, log)
-        yield f"http://127.0.0.1:{port}"
+        yield f"http://127.0.0.1:{port}", last
     finally:
         proc.terminate()
         try:
@@ -84,19 +92,24 @@ def test_find_logs_rejects_a_folder_without_logs_in_one_line(tmp_path):
 @pytest.mark.browser
 @pytest.mark.skipif(not CHROMIUM.exists(), reason="Debian's /usr/bin/chromium is not installed")
 def test_frame_slider_moves_the_server_to_the_next_frame(inspector_url):
+    url, last = inspector_url
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
         try:
             page = browser.new_page()
-            page.goto(inspector_url)
+            page.goto(url)
             # The info panel is written by the server: seeing it change proves the server moved.
-            expect(page.get_by_text(re.compile(r"Frame 0 / 2 · index 0 · t = 0\.00 s"))).to_be_visible(timeout=20_000)
+            expect(page.get_by_text(re.compile(rf"Frame 0 / {last} · index 0 · t = 0\.00 s"))).to_be_visible(
+                timeout=20_000
+            )
             # viser labels the slider's root element; its thumb carries the slider role.
             slider_id = page.locator("label", has_text=re.compile(r"^Frame$")).get_attribute("for")
             thumb = page.locator(f'[id="{slider_id}"] [role="slider"]')
             thumb.focus()
             thumb.press("ArrowRight")
             expect(thumb).to_have_attribute("aria-valuenow", "1")
-            expect(page.get_by_text(re.compile(r"Frame 1 / 2 · index 1 · t = 0\.50 s"))).to_be_visible(timeout=10_000)
+            expect(page.get_by_text(re.compile(rf"Frame 1 / {last} · index 1 · t = 0\.50 s"))).to_be_visible(
+                timeout=10_000
+            )
         finally:
             browser.close()

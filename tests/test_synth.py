@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from inspector.cli import main
 from model.data.log import read_log
 from model.data.synth import assets
 from model.data.synth.generate import PRESET_BASE, PRESET_SPAN, SynthOptions, generate_log, preset_seed
@@ -189,3 +190,32 @@ def test_visible_fraction_silhouette_agrees_with_ray_casting():
     visible = (frame.cameras["CAM_FRONT"].instances == 2).sum()
     assert abs(filled - cast) / cast < 0.1
     assert visible <= filled * 1.05
+
+
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--logs", "0"], "--logs: expected an integer >= 1"),
+        (["--frames", "0"], "--frames: expected an integer >= 1"),
+        (["--seed", "999999", "--logs", "2"], "--seed/--logs"),
+        (["--seed", "-1"], "--seed: expected 0 <= seed"),
+        (["--width", "8"], "--width/--height"),
+    ],
+)
+def test_synth_rejects_bad_flags_in_one_line(tmp_path, capsys, flags, message):
+    code = main(["synth", "--preset", "test", "--out", str(tmp_path / "out"), *flags])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.startswith(f"priorlens: error: {message}") and err.count("\n") == 1
+    assert not (tmp_path / "out").exists()
+
+
+def test_synth_command_writes_logs_with_a_progress_bar(tmp_path, capsys):
+    args = ["synth", "--preset", "val", "--logs", "1", "--frames", "2", "--seed", "7"]
+    code = main([*args, "--out", str(tmp_path), "--width", "96", "--height", "64", "--no-dense"])
+    err = capsys.readouterr().err
+    assert code == 0
+    assert "2/2" in err and "frame" in err  # tqdm's bar on stderr
+    log = read_log(tmp_path / "val-000007")
+    assert log.source["seed"] == preset_seed("val", 7)
+    assert not log.frames[0].depth_files and log.frames[0].lidar_file

@@ -97,9 +97,10 @@ def run_synth_command(a: argparse.Namespace) -> int:
             raise UserError(f"{flag}: expected an integer >= {lo}, got {value}")
     try:
         preset_seed(a.preset, a.seed)
-        preset_seed(a.preset, a.seed + a.logs - 1)
     except ValueError as e:
         raise UserError(str(e)) from None
+    if a.seed + a.logs > PRESET_SPAN:
+        raise UserError(f"--seed/--logs: logs {a.seed}..{a.seed + a.logs - 1} run past the preset's {PRESET_SPAN} seeds")
     width, height = a.width or DEFAULT_WIDTH, a.height or DEFAULT_HEIGHT
     if width < 32 or height < 32:
         raise UserError(f"--width/--height: expected at least 32 pixels, got {width}x{height}")
