@@ -8,13 +8,15 @@ from __future__ import annotations
 
 import argparse
 import os
+import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 
 import numpy as np
 
 from model.data.log import DEPTH_SCALE, encode_jpeg, encode_png16
-from model.data.synth.generate import preset_seed
+from model.data.synth.generate import SynthOptions, generate_log, preset_seed
 from model.data.synth.render import Renderer
 from model.data.synth.rig import DEFAULT_HEIGHT, DEFAULT_WIDTH, make_rig
 from model.data.synth.world import draw_world
@@ -61,6 +63,11 @@ def main() -> None:
         f"  render + encode:         {a.frames / (render + enc):6.2f} frames/s "
         f"(encode {1000 * enc / a.frames:.0f} ms/frame)"
     )
+    with tempfile.TemporaryDirectory() as tmp:
+        t = time.perf_counter()
+        generate_log("test", 0, Path(tmp), SynthOptions(frames=a.frames))
+        wall = time.perf_counter() - t
+    print(f"  priorlens synth, 1 log:  {a.frames / wall:6.2f} frames/s (draw, render, encode, write; overlapped)")
     if a.workers > 1:
         t = time.perf_counter()
         with ProcessPoolExecutor(a.workers) as pool:

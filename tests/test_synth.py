@@ -185,7 +185,7 @@ def test_visible_fraction_silhouette_agrees_with_ray_casting():
     frame = renderer.render(0)
     cam = renderer.rig.camera("CAM_FRONT")
     mesh, _ = renderer._scene_mesh(0.0, invert_transform(frame.T_world_ego))
-    filled = renderer._silhouette_pixels(cam, mesh, 2)
+    filled = renderer._silhouette_pixels(cam, mesh, mesh.triangles[mesh.instance == 2])
     cast = renderer._silhouette_by_rays(cam, mesh, mesh.triangles[mesh.instance == 2], budget=200_000)
     visible = (frame.cameras["CAM_FRONT"].instances == 2).sum()
     assert abs(filled - cast) / cast < 0.1

@@ -7,7 +7,7 @@ world. Log ``i`` of a preset uses seed ``PRESET_BASE[preset] + i``.
 from __future__ import annotations
 
 import argparse
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -64,26 +64,42 @@ def generate_log(preset: str, index: int, out_dir: Path, opts: SynthOptions, pro
         "clutter": world.clutter_counts,
     }
     path = Path(out_dir) / log_name(preset, index)
-    with LogWriter(path, rig, name=path.name, source=source, jpeg_quality=80 if opts.compact else 90) as w:
+    with (
+        LogWriter(path, rig, name=path.name, source=source, jpeg_quality=80 if opts.compact else 90) as w,
+        ThreadPoolExecutor(1) as encoder,
+    ):
+        # Encoding and writing a frame (OpenCV releases the GIL) overlaps rendering the next one;
+        # one encoder thread keeps the frames in order.
+        pending = None
         for i in range(opts.frames):
             fr = renderer.render(i)
-            lidar = None
-            if opts.lidar:
-                lidar = fr.lidar.astype(np.float16) if opts.compact else fr.lidar
-            w.add_frame(
-                index=i,
-                timestamp=fr.timestamp,
-                T_world_ego=fr.T_world_ego,
-                boxes=fr.boxes,
-                images={n: c.rgb for n, c in fr.cameras.items()},
-                lidar=lidar,
-                depth={n: c.depth for n, c in fr.cameras.items()} if opts.dense else None,
-                instances={n: c.instances for n, c in fr.cameras.items()} if opts.dense else None,
-                boxes_2d={n: c.boxes_2d for n, c in fr.cameras.items()},
-            )
+            if pending is not None:
+                pending.result()
+                if progress:
+                    progress()
+            pending = encoder.submit(_write_frame, w, fr, opts)
+        if pending is not None:
+            pending.result()
             if progress:
                 progress()
     return path
+
+
+def _write_frame(w: LogWriter, fr, opts: SynthOptions) -> None:
+    lidar = None
+    if opts.lidar:
+        lidar = fr.lidar.astype(np.float16) if opts.compact else fr.lidar
+    w.add_frame(
+        index=fr.index,
+        timestamp=fr.timestamp,
+        T_world_ego=fr.T_world_ego,
+        boxes=fr.boxes,
+        images={n: c.rgb for n, c in fr.cameras.items()},
+        lidar=lidar,
+        depth={n: c.depth for n, c in fr.cameras.items()} if opts.dense else None,
+        instances={n: c.instances for n, c in fr.cameras.items()} if opts.dense else None,
+        boxes_2d={n: c.boxes_2d for n, c in fr.cameras.items()},
+    )
 
 
 def _generate_quiet(args: tuple) -> Path:
@@ -100,7 +116,9 @@ def run_synth_command(a: argparse.Namespace) -> int:
     except ValueError as e:
         raise UserError(str(e)) from None
     if a.seed + a.logs > PRESET_SPAN:
-        raise UserError(f"--seed/--logs: logs {a.seed}..{a.seed + a.logs - 1} run past the preset's {PRESET_SPAN} seeds")
+        raise UserError(
+            f"--seed/--logs: logs {a.seed}..{a.seed + a.logs - 1} run past the preset's {PRESET_SPAN} seeds"
+        )
     width, height = a.width or DEFAULT_WIDTH, a.height or DEFAULT_HEIGHT
     if width < 32 or height < 32:
         raise UserError(f"--width/--height: expected at least 32 pixels, got {width}x{height}")

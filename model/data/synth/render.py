@@ -20,12 +20,13 @@ from model.classes import CLASS_NAMES
 from model.data.log import Camera, Rig
 from model.data.synth.mesh import EMISSIVE, FACADE, FOLIAGE, GLASS, Mesh, merge
 from model.data.synth.world import LANE_WIDTH, World
-from model.geometry import invert_transform, transform_points, wrap_yaw
+from model.geometry import invert_transform, transform_boxes, transform_points
 
 GROUND_LIMIT = 400.0  # metres: the ground plane ends here (haze hides the edge)
 BOX_RANGE = 80.0  # metres (BEV): objects farther from the ego get no 3D box
 AGENT_RANGE = 140.0  # metres (BEV): objects farther than this are not even rendered
 LIDAR_RANGE = 100.0
+SHADOW_RANGE = 150.0  # metres (BEV): farther ground is not tested for sun shadows (haze hides them)
 LAMP_RGB = np.array([1.0, 0.8, 0.55], np.float32)
 #: Linear light (0..1, 1024 steps) to 8-bit grey level with gamma 2.2.
 GAMMA_LUT = (np.power(np.linspace(0, 1, 1024), 1 / 2.2) * 255.0).astype(np.float32)
@@ -71,6 +72,15 @@ def _turn_about_z(v: np.ndarray, T: np.ndarray, translate: bool = True) -> np.nd
     if translate:
         out += T[:3, 3].astype(np.float32)
     return out
+
+
+def _triangles_by_instance(mesh: Mesh) -> dict[int, np.ndarray]:
+    """The triangles ``[k, 3]`` of each object in ``mesh``, keyed by track id (one sort, not one
+    scan of the whole mesh per object)."""
+    objects = np.flatnonzero(mesh.instance)
+    order = objects[np.argsort(mesh.instance[objects], kind="stable")]
+    groups = np.split(order, np.flatnonzero(np.diff(mesh.instance[order])) + 1) if len(order) else []
+    return {int(mesh.instance[g[0]]): mesh.triangles[g] for g in groups}
 
 
 def _camera_rays(cam: Camera) -> np.ndarray:
@@ -129,6 +139,7 @@ class Renderer:
             1 - np.exp(-t_ground[self.ground_rays] * self.ray_norm[self.ground_rays] / 450.0)
         )
         self.up = np.array([0.0, 0.0, 1.0], np.float32)
+        self.ground_near = np.hypot(self.ground_points[:, 0], self.ground_points[:, 1]) < SHADOW_RANGE
         lighting = world.lighting
         f32 = np.float32
         self.exposure = f32(lighting.exposure)
@@ -317,7 +328,8 @@ class Renderer:
         cos_m = np.maximum(f32(0), n_m @ sun_ego)
         lit_m = np.flatnonzero(cos_m > 0)
         cos_g = np.full(len(gi), max(0.0, float(sun_ego[2])), f32)
-        lit_g = np.flatnonzero(cos_g > 0)
+        # Shadows on the ground are looked for only within SHADOW_RANGE, where they can be seen.
+        lit_g = np.flatnonzero((cos_g > 0) & self.ground_near[gi])
         starts = np.concatenate([p_m[lit_m] + f32(0.03) * n_m[lit_m], p_g[lit_g] + f32(0.03) * self.up])
         if len(starts):
             shadow = np.concatenate([starts, np.broadcast_to(sun_ego, starts.shape)], 1)
@@ -349,12 +361,13 @@ class Renderer:
         inst_all = np.zeros(len(depth), np.uint16)
         inst_all[mi] = mesh.instance[prim]
         agents_by_id = {a.track_id: a for a in near}
+        triangles_by_track = _triangles_by_instance(mesh)
         cameras = {}
         for cam, sl, vignette in zip(self.rig.cameras, self.cam_slices, self.vignettes):
             shape = (cam.height, cam.width)
             rgb = self._expose(linear[sl].reshape(shape + (3,)), vignette, rng)
             inst = inst_all[sl].reshape(shape)
-            boxes_2d = self._boxes_2d(cam, inst, mesh, agents_by_id)
+            boxes_2d = self._boxes_2d(cam, inst, mesh, triangles_by_track, agents_by_id)
             cameras[cam.name] = RenderedCamera(rgb, depth[sl].reshape(shape), inst, boxes_2d)
         lidar = (
             self._lidar(scene, mesh, T_world_ego, rng) if self.lidar_rays is not None else np.zeros((0, 4), np.float32)
@@ -370,7 +383,7 @@ class Renderer:
         img += self.noise[start : start + img.size].reshape(img.shape) * self.world.lighting.noise_sigma
         return np.clip(img + 0.5, 0, 255).astype(np.uint8)
 
-    def _boxes_2d(self, cam: Camera, inst: np.ndarray, mesh: Mesh, agents: dict) -> list[dict]:
+    def _boxes_2d(self, cam: Camera, inst: np.ndarray, mesh: Mesh, triangles: dict, agents: dict) -> list[dict]:
         """2D boxes of the visible pixels of each object in one camera, with the fraction of the
         object's unoccluded, untruncated silhouette that is visible."""
         counts = np.bincount(inst.ravel())
@@ -379,7 +392,7 @@ class Renderer:
         for track_id in np.flatnonzero(counts[1:]) + 1:
             rows, cols = slices[track_id - 1]
             agent = agents[int(track_id)]
-            full = self._silhouette_pixels(cam, mesh, int(track_id))
+            full = self._silhouette_pixels(cam, mesh, triangles[int(track_id)])
             out.append(
                 {
                     "track_id": int(track_id),
@@ -391,12 +404,11 @@ class Renderer:
             )
         return out
 
-    def _silhouette_pixels(self, cam: Camera, mesh: Mesh, track_id: int, budget: int = 40_000) -> float:
+    def _silhouette_pixels(self, cam: Camera, mesh: Mesh, tris: np.ndarray, budget: int = 40_000) -> float:
         """Pixels the object would cover alone, in an image without borders: each convex part is
         projected and its hull filled (on a grid coarsened to ``budget`` cells for huge
         silhouettes, supersampled for small ones). Objects reaching behind the camera are ray-cast
-        instead (they cannot be projected)."""
-        tris = mesh.triangles[mesh.instance == track_id]
+        instead (they cannot be projected). ``tris`` [k, 3] are the object's triangles."""
         used = np.unique(tris)
         p_cam = transform_points(self._cam_from_ego[cam.name], mesh.vertices[used])
         if (p_cam[:, 2] < 0.05).any():
@@ -457,31 +469,38 @@ class Renderer:
         for cam in cameras.values():
             for b in cam.boxes_2d:
                 best_vis[b["track_id"]] = max(best_vis.get(b["track_id"], 0.0), b["visible_fraction"])
+        if not near:
+            return []
+        world = np.stack([agent.box_at(t) for agent in near])  # [A, 7] world frame
+        boxes = transform_boxes(T_ego_world, world)
+        keep = np.flatnonzero(np.hypot(boxes[:, 0], boxes[:, 1]) <= BOX_RANGE)
+        boxes = boxes[keep]
+        # Lidar points inside each box: candidates within the box's half-diagonal, then the exact
+        # test in the box frame.
+        radii = 0.5 * np.linalg.norm(boxes[:, 3:6], axis=1)
+        candidates = scipy.spatial.cKDTree(lidar[:, :3]).query_ball_point(boxes[:, :3], radii) if len(lidar) else []
         out = []
-        tree = scipy.spatial.cKDTree(lidar[:, :3])
-        yaw_ego = float(np.arctan2(T_ego_world[1, 0], T_ego_world[0, 0]))
-        for agent in near:
-            box = agent.box_at(t)
-            c = transform_points(T_ego_world, box[:3])
-            if c[0] ** 2 + c[1] ** 2 > BOX_RANGE**2:
-                continue
-            yaw = float(wrap_yaw(box[6] + yaw_ego))
+        for k, (i, box) in enumerate(zip(keep, boxes)):
+            agent = near[i]
             l, w, h = box[3:6]
-            cand = tree.query_ball_point(c, 0.5 * float(np.sqrt(l * l + w * w + h * h)))
-            rel = lidar[cand, :3] - c
-            cs, sn = np.cos(yaw), np.sin(yaw)
-            along, across = rel[:, 0] * cs + rel[:, 1] * sn, -rel[:, 0] * sn + rel[:, 1] * cs
-            inside = (np.abs(along) <= l / 2) & (np.abs(across) <= w / 2) & (np.abs(rel[:, 2]) <= h / 2)
+            inside = 0
+            if len(lidar):
+                rel = lidar[candidates[k], :3] - box[:3]
+                cs, sn = np.cos(box[6]), np.sin(box[6])
+                along, across = rel[:, 0] * cs + rel[:, 1] * sn, -rel[:, 0] * sn + rel[:, 1] * cs
+                inside = int(
+                    ((np.abs(along) <= l / 2) & (np.abs(across) <= w / 2) & (np.abs(rel[:, 2]) <= h / 2)).sum()
+                )
             out.append(
                 {
                     "track_id": agent.track_id,
                     "class": CLASS_NAMES[agent.class_id],
                     "subtype": agent.subtype,
-                    "center": [round(float(v), 4) for v in c],
+                    "center": [round(float(v), 4) for v in box[:3]],
                     "size": [round(float(v), 4) for v in (l, w, h)],
-                    "yaw": round(yaw, 5),
+                    "yaw": round(float(box[6]), 5),
                     "visibility": round(best_vis.get(agent.track_id, 0.0), 4),
-                    "lidar_points": int(inside.sum()),
+                    "lidar_points": inside,
                 }
             )
         return out
