@@ -16,11 +16,13 @@ import viser
 
 from inspector.scene import (
     camera_frustum_pose,
+    camera_mosaic,
     ego_segments,
     frame_summary,
     frustum_image,
     ground_truth_segments,
     lidar_colors,
+    mosaic_order,
 )
 from model.data.log import MANIFEST, Log, read_log
 from model.errors import UserError
@@ -87,6 +89,7 @@ def serve(logs: list[str], host: str = "127.0.0.1", port: int = 8080, block: boo
     log = opened[0]
 
     server = viser.ViserServer(host=host, port=port, label="priorlens", verbose=False)
+    server.gui.configure_theme(control_width="large", show_share_button=False)
     server.scene.set_up_direction("+z")
     # New clients (and "Reset view") look forward from behind and above the ego vehicle.
     server.initial_camera.position = (-14.0, 0.0, 9.0)
@@ -134,10 +137,15 @@ def serve(logs: list[str], host: str = "127.0.0.1", port: int = 8080, block: boo
         fps = server.gui.add_slider("FPS", min=1, max=30, step=1, initial_value=10)
         info = server.gui.add_markdown("")
 
+    with server.gui.add_folder("Cameras"):
+        # The six views side by side with their ground-truth 2D boxes (the frustums in the 3D
+        # view carry the same images).
+        mosaic = server.gui.add_image(np.zeros((2, 3, 3), np.uint8), format="jpeg", jpeg_quality=JPEG_QUALITY)
+
     with server.gui.add_folder("Layers"):
         show_boxes = server.gui.add_checkbox("Boxes", initial_value=True)
         show_lidar = server.gui.add_checkbox("Lidar", initial_value=True)
-        show_images = server.gui.add_checkbox("Camera images", initial_value=True)
+        show_images = server.gui.add_checkbox("Images on frustums", initial_value=True)
 
         @show_boxes.on_update
         @show_lidar.on_update
@@ -152,7 +160,15 @@ def serve(logs: list[str], host: str = "127.0.0.1", port: int = 8080, block: boo
             frame = log.frames[position]
             segments, segment_colors = ground_truth_segments(frame.boxes, frame.classes)
             points = frame.lidar() if show_lidar.value else None
-            images = [frustum_image(frame.image(c.name)) if show_images.value else None for c in log.rig.cameras]
+            full = [frame.image(c.name) for c in log.rig.cameras]
+            images = [frustum_image(img) if show_images.value else None for img in full]
+            order = mosaic_order(log.rig.camera_names)
+            boxes_2d = [frame.boxes_2d.get(log.rig.cameras[i].name) for i in order]
+            tiles = camera_mosaic(
+                [full[i] for i in order],
+                [log.rig.cameras[i].name for i in order],
+                [(b.xyxy, b.classes) if b is not None else (np.zeros((0, 4)), np.zeros(0, int)) for b in boxes_2d],
+            )
             with server.atomic():
                 if len(segments) > 0:
                     boxes.points, boxes.colors = segments, segment_colors
@@ -162,6 +178,7 @@ def serve(logs: list[str], host: str = "127.0.0.1", port: int = 8080, block: boo
                 lidar.visible = points is not None and len(points) > 0
                 for frustum, image in zip(frustums, images):
                     frustum.image = image
+                mosaic.image = tiles
                 info.content = frame_summary(position, len(log) - 1, frame.index, frame.timestamp, frame.classes)
 
     def play_forever() -> None:
