@@ -1,0 +1,1 @@
+"""2D prior sources: the trained multi-task backbone and the ground-truth oracle."""
