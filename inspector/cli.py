@@ -61,12 +61,49 @@ def _add_inspect(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def _add_train_backbone(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train-backbone", help="train the multi-task 2D backbone on logs")
+    p.add_argument("--logs", nargs="+", required=True, help="training logs (log folders or folders of logs)")
+    p.add_argument("--val-logs", nargs="*", default=[], help="logs evaluated after each epoch")
+    p.add_argument("--out", required=True, help="run folder (resumed when it holds an unfinished run)")
+    p.add_argument("--epochs", type=int, default=6)
+    p.add_argument("--lr", type=float, default=2e-3)
+    p.add_argument("--max-frames", type=int, default=0, help="train on at most this many frames (0 = all)")
+    p.add_argument("--val-frames", type=int, default=60, help="validation frames per epoch (default 60)")
+    p.add_argument("--seed", type=int, default=0)
+
+    def run(a: argparse.Namespace) -> int:
+        from model.priors.commands import run_train_backbone
+
+        return run_train_backbone(a)
+
+    p.set_defaults(func=run)
+
+
+def _add_eval_backbone(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("eval-backbone", help="2D AP, semantic mIoU and depth error of a backbone")
+    p.add_argument("--checkpoint", required=True, help="backbone checkpoint (NAME, NAME.safetensors or NAME.json)")
+    p.add_argument("--logs", nargs="*", default=None, help="logs to evaluate (default: the val and test presets)")
+    p.add_argument("--presets-dir", default="data", help="where the val/test preset logs live (made if missing)")
+    p.add_argument("--json", default=None, help="also write the figures as JSON to this file")
+    p.add_argument("--max-frames", type=int, default=0, help="evaluate at most this many frames per set (0 = all)")
+
+    def run(a: argparse.Namespace) -> int:
+        from model.priors.commands import run_eval_backbone
+
+        return run_eval_backbone(a)
+
+    p.set_defaults(func=run)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="priorlens", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     _add_synth(sub)
     _add_info(sub)
     _add_inspect(sub)
+    _add_train_backbone(sub)
+    _add_eval_backbone(sub)
     return parser
 
 

@@ -391,6 +391,8 @@ def _parse_boxes_2d(f: _Fields, raw: Any, where: str, width: int, height: int) -
         x0, y0, x1, y1 = (f.number(v, f"{w}.xyxy") for v in box)
         if not (x1 > x0 and y1 > y0):
             f.fail(f"{w}.xyxy", "x1 > x0 and y1 > y0", box)
+        if x0 < -0.5 - 1e-6 or y0 < -0.5 - 1e-6 or x1 > width - 0.5 + 1e-6 or y1 > height - 0.5 + 1e-6:
+            f.fail(f"{w}.xyxy", f"a box inside the {width}x{height} image (-0.5 .. size - 0.5)", box)
         xyxy.append([x0, y0, x1, y1])
         vf = b.get("visible_fraction")
         frac.append(float("nan") if vf is None else f.number(vf, f"{w}.visible_fraction"))

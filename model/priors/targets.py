@@ -12,6 +12,7 @@ import torch
 
 from model.classes import semantic_channel
 from model.data.log import Frame
+from model.errors import UserError
 from model.priors.interface import MAP_STRIDE, MAX_DEPTH, NUM_SEMANTIC
 
 
@@ -52,7 +53,10 @@ def frame_dense_targets(frame: Frame, cameras: tuple[str, ...]) -> tuple[torch.T
     for cam in cameras:
         instances, depth = frame.instances(cam), frame.depth(cam)
         if instances is None or depth is None:
-            raise ValueError(f"{frame.log_dir}: frame {frame.index} camera {cam} has no dense ground truth")
+            raise UserError(
+                f"{frame.log_dir}: frames[{frame.index}]: camera {cam} has no depth/instance maps "
+                "(dense ground truth is needed here)"
+            )
         b2d = frame.boxes_2d.get(cam)
         tracks = np.concatenate([frame.track_ids, b2d.track_ids if b2d is not None else []]).astype(np.int64)
         classes = np.concatenate([frame.classes, b2d.classes if b2d is not None else []]).astype(np.int64)
