@@ -66,7 +66,7 @@ def _add_train_backbone(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--logs", nargs="+", required=True, help="training logs (log folders or folders of logs)")
     p.add_argument("--val-logs", nargs="*", default=[], help="logs evaluated after each epoch")
     p.add_argument("--out", required=True, help="run folder (resumed when it holds an unfinished run)")
-    p.add_argument("--epochs", type=int, default=6)
+    p.add_argument("--epochs", type=int, default=5)
     p.add_argument("--lr", type=float, default=2e-3)
     p.add_argument("--max-frames", type=int, default=0, help="train on at most this many frames (0 = all)")
     p.add_argument("--val-frames", type=int, default=60, help="validation frames per epoch (default 60)")

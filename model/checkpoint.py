@@ -46,7 +46,8 @@ def checkpoint_paths(path: str | Path) -> tuple[Path, Path]:
 
 
 def config_to_json(config: Any) -> dict:
-    return json.loads(json.dumps(dataclasses.asdict(config)))
+    """A config dataclass (or an already JSON-shaped dict) as plain JSON values."""
+    return json.loads(json.dumps(config if isinstance(config, dict) else dataclasses.asdict(config)))
 
 
 def config_from_json(cls: type, raw: Any, file: Path) -> Any:

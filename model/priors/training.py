@@ -46,7 +46,7 @@ class TrainConfig:
     """How the backbone is trained. ``min_box_height``/``min_box_width``: 2D boxes smaller than
     this (pixels) are not trained on; ``max_frames``: cap on the training frames (0 = all)."""
 
-    epochs: int = 6
+    epochs: int = 5
     lr: float = 2e-3
     weight_decay: float = 1e-4
     warmup_steps: int = 200

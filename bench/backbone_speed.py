@@ -1,0 +1,65 @@
+"""Backbone inference time per frame (6 cameras) on this machine: JPEG decoding, the CNN forward
+pass and the decoding of its heads into priors.
+
+usage: python bench/backbone_speed.py [--checkpoint CKPT] [--frames N] [--threads T]
+Without a checkpoint (or when the shipped one is absent) a freshly initialised network of the
+default configuration is timed: the cost does not depend on the weights.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from model.data.log import read_log
+from model.priors.backbone import MultiTaskBackbone
+from model.priors.sources import backbone_priors
+from model.priors.training import frame_images, load_backbone
+
+SHIPPED = Path("sample_logs/checkpoints/backbone")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--checkpoint", default=str(SHIPPED))
+    ap.add_argument("--log", default="sample_logs/test-000000")
+    ap.add_argument("--frames", type=int, default=20)
+    ap.add_argument("--threads", type=int, default=0, help="torch threads (default: all cores)")
+    a = ap.parse_args()
+    if a.threads:
+        torch.set_num_threads(a.threads)
+    if Path(a.checkpoint + ".json").is_file():
+        model, _ = load_backbone(a.checkpoint)
+        what = a.checkpoint
+    else:
+        model, what = MultiTaskBackbone().eval(), "untrained network, default configuration"
+    log = read_log(a.log)
+    frames = [log.frames[i % len(log)] for i in range(a.frames)]
+    cams = log.rig.camera_names
+    h, w = log.rig.cameras[0].height, log.rig.cameras[0].width
+    print(
+        f"backbone: {what}; {len(cams)} cameras at {w}x{h}; {torch.get_num_threads()} threads, {os.cpu_count()} cores"
+    )
+    backbone_priors(model, frame_images(frames[0], cams))  # warm-up
+    decode, infer = [], []
+    for frame in frames:
+        t0 = time.perf_counter()
+        images = frame_images(frame, cams)
+        t1 = time.perf_counter()
+        backbone_priors(model, images)
+        t2 = time.perf_counter()
+        decode.append(t1 - t0)
+        infer.append(t2 - t1)
+    ms = lambda xs: 1000 * float(np.median(xs))  # noqa: E731
+    print(f"  JPEG decoding:            {ms(decode):6.1f} ms per frame (p50)")
+    print(f"  CNN + head decoding:      {ms(infer):6.1f} ms per frame (p50), {1000 * max(infer):.1f} ms max")
+    print(f"  total:                    {ms(np.add(decode, infer)):6.1f} ms per frame (p50)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""The DETR3D decoder with feature-map, location and query priors (paper, Sec. II-III)."""

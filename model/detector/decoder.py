@@ -1,0 +1,326 @@
+"""The DETR3D decoder with the three 2D priors of the paper, and the trace the inspector reads.
+
+One forward pass handles one frame (all its cameras): the number of queries depends on the frame
+when they come from 2D detections or lidar.
+
+- Vanilla DETR3D: learned ``q_pos`` and ``q_feat`` per query slot; ``ref = sigmoid(MLP(q_pos))``.
+- Feature-map priors: the semantic map (3 channels) and the depth map (1 channel), resized to each
+  level, are concatenated to the image features that cross-attention samples.
+- Location priors: reference points along the rays through 2D box centroids; ``q_pos = MLP(ref)``
+  (the reverse of vanilla).
+- Query priors: ``q_feat = MLP(pooled object features) + q_pos`` (queries of one ray differ by
+  their position).
+- Lidar ablation: sub-sampled lidar points as reference points, ``q_pos = MLP(ref)``.
+
+Each of the 6 blocks: self-attention, DETR3D cross-attention (project the reference point into every
+camera and level, bilinear sampling, per camera/level sigmoid weights masked by visibility, sum,
+output projection, plus an encoding of the reference position), FFN; then a head regresses the box
+and the reference point moves to the predicted centre for the next block (iterative refinement).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from model.detector.queries import (
+    QueryOrigins,
+    lidar_reference_points,
+    query_prior_inputs,
+    ray_reference_points,
+)
+from model.detector.sampling import project_points, sample_features, visible
+from model.priors.interface import NUM_SEMANTIC, PriorOutputs
+
+
+@dataclass(frozen=True)
+class PriorConfig:
+    """Which priors the detector uses (the paper's variants are none, feat, feat+loc,
+    feat+loc+query; lidar replaces loc in the ablation)."""
+
+    feature: bool = False
+    location: bool = False
+    query: bool = False
+    lidar: bool = False
+
+    @staticmethod
+    def parse(text: str) -> PriorConfig:
+        """From ``none`` or a comma list of ``feat``, ``loc``, ``query``, ``lidar``."""
+        names = {"feat": "feature", "loc": "location", "query": "query", "lidar": "lidar"}
+        parts = [] if text in ("", "none") else text.split(",")
+        unknown = [p for p in parts if p not in names]
+        if unknown:
+            raise ValueError(f"--priors: expected none or a comma list of feat, loc, query, lidar; got {text!r}")
+        config = PriorConfig(**{names[p]: True for p in parts})
+        if config.query and not config.location:
+            raise ValueError("--priors: query priors need loc (they initialise the ray queries)")
+        if config.location and config.lidar:
+            raise ValueError("--priors: loc and lidar both place the reference points; pick one")
+        return config
+
+    @property
+    def name(self) -> str:
+        parts = [
+            n
+            for n, on in (("feat", self.feature), ("loc", self.location), ("query", self.query), ("lidar", self.lidar))
+            if on
+        ]
+        return ",".join(parts) or "none"
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    """Sizes of the decoder and its priors. ``pc_range``: (x, y, z) min and max, metres, of the
+    normalised reference space; ``ray_step``/``ray_max_depth``: spacing and reach (z-depth, m) of
+    the location priors; ``max_rays``: most 2D detections turned into rays per frame;
+    ``lidar_queries``: reference points drawn from the lidar in the ablation."""
+
+    priors: PriorConfig = field(default_factory=PriorConfig)
+    embed_dim: int = 128
+    num_heads: int = 8
+    num_layers: int = 6
+    ffn_dim: int = 256
+    dropout: float = 0.1
+    num_queries: int = 300
+    feature_channels: int = 64
+    num_levels: int = 3
+    num_classes: int = 2
+    pc_range: tuple[float, ...] = (-60.0, -60.0, -3.0, 60.0, 60.0, 5.0)
+    ray_step: float = 5.0
+    ray_max_depth: float = 60.0
+    max_rays: int = 80
+    lidar_queries: int = 600
+
+
+def inverse_sigmoid(x: torch.Tensor, eps: float = 1e-5) -> torch.Tensor:
+    x = x.clamp(eps, 1 - eps)
+    return torch.log(x / (1 - x))
+
+
+def mlp(d_in: int, d_hidden: int, d_out: int, layers: int = 2) -> nn.Sequential:
+    mods: list[nn.Module] = []
+    d = d_in
+    for _ in range(layers - 1):
+        mods += [nn.Linear(d, d_hidden), nn.ReLU(inplace=True)]
+        d = d_hidden
+    mods.append(nn.Linear(d, d_out))
+    return nn.Sequential(*mods)
+
+
+@dataclass
+class LayerTrace:
+    """One decoder block's view of the frame. ``reference`` [Q, 3] metres (ego) the block sampled
+    at; ``boxes`` [Q, 7]; ``scores`` [Q, C] sigmoid class scores. On request: ``uv`` [N_cam, Q, 2]
+    pixels, ``valid`` [N_cam, Q], ``weights`` [Q, N_cam, L] attention weights (after the mask)."""
+
+    reference: torch.Tensor
+    boxes: torch.Tensor
+    scores: torch.Tensor
+    uv: torch.Tensor | None = None
+    valid: torch.Tensor | None = None
+    weights: torch.Tensor | None = None
+
+
+@dataclass
+class DecoderTrace:
+    """Everything the inspector shows about one forward pass: per layer a :class:`LayerTrace`,
+    and where each query came from."""
+
+    layers: list[LayerTrace]
+    origins: QueryOrigins
+    initial_reference: torch.Tensor  # [Q, 3] metres, before the first block
+
+
+class CrossAttention(nn.Module):
+    """DETR3D's local cross-attention: one sample per camera and level at the projected reference
+    point, weighted by sigmoid weights predicted from the query and zeroed where the point is not
+    visible."""
+
+    def __init__(self, config: DetectorConfig, in_channels: int, num_cams: int = 6):
+        super().__init__()
+        self.num_levels = config.num_levels
+        self.num_cams = num_cams
+        self.weights = nn.Linear(config.embed_dim, num_cams * config.num_levels)
+        self.output = nn.Linear(in_channels, config.embed_dim)
+        self.position = mlp(3, config.embed_dim, config.embed_dim)
+        self.dropout = nn.Dropout(config.dropout)
+
+    def forward(
+        self,
+        query: torch.Tensor,
+        ref_norm: torch.Tensor,
+        ref: torch.Tensor,
+        features: list[torch.Tensor],
+        cameras: dict,
+        image_size: tuple[int, int],
+        trace: bool = False,
+    ) -> tuple[torch.Tensor, dict]:
+        """``query`` [Q, D]; ``ref_norm`` [Q, 3] in [0, 1]; ``ref`` [Q, 3] metres."""
+        n_cam = features[0].shape[0]
+        uv, depth = project_points(ref, cameras["K"], cameras["T_cam_ego"])  # (n, q, 2), (n, q)
+        mask = visible(uv, depth, image_size)  # (n, q)
+        sampled = sample_features(features, uv, mask, image_size)  # (q, n, l, c)
+        w = torch.sigmoid(self.weights(query)).view(-1, self.num_cams, self.num_levels)[:, :n_cam]
+        w = w * mask.T[:, :, None].float()  # (q, n, l)
+        out = (sampled * w[..., None]).sum(dim=(1, 2))  # (q, c)
+        out = self.dropout(self.output(out)) + self.position(inverse_sigmoid(ref_norm))
+        extra = {"uv": uv, "valid": mask, "weights": w} if trace else {}
+        return out, extra
+
+
+class DecoderLayer(nn.Module):
+    def __init__(self, config: DetectorConfig, in_channels: int):
+        super().__init__()
+        d = config.embed_dim
+        self.self_attn = nn.MultiheadAttention(d, config.num_heads, dropout=config.dropout)
+        self.cross_attn = CrossAttention(config, in_channels)
+        self.ffn = nn.Sequential(
+            nn.Linear(d, config.ffn_dim),
+            nn.ReLU(inplace=True),
+            nn.Dropout(config.dropout),
+            nn.Linear(config.ffn_dim, d),
+        )
+        self.norms = nn.ModuleList(nn.LayerNorm(d) for _ in range(3))
+        self.dropout = nn.Dropout(config.dropout)
+
+    def forward(self, q, q_pos, ref_norm, ref, features, cameras, image_size, trace=False):
+        x = (q + q_pos)[:, None]  # (q, 1, d): MultiheadAttention's (length, batch, dim)
+        q = self.norms[0](q + self.dropout(self.self_attn(x, x, q[:, None])[0][:, 0]))
+        attended, extra = self.cross_attn(q, ref_norm, ref, features, cameras, image_size, trace)
+        q = self.norms[1](q + attended)
+        q = self.norms[2](q + self.dropout(self.ffn(q)))
+        return q, extra
+
+
+class PriorDETR3D(nn.Module):
+    """DETR3D decoder with switchable 2D priors (module docstring)."""
+
+    def __init__(self, config: DetectorConfig = DetectorConfig()):
+        super().__init__()
+        self.config = config
+        p = config.priors
+        d = config.embed_dim
+        in_channels = config.feature_channels + (NUM_SEMANTIC + 1 if p.feature else 0)
+        self.layers = nn.ModuleList(DecoderLayer(config, in_channels) for _ in range(config.num_layers))
+        if p.location or p.lidar:
+            self.ref_to_pos = mlp(3, d, d)  # q_pos = MLP(ref)
+            if p.query:
+                prior_dim = config.feature_channels + NUM_SEMANTIC + 1 + config.num_classes + 1 + 4
+                self.query_prior = mlp(prior_dim, d, d)
+            else:
+                self.shared_feat = nn.Parameter(torch.zeros(d))  # one learned content vector
+        else:
+            self.q_pos = nn.Embedding(config.num_queries, d)
+            self.q_feat = nn.Embedding(config.num_queries, d)
+            self.pos_to_ref = mlp(d, d, 3)  # ref = sigmoid(MLP(q_pos))
+        self.cls_heads = nn.ModuleList(mlp(d, d, config.num_classes) for _ in range(config.num_layers))
+        # (dx, dy, dz) in the normalised reference space, log l, log w, log h, sin yaw, cos yaw
+        self.reg_heads = nn.ModuleList(mlp(d, d, 8) for _ in range(config.num_layers))
+        for head in self.cls_heads:
+            nn.init.constant_(head[-1].bias, -4.6)  # focal-loss prior: sigmoid 0.01
+        self.register_buffer("range_min", torch.tensor(config.pc_range[:3]), persistent=False)
+        self.register_buffer(
+            "range_size", torch.tensor(config.pc_range[3:]) - torch.tensor(config.pc_range[:3]), persistent=False
+        )
+
+    # --- reference space -------------------------------------------------------------------------
+
+    def normalise(self, points: torch.Tensor) -> torch.Tensor:
+        return ((points - self.range_min) / self.range_size).clamp(0.0, 1.0)
+
+    def denormalise(self, norm: torch.Tensor) -> torch.Tensor:
+        return norm * self.range_size + self.range_min
+
+    # --- queries ---------------------------------------------------------------------------------
+
+    def initial_queries(self, priors: PriorOutputs, cameras: dict, lidar: torch.Tensor | None):
+        """``(q_feat [Q, D], q_pos [Q, D], ref_norm [Q, 3], origins)`` for this frame."""
+        p, cfg = self.config.priors, self.config
+        if p.location:
+            ref, origins = ray_reference_points(
+                priors.detections, cameras["K"], cameras["T_ego_cam"], cfg.ray_step, cfg.ray_max_depth, cfg.max_rays
+            )
+        elif p.lidar:
+            if lidar is None:
+                raise ValueError("the lidar ablation needs the frame's lidar points")
+            ref, origins = lidar_reference_points(lidar, cfg.lidar_queries)
+        else:
+            q_pos = self.q_pos.weight
+            ref_norm = torch.sigmoid(self.pos_to_ref(q_pos))
+            return self.q_feat.weight, q_pos, ref_norm, QueryOrigins.learned(len(q_pos))
+        ref_norm = self.normalise(ref)
+        q_pos = self.ref_to_pos(inverse_sigmoid(ref_norm))
+        if p.query:
+            inputs = query_prior_inputs(
+                priors.detections, priors.semantic, priors.depth, priors.features[0], priors.image_size, cfg.num_classes
+            )
+            # ray_reference_points keeps the best detections in score order; pick their rows.
+            flat = torch.cat(
+                [torch.zeros(1, dtype=torch.long), torch.cumsum(torch.tensor([len(d) for d in priors.detections]), 0)]
+            )
+            rows = flat[origins.camera.clamp(min=0)] + origins.detection.clamp(min=0)
+            q_feat = self.query_prior(inputs[rows]) + q_pos if len(rows) else q_pos
+        else:
+            q_feat = self.shared_feat.expand(len(ref_norm), -1)
+        return q_feat, q_pos, ref_norm, origins
+
+    def image_features(self, priors: PriorOutputs) -> list[torch.Tensor]:
+        """The levels cross-attention samples, with the semantic and depth maps appended to every
+        level when feature-map priors are on."""
+        if not self.config.priors.feature:
+            return priors.features
+        maps = torch.cat([priors.semantic, priors.depth], dim=1)
+        return [torch.cat([f, F.interpolate(maps, size=f.shape[-2:], mode="area")], dim=1) for f in priors.features]
+
+    # --- forward ---------------------------------------------------------------------------------
+
+    def forward(
+        self,
+        priors: PriorOutputs,
+        cameras: dict,
+        lidar: torch.Tensor | None = None,
+        trace: bool | str = False,
+    ) -> tuple[list[dict], DecoderTrace | None]:
+        """Predictions of every block for one frame.
+
+        ``cameras``: ``K`` [N_cam, 3, 3], ``T_ego_cam`` and ``T_cam_ego`` [N_cam, 4, 4]. Returns a
+        list over blocks of dicts with ``logits`` [Q, C], ``code`` [Q, 8] (x, y, z metres, log
+        l, w, h, sin, cos yaw), ``boxes`` [Q, 7]; and, when ``trace`` is true, a
+        :class:`DecoderTrace` (``trace="full"`` adds the sampling locations and weights).
+        """
+        features = self.image_features(priors)
+        q, q_pos, ref_norm, origins = self.initial_queries(priors, cameras, lidar)
+        initial = self.denormalise(ref_norm)
+        outputs, layers = [], []
+        for layer, cls_head, reg_head in zip(self.layers, self.cls_heads, self.reg_heads):
+            ref = self.denormalise(ref_norm)
+            q, extra = layer(q, q_pos, ref_norm, ref, features, cameras, priors.image_size, trace == "full")
+            logits = cls_head(q)
+            reg = reg_head(q)
+            centre_norm = torch.sigmoid(inverse_sigmoid(ref_norm) + reg[:, :3])
+            centre = self.denormalise(centre_norm)
+            code = torch.cat([centre, reg[:, 3:]], dim=1)
+            boxes = torch.cat([centre, torch.exp(reg[:, 3:6]), torch.atan2(reg[:, 6:7], reg[:, 7:8])], dim=1)
+            outputs.append({"logits": logits, "code": code, "boxes": boxes})
+            if trace:
+                layers.append(
+                    LayerTrace(
+                        ref.detach(),
+                        boxes.detach(),
+                        torch.sigmoid(logits).detach(),
+                        **{k: v.detach() for k, v in extra.items()},
+                    )
+                )
+            ref_norm = centre_norm.detach()  # refinement: the next block samples at the new centre
+        return outputs, (DecoderTrace(layers, origins, initial.detach()) if trace else None)
+
+
+def camera_tensors(rig) -> dict[str, torch.Tensor]:
+    """``K``, ``T_ego_cam`` and ``T_cam_ego`` of a rig as float32 tensors ``[N_cam, ...]``."""
+    K = torch.from_numpy(np.stack([c.K for c in rig.cameras])).float()
+    T = torch.from_numpy(np.stack([c.T_ego_cam for c in rig.cameras])).float()
+    return {"K": K, "T_ego_cam": T, "T_cam_ego": torch.linalg.inv(T)}

@@ -1,0 +1,233 @@
+"""Metrics of the 3D detector: rotated BEV IoU, BEV centre distance and 3D detection AP (paper, Sec. IV).
+
+The paper reports two APs per class (VEHICLE, HUMAN), within 50 m of the ego vehicle:
+:func:`ap_bev_iou` (a match needs a bird's-eye-view IoU of at least 0.1) and
+:func:`ap_centre_distance` (a match needs BEV centre distance of at most 4 m). Both are
+:func:`ap_3d` with one criterion and threshold; docs/metrics.md states the definition.
+
+3D AP. Ground truth and predictions whose box centre lies more than ``max_range`` metres from the
+ego origin in BEV (``hypot(x, y)``) are left out before matching. Per class, predictions of all
+frames are sorted by score and matched greedily, one frame at a time: a prediction takes the
+unmatched, not ignored ground-truth box of its class in its frame with the best affinity (highest
+IoU, or nearest centre) if it meets the threshold (IoU >= threshold, or distance <= threshold): a
+true positive. Otherwise, if it meets the threshold with an ignored box of its class, it is dropped
+(neither true nor false positive; an ignored box absorbs any number of predictions); otherwise it is
+a false positive. Ignored boxes do not count as ground truth. AP is VOC's all-point interpolation
+(:func:`model.priors.metrics2d.average_precision`, the one owner of the AP definition), as in the 2D
+evaluation.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from model.classes import HUMAN, VEHICLE
+from model.geometry import bev_polygons
+from model.priors.metrics2d import average_precision
+
+#: Evaluation region: BEV distance (metres) of a box centre from the ego origin.
+MAX_RANGE = 50.0
+#: The paper's thresholds: BEV IoU (fraction) and centre distance (metres).
+BEV_IOU_THRESHOLD = 0.1
+CENTRE_DISTANCE_THRESHOLD = 4.0
+
+# Points closer than this (metres) to a polygon's edge line count as on it; parallel edges
+# (|sin| below _PARALLEL) do not intersect. Both only decide degenerate cases whose area is ~0.
+_ON_EDGE = 1e-9
+_PARALLEL = 1e-12
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """z component of the cross product of 2D vectors ``[..., 2]``."""
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def _convex_intersection_area(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Areas ``[K]`` (m^2) of the intersections of convex counter-clockwise quadrilaterals ``p`` and
+    ``q`` [K, 4, 2].
+
+    The intersection of two convex polygons is the convex polygon whose vertices are the corners of
+    each that lie inside the other plus the crossings of their edges: 4 + 4 + 16 candidate points,
+    each valid or not. Sorted by angle about their mean, the valid ones trace the polygon, and the
+    shoelace formula gives its area. Fixed-size arrays keep this vectorised over all pairs, where
+    clipping (Sutherland-Hodgman) would produce a different vertex count per pair.
+    """
+    K = len(p)
+    p_edges, q_edges = np.roll(p, -1, axis=1) - p, np.roll(q, -1, axis=1) - q  # [K, 4, 2]
+
+    def inside(points, poly, edges):
+        # Signed distance of each point [K, P, 2] to the left of each edge line [K, 4, 2]; a point is
+        # inside a counter-clockwise convex polygon when it lies left of (or on) every edge.
+        length = np.linalg.norm(edges, axis=-1)  # [K, 4]
+        side = _cross(edges[:, None, :, :], points[:, :, None, :] - poly[:, None, :, :])  # [K, P, 4]
+        side = side / np.where(length > 0, length, 1.0)[:, None, :]
+        return (side >= -_ON_EDGE).all(axis=-1)  # [K, P]
+
+    # Edge crossings: p_i + t * dp_i = q_j + u * dq_j with t, u in [0, 1].
+    dp, dq = p_edges[:, :, None, :], q_edges[:, None, :, :]  # [K, 4, 1, 2], [K, 1, 4, 2]
+    offset = q[:, None, :, :] - p[:, :, None, :]  # [K, 4, 4, 2]
+    denom = _cross(dp, dq)  # [K, 4, 4]
+    scale = np.linalg.norm(dp, axis=-1) * np.linalg.norm(dq, axis=-1)
+    crosses = np.abs(denom) > _PARALLEL * np.maximum(scale, 1e-300)
+    safe = np.where(crosses, denom, 1.0)
+    t, u = _cross(offset, dq) / safe, _cross(offset, dp) / safe
+    eps = 1e-12
+    crosses &= (t >= -eps) & (t <= 1 + eps) & (u >= -eps) & (u <= 1 + eps)
+    crossings = p[:, :, None, :] + t[..., None] * dp  # [K, 4, 4, 2]
+
+    points = np.concatenate([p, q, crossings.reshape(K, 16, 2)], axis=1)  # [K, 24, 2]
+    valid = np.concatenate([inside(p, q, q_edges), inside(q, p, p_edges), crosses.reshape(K, 16)], axis=1)
+
+    count = valid.sum(axis=1)  # [K]
+    centre = (points * valid[..., None]).sum(axis=1) / np.maximum(count, 1)[:, None]  # [K, 2]
+    rel = points - centre[:, None, :]
+    angle = np.where(valid, np.arctan2(rel[..., 1], rel[..., 0]), np.inf)
+    order = np.argsort(angle, axis=1)
+    rel = np.take_along_axis(rel, order[..., None], axis=1)
+    valid = np.take_along_axis(valid, order, axis=1)
+    # Invalid slots (sorted last) repeat the first point: their shoelace terms cancel, and the
+    # closing term runs from the last valid point back to the first as it should.
+    rel = np.where(valid[..., None], rel, rel[:, :1, :])
+    area = 0.5 * _cross(rel, np.roll(rel, -1, axis=1)).sum(axis=1)
+    return np.where(count >= 3, np.abs(area), 0.0)
+
+
+def bev_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Rotated bird's-eye-view IoU ``[N, M]`` of boxes ``a`` [N, 7] and ``b`` [M, 7] (ego frame,
+    :data:`model.geometry.BOX_FIELDS`): footprint intersection area over union area; z and h do not
+    enter. Pairs with an empty union (zero-area footprints) have IoU 0."""
+    a = np.asarray(a, dtype=np.float64).reshape(-1, 7)
+    b = np.asarray(b, dtype=np.float64).reshape(-1, 7)
+    area_a, area_b = a[:, 3] * a[:, 4], b[:, 3] * b[:, 4]  # [N], [M]
+    inter = np.zeros((len(a), len(b)))
+    # Only pairs whose circumscribed circles overlap can intersect; most pairs of a frame do not.
+    radius_a, radius_b = 0.5 * np.hypot(a[:, 3], a[:, 4]), 0.5 * np.hypot(b[:, 3], b[:, 4])
+    near = centre_distance(a, b) <= radius_a[:, None] + radius_b[None, :]  # [N, M]
+    i, j = np.nonzero(near)
+    if len(i):
+        inter[i, j] = _convex_intersection_area(bev_polygons(a)[i], bev_polygons(b)[j])
+    union = area_a[:, None] + area_b[None, :] - inter
+    return np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
+
+
+def centre_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """BEV distance ``[N, M]`` (metres) between the centres of boxes ``a`` [N, 7] and ``b`` [M, 7]."""
+    a = np.asarray(a, dtype=np.float64).reshape(-1, 7)
+    b = np.asarray(b, dtype=np.float64).reshape(-1, 7)
+    return np.linalg.norm(a[:, None, :2] - b[None, :, :2], axis=-1)
+
+
+def _match_frame(affinity: np.ndarray, scores: np.ndarray, gt_ignore: np.ndarray, min_affinity: float):
+    """Greedy matching of one frame and class: ``affinity`` [N, M] (higher is better), ``scores``
+    [N], ``gt_ignore`` [M]. Returns the scores [K] and true-positive flags [K] of the predictions
+    that are not dropped."""
+    order = np.argsort(-scores, kind="stable")
+    matched = np.zeros(affinity.shape[1], bool)
+    is_tp = np.zeros(len(order), bool)
+    dropped = np.zeros(len(order), bool)
+    for k, row in enumerate(affinity[order]):
+        free = np.where(matched | gt_ignore, -np.inf, row)
+        if len(free) and free.max() >= min_affinity:
+            matched[free.argmax()] = is_tp[k] = True
+        else:
+            dropped[k] = (row[gt_ignore] >= min_affinity).any()
+    return scores[order][~dropped], is_tp[~dropped]
+
+
+def _in_range(boxes: np.ndarray, max_range: float) -> np.ndarray:
+    """[N] bool: box centres within ``max_range`` metres of the ego origin in BEV."""
+    return np.hypot(boxes[:, 0], boxes[:, 1]) <= max_range
+
+
+def ap_3d(
+    predictions: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]],
+    ground_truth: Sequence[tuple[np.ndarray, ...]],
+    criterion: str,
+    threshold: float,
+    classes: Sequence[int] = (VEHICLE, HUMAN),
+    max_range: float = MAX_RANGE,
+) -> dict:
+    """3D detection AP over many frames (module docstring).
+
+    ``predictions``: per frame ``(boxes [N, 7], scores [N], classes [N])``; ``ground_truth``: per
+    frame ``(boxes [M, 7], classes [M])`` or ``(boxes [M, 7], classes [M], ignore [M] bool)``; boxes
+    in the ego frame, numpy arrays or CPU tensors. ``criterion`` is ``"iou"`` (BEV IoU >=
+    ``threshold``) or ``"distance"`` (BEV centre distance <= ``threshold`` metres).
+
+    Returns, indexed like ``classes`` (by class id for the default): ``ap`` [C] (NaN for a class
+    without ground truth), ``recall``, ``precision`` and ``scores`` (C arrays [K], the PR curve in
+    order of decreasing score), ``num_gt`` [C] (in range, not ignored) and ``num_tp`` [C]; and
+    ``mean_ap`` over the classes with ground truth, and ``classes``.
+    """
+    if criterion == "iou":
+        affinity_fn, min_affinity = bev_iou, threshold
+    elif criterion == "distance":
+        # Nearest centre first: the affinity is the negated distance.
+        affinity_fn, min_affinity = (lambda a, b: -centre_distance(a, b)), -threshold
+    else:
+        raise ValueError(f"criterion must be 'iou' or 'distance', not {criterion!r}")
+
+    classes = tuple(int(c) for c in classes)
+    C = len(classes)
+    scores = [[] for _ in range(C)]
+    tps = [[] for _ in range(C)]
+    num_gt = np.zeros(C, np.int64)
+    for (boxes, pred_scores, pred_classes), gt in zip(predictions, ground_truth, strict=True):
+        gt_boxes, gt_classes = np.asarray(gt[0], np.float64).reshape(-1, 7), np.asarray(gt[1]).reshape(-1)
+        gt_ignore = np.asarray(gt[2], bool).reshape(-1) if len(gt) > 2 else np.zeros(len(gt_boxes), bool)
+        boxes = np.asarray(boxes, np.float64).reshape(-1, 7)
+        pred_scores, pred_classes = (
+            np.asarray(pred_scores, np.float64).reshape(-1),
+            np.asarray(pred_classes).reshape(-1),
+        )
+        keep, gt_keep = _in_range(boxes, max_range), _in_range(gt_boxes, max_range)
+        for ci, c in enumerate(classes):
+            p, g = keep & (pred_classes == c), gt_keep & (gt_classes == c)
+            num_gt[ci] += np.count_nonzero(~gt_ignore[g])
+            affinity = affinity_fn(boxes[p], gt_boxes[g])  # [N_c, M_c]
+            s, tp = _match_frame(affinity, pred_scores[p], gt_ignore[g], min_affinity)
+            scores[ci].append(s)
+            tps[ci].append(tp)
+
+    ap, curves = np.full(C, np.nan), {"recall": [], "precision": [], "scores": []}
+    num_tp = np.zeros(C, np.int64)
+    for ci in range(C):
+        s = np.concatenate(scores[ci]) if scores[ci] else np.zeros(0)
+        order = np.argsort(-s, kind="stable")
+        tp = np.concatenate(tps[ci])[order] if tps[ci] else np.zeros(0, bool)
+        tp_cum, fp_cum = np.cumsum(tp), np.cumsum(~tp)
+        recall = tp_cum / max(num_gt[ci], 1)
+        precision = tp_cum / np.maximum(tp_cum + fp_cum, 1)
+        if num_gt[ci]:
+            ap[ci] = average_precision(recall, precision)
+        curves["recall"].append(recall)
+        curves["precision"].append(precision)
+        curves["scores"].append(s[order])
+        num_tp[ci] = tp.sum()
+    mean_ap = float(np.nanmean(ap)) if num_gt.any() else float("nan")
+    return {"ap": ap, "mean_ap": mean_ap, **curves, "num_gt": num_gt, "num_tp": num_tp, "classes": classes}
+
+
+def ap_bev_iou(
+    predictions: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]],
+    ground_truth: Sequence[tuple[np.ndarray, ...]],
+    threshold: float = BEV_IOU_THRESHOLD,
+    classes: Sequence[int] = (VEHICLE, HUMAN),
+    max_range: float = MAX_RANGE,
+) -> dict:
+    """The paper's AP at BEV IoU 0.1 within 50 m: :func:`ap_3d` with ``criterion="iou"``."""
+    return ap_3d(predictions, ground_truth, "iou", threshold, classes, max_range)
+
+
+def ap_centre_distance(
+    predictions: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]],
+    ground_truth: Sequence[tuple[np.ndarray, ...]],
+    threshold: float = CENTRE_DISTANCE_THRESHOLD,
+    classes: Sequence[int] = (VEHICLE, HUMAN),
+    max_range: float = MAX_RANGE,
+) -> dict:
+    """The paper's AP at 4 m BEV centre distance within 50 m: :func:`ap_3d` with
+    ``criterion="distance"``."""
+    return ap_3d(predictions, ground_truth, "distance", threshold, classes, max_range)

@@ -1,0 +1,156 @@
+"""Where the decoder's queries start: reference points from 2D priors or lidar, and the
+object-level query priors (paper, Sec. III-B and III-C).
+
+- Location priors: for every 2D detection, reference points along the camera ray through its box
+  centroid, every ``step`` metres of z-depth up to ``max_depth``.
+- Lidar ablation: uniformly sub-sampled lidar points as reference points.
+- Query priors: the semantic, depth and feature maps cropped by the 2D box, weighted by the box
+  class's semantic channel and pooled, with the class, objectness and box parameters appended.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+from model.classes import semantic_channel
+from model.priors.interface import Detections2D
+
+#: Where a query came from (``QueryOrigins.kind``).
+FROM_LEARNED, FROM_RAY, FROM_LIDAR = 0, 1, 2
+
+
+@dataclass
+class QueryOrigins:
+    """Provenance of each query ``[Q]``: ``kind`` (FROM_*), and for ray queries the ``camera``, the
+    ``detection`` index within that camera and the ``step`` along the ray; for lidar queries the
+    ``lidar_index``; -1 where it does not apply."""
+
+    kind: torch.Tensor
+    camera: torch.Tensor
+    detection: torch.Tensor
+    step: torch.Tensor
+    lidar_index: torch.Tensor
+
+    @staticmethod
+    def learned(n: int) -> QueryOrigins:
+        none = torch.full((n,), -1, dtype=torch.long)
+        return QueryOrigins(
+            torch.full((n,), FROM_LEARNED, dtype=torch.long), none, none.clone(), none.clone(), none.clone()
+        )
+
+    def __len__(self) -> int:
+        return len(self.kind)
+
+
+def box_centres(boxes: torch.Tensor) -> torch.Tensor:
+    """Centroids ``[M, 2]`` (u, v pixels) of xyxy boxes ``[M, 4]``."""
+    return 0.5 * (boxes[:, :2] + boxes[:, 2:])
+
+
+def ray_reference_points(
+    detections: list[Detections2D],
+    K: torch.Tensor,
+    T_ego_cam: torch.Tensor,
+    step: float = 5.0,
+    max_depth: float = 60.0,
+    max_rays: int = 80,
+) -> tuple[torch.Tensor, QueryOrigins]:
+    """Reference points ``[R * S, 3]`` (ego frame, metres) along the rays through the centroids of
+    the ``max_rays`` best-scoring 2D detections (all cameras), at z-depths ``step, 2 step, ...,
+    <= max_depth``; and their origins. ``K`` [N_cam, 3, 3], ``T_ego_cam`` [N_cam, 4, 4]."""
+    depths = torch.arange(1, int(max_depth / step + 1e-6) + 1, dtype=torch.float32) * step  # (s,)
+    cams, dets, centres, scores = [], [], [], []
+    for c, det in enumerate(detections):
+        if len(det):
+            cams.append(torch.full((len(det),), c, dtype=torch.long))
+            dets.append(torch.arange(len(det)))
+            centres.append(box_centres(det.boxes.float()))
+            scores.append(det.scores.float())
+    if not cams:
+        return torch.zeros(0, 3), _ray_origins(torch.zeros(0, dtype=torch.long), torch.zeros(0, dtype=torch.long), 0)
+    cam, det, uv, score = (torch.cat(x) for x in (cams, dets, centres, scores))
+    keep = torch.argsort(score, descending=True, stable=True)[:max_rays]
+    cam, det, uv = cam[keep], det[keep], uv[keep]
+    pix = torch.cat([uv, torch.ones(len(uv), 1)], dim=1)  # (r, 3)
+    rays_cam = torch.einsum("rij,rj->ri", torch.linalg.inv(K[cam]), pix)  # z component 1
+    rays_ego = torch.einsum("rij,rj->ri", T_ego_cam[cam, :3, :3], rays_cam)  # (r, 3)
+    origins = T_ego_cam[cam, :3, 3]  # (r, 3)
+    points = origins[:, None, :] + depths[None, :, None] * rays_ego[:, None, :]  # (r, s, 3)
+    return points.reshape(-1, 3), _ray_origins(cam, det, len(depths))
+
+
+def _ray_origins(cam: torch.Tensor, det: torch.Tensor, steps: int) -> QueryOrigins:
+    n = len(cam) * steps
+    return QueryOrigins(
+        kind=torch.full((n,), FROM_RAY, dtype=torch.long),
+        camera=cam.repeat_interleave(steps),
+        detection=det.repeat_interleave(steps),
+        step=torch.arange(steps).repeat(len(cam)),
+        lidar_index=torch.full((n,), -1, dtype=torch.long),
+    )
+
+
+def lidar_reference_points(points: torch.Tensor, num: int, seed: int = 0) -> tuple[torch.Tensor, QueryOrigins]:
+    """``num`` lidar points ``[num, 3]`` drawn uniformly without replacement (deterministic for
+    ``seed``) from ``points`` [P, 3+] ego frame, and their origins."""
+    g = torch.Generator().manual_seed(seed)
+    idx = torch.randperm(len(points), generator=g)[:num].sort().values
+    n = len(idx)
+    none = torch.full((n,), -1, dtype=torch.long)
+    origins = QueryOrigins(torch.full((n,), FROM_LIDAR, dtype=torch.long), none, none.clone(), none.clone(), idx)
+    return points[idx, :3].float(), origins
+
+
+def query_prior_inputs(
+    detections: list[Detections2D],
+    semantic: torch.Tensor,
+    depth: torch.Tensor,
+    features: torch.Tensor,
+    image_size: tuple[int, int],
+    num_classes: int = 2,
+) -> torch.Tensor:
+    """Object-level inputs ``[M_total, C + 3 + 1 + num_classes + 1 + 4]`` of the query priors, one
+    row per detection in camera order (the order :func:`ray_reference_points` indexes into).
+
+    Per detection: the feature, semantic and depth maps are cropped by its box (the cells of
+    ``features``' grid whose centres lie in the box, at least the cell of its centroid), weighted
+    by the semantic probability of the box's class and averaged; then the class one-hot, the
+    objectness and the box (centre and size divided by the image size) are appended.
+    ``semantic`` [N_cam, 3, h, w], ``depth`` [N_cam, 1, h, w], ``features`` [N_cam, C, h', w'].
+    """
+    H, W = image_size
+    n_cam, _, hf, wf = features.shape
+    # Semantic and depth at the feature grid, so all three maps share one set of cells.
+    sem = F.adaptive_avg_pool2d(semantic, (hf, wf))
+    dep = F.adaptive_avg_pool2d(depth, (hf, wf))
+    maps = torch.cat([features, sem, dep], dim=1).flatten(2)  # (n, c + 4, hf * wf)
+    stride_y, stride_x = H / hf, W / wf
+    cy = torch.arange(hf, dtype=torch.float32) * stride_y + (stride_y - 1) / 2  # cell centres, pixels
+    cx = torch.arange(wf, dtype=torch.float32) * stride_x + (stride_x - 1) / 2
+    rows = []
+    for c, det in enumerate(detections):
+        if not len(det):
+            continue
+        b = det.boxes.float()
+        inside = (
+            (cx[None, None, :] >= b[:, 0, None, None])
+            & (cx[None, None, :] <= b[:, 2, None, None])
+            & (cy[None, :, None] >= b[:, 1, None, None])
+            & (cy[None, :, None] <= b[:, 3, None, None])
+        ).flatten(1)  # (m, hf * wf)
+        centre = box_centres(b)
+        j = ((centre[:, 0] - (stride_x - 1) / 2) / stride_x).round().clamp(0, wf - 1).long()
+        i = ((centre[:, 1] - (stride_y - 1) / 2) / stride_y).round().clamp(0, hf - 1).long()
+        inside[torch.arange(len(b)), i * wf + j] = True
+        channel = torch.tensor([semantic_channel(int(k)) for k in det.classes])
+        weight = inside.float() * sem[c].flatten(1)[channel]  # (m, cells): class probability in the box
+        weight = weight + 1e-6 * inside.float()  # a box on no cell of its class still averages its cells
+        pooled = (weight @ maps[c].T) / weight.sum(1, keepdim=True)  # (m, c + 4)
+        one_hot = F.one_hot(det.classes.long(), num_classes).float()
+        box = torch.stack([centre[:, 0] / W, centre[:, 1] / H, (b[:, 2] - b[:, 0]) / W, (b[:, 3] - b[:, 1]) / H], 1)
+        rows.append(torch.cat([pooled, one_hot, det.scores.float()[:, None], box], dim=1))
+    width = features.shape[1] + 4 + num_classes + 1 + 4
+    return torch.cat(rows) if rows else torch.zeros(0, width)

@@ -1,0 +1,47 @@
+"""The feature cache: computed once, read back equal, keyed by the checkpoint."""
+
+from __future__ import annotations
+
+import torch
+
+from model.checkpoint import save_checkpoint
+from model.data.log import read_log
+from model.priors.backbone import MultiTaskBackbone
+from model.priors.cache import FeatureCache
+from model.priors.sources import BackboneSource
+from model.priors.training import BACKBONE_KIND
+from tests.test_backbone import SMALL
+
+
+def _source(tmp_path, seed: int) -> BackboneSource:
+    torch.manual_seed(seed)
+    save_checkpoint(tmp_path / f"bb{seed}", BACKBONE_KIND, SMALL, MultiTaskBackbone(SMALL).state_dict())
+    return BackboneSource(tmp_path / f"bb{seed}")
+
+
+def test_cache_reads_back_what_the_backbone_computed(tiny_log, tmp_path):
+    log = read_log(tiny_log)
+    source = _source(tmp_path, 0)
+    cache = FeatureCache(tmp_path / "cache", source)
+    assert cache.build([log], progress=False) == len(log)
+    assert cache.build([log], progress=False) == 0  # everything is cached now
+    direct, cached = source(log.frames[1]), cache(log.frames[1])
+    for a, b in zip(direct.features, cached.features):
+        assert a.shape == b.shape and torch.allclose(a, b, atol=2e-3, rtol=1e-3)  # float16
+    assert torch.allclose(direct.semantic, cached.semantic, atol=1e-3)
+    for a, b in zip(direct.detections, cached.detections):
+        assert torch.equal(a.boxes, b.boxes) and torch.equal(a.classes, b.classes)
+    assert cached.image_size == direct.image_size
+
+
+def test_a_new_checkpoint_gets_a_new_cache_and_damage_is_recomputed(tiny_log, tmp_path):
+    log = read_log(tiny_log)
+    first = FeatureCache(tmp_path / "cache", _source(tmp_path, 0))
+    second = FeatureCache(tmp_path / "cache", _source(tmp_path, 1))
+    assert first.folder != second.folder
+    first.build([log], progress=False)
+    assert second.build([log], progress=False) == len(log)
+    path = second.path(log.frames[0])
+    path.write_bytes(b"damaged")
+    assert second(log.frames[0]).semantic.shape[0] == 2  # recomputed, not an error
+    assert second.prune() == [first.folder] and not first.folder.exists()

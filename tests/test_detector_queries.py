@@ -1,0 +1,117 @@
+"""Feature sampling, ray reference points and query-prior pooling of the decoder."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from model.detector.queries import FROM_RAY, query_prior_inputs, ray_reference_points
+from model.detector.sampling import normalise_pixels, project_points, sample_features, visible
+from model.geometry import camera_rotation, intrinsics_from_fov, make_transform
+from model.priors.interface import Detections2D
+
+
+def _rig(n: int = 2, width: int = 64, height: int = 32):
+    K, T = [], []
+    for c in range(n):
+        K.append(intrinsics_from_fov(np.deg2rad(70 + 10 * c), width, height))
+        T.append(make_transform(camera_rotation(np.pi * c, 0.05, 0.02 * c), np.array([1.0 - 2 * c, 0.3, 1.5])))
+    K = torch.tensor(np.stack(K), dtype=torch.float32)
+    T = torch.tensor(np.stack(T), dtype=torch.float32)
+    return K, T, torch.linalg.inv(T), (height, width)
+
+
+def _bilinear(feat: np.ndarray, x: float, y: float) -> np.ndarray:
+    """Brute-force bilinear sample of ``feat`` [C, h, w] at cell coordinates (x, y), zero outside."""
+    c, h, w = feat.shape
+    x0, y0 = int(np.floor(x)), int(np.floor(y))
+    out = np.zeros(c)
+    for dx in (0, 1):
+        for dy in (0, 1):
+            xi, yi = x0 + dx, y0 + dy
+            weight = (1 - abs(x - xi)) * (1 - abs(y - yi))
+            if 0 <= xi < w and 0 <= yi < h:
+                out += weight * feat[:, yi, xi]
+    return out
+
+
+def test_feature_sampling_agrees_with_a_brute_force_loop():
+    torch.manual_seed(0)
+    K, T_ego_cam, T_cam_ego, size = _rig()
+    features = [torch.randn(2, 5, size[0] // s, size[1] // s) for s in (8, 16)]
+    points = torch.randn(40, 3) * torch.tensor([8.0, 8.0, 1.0]) + torch.tensor([0.0, 0.0, 1.0])
+    uv, depth = project_points(points, K, T_cam_ego)
+    mask = visible(uv, depth, size)
+    out = sample_features(features, uv, mask, size)  # (q, n, l, c)
+    assert mask.any() and (~mask).any()
+    for q in range(len(points)):
+        for n in range(2):
+            for level, (feat, s) in enumerate(zip(features, (8, 16))):
+                u, v = uv[n, q].tolist()
+                # Pixel u lies at cell coordinate (u - (s - 1) / 2) / s: cell j is centred at s*j + (s-1)/2.
+                expected = _bilinear(feat[n].numpy(), (u - (s - 1) / 2) / s, (v - (s - 1) / 2) / s)
+                if not mask[n, q]:
+                    expected = np.zeros_like(expected)
+                assert np.allclose(out[q, n, level].numpy(), expected, atol=1e-5)
+
+
+def test_projection_agrees_with_model_geometry():
+    from model.geometry import project_ego_points
+
+    K, T_ego_cam, T_cam_ego, _ = _rig()
+    points = torch.tensor([[10.0, 2.0, 1.0], [-7.0, -1.0, 0.5]])
+    uv, depth = project_points(points, K, T_cam_ego)
+    for n in range(2):
+        ref_uv, ref_depth = project_ego_points(
+            points.double().numpy(), K[n].double().numpy(), T_ego_cam[n].double().numpy()
+        )
+        assert np.allclose(uv[n].numpy()[ref_depth > 0], ref_uv[ref_depth > 0], atol=1e-3)
+        assert np.allclose(depth[n].numpy(), ref_depth, atol=1e-4)
+    assert np.allclose(
+        normalise_pixels(torch.tensor([[-0.5, -0.5], [63.5, 31.5]]), (32, 64)).numpy(), [[-1, -1], [1, 1]]
+    )
+
+
+def test_ray_reference_points_project_onto_their_box_centroid_5_m_apart():
+    K, T_ego_cam, T_cam_ego, _ = _rig()
+    dets = [
+        Detections2D(
+            torch.tensor([[10.0, 8.0, 20.0, 20.0], [40.0, 2.0, 44.0, 12.0]]),
+            torch.tensor([0, 1]),
+            torch.tensor([0.9, 0.5]),
+        ),
+        Detections2D(torch.tensor([[30.0, 10.0, 34.0, 30.0]]), torch.tensor([1]), torch.tensor([0.7])),
+    ]
+    points, origins = ray_reference_points(dets, K, T_ego_cam, step=5.0, max_depth=60.0, max_rays=10)
+    assert len(points) == 3 * 12 and (origins.kind == FROM_RAY).all()
+    uv, depth = project_points(points, K, T_cam_ego)
+    for q in range(len(points)):
+        cam, det, step = int(origins.camera[q]), int(origins.detection[q]), int(origins.step[q])
+        box = dets[cam].boxes[det]
+        centre = 0.5 * (box[:2] + box[2:])
+        assert torch.allclose(uv[cam, q], centre, atol=1e-3)
+        assert abs(float(depth[cam, q]) - 5.0 * (step + 1)) < 1e-4
+    # max_rays keeps the best-scoring detections.
+    points, origins = ray_reference_points(dets, K, T_ego_cam, max_rays=2)
+    assert set(zip(origins.camera.tolist(), origins.detection.tolist())) == {(0, 0), (1, 0)}
+
+
+def test_query_prior_pooling_equals_a_hand_computed_weighted_mean():
+    torch.manual_seed(1)
+    h, w = 4, 6  # feature grid at stride 8 of a 32 x 48 image
+    features = torch.randn(1, 2, h, w)
+    semantic = torch.softmax(torch.randn(1, 3, 2 * h, 2 * w), dim=1)  # stride 4
+    depth = torch.rand(1, 1, 2 * h, 2 * w)
+    box = torch.tensor([[8.0, 4.0, 30.0, 20.0]])  # covers cell centres x in {11.5, 19.5, 27.5}, y in {11.5, 19.5}
+    det = Detections2D(box, torch.tensor([1]), torch.tensor([0.8]))
+    row = query_prior_inputs([det], semantic, depth, features, (32, 48))[0]
+    sem8 = torch.nn.functional.avg_pool2d(semantic, 2)[0]
+    dep8 = torch.nn.functional.avg_pool2d(depth, 2)[0]
+    cells = [(i, j) for i in (1, 2) for j in (1, 2, 3)]
+    weights = torch.tensor([sem8[2, i, j] for i, j in cells])  # human channel = 1 + class 1
+    maps = torch.cat([features[0], sem8, dep8])
+    expected = sum(wt * maps[:, i, j] for wt, (i, j) in zip(weights, cells)) / weights.sum()
+    assert torch.allclose(row[:6], expected, atol=1e-4)
+    assert torch.equal(row[6:8], torch.tensor([0.0, 1.0]))  # class one-hot
+    assert torch.isclose(row[8], torch.tensor(0.8))  # objectness
+    assert torch.allclose(row[9:], torch.tensor([19.0 / 48, 12.0 / 32, 22.0 / 48, 16.0 / 32]))
