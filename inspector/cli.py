@@ -96,6 +96,43 @@ def _add_eval_backbone(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def _add_train(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train", help="train the DETR3D decoder with 2D priors (torchrun-ready)")
+    p.add_argument("--priors", required=True, help="none, feat, feat,loc, feat,loc,query or feat,lidar")
+    p.add_argument("--logs", nargs="+", required=True, help="training logs (log folders or folders of logs)")
+    p.add_argument("--out", required=True, help="run folder (resumed when it holds an unfinished run)")
+    p.add_argument("--backbone", default="sample_logs/checkpoints/backbone", help="frozen backbone checkpoint")
+    p.add_argument("--cache", default="data/cache", help="feature cache folder")
+    p.add_argument("--epochs", type=int, default=12)
+    p.add_argument("--lr", type=float, default=2e-4)
+    p.add_argument("--max-frames", type=int, default=0, help="train on at most this many frames (0 = all)")
+    p.add_argument("--seed", type=int, default=0)
+
+    def run(a: argparse.Namespace) -> int:
+        from model.detector.commands import run_train
+
+        return run_train(a)
+
+    p.set_defaults(func=run)
+
+
+def _add_eval(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("eval", help="3D AP, smearing and reference coverage of a trained decoder")
+    p.add_argument("--checkpoint", required=True, help="detector checkpoint")
+    p.add_argument("--logs", nargs="+", required=True, help="logs to evaluate")
+    p.add_argument("--backbone", default="sample_logs/checkpoints/backbone", help="backbone checkpoint")
+    p.add_argument("--cache", default="data/cache", help="feature cache folder")
+    p.add_argument("--json", default=None, help="write the figures as JSON to this file")
+    p.add_argument("--dump-predictions", default=None, help="write every frame's predictions and ground truth")
+
+    def run(a: argparse.Namespace) -> int:
+        from model.detector.commands import run_eval
+
+        return run_eval(a)
+
+    p.set_defaults(func=run)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="priorlens", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -104,6 +141,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_inspect(sub)
     _add_train_backbone(sub)
     _add_eval_backbone(sub)
+    _add_train(sub)
+    _add_eval(sub)
     return parser
 
 

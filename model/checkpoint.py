@@ -65,6 +65,9 @@ def config_from_json(cls: type, raw: Any, file: Path) -> Any:
     hints = typing.get_type_hints(cls)
     values = {}
     for name, value in raw.items():
+        if dataclasses.is_dataclass(hints[name]):  # a nested config, e.g. the detector's priors
+            values[name] = config_from_json(hints[name], value, file)
+            continue
         origin = typing.get_origin(hints[name])
         if origin is tuple and isinstance(value, list):
             value = tuple(value)

@@ -27,6 +27,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from model.detector.box_coding import decode_boxes
 from model.detector.queries import (
     QueryOrigins,
     lidar_reference_points,
@@ -304,7 +305,7 @@ class PriorDETR3D(nn.Module):
             centre_norm = torch.sigmoid(inverse_sigmoid(ref_norm) + reg[:, :3])
             centre = self.denormalise(centre_norm)
             code = torch.cat([centre, reg[:, 3:]], dim=1)
-            boxes = torch.cat([centre, torch.exp(reg[:, 3:6]), torch.atan2(reg[:, 6:7], reg[:, 7:8])], dim=1)
+            boxes = decode_boxes(code)
             outputs.append({"logits": logits, "code": code, "boxes": boxes})
             if trace:
                 layers.append(

@@ -1,0 +1,139 @@
+"""Evaluating a trained decoder: the paper's two APs, precision-recall curves, the smearing
+measure and the coverage of the reference points (docs/metrics.md defines all four).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from model.classes import CLASS_NAMES
+from model.data.log import Log
+from model.detector.decoder import PriorDETR3D, camera_tensors
+from model.detector.metrics3d import MAX_RANGE, ap_bev_iou, ap_centre_distance
+
+#: Predictions kept per frame (best scores over queries and classes, as DETR3D does).
+MAX_PREDICTIONS = 100
+#: Score above which a prediction is "confident" for the smearing measure.
+SMEAR_SCORE = 0.3
+#: A confident prediction smears when it lies within this bearing of a true object, seen from a
+#: camera, but farther than SMEAR_DISTANCE from every true object of its class.
+SMEAR_BEARING = np.deg2rad(2.0)
+SMEAR_DISTANCE = 4.0
+
+
+def postprocess(logits: torch.Tensor, boxes: torch.Tensor, k: int = MAX_PREDICTIONS) -> dict[str, np.ndarray]:
+    """The ``k`` best (query, class) pairs of the last block: ``boxes`` [k, 7], ``scores`` [k],
+    ``classes`` [k], ``queries`` [k] (index of the query each came from)."""
+    scores = torch.sigmoid(logits).flatten()  # (q * c,)
+    k = min(k, len(scores))
+    top, idx = scores.topk(k)
+    num_classes = logits.shape[1]
+    query = idx // num_classes
+    return {
+        "boxes": boxes[query].detach().numpy().astype(np.float64),
+        "scores": top.detach().numpy(),
+        "classes": (idx % num_classes).numpy(),
+        "queries": query.numpy(),
+    }
+
+
+def smearing_count(
+    pred: dict, gt_boxes: np.ndarray, gt_classes: np.ndarray, camera_centres: np.ndarray
+) -> tuple[int, int]:
+    """Confident predictions that lie on a camera ray through a true object but away from it.
+
+    Returns ``(smeared, confident)`` counts within ``MAX_RANGE``: a confident prediction (score >=
+    SMEAR_SCORE) smears when, from some camera centre ``[N_cam, 3]``, its BEV bearing is within
+    SMEAR_BEARING of a true object's while its centre is more than SMEAR_DISTANCE from every true
+    object of its class.
+    """
+    keep = (pred["scores"] >= SMEAR_SCORE) & (np.hypot(pred["boxes"][:, 0], pred["boxes"][:, 1]) <= MAX_RANGE)
+    boxes, classes = pred["boxes"][keep], pred["classes"][keep]
+    if not len(boxes) or not len(gt_boxes):
+        return 0, int(len(boxes))
+    smeared = 0
+    for box, cls in zip(boxes, classes):
+        same = gt_boxes[gt_classes == cls]
+        if len(same) and np.hypot(*(same[:, :2] - box[:2]).T).min() <= SMEAR_DISTANCE:
+            continue  # it sits on an object of its class
+        for c in camera_centres[:, :2]:
+            bearing_pred = np.arctan2(*(box[:2] - c)[::-1])
+            bearing_gt = np.arctan2(gt_boxes[:, 1] - c[1], gt_boxes[:, 0] - c[0])
+            diff = np.abs((bearing_gt - bearing_pred + np.pi) % (2 * np.pi) - np.pi)
+            if (diff <= SMEAR_BEARING).any():
+                smeared += 1
+                break
+    return smeared, int(len(boxes))
+
+
+def coverage_distances(reference: np.ndarray, gt_boxes: np.ndarray) -> np.ndarray:
+    """BEV distance ``[M]`` (metres) from each true object to its nearest reference point [Q, 3]."""
+    if not len(gt_boxes):
+        return np.zeros(0)
+    if not len(reference):
+        return np.full(len(gt_boxes), np.inf)
+    d = np.hypot(gt_boxes[:, None, 0] - reference[None, :, 0], gt_boxes[:, None, 1] - reference[None, :, 1])
+    return d.min(axis=1)
+
+
+def evaluate_detector(model: PriorDETR3D, logs: list[Log], priors_of, progress: bool = False) -> dict:
+    """Figures of a decoder on every frame of ``logs``; ``priors_of(frame)`` gives its priors."""
+    predictions, truths, dumps = [], [], []
+    smeared = confident = 0
+    coverage = {name: [] for name in CLASS_NAMES}
+    frames = [fr for log in logs for fr in log.frames]
+    cams_of: dict[int, dict] = {}
+    for frame in tqdm(frames, unit="frame", desc="eval", disable=not progress, leave=False):
+        rig = frame.rig
+        cams = cams_of.setdefault(id(rig), camera_tensors(rig))
+        lidar = torch.from_numpy(frame.lidar()) if model.config.priors.lidar else None
+        with torch.no_grad():
+            outputs, trace = model(priors_of(frame), cams, lidar, trace=True)
+        pred = postprocess(outputs[-1]["logits"], outputs[-1]["boxes"])
+        seen = ~(frame.visibility <= 0)
+        gt_boxes, gt_classes = frame.boxes[seen], frame.classes[seen]
+        predictions.append((pred["boxes"], pred["scores"], pred["classes"]))
+        truths.append((gt_boxes, gt_classes))
+        centres = cams["T_ego_cam"][:, :3, 3].numpy()
+        s, c = smearing_count(pred, gt_boxes, gt_classes, centres)
+        smeared, confident = smeared + s, confident + c
+        near = np.hypot(gt_boxes[:, 0], gt_boxes[:, 1]) <= MAX_RANGE
+        dist = coverage_distances(trace.initial_reference.numpy(), gt_boxes[near])
+        for cls, d in zip(gt_classes[near], dist):
+            coverage[CLASS_NAMES[int(cls)]].append(float(d))
+        dumps.append(
+            {
+                "log": frame.log_dir.name,
+                "frame": frame.index,
+                "predictions": {k: v.tolist() for k, v in pred.items() if k != "queries"},
+                "ground_truth": {"boxes": gt_boxes.tolist(), "classes": gt_classes.tolist()},
+            }
+        )
+    num_gt = sum(int((np.hypot(b[:, 0], b[:, 1]) <= MAX_RANGE).sum()) for b, _ in truths)
+    ap_iou = ap_bev_iou(predictions, truths)
+    ap_dist = ap_centre_distance(predictions, truths)
+    return {
+        "frames": len(frames),
+        "ap_bev_iou_0.1": {n: float(ap_iou["ap"][c]) for c, n in enumerate(CLASS_NAMES)},
+        "ap_centre_4m": {n: float(ap_dist["ap"][c]) for c, n in enumerate(CLASS_NAMES)},
+        "pr_bev_iou_0.1": {
+            n: {"recall": ap_iou["recall"][c].tolist(), "precision": ap_iou["precision"][c].tolist()}
+            for c, n in enumerate(CLASS_NAMES)
+        },
+        "smearing": {
+            "smeared": smeared,
+            "confident": confident,
+            "per_object": smeared / max(num_gt, 1),
+        },
+        "coverage_m": {
+            n: {
+                "median": float(np.median(v)) if v else float("nan"),
+                "within_2m": float(np.mean(np.array(v) <= 2.0)) if v else float("nan"),
+                "within_4m": float(np.mean(np.array(v) <= 4.0)) if v else float("nan"),
+            }
+            for n, v in coverage.items()
+        },
+        "predictions": dumps,
+    }

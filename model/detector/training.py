@@ -1,0 +1,190 @@
+"""Training the decoder on cached backbone outputs: ``priorlens train --priors ...``.
+
+The backbone is frozen; its outputs per frame come from the :class:`FeatureCache`, so epochs cost
+only the decoder. Hungarian matching and the set loss on every block, AdamW (lr 2e-4, weight decay
+1e-5) with warm-up and cosine decay, no augmentation (DESIGN.md). One frame per step per process.
+
+Runs in one process, or under ``torchrun --nproc_per_node=N`` with DistributedDataParallel (gloo
+on CPU, nccl on GPU): each process takes every N-th frame and gradients are averaged across them;
+process 0 writes the checkpoints. Resumable like the backbone: ``OUT/last`` holds weights,
+optimizer moments and the step.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from tqdm import tqdm
+
+from model.checkpoint import (
+    checkpoint_paths,
+    load_module_state,
+    optimizer_from_tensors,
+    optimizer_to_tensors,
+    read_checkpoint,
+    save_checkpoint,
+)
+from model.data.log import Log
+from model.detector.decoder import DetectorConfig, PriorDETR3D, camera_tensors
+from model.detector.losses import SetCriterion
+from model.errors import UserError
+
+DETECTOR_KIND = "detector"
+STATE_KIND = "detector-training-state"
+
+
+@dataclass(frozen=True)
+class DetectorTrainConfig:
+    """How the decoder is trained. ``target_range``: ground-truth boxes farther than this (BEV,
+    metres) or seen by no camera are not targets; ``max_frames``: cap on training frames."""
+
+    epochs: int = 12
+    lr: float = 2e-4
+    weight_decay: float = 1e-5
+    warmup_steps: int = 100
+    seed: int = 0
+    max_frames: int = 0
+    target_range: float = 60.0
+    checkpoint_every: int = 200
+
+
+def frame_targets(frame, max_range: float) -> dict[str, torch.Tensor]:
+    """Targets of one frame: ``classes`` [M] and ``boxes`` [M, 7] (ego frame) of the objects within
+    ``max_range`` metres that at least one camera sees (visibility unknown counts as seen)."""
+    dist_bev = np.hypot(frame.boxes[:, 0], frame.boxes[:, 1])
+    seen = ~(frame.visibility <= 0)  # NaN (unknown) is kept
+    keep = (dist_bev <= max_range) & seen
+    return {
+        "classes": torch.from_numpy(frame.classes[keep]).long(),
+        "boxes": torch.from_numpy(frame.boxes[keep]).float(),
+    }
+
+
+def lr_at(step: int, total: int, config: DetectorTrainConfig) -> float:
+    if step < config.warmup_steps:
+        return config.lr * (step + 1) / config.warmup_steps
+    progress = (step - config.warmup_steps) / max(1, total - config.warmup_steps)
+    return 0.5 * config.lr * (1 + math.cos(math.pi * min(1.0, progress)))
+
+
+def distributed_context() -> tuple[int, int]:
+    """``(rank, world size)``; joins the process group when started by torchrun."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    return (dist.get_rank(), world) if world > 1 else (0, 1)
+
+
+def training_frames(logs: list[Log], config: DetectorTrainConfig) -> list[tuple[Log, int]]:
+    items = [(log, i) for log in logs for i in range(len(log))]
+    if config.max_frames and len(items) > config.max_frames:
+        rng = np.random.default_rng(config.seed)
+        keep = np.sort(rng.choice(len(items), config.max_frames, replace=False))
+        items = [items[k] for k in keep]
+    return items
+
+
+def train_detector(
+    logs: list[Log],
+    priors_of,
+    out: Path,
+    config: DetectorConfig,
+    train: DetectorTrainConfig = DetectorTrainConfig(),
+    progress: bool = True,
+) -> tuple[Path, PriorDETR3D]:
+    """Train (or resume) a decoder; ``priors_of(frame) -> PriorOutputs`` (the feature cache).
+
+    Returns the finished checkpoint's weights path and the trained model (on every rank).
+    """
+    rank, world = distributed_context()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(train.seed)
+    model = PriorDETR3D(config)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=train.lr, weight_decay=train.weight_decay)
+    criterion = SetCriterion(num_classes=config.num_classes)
+    items = training_frames(logs, train)
+    per_rank = len(items) // world
+    if per_rank == 0:
+        raise UserError(f"train: {len(items)} training frames cannot be shared by {world} processes")
+    total = per_rank * train.epochs
+    history: dict = {"loss": [], "epochs": [], "train_frames": len(items), "world_size": world}
+    step = 0
+    if checkpoint_paths(out / "last")[1].is_file():
+        saved, tensors, doc = read_checkpoint(out / "last", STATE_KIND, DetectorConfig)
+        if saved != config or doc["history"].get("train_config") != asdict(train):
+            raise UserError(f"{out / 'last.json'}: a run with another configuration is in this folder")
+        load_module_state(model, {k[6:]: v for k, v in tensors.items() if k.startswith("model.")}, out / "last")
+        optimizer_from_tensors(optimizer, tensors, doc["history"]["optimizer"])
+        step = int(doc["history"]["step"])
+        history = {k: doc["history"][k] for k in ("loss", "epochs", "train_frames", "world_size")}
+    # Frames without detections leave the query-prior layers unused: tell DDP not to wait for them.
+    ddp = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True) if world > 1 else model
+    cameras_of: dict[int, dict] = {}
+    bar = tqdm(
+        total=total, initial=step, unit="frame", desc=f"train {config.priors.name}", disable=not progress or rank
+    )
+    running, count = 0.0, 0
+    model.train()
+    while step < total:
+        epoch = step // per_rank
+        g = torch.Generator().manual_seed(train.seed + epoch)  # the same order on every rank
+        order = torch.randperm(len(items), generator=g).tolist()
+        mine = order[rank::world][:per_rank]
+        for k in mine[step - epoch * per_rank :]:
+            log, i = items[k]
+            frame = log.frames[i]
+            cams = cameras_of.setdefault(id(log), camera_tensors(log.rig))
+            lidar = torch.from_numpy(frame.lidar()) if config.priors.lidar else None
+            for group in optimizer.param_groups:
+                group["lr"] = lr_at(step, total, train)
+            outputs, _ = ddp(priors_of(frame), cams, lidar)
+            batched = [{key: v[None] for key, v in o.items()} for o in outputs]
+            losses = criterion(batched, [frame_targets(frame, train.target_range)])
+            optimizer.zero_grad(set_to_none=True)
+            losses["total"].backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 35.0)
+            optimizer.step()
+            step += 1
+            running += losses["total"].item()
+            count += 1
+            bar.update(1)
+            if count == 25:
+                history["loss"].append({"step": step, "epoch": step / per_rank, "total": running / count})
+                bar.set_postfix(loss=f"{running / count:.3f}")
+                running, count = 0.0, 0
+            if rank == 0 and (step % train.checkpoint_every == 0 or step % per_rank == 0):
+                if step % per_rank == 0:
+                    history["epochs"].append({"epoch": step // per_rank, "step": step})
+                _save_state(out, model, optimizer, step, config, train, history)
+            if step >= total:
+                break
+    bar.close()
+    final = out / "detector"
+    if rank == 0:
+        history["train_config"] = asdict(train)
+        save_checkpoint(final, DETECTOR_KIND, config, model.state_dict(), history)
+    if world > 1:
+        dist.barrier()
+    return checkpoint_paths(final)[0], model
+
+
+def _save_state(out, model, optimizer, step, config, train, history) -> None:
+    opt_tensors, opt_extra = optimizer_to_tensors(optimizer)
+    tensors = {f"model.{k}": v for k, v in model.state_dict().items()} | opt_tensors
+    doc = {"step": step, "train_config": asdict(train), "optimizer": opt_extra, **history}
+    save_checkpoint(out / "last", STATE_KIND, config, tensors, doc)
+
+
+def load_detector(path: str | Path) -> tuple[PriorDETR3D, dict]:
+    """A trained decoder in eval mode, and its checkpoint document."""
+    config, tensors, doc = read_checkpoint(path, DETECTOR_KIND, DetectorConfig)
+    model = PriorDETR3D(config)
+    load_module_state(model, tensors, checkpoint_paths(path)[0])
+    return model.eval(), doc

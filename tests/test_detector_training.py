@@ -1,0 +1,108 @@
+"""Decoder training: the loss falls, checkpoints fit their config, DDP keeps ranks in step."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+
+import pytest
+import torch
+import torch.multiprocessing as mp
+import torch.nn.functional as F
+
+from model.checkpoint import CheckpointError, checkpoint_paths
+from model.data.log import read_log
+from model.detector.decoder import DetectorConfig, PriorConfig, PriorDETR3D, camera_tensors
+from model.detector.losses import SetCriterion
+from model.detector.training import DetectorTrainConfig, frame_targets, load_detector, train_detector
+from model.priors.interface import FEATURE_STRIDES
+from model.priors.oracle import OracleSource
+
+
+def stand_in_features(images: torch.Tensor) -> list[torch.Tensor]:
+    """Deterministic 'backbone' features: pooled images, 4 channels, at each feature stride."""
+    x = torch.cat([images, images.mean(1, keepdim=True)], dim=1)
+    return [F.avg_pool2d(x, s, ceil_mode=True) for s in FEATURE_STRIDES]
+
+
+def small_config(priors: str) -> DetectorConfig:
+    return DetectorConfig(
+        priors=PriorConfig.parse(priors), embed_dim=32, num_heads=4, num_layers=2, ffn_dim=64,
+        num_queries=30, feature_channels=4, dropout=0.0, max_rays=10, lidar_queries=40,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("priors", ["none", "feat,loc,query", "feat,lidar"])
+def test_a_few_training_steps_lower_the_loss(tiny_log, priors):
+    log = read_log(tiny_log)
+    frame = log.frames[0]
+    oracle = OracleSource(stand_in_features)
+    inputs, cams = oracle(frame), camera_tensors(log.rig)
+    lidar = torch.from_numpy(frame.lidar())
+    torch.manual_seed(0)
+    model = PriorDETR3D(small_config(priors))
+    criterion = SetCriterion()
+    optimizer = torch.optim.AdamW(model.parameters(), lr=2e-3)
+    targets = [frame_targets(frame, 60.0)]
+    losses = []
+    for _ in range(25):
+        outputs, _ = model(inputs, cams, lidar)
+        loss = criterion([{k: v[None] for k, v in o.items()} for o in outputs], targets)["total"]
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        losses.append(loss.item())
+    assert sum(losses[-3:]) / 3 < 0.7 * sum(losses[:3]) / 3
+
+
+def test_checkpoint_that_does_not_fit_the_config_fails_in_one_line(tiny_log, tmp_path):
+    log = read_log(tiny_log)
+    oracle = OracleSource(stand_in_features)
+    config = small_config("feat,loc")
+    path, model = train_detector([log], oracle, tmp_path / "run", config, DetectorTrainConfig(epochs=1), progress=False)
+    loaded, doc = load_detector(path)
+    assert doc["config"]["priors"]["location"] is True
+    meta = checkpoint_paths(path)[1]
+    raw = json.loads(meta.read_text())
+    raw["config"]["embed_dim"] = 64
+    meta.write_text(json.dumps(raw))
+    with pytest.raises(CheckpointError, match="shape") as e:
+        load_detector(path)
+    assert "\n" not in str(e.value)
+
+
+def _ddp_worker(rank: int, world: int, port: int, log_dir: str, out: str, result: str) -> None:
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), WORLD_SIZE=str(world), RANK=str(rank))
+    torch.set_num_threads(1)
+    log = read_log(log_dir)
+    _, model = train_detector(
+        [log], OracleSource(stand_in_features), out, small_config("feat,loc,query"),
+        DetectorTrainConfig(epochs=2, warmup_steps=1), progress=False,
+    )  # fmt: skip
+    from safetensors.torch import save_file
+
+    save_file({k: v.contiguous() for k, v in model.state_dict().items()}, f"{result}.{rank}.safetensors")
+    torch.distributed.destroy_process_group()
+
+
+def test_two_process_gloo_ddp_gives_the_same_weights_on_both_ranks(tmp_path):
+    from safetensors.torch import load_file
+
+    from tests.conftest import write_tiny_log
+
+    log = write_tiny_log(tmp_path / "log", frames=4)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    result = str(tmp_path / "weights")
+    mp.start_processes(
+        _ddp_worker, args=(2, port, str(log), str(tmp_path / "run"), result), nprocs=2, join=True, start_method="spawn"
+    )
+    a, b = load_file(f"{result}.0.safetensors"), load_file(f"{result}.1.safetensors")
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    torch.manual_seed(0)  # train_detector's seed: the same initial weights
+    initial = PriorDETR3D(small_config("feat,loc,query")).state_dict()
+    assert sum(not torch.equal(a[k], initial[k]) for k in a) > len(a) // 2  # training moved them
