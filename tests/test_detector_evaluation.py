@@ -1,0 +1,43 @@
+"""Post-processing, the smearing measure and reference-point coverage, on hand-made cases."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from model.detector.evaluation import coverage_distances, postprocess, smearing_count
+
+
+def _box(x: float, y: float, cls_size=(4.5, 1.9, 1.6)) -> list[float]:
+    return [x, y, cls_size[2] / 2, *cls_size, 0.0]
+
+
+def test_postprocess_keeps_the_best_query_class_pairs():
+    logits = torch.tensor([[-5.0, 2.0], [1.0, -5.0], [-1.0, -2.0]])
+    boxes = torch.arange(21, dtype=torch.float32).view(3, 7)
+    out = postprocess(logits, boxes, k=2)
+    assert out["queries"].tolist() == [0, 1] and out["classes"].tolist() == [1, 0]
+    assert np.allclose(out["boxes"], boxes[[0, 1]].numpy())
+    assert np.allclose(out["scores"], torch.sigmoid(torch.tensor([2.0, 1.0])).numpy())
+
+
+def test_prediction_on_a_ray_through_an_object_but_at_the_wrong_depth_smears():
+    camera = np.array([[0.0, 0.0, 1.5]])
+    gt = np.array([_box(20.0, 0.0)])
+    gt_classes = np.array([0])
+    pred = {
+        "boxes": np.array([_box(20.5, 0.3), _box(35.0, 0.2), _box(30.0, 15.0), _box(10.0, 0.1)]),
+        "scores": np.array([0.9, 0.8, 0.9, 0.1]),
+        "classes": np.array([0, 0, 0, 0]),
+    }
+    # On the object: not smeared. 35 m along the same bearing: smeared. Elsewhere: not smeared.
+    # Low score: not confident.
+    assert smearing_count(pred, gt, gt_classes, camera) == (1, 3)
+    assert smearing_count(pred, gt[:0], gt_classes[:0], camera) == (0, 3)
+
+
+def test_coverage_is_the_distance_to_the_nearest_reference_point():
+    reference = np.array([[10.0, 0.0, 0.5], [20.0, 5.0, 0.5]])
+    gt = np.array([_box(10.0, 3.0), _box(23.0, 9.0)])
+    assert np.allclose(coverage_distances(reference, gt), [3.0, 5.0])
+    assert np.isinf(coverage_distances(reference[:0], gt)).all()
