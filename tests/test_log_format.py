@@ -11,11 +11,11 @@ import shutil
 import cv2
 import numpy as np
 import pytest
-from conftest import tiny_rig, write_tiny_log
 
 from inspector.cli import main
 from inspector.info import DISTANCE_BANDS, log_statistics, statistics_markdown
 from model.data.log import DEPTH_SCALE, MANIFEST, LogFormatError, LogWriter, read_log
+from tests.conftest import tiny_rig, write_tiny_log
 
 # --- helpers ------------------------------------------------------------------------------------
 
