@@ -22,6 +22,9 @@ Two logs of the synthetic test preset (seeds never used for training), written b
 float16. Each frame has six 384x224 camera images, z-depth and instance maps per camera, 3D boxes
 and per-camera 2D boxes. `make demo` opens them. Box counts are instances over all frames; tracks
 are distinct objects; distance is bird's-eye-view distance from the ego.
+
+`checkpoints/backbone.{safetensors,json}` is the trained 2D prior backbone (float16); how it was
+trained and what it scores are in `docs/backbone.md`.
 """
 
 
