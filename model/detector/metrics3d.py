@@ -25,7 +25,7 @@ import numpy as np
 
 from model.classes import HUMAN, VEHICLE
 from model.geometry import bev_polygons
-from model.priors.metrics2d import average_precision
+from model.priors.metrics2d import curves_and_ap
 
 #: Evaluation region: BEV distance (metres) of a box centre from the ego origin.
 MAX_RANGE = 50.0
@@ -191,23 +191,7 @@ def ap_3d(
             scores[ci].append(s)
             tps[ci].append(tp)
 
-    ap, curves = np.full(C, np.nan), {"recall": [], "precision": [], "scores": []}
-    num_tp = np.zeros(C, np.int64)
-    for ci in range(C):
-        s = np.concatenate(scores[ci]) if scores[ci] else np.zeros(0)
-        order = np.argsort(-s, kind="stable")
-        tp = np.concatenate(tps[ci])[order] if tps[ci] else np.zeros(0, bool)
-        tp_cum, fp_cum = np.cumsum(tp), np.cumsum(~tp)
-        recall = tp_cum / max(num_gt[ci], 1)
-        precision = tp_cum / np.maximum(tp_cum + fp_cum, 1)
-        if num_gt[ci]:
-            ap[ci] = average_precision(recall, precision)
-        curves["recall"].append(recall)
-        curves["precision"].append(precision)
-        curves["scores"].append(s[order])
-        num_tp[ci] = tp.sum()
-    mean_ap = float(np.nanmean(ap)) if num_gt.any() else float("nan")
-    return {"ap": ap, "mean_ap": mean_ap, **curves, "num_gt": num_gt, "num_tp": num_tp, "classes": classes}
+    return curves_and_ap(scores, tps, num_gt) | {"classes": classes}
 
 
 def ap_bev_iou(

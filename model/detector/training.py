@@ -12,7 +12,6 @@ optimizer moments and the step.
 
 from __future__ import annotations
 
-import math
 import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -22,21 +21,16 @@ import torch
 import torch.distributed as dist
 from tqdm import tqdm
 
-from model.checkpoint import (
-    checkpoint_paths,
-    load_module_state,
-    optimizer_from_tensors,
-    optimizer_to_tensors,
-    read_checkpoint,
-    save_checkpoint,
-)
+from model.checkpoint import checkpoint_paths, load_module_state, read_checkpoint, save_checkpoint
 from model.data.log import Log
 from model.detector.decoder import DetectorConfig, PriorDETR3D, camera_tensors
 from model.detector.losses import SetCriterion
 from model.errors import UserError
+from model.training_state import resume_training_state, save_training_state, warmup_cosine_lr
 
 DETECTOR_KIND = "detector"
 STATE_KIND = "detector-training-state"
+HISTORY_KEYS = ("loss", "epochs", "train_frames", "world_size")
 
 
 @dataclass(frozen=True)
@@ -67,10 +61,7 @@ def frame_targets(frame, max_range: float) -> dict[str, torch.Tensor]:
 
 
 def lr_at(step: int, total: int, config: DetectorTrainConfig) -> float:
-    if step < config.warmup_steps:
-        return config.lr * (step + 1) / config.warmup_steps
-    progress = (step - config.warmup_steps) / max(1, total - config.warmup_steps)
-    return 0.5 * config.lr * (1 + math.cos(math.pi * min(1.0, progress)))
+    return warmup_cosine_lr(step, total, config.lr, config.warmup_steps)
 
 
 def distributed_context() -> tuple[int, int]:
@@ -116,14 +107,9 @@ def train_detector(
     total = per_rank * train.epochs
     history: dict = {"loss": [], "epochs": [], "train_frames": len(items), "world_size": world}
     step = 0
-    if checkpoint_paths(out / "last")[1].is_file():
-        saved, tensors, doc = read_checkpoint(out / "last", STATE_KIND, DetectorConfig)
-        if saved != config or doc["history"].get("train_config") != asdict(train):
-            raise UserError(f"{out / 'last.json'}: a run with another configuration is in this folder")
-        load_module_state(model, {k[6:]: v for k, v in tensors.items() if k.startswith("model.")}, out / "last")
-        optimizer_from_tensors(optimizer, tensors, doc["history"]["optimizer"])
-        step = int(doc["history"]["step"])
-        history = {k: doc["history"][k] for k in ("loss", "epochs", "train_frames", "world_size")}
+    resumed = resume_training_state(out / "last", STATE_KIND, config, model, optimizer, asdict(train), HISTORY_KEYS)
+    if resumed is not None:
+        step, history = resumed
     # Frames without detections leave the query-prior layers unused: tell DDP not to wait for them.
     ddp = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True) if world > 1 else model
     cameras_of: dict[int, dict] = {}
@@ -162,7 +148,7 @@ def train_detector(
             if rank == 0 and (step % train.checkpoint_every == 0 or step % per_rank == 0):
                 if step % per_rank == 0:
                     history["epochs"].append({"epoch": step // per_rank, "step": step})
-                _save_state(out, model, optimizer, step, config, train, history)
+                save_training_state(out / "last", STATE_KIND, config, model, optimizer, step, asdict(train), history)
             if step >= total:
                 break
     bar.close()
@@ -173,13 +159,6 @@ def train_detector(
     if world > 1:
         dist.barrier()
     return checkpoint_paths(final)[0], model
-
-
-def _save_state(out, model, optimizer, step, config, train, history) -> None:
-    opt_tensors, opt_extra = optimizer_to_tensors(optimizer)
-    tensors = {f"model.{k}": v for k, v in model.state_dict().items()} | opt_tensors
-    doc = {"step": step, "train_config": asdict(train), "optimizer": opt_extra, **history}
-    save_checkpoint(out / "last", STATE_KIND, config, tensors, doc)
 
 
 def load_detector(path: str | Path) -> tuple[PriorDETR3D, dict]:

@@ -101,6 +101,14 @@ def ap_2d(
             scores[c].append(s)
             tps[c].append(tp)
 
+    return curves_and_ap(scores, tps, num_gt)
+
+
+def curves_and_ap(scores: list[list[np.ndarray]], tps: list[list[np.ndarray]], num_gt: np.ndarray) -> dict:
+    """PR curves and AP per class from the matched predictions of many images: ``scores[c]`` and
+    ``tps[c]`` hold one array per image (scores, and whether each was a true positive); ``num_gt``
+    [C] counts the ground truth that is not ignored. Shared by the 2D and 3D evaluations."""
+    num_classes = len(num_gt)
     ap, curves = np.full(num_classes, np.nan), {"recall": [], "precision": [], "scores": []}
     num_tp = np.zeros(num_classes, np.int64)
     for c in range(num_classes):

@@ -11,7 +11,6 @@ finished model is ``OUT/backbone.{safetensors,json}`` with the training history.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -21,14 +20,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 from tqdm import tqdm
 
-from model.checkpoint import (
-    checkpoint_paths,
-    load_module_state,
-    optimizer_from_tensors,
-    optimizer_to_tensors,
-    read_checkpoint,
-    save_checkpoint,
-)
+from model.checkpoint import checkpoint_paths, load_module_state, read_checkpoint, save_checkpoint
 from model.data.log import Log, read_log
 from model.errors import UserError
 from model.priors.backbone import BackboneConfig, MultiTaskBackbone
@@ -36,9 +28,11 @@ from model.priors.heatmap import encode_targets
 from model.priors.interface import MAP_STRIDE
 from model.priors.losses import backbone_loss
 from model.priors.targets import frame_dense_targets
+from model.training_state import resume_training_state, save_training_state, warmup_cosine_lr
 
 BACKBONE_KIND = "backbone"
 STATE_KIND = "backbone-training-state"
+HISTORY_KEYS = ("loss", "epochs", "train_frames")
 
 
 @dataclass(frozen=True)
@@ -134,23 +128,7 @@ def _collate(items: list[dict]) -> dict:
 
 
 def lr_at(step: int, total: int, config: TrainConfig) -> float:
-    """Linear warm-up then cosine decay to zero."""
-    if step < config.warmup_steps:
-        return config.lr * (step + 1) / config.warmup_steps
-    progress = (step - config.warmup_steps) / max(1, total - config.warmup_steps)
-    return 0.5 * config.lr * (1 + math.cos(math.pi * min(1.0, progress)))
-
-
-def _save_state(out: Path, model, optimizer, step: int, config, train: TrainConfig, history: dict) -> None:
-    opt_tensors, opt_extra = optimizer_to_tensors(optimizer)
-    tensors = {f"model.{k}": v for k, v in model.state_dict().items()} | opt_tensors
-    save_checkpoint(
-        out / "last",
-        STATE_KIND,
-        config,
-        tensors,
-        {"step": step, "train_config": asdict(train), "optimizer": opt_extra, **history},
-    )
+    return warmup_cosine_lr(step, total, config.lr, config.warmup_steps)
 
 
 def train_backbone(
@@ -179,14 +157,9 @@ def train_backbone(
     total = steps_per_epoch * train.epochs
     history: dict = {"loss": [], "epochs": [], "train_frames": len(data)}
     step = 0
-    if checkpoint_paths(out / "last")[1].is_file():
-        saved_config, tensors, doc = read_checkpoint(out / "last", STATE_KIND, BackboneConfig)
-        if saved_config != config or doc["history"].get("train_config") != asdict(train):
-            raise UserError(f"{out / 'last.json'}: a run with another configuration is in this folder")
-        load_module_state(model, {k[6:]: v for k, v in tensors.items() if k.startswith("model.")}, out / "last")
-        optimizer_from_tensors(optimizer, tensors, doc["history"]["optimizer"])
-        step = int(doc["history"]["step"])
-        history = {k: doc["history"][k] for k in ("loss", "epochs", "train_frames")}
+    resumed = resume_training_state(out / "last", STATE_KIND, config, model, optimizer, asdict(train), HISTORY_KEYS)
+    if resumed is not None:
+        step, history = resumed
     generator = torch.Generator().manual_seed(train.seed)
     bar = tqdm(total=total, initial=step, unit="frame", desc="train-backbone", disable=not progress)
     running: dict[str, float] = {}
@@ -231,7 +204,7 @@ def train_backbone(
                         record.update(evaluate(model, val_logs))
                         model.train()
                     history["epochs"].append(record)
-                _save_state(out, model, optimizer, step, config, train, history)
+                save_training_state(out / "last", STATE_KIND, config, model, optimizer, step, asdict(train), history)
             if step >= total:
                 break
     bar.close()

@@ -1,0 +1,55 @@
+"""What the backbone and detector trainings share: the learning-rate schedule and the resumable
+training state (weights, optimizer moments, step and history in a safetensors checkpoint)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from model.checkpoint import (
+    checkpoint_paths,
+    load_module_state,
+    optimizer_from_tensors,
+    optimizer_to_tensors,
+    read_checkpoint,
+    save_checkpoint,
+)
+from model.errors import UserError
+
+
+def warmup_cosine_lr(step: int, total: int, peak: float, warmup: int) -> float:
+    """Linear warm-up over ``warmup`` steps to ``peak``, then cosine decay to zero at ``total``."""
+    if step < warmup:
+        return peak * (step + 1) / warmup
+    progress = (step - warmup) / max(1, total - warmup)
+    return 0.5 * peak * (1 + math.cos(math.pi * min(1.0, progress)))
+
+
+def save_training_state(
+    path: Path, kind: str, config: Any, model: torch.nn.Module, optimizer, step: int, train: dict, history: dict
+) -> None:
+    """Write weights, optimizer moments, the step, the training config and the history."""
+    opt_tensors, opt_extra = optimizer_to_tensors(optimizer)
+    tensors = {f"model.{k}": v for k, v in model.state_dict().items()} | opt_tensors
+    save_checkpoint(
+        path, kind, config, tensors, {"step": step, "train_config": train, "optimizer": opt_extra, **history}
+    )
+
+
+def resume_training_state(
+    path: Path, kind: str, config: Any, model: torch.nn.Module, optimizer, train: dict, history_keys: tuple[str, ...]
+) -> tuple[int, dict] | None:
+    """Load a state written by :func:`save_training_state` into ``model`` and ``optimizer``;
+    returns ``(step, history)``, or None when there is none. A state of another configuration is a
+    one-line error (the run folder belongs to another run)."""
+    if not checkpoint_paths(path)[1].is_file():
+        return None
+    saved, tensors, doc = read_checkpoint(path, kind, type(config))
+    if saved != config or doc["history"].get("train_config") != train:
+        raise UserError(f"{checkpoint_paths(path)[1]}: a run with another configuration is in this folder")
+    load_module_state(model, {k[6:]: v for k, v in tensors.items() if k.startswith("model.")}, path)
+    optimizer_from_tensors(optimizer, tensors, doc["history"]["optimizer"])
+    return int(doc["history"]["step"]), {k: doc["history"][k] for k in history_keys}
