@@ -133,6 +133,34 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def _add_report(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("report", help="regenerate docs/results.md: the paper's tables and figures")
+    p.add_argument("--runs", default="runs", help="folder with one sub-folder per variant (see docs/detector.md)")
+    p.add_argument("--logs", nargs="*", default=None, help="logs to evaluate (default: the test preset)")
+    p.add_argument("--backbone", default="sample_logs/checkpoints/backbone", help="backbone checkpoint")
+    p.add_argument("--cache", default="data/cache", help="feature cache folder")
+    p.add_argument("--presets-dir", default="data", help="where the test preset logs live (made if missing)")
+    p.add_argument("--out", default="docs/results.md")
+
+    def run(a: argparse.Namespace) -> int:
+        from pathlib import Path
+
+        from inspector.report import build_report
+        from model.priors.cache import FeatureCache
+        from model.priors.commands import preset_logs
+        from model.priors.sources import BackboneSource
+        from model.priors.training import open_logs
+
+        logs = open_logs(a.logs) if a.logs else preset_logs(Path(a.presets_dir), "test")
+        cache = FeatureCache(a.cache, BackboneSource(a.backbone))
+        cache.build(logs)
+        build_report(Path(a.runs), logs, cache, Path(a.out))
+        print(f"wrote {a.out}")
+        return 0
+
+    p.set_defaults(func=run)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="priorlens", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -143,6 +171,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_eval_backbone(sub)
     _add_train(sub)
     _add_eval(sub)
+    _add_report(sub)
     return parser
 
 

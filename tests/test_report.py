@@ -1,0 +1,44 @@
+"""``priorlens report`` on tiny trained variants: tables, checks and figures are written."""
+
+from __future__ import annotations
+
+import torch
+
+from inspector.report import build_report, run_folder
+from model.checkpoint import save_checkpoint
+from model.data.log import read_log
+from model.detector.decoder import DetectorConfig, PriorConfig
+from model.detector.training import DetectorTrainConfig, train_detector
+from model.priors.backbone import MultiTaskBackbone
+from model.priors.cache import FeatureCache
+from model.priors.sources import BackboneSource
+from model.priors.training import BACKBONE_KIND
+from tests.test_backbone import SMALL
+
+
+def _config(priors: str) -> DetectorConfig:
+    return DetectorConfig(
+        priors=PriorConfig.parse(priors), embed_dim=16, num_heads=2, num_layers=2, ffn_dim=32,
+        num_queries=20, feature_channels=SMALL.fpn_channels, max_rays=8, lidar_queries=20,
+    )  # fmt: skip
+
+
+def test_report_writes_the_tables_the_checks_and_the_figures(tiny_log, tmp_path):
+    log = read_log(tiny_log)
+    torch.manual_seed(0)
+    save_checkpoint(tmp_path / "bb", BACKBONE_KIND, SMALL, MultiTaskBackbone(SMALL).state_dict())
+    cache = FeatureCache(tmp_path / "cache", BackboneSource(tmp_path / "bb"))
+    runs = tmp_path / "runs"
+    for priors in ("none", "feat", "feat,loc", "feat,loc,query"):
+        train_detector(
+            [log], cache, run_folder(runs, priors).parent, _config(priors), DetectorTrainConfig(epochs=1), False
+        )
+    for priors in ("none", "feat,loc,query"):
+        out = run_folder(runs, priors, overfit=True).parent
+        train_detector([log], cache, out, _config(priors), DetectorTrainConfig(epochs=9), False)
+    text = build_report(runs, [log], cache, tmp_path / "docs" / "results.md")
+    assert "## Table 1: AP at BEV IoU 0.1" in text and "## Table 2: AP at 4 m centre distance" in text
+    assert "| feat,loc,query |" in text and "Variants not found: feat,lidar." in text
+    assert "rises in the paper's order:" in text and "overfitting: all priors reach" in text
+    for png in ("results-pr-vehicle.png", "results-pr-human.png", "results-learning-curves.png"):
+        assert (tmp_path / "docs" / png).read_bytes()[:4] == b"\x89PNG"
