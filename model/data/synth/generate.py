@@ -7,6 +7,7 @@ world. Log ``i`` of a preset uses seed ``PRESET_BASE[preset] + i``.
 from __future__ import annotations
 
 import argparse
+from collections import deque
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +23,8 @@ from model.errors import UserError
 
 PRESET_BASE = {"train": 1_000_000, "val": 2_000_000, "test": 3_000_000}
 PRESET_SPAN = 1_000_000  # logs per preset
+RENDER_THREADS = 2  # frames rendered at once
+RENDER_AHEAD = 3  # frames in flight (bounds the memory held by rendered, unwritten frames)
 
 
 @dataclass(frozen=True)
@@ -66,13 +69,17 @@ def generate_log(preset: str, index: int, out_dir: Path, opts: SynthOptions, pro
     path = Path(out_dir) / log_name(preset, index)
     with (
         LogWriter(path, rig, name=path.name, source=source, jpeg_quality=80 if opts.compact else 90) as w,
+        ThreadPoolExecutor(RENDER_THREADS) as renderers,
         ThreadPoolExecutor(1) as encoder,
     ):
-        # Encoding and writing a frame (OpenCV releases the GIL) overlaps rendering the next one;
-        # one encoder thread keeps the frames in order.
+        # Frames are independent given the world, so two are rendered at once (numpy, OpenCV and
+        # open3d release the GIL); one encoder thread writes them in order while the next render.
+        window = deque(renderers.submit(renderer.render, i) for i in range(min(RENDER_AHEAD, opts.frames)))
         pending = None
         for i in range(opts.frames):
-            fr = renderer.render(i)
+            fr = window.popleft().result()
+            if i + RENDER_AHEAD < opts.frames:
+                window.append(renderers.submit(renderer.render, i + RENDER_AHEAD))
             if pending is not None:
                 pending.result()
                 if progress:
