@@ -163,6 +163,7 @@ def train_backbone(
     generator = torch.Generator().manual_seed(train.seed)
     bar = tqdm(total=total, initial=step, unit="frame", desc="train-backbone", disable=not progress)
     running: dict[str, float] = {}
+    window = 0
     t_start = time.perf_counter()
     while step < total:
         epoch = step // steps_per_epoch
@@ -190,12 +191,13 @@ def train_backbone(
             step += 1
             for k, v in losses.items():
                 running[k] = running.get(k, 0.0) + v.item()
+            window += 1
             bar.update(1)
-            if step % 50 == 0:
-                mean = {k: v / 50 for k, v in running.items()}
+            if step % 50 == 0:  # a resumed run's first window may hold fewer steps
+                mean = {k: v / window for k, v in running.items()}
                 history["loss"].append({"step": step, "lr": lr_at(step, total, train), **mean})
                 bar.set_postfix(loss=f"{mean['total']:.3f}")
-                running = {}
+                running, window = {}, 0
             if step % train.checkpoint_every == 0 or step % steps_per_epoch == 0:
                 if step % steps_per_epoch == 0:
                     record = {"epoch": step // steps_per_epoch, "step": step}
