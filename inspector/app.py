@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import viser
@@ -24,32 +23,11 @@ from inspector.scene import (
     lidar_colors,
     mosaic_order,
 )
-from model.data.log import MANIFEST, Log, read_log
-from model.errors import UserError
+from model.data.log import Log, find_logs, read_log
 
 FRUSTUM_SCALE = 0.8  # viser normalises a frustum's volume to this size (about metres)
 FRUSTUM_COLOR = (60, 60, 60)
 JPEG_QUALITY = 80
-
-
-def find_logs(paths: list[str]) -> list[Path]:
-    """Log folders named by ``paths``: each is a log (holds the manifest) or a folder of logs.
-
-    Hidden sub-folders are skipped: ``LogWriter`` stages unfinished logs in ``.NAME.*.staging``.
-    """
-    found = []
-    for arg in paths:
-        path = Path(arg)
-        if (path / MANIFEST).is_file():
-            found.append(path)
-            continue
-        if not path.is_dir():
-            raise UserError(f"{path}: no such folder")
-        inner = [p for p in sorted(path.iterdir()) if not p.name.startswith(".") and (p / MANIFEST).is_file()]
-        if not inner:
-            raise UserError(f"{path}: no log found (a log is a folder with {MANIFEST}, or a folder of such)")
-        found.extend(inner)
-    return found
 
 
 def _add_frustums(server: viser.ViserServer, log: Log) -> list[viser.CameraFrustumHandle]:

@@ -146,10 +146,10 @@ def _add_report(sub: argparse._SubParsersAction) -> None:
         from pathlib import Path
 
         from inspector.report import build_report
+        from model.data.log import open_logs
         from model.priors.cache import FeatureCache
         from model.priors.commands import preset_logs
         from model.priors.sources import BackboneSource
-        from model.priors.training import open_logs
 
         logs = open_logs(a.logs) if a.logs else preset_logs(Path(a.presets_dir), "test")
         cache = FeatureCache(a.cache, BackboneSource(a.backbone))

@@ -498,6 +498,31 @@ def read_log(path: str | Path) -> Log:
     return Log(path=log_dir, name=str(name), rig=rig, frames=frames, source=raw.get("source", {}))
 
 
+def find_logs(paths: list[str]) -> list[Path]:
+    """Log folders named by ``paths``: each is a log (holds the manifest) or a folder of logs.
+
+    Hidden sub-folders are skipped: ``LogWriter`` stages unfinished logs in ``.NAME.*.staging``.
+    """
+    found = []
+    for arg in paths:
+        path = Path(arg)
+        if (path / MANIFEST).is_file():
+            found.append(path)
+            continue
+        if not path.is_dir():
+            raise LogFormatError(f"{path}: no such folder")
+        inner = [p for p in sorted(path.iterdir()) if not p.name.startswith(".") and (p / MANIFEST).is_file()]
+        if not inner:
+            raise LogFormatError(f"{path}: no log found (a log is a folder with {MANIFEST}, or a folder of such)")
+        found.extend(inner)
+    return found
+
+
+def open_logs(paths: list[str]) -> list[Log]:
+    """The logs named by ``paths`` (see :func:`find_logs`), manifests validated."""
+    return [read_log(p) for p in find_logs(paths)]
+
+
 # --- writer -------------------------------------------------------------------------------------
 
 
@@ -650,5 +675,7 @@ __all__ = [
     "LogFormatError",
     "LogWriter",
     "Rig",
+    "find_logs",
+    "open_logs",
     "read_log",
 ]

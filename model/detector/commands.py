@@ -7,13 +7,13 @@ import json
 from pathlib import Path
 
 from model.atomic import atomic_write_text
+from model.data.log import open_logs
 from model.detector.decoder import DetectorConfig, PriorConfig
 from model.detector.evaluation import evaluate_detector
 from model.detector.training import DetectorTrainConfig, distributed_context, load_detector, train_detector
 from model.errors import UserError
 from model.priors.cache import FeatureCache
 from model.priors.sources import BackboneSource
-from model.priors.training import open_logs
 
 
 def _cache(a: argparse.Namespace, logs) -> FeatureCache:

@@ -12,6 +12,7 @@ from model.classes import CLASS_NAMES
 from model.data.log import Log
 from model.detector.decoder import PriorDETR3D, camera_tensors
 from model.detector.metrics3d import MAX_RANGE, ap_bev_iou, ap_centre_distance
+from model.detector.training import seen_by_a_camera
 
 #: Predictions kept per frame (best scores over queries and classes, as DETR3D does).
 MAX_PREDICTIONS = 100
@@ -92,7 +93,7 @@ def evaluate_detector(model: PriorDETR3D, logs: list[Log], priors_of, progress: 
         with torch.no_grad():
             outputs, trace = model(priors_of(frame), cams, lidar, trace=True)
         pred = postprocess(outputs[-1]["logits"], outputs[-1]["boxes"])
-        seen = ~(frame.visibility <= 0)
+        seen = seen_by_a_camera(frame)
         gt_boxes, gt_classes = frame.boxes[seen], frame.classes[seen]
         predictions.append((pred["boxes"], pred["scores"], pred["classes"]))
         truths.append((gt_boxes, gt_classes))

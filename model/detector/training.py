@@ -48,12 +48,17 @@ class DetectorTrainConfig:
     checkpoint_every: int = 200
 
 
+def seen_by_a_camera(frame) -> np.ndarray:
+    """Mask ``[N]`` of the frame's boxes that some camera sees (an unknown visibility counts as
+    seen): the objects a camera-only detector is asked to find."""
+    return ~(frame.visibility <= 0)
+
+
 def frame_targets(frame, max_range: float) -> dict[str, torch.Tensor]:
     """Targets of one frame: ``classes`` [M] and ``boxes`` [M, 7] (ego frame) of the objects within
     ``max_range`` metres that at least one camera sees (visibility unknown counts as seen)."""
     dist_bev = np.hypot(frame.boxes[:, 0], frame.boxes[:, 1])
-    seen = ~(frame.visibility <= 0)  # NaN (unknown) is kept
-    keep = (dist_bev <= max_range) & seen
+    keep = (dist_bev <= max_range) & seen_by_a_camera(frame)
     return {
         "classes": torch.from_numpy(frame.classes[keep]).long(),
         "boxes": torch.from_numpy(frame.boxes[keep]).float(),

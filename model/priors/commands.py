@@ -8,9 +8,10 @@ import json
 from pathlib import Path
 
 from model.atomic import atomic_write_text
+from model.data.log import open_logs
 from model.errors import UserError
 from model.priors.evaluation import evaluate_priors
-from model.priors.training import TrainConfig, load_backbone, open_logs, train_backbone
+from model.priors.training import TrainConfig, load_backbone, train_backbone
 
 #: Logs of each preset that eval-backbone generates when none are on disk.
 PRESET_LOGS = {"val": 6, "test": 8}

@@ -21,7 +21,7 @@ from torch.utils.data import DataLoader, Dataset
 from tqdm import tqdm
 
 from model.checkpoint import checkpoint_paths, load_module_state, read_checkpoint, save_checkpoint
-from model.data.log import Log, read_log
+from model.data.log import Log, open_logs
 from model.errors import UserError
 from model.priors.backbone import BackboneConfig, MultiTaskBackbone
 from model.priors.heatmap import encode_targets
@@ -59,23 +59,6 @@ class TrainConfig:
             "semantic_class_weights": [1.0, 2.0, 4.0],
         }
     )
-
-
-def open_logs(paths: list[str]) -> list[Log]:
-    """Logs named by ``paths`` (a log folder, or a folder of logs), validated manifests only."""
-    logs = []
-    for arg in paths:
-        p = Path(arg)
-        if (p / "manifest.json").is_file():
-            logs.append(read_log(p))
-        elif p.is_dir():
-            inner = sorted(q for q in p.iterdir() if (q / "manifest.json").is_file() and not q.name.startswith("."))
-            if not inner:
-                raise UserError(f"{p}: no log found (a log is a folder with manifest.json, or a folder of such)")
-            logs.extend(read_log(q) for q in inner)
-        else:
-            raise UserError(f"{p}: no such folder")
-    return logs
 
 
 def frame_images(frame, cameras: tuple[str, ...]) -> torch.Tensor:
