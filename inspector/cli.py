@@ -135,7 +135,11 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
 
 def _add_report(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("report", help="regenerate docs/results.md: the paper's tables and figures")
-    p.add_argument("--runs", default="runs", help="folder with one sub-folder per variant (see docs/detector.md)")
+    p.add_argument(
+        "--checkpoints",
+        default="sample_logs/checkpoints",
+        help="folder of shipped decoders (default: sample_logs/checkpoints)",
+    )
     p.add_argument("--logs", nargs="*", default=None, help="logs to evaluate (default: the test preset)")
     p.add_argument("--backbone", default="sample_logs/checkpoints/backbone", help="backbone checkpoint")
     p.add_argument("--cache", default="data/cache", help="feature cache folder")
@@ -154,7 +158,7 @@ def _add_report(sub: argparse._SubParsersAction) -> None:
         logs = open_logs(a.logs) if a.logs else preset_logs(Path(a.presets_dir), "test")
         cache = FeatureCache(a.cache, BackboneSource(a.backbone))
         cache.build(logs)
-        build_report(Path(a.runs), logs, cache, Path(a.out))
+        build_report(Path(a.checkpoints), logs, cache, Path(a.out))
         print(f"wrote {a.out}")
         return 0
 

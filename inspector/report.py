@@ -1,15 +1,13 @@
 """``priorlens report``: the paper's tables and figures for the trained variants, as
 ``docs/results.md`` with PNGs beside it.
 
-A runs folder holds one sub-folder per variant, named after its priors with dashes (``none``,
-``feat``, ``feat-loc``, ``feat-loc-query``, ``feat-lidar``), each with its ``detector`` checkpoint;
-``overfit-none`` and ``overfit-feat-loc-query`` hold the overfitting runs whose learning curves
-the report draws (paper Sec. IV-D). Missing variants are reported as missing, not skipped silently.
+It reads a folder of shipped decoders (:mod:`model.detector.zoo`: ``detector-<variant>`` per
+variant and the learning histories ``overfit-<variant>.json`` of the overfitting runs, paper
+Sec. IV-D). Missing variants are reported as missing, not skipped silently.
 """
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -18,19 +16,11 @@ import torch
 
 from inspector.plots import line_plot, png_bytes
 from model.atomic import atomic_write_bytes, atomic_write_text
-from model.checkpoint import checkpoint_paths
 from model.detector.decoder import camera_tensors
 from model.detector.evaluation import evaluate_detector
 from model.detector.training import load_detector
+from model.detector.zoo import ABLATION, OVERFIT, VARIANTS, available, overfit_history
 from model.priors.cache import FeatureCache
-
-VARIANTS = ("none", "feat", "feat,loc", "feat,loc,query")
-ABLATION = "feat,lidar"
-OVERFIT = ("none", "feat,loc,query")
-
-
-def run_folder(runs: Path, priors: str, overfit: bool = False) -> Path:
-    return runs / (("overfit-" if overfit else "") + priors.replace(",", "-")) / "detector"
 
 
 def decoder_time_ms(model, logs, priors_of, frames: int = 10) -> float:
@@ -54,16 +44,13 @@ def epochs_to_reach(history: dict, loss: float) -> float:
     return float("inf")
 
 
-def build_report(runs: Path, logs: list, cache: FeatureCache, out: Path) -> str:
-    """Evaluate every variant found under ``runs`` on ``logs`` and write ``out`` (markdown) and its
+def build_report(folder: Path, logs: list, cache: FeatureCache, out: Path) -> str:
+    """Evaluate every variant found in ``folder`` on ``logs`` and write ``out`` (markdown) and its
     PNGs; returns the markdown."""
     out.parent.mkdir(parents=True, exist_ok=True)
-    figures, missing = {}, []
-    for priors in (*VARIANTS, ABLATION):
-        path = run_folder(runs, priors)
-        if not checkpoint_paths(path)[1].is_file():
-            missing.append(priors)
-            continue
+    figures, found = {}, available(folder)
+    missing = [p for p in (*VARIANTS, ABLATION) if p not in found]
+    for priors, path in found.items():
         model, _ = load_detector(path)
         f = evaluate_detector(model, logs, cache)
         f.pop("predictions")
@@ -86,7 +73,8 @@ def build_report(runs: Path, logs: list, cache: FeatureCache, out: Path) -> str:
             label = f"{priors} (lidar ablation)" if priors == ABLATION else priors
             lines.append(f"| {label} | {f[key]['vehicle']:.3f} | {f[key]['human']:.3f} |")
         lines.append("")
-    lines += _paper_checks(figures, runs)
+    histories = {p: h for p in OVERFIT if (h := overfit_history(folder, p)) is not None}
+    lines += _paper_checks(figures, histories)
     lines += [
         "## Smearing and reference-point coverage",
         "",
@@ -114,12 +102,10 @@ def build_report(runs: Path, logs: list, cache: FeatureCache, out: Path) -> str:
                 out.parent / name, png_bytes(line_plot(series, f"PR at BEV IoU 0.1, {cls} (x recall)", log_y=False))
             )
             lines += [f"![precision-recall, {cls}]({name})", ""]
-    curves = {}
-    for priors in OVERFIT:
-        meta = checkpoint_paths(run_folder(runs, priors, overfit=True))[1]
-        if meta.is_file():
-            hist = json.loads(meta.read_text())["history"]["loss"]
-            curves[priors] = (np.array([r["epoch"] for r in hist]), np.array([r["total"] for r in hist]))
+    curves = {
+        p: (np.array([r["epoch"] for r in h["loss"]]), np.array([r["total"] for r in h["loss"]]))
+        for p, h in histories.items()
+    }
     if curves:
         atomic_write_bytes(
             out.parent / "results-learning-curves.png",
@@ -131,7 +117,7 @@ def build_report(runs: Path, logs: list, cache: FeatureCache, out: Path) -> str:
     return text
 
 
-def _paper_checks(figures: dict, runs: Path) -> list[str]:
+def _paper_checks(figures: dict, histories: dict) -> list[str]:
     """The paper's claims, checked against these figures (reported, never tuned for)."""
     lines = ["## Against the paper", ""]
     v = {p: f["ap_bev_iou_0.1"]["vehicle"] for p, f in figures.items()}
@@ -149,9 +135,8 @@ def _paper_checks(figures: dict, runs: Path) -> list[str]:
         lines.append(f"- largest single gain: {max(gains, key=gains.get)} ({steps}).")
         s_all, s_none = figures["feat,loc,query"]["smearing"]["per_object"], figures["none"]["smearing"]["per_object"]
         lines.append(f"- smearing, all priors / vanilla: {s_all:.3f} / {s_none:.3f} (paper claim: at most a third).")
-    metas = [checkpoint_paths(run_folder(runs, p, overfit=True))[1] for p in OVERFIT]
-    if all(m.is_file() for m in metas):
-        vanilla, priors = (json.loads(m.read_text())["history"] for m in metas)
+    if all(p in histories for p in OVERFIT):
+        vanilla, priors = (histories[p] for p in OVERFIT)
         final = vanilla["loss"][-1]["total"]
         e_v, e_p = vanilla["loss"][-1]["epoch"], epochs_to_reach(priors, final)
         lines.append(

@@ -171,3 +171,14 @@ def optimizer_from_tensors(
         idx, key = name.split(".", 1)
         state.setdefault(int(idx), {})[key] = value
     optimizer.load_state_dict({"state": state, "param_groups": extra["param_groups"]})
+
+
+def save_half_copy(source: str | Path, dest: str | Path) -> Path:
+    """Copy a checkpoint with its floating-point tensors in float16 (half the bytes), keeping its
+    kind, config and history; returns the new weights path."""
+    weights, meta = checkpoint_paths(source)
+    doc = json.loads(meta.read_text())
+    tensors = load_safetensors(weights.read_bytes())
+    half = {k: (v.half() if v.is_floating_point() else v) for k, v in tensors.items()}
+    history = doc.get("history", {}) | {"shipped_as": "float16"}
+    return save_checkpoint(dest, doc["kind"], doc["config"], half, history)

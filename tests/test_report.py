@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import torch
 
-from inspector.report import build_report, run_folder
+from inspector.report import build_report
 from model.checkpoint import save_checkpoint
 from model.data.log import read_log
 from model.detector.decoder import DetectorConfig, PriorConfig
 from model.detector.training import DetectorTrainConfig, train_detector
+from model.detector.zoo import run_folder, ship
 from model.priors.backbone import MultiTaskBackbone
 from model.priors.cache import FeatureCache
 from model.priors.sources import BackboneSource
@@ -29,14 +30,24 @@ def test_report_writes_the_tables_the_checks_and_the_figures(tiny_log, tmp_path)
     save_checkpoint(tmp_path / "bb", BACKBONE_KIND, SMALL, MultiTaskBackbone(SMALL).state_dict())
     cache = FeatureCache(tmp_path / "cache", BackboneSource(tmp_path / "bb"))
     runs = tmp_path / "runs"
-    for priors in ("none", "feat", "feat,loc", "feat,loc,query"):
-        train_detector(
-            [log], cache, run_folder(runs, priors).parent, _config(priors), DetectorTrainConfig(epochs=1), False
-        )
+    for priors in ("none", "feat", "feat,loc", "feat,loc,query", "feat,lidar"):
+        train_detector([log], cache, run_folder(runs, priors), _config(priors), DetectorTrainConfig(epochs=1), False)
     for priors in ("none", "feat,loc,query"):
-        out = run_folder(runs, priors, overfit=True).parent
+        out = run_folder(runs, priors, overfit=True)
         train_detector([log], cache, out, _config(priors), DetectorTrainConfig(epochs=9), False)
-    text = build_report(runs, [log], cache, tmp_path / "docs" / "results.md")
+    shipped = tmp_path / "shipped"
+    written = ship(runs, shipped)
+    assert sorted(p.name for p in shipped.iterdir()) == sorted(
+        [
+            f"detector-{v}.{ext}"
+            for v in ("none", "feat", "feat-loc", "feat-loc-query", "feat-lidar")
+            for ext in ("json", "safetensors")
+        ]
+        + ["overfit-none.json", "overfit-feat-loc-query.json"]
+    )
+    assert len(written) == 7
+    (shipped / "detector-feat-lidar.json").unlink()  # a missing variant is reported, not skipped silently
+    text = build_report(shipped, [log], cache, tmp_path / "docs" / "results.md")
     assert "## Table 1: AP at BEV IoU 0.1" in text and "## Table 2: AP at 4 m centre distance" in text
     assert "| feat,loc,query |" in text and "Variants not found: feat,lidar." in text
     assert "rises in the paper's order:" in text and "overfitting: all priors reach" in text

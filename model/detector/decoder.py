@@ -93,8 +93,8 @@ class DetectorConfig:
     pc_range: tuple[float, ...] = (-60.0, -60.0, -3.0, 60.0, 60.0, 5.0)
     ray_step: float = 5.0
     ray_max_depth: float = 60.0
-    max_rays: int = 80
-    lidar_queries: int = 600
+    max_rays: int = 40
+    lidar_queries: int = 480
 
 
 def inverse_sigmoid(x: torch.Tensor, eps: float = 1e-5) -> torch.Tensor:

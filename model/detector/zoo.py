@@ -1,0 +1,78 @@
+"""The trained decoders as a set: one checkpoint per paper variant in one folder.
+
+Training writes run folders (``runs/<variant>/detector``, variant spelled with dashes, and
+``runs/overfit-<variant>`` for the overfitting runs of the paper's Sec. IV-D). Shipping copies the
+five checkpoints into one folder as ``detector-<variant>.{safetensors,json}`` in float16 and keeps
+only the learning history of the overfitting runs (``overfit-<variant>.json``); the report and the
+inspector read that folder.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from model.atomic import atomic_write_text
+from model.checkpoint import checkpoint_paths, save_half_copy
+from model.errors import UserError
+
+VARIANTS = ("none", "feat", "feat,loc", "feat,loc,query")  # the paper's Tables 1 and 2, in order
+ABLATION = "feat,lidar"  # lidar points instead of rays, beside feat,loc
+ALL_VARIANTS = (*VARIANTS, ABLATION)
+OVERFIT = ("none", "feat,loc,query")  # vanilla and all priors (paper Fig. 5)
+SHIPPED = Path("sample_logs/checkpoints")
+
+
+def slug(priors: str) -> str:
+    return priors.replace(",", "-")
+
+
+def run_folder(runs: str | Path, priors: str, overfit: bool = False) -> Path:
+    """The training run folder of a variant (``priorlens train --out``)."""
+    return Path(runs) / (("overfit-" if overfit else "") + slug(priors))
+
+
+def detector_path(folder: str | Path, priors: str) -> Path:
+    """The checkpoint NAME (without suffix) of a variant in a shipped folder."""
+    return Path(folder) / f"detector-{slug(priors)}"
+
+
+def overfit_history_path(folder: str | Path, priors: str) -> Path:
+    return Path(folder) / f"overfit-{slug(priors)}.json"
+
+
+def available(folder: str | Path) -> dict[str, Path]:
+    """Variant name -> checkpoint NAME for every variant whose checkpoint is in ``folder``."""
+    return {
+        p: detector_path(folder, p) for p in ALL_VARIANTS if checkpoint_paths(detector_path(folder, p))[1].is_file()
+    }
+
+
+def overfit_history(folder: str | Path, priors: str) -> dict | None:
+    """The learning history of a variant's overfitting run, or None when it is not there."""
+    path = overfit_history_path(folder, priors)
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text())["history"]
+    except (json.JSONDecodeError, KeyError, TypeError):
+        raise UserError(f"{path}: expected a JSON object with a 'history' of training losses") from None
+
+
+def ship(runs: str | Path, dest: str | Path) -> list[Path]:
+    """Copy the finished runs under ``runs`` into ``dest``; returns the files written."""
+    written = []
+    for priors in ALL_VARIANTS:
+        source = run_folder(runs, priors) / "detector"
+        if not checkpoint_paths(source)[1].is_file():
+            raise UserError(f"{source}.json: expected the finished run of --priors {priors}")
+        written.append(save_half_copy(source, detector_path(dest, priors)))
+    for priors in OVERFIT:
+        meta = checkpoint_paths(run_folder(runs, priors, overfit=True) / "detector")[1]
+        if not meta.is_file():
+            raise UserError(f"{meta}: expected the finished overfitting run of --priors {priors}")
+        doc = json.loads(meta.read_text())
+        out = overfit_history_path(dest, priors)
+        atomic_write_text(out, json.dumps({"priors": priors, "history": doc["history"]}, indent=1) + "\n")
+        written.append(out)
+    return written
