@@ -5,7 +5,7 @@ LOGS ?= sample_logs
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test bootstrap bench sample-logs
+.PHONY: demo test bootstrap bench sample-logs retrain
 
 bootstrap:
 	@bash scripts/bootstrap.sh
@@ -25,3 +25,8 @@ bench: bootstrap
 sample-logs: bootstrap
 	$(BIN)/priorlens synth --preset test --logs 2 --frames 40 --seed 0 --out sample_logs --sample --workers 2
 	$(BIN)/python scripts/sample_logs_readme.py sample_logs
+
+# Retrains everything we ship from scratch (data, backbone, the decoders), ships the checkpoints
+# and rewrites docs/results.md: about 3.5 hours on 2 cores. See scripts/retrain.sh.
+retrain:
+	bash scripts/retrain.sh

@@ -133,6 +133,25 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def _add_cache(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("cache", help="run the backbone once over logs and keep its priors for training and eval")
+    p.add_argument("--logs", nargs="+", required=True, help="log folders, or folders that contain logs")
+    p.add_argument("--backbone", default="sample_logs/checkpoints/backbone", help="backbone checkpoint")
+    p.add_argument("--cache", default="data/cache", help="feature cache folder")
+
+    def run(a: argparse.Namespace) -> int:
+        from model.data.log import open_logs
+        from model.priors.cache import FeatureCache
+        from model.priors.sources import BackboneSource
+
+        cache = FeatureCache(a.cache, BackboneSource(a.backbone))
+        computed = cache.build(open_logs(a.logs))
+        print(f"{cache.folder}: {computed} frames computed, the rest were cached")
+        return 0
+
+    p.set_defaults(func=run)
+
+
 def _add_report(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("report", help="regenerate docs/results.md: the paper's tables and figures")
     p.add_argument(
@@ -175,6 +194,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_eval_backbone(sub)
     _add_train(sub)
     _add_eval(sub)
+    _add_cache(sub)
     _add_report(sub)
     return parser
 

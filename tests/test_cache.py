@@ -45,3 +45,14 @@ def test_a_new_checkpoint_gets_a_new_cache_and_damage_is_recomputed(tiny_log, tm
     path.write_bytes(b"damaged")
     assert second(log.frames[0]).semantic.shape[0] == 2  # recomputed, not an error
     assert second.prune() == [first.folder] and not first.folder.exists()
+
+
+def test_the_cache_command_fills_the_cache_once(tiny_log, tmp_path, capsys):
+    from inspector.cli import main
+
+    _source(tmp_path, 0)
+    args = ["cache", "--logs", str(tiny_log), "--backbone", str(tmp_path / "bb0"), "--cache", str(tmp_path / "c")]
+    assert main(args) == 0
+    assert f"{len(read_log(tiny_log))} frames computed" in capsys.readouterr().out
+    assert main(args) == 0
+    assert ": 0 frames computed" in capsys.readouterr().out

@@ -1,0 +1,45 @@
+#!/usr/bin/env bash
+# Retrains everything we ship from scratch (`make retrain`): the synthetic train/val/test logs,
+# the 2D backbone, the feature cache, the seven decoder runs (five variants and two overfitting
+# runs), then ships the checkpoints into sample_logs/checkpoints and rewrites docs/results.md.
+# Every stage resumes: finished logs are kept, training runs continue from runs/*/last.
+# On 2 cores: data about 25 min, backbone about 70 min, cache 5 min, decoders about 110 min.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/bootstrap.sh
+P=.venv/bin/priorlens
+
+synth() {  # preset, number of logs
+    local last
+    last=$(printf "data/%s/%s-%06d/manifest.json" "$1" "$1" $(($2 - 1)))
+    [[ -f $last ]] || $P synth --preset "$1" --logs "$2" --frames 40 --out "data/$1" --workers 2
+}
+synth train 40
+synth val 6
+synth test 8
+
+$P train-backbone --logs data/train --val-logs data/val --epochs 5 --out runs/backbone
+.venv/bin/python scripts/ship_checkpoint.py runs/backbone/backbone sample_logs/checkpoints/backbone
+
+# Fill the cache once, then train two decoders at a time, one thread each (faster on 2 cores
+# than one run on two threads). Each run logs to runs/<run>/train.log.
+$P cache --logs data/train data/val data/test
+export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
+running=0
+while read -r line; do
+    run=$(sed 's/.*--out \([^ ]*\).*/\1/' <<< "$line")
+    mkdir -p "$run"
+    echo "priorlens train $line  (log: $run/train.log)"
+    # shellcheck disable=SC2086  # the line holds several flags
+    $P train --logs data/train $line > "$run/train.log" 2>&1 &
+    running=$((running + 1))
+    if ((running == 2)); then
+        wait -n
+        running=$((running - 1))
+    fi
+done < scripts/decoder_runs.txt
+wait
+unset OMP_NUM_THREADS MKL_NUM_THREADS
+
+.venv/bin/python scripts/ship_detectors.py runs sample_logs/checkpoints
+$P report
