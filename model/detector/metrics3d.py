@@ -215,3 +215,38 @@ def ap_centre_distance(
     """The paper's AP at 4 m BEV centre distance within 50 m: :func:`ap_3d` with
     ``criterion="distance"``."""
     return ap_3d(predictions, ground_truth, "distance", threshold, classes, max_range)
+
+
+def frame_outcomes(
+    boxes: np.ndarray,
+    scores: np.ndarray,
+    classes: np.ndarray,
+    gt_boxes: np.ndarray,
+    gt_classes: np.ndarray,
+    min_score: float,
+    threshold: float = BEV_IOU_THRESHOLD,
+    max_range: float = MAX_RANGE,
+) -> dict[str, np.ndarray]:
+    """True and false positives and misses of one frame at a score threshold, matched as the AP
+    does (greedy by score, one ground-truth box per prediction, same class, BEV IoU >= ``threshold``,
+    within ``max_range``).
+
+    Returns ``pred_match`` [N] (index of the matched ground-truth box, -1 for a false positive, -2
+    for a prediction below ``min_score`` or out of range) and ``gt_match`` [M] (index of the
+    matching prediction, -1 for a miss, -2 for a box out of range).
+    """
+    boxes, gt_boxes = np.asarray(boxes, np.float64).reshape(-1, 7), np.asarray(gt_boxes, np.float64).reshape(-1, 7)
+    scores, classes, gt_classes = np.asarray(scores).reshape(-1), np.asarray(classes), np.asarray(gt_classes)
+    pred_match = np.full(len(boxes), -2, np.int64)
+    gt_match = np.where(_in_range(gt_boxes, max_range), -1, -2).astype(np.int64)
+    live = np.flatnonzero((scores >= min_score) & _in_range(boxes, max_range))
+    iou = bev_iou(boxes[live], gt_boxes)  # [K, M]
+    for k in np.argsort(-scores[live], kind="stable"):
+        i = live[k]
+        ok = (gt_match == -1) & (gt_classes == classes[i]) & (iou[k] >= threshold)
+        if ok.any():
+            j = int(np.argmax(np.where(ok, iou[k], -np.inf)))
+            pred_match[i], gt_match[j] = j, i
+        else:
+            pred_match[i] = -1
+    return {"pred_match": pred_match, "gt_match": gt_match}

@@ -231,6 +231,10 @@ class OracleSource:
         images = torch.from_numpy(np.stack([frame.image(cam) for cam in cams]))  # [N_cam, H, W, 3] uint8
         with torch.no_grad():
             features = list(self.features(images.permute(0, 3, 1, 2).float() / 255.0))
+        return self.with_features(frame, features)
+
+    def with_features(self, frame: Frame, features: list[torch.Tensor]) -> PriorOutputs:
+        """The oracle's priors of ``frame`` around image features computed elsewhere (a cache)."""
         priors = self.camera_priors(frame)
         return PriorOutputs(
             features=features,

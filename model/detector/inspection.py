@@ -1,0 +1,237 @@
+"""Running the decoder for inspection: one frame at a time, with what-ifs on its priors.
+
+The inspector and the exporters ask for a frame under a variant and a set of what-ifs; this module
+does the work and remembers it. The backbone runs once per frame (its priors are kept in a bounded
+LRU), the what-ifs are applied to a copy, the decoder runs with a full :class:`DecoderTrace` (kept
+in a second bounded LRU, so flipping a toggle back costs nothing), and the last block's output is
+post-processed, matched to the ground truth and scored for the frame.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from model.data.log import Frame
+from model.detector.decoder import DecoderTrace, PriorDETR3D, camera_tensors
+from model.detector.evaluation import postprocess
+from model.detector.matcher import HungarianMatcher
+from model.detector.metrics3d import frame_outcomes
+from model.detector.training import frame_targets, load_detector
+from model.detector.zoo import ALL_VARIANTS, available
+from model.errors import UserError
+from model.priors.interface import Detections2D, PriorOutputs
+from model.priors.oracle import OracleKnobs, OracleSource
+from model.priors.sources import BackboneSource
+
+#: Frames whose backbone priors stay in memory (about 3 MB each at 6 x 384 x 224).
+PRIOR_FRAMES = 24
+#: Decoder results that stay in memory (frame x variant x what-ifs).
+TRACES = 96
+#: Ground truth within this range (metres) is what the matcher pairs queries with, as in training.
+TARGET_RANGE = 60.0
+
+
+class BoundedLRU:
+    """A dict that keeps its ``capacity`` most recently used entries and drops the rest."""
+
+    def __init__(self, capacity: int):
+        if capacity < 1:
+            raise ValueError(f"capacity: expected at least 1, got {capacity}")
+        self.capacity = capacity
+        self._items: OrderedDict = OrderedDict()
+
+    def get(self, key):
+        if key not in self._items:
+            return None
+        self._items.move_to_end(key)
+        return self._items[key]
+
+    def put(self, key, value) -> None:
+        self._items[key] = value
+        self._items.move_to_end(key)
+        while len(self._items) > self.capacity:
+            self._items.popitem(last=False)
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+
+@dataclass(frozen=True)
+class ManualBox:
+    """A 2D detection added by hand: ``xyxy`` pixels of ``camera``, class id, objectness."""
+
+    camera: str
+    xyxy: tuple[float, float, float, float]
+    class_id: int
+    score: float = 1.0
+
+
+@dataclass(frozen=True)
+class WhatIf:
+    """Inference-time changes to the priors the decoder sees (none by default).
+
+    ``blank_semantic`` / ``blank_depth``: the map is set to zero; ``drop_camera``: that camera's
+    2D boxes are removed; ``oracle``: the priors come from the ground-truth oracle with these
+    knobs instead of the backbone (the image features stay the backbone's); ``deleted``: (camera,
+    detection index) pairs removed from the source's boxes; ``added``: boxes added by hand.
+    """
+
+    blank_semantic: bool = False
+    blank_depth: bool = False
+    drop_camera: str | None = None
+    oracle: OracleKnobs | None = None
+    deleted: tuple[tuple[str, int], ...] = ()
+    added: tuple[ManualBox, ...] = ()
+
+
+def apply_what_ifs(priors: PriorOutputs, cameras: tuple[str, ...], what: WhatIf) -> PriorOutputs:
+    """A copy of ``priors`` with ``what``'s blanking, dropping, deletions and additions applied
+    (``oracle`` is a choice of source, made before). Deleted indices refer to the source's boxes."""
+    for name in [what.drop_camera, *(c for c, _ in what.deleted), *(b.camera for b in what.added)]:
+        if name is not None and name not in cameras:
+            raise UserError(f"what-if: unknown camera {name!r}; expected one of {', '.join(cameras)}")
+    detections = []
+    for name, det in zip(cameras, priors.detections):
+        keep = torch.ones(len(det), dtype=torch.bool)
+        for cam, index in what.deleted:
+            if cam == name and 0 <= index < len(det):
+                keep[index] = False
+        if what.drop_camera == name:
+            keep[:] = False
+        added = [b for b in what.added if b.camera == name]
+        boxes = [det.boxes[keep].float(), torch.tensor([b.xyxy for b in added], dtype=torch.float32).reshape(-1, 4)]
+        classes = [det.classes[keep].long(), torch.tensor([b.class_id for b in added], dtype=torch.long)]
+        scores = [det.scores[keep].float(), torch.tensor([b.score for b in added], dtype=torch.float32)]
+        detections.append(Detections2D(torch.cat(boxes), torch.cat(classes), torch.cat(scores)))
+    return PriorOutputs(
+        features=priors.features,
+        detections=detections,
+        semantic=torch.zeros_like(priors.semantic) if what.blank_semantic else priors.semantic,
+        depth=torch.zeros_like(priors.depth) if what.blank_depth else priors.depth,
+        image_size=priors.image_size,
+    )
+
+
+@dataclass
+class FrameResult:
+    """One decoder run on one frame.
+
+    ``priors``: what the decoder saw (after the what-ifs); ``trace``: the full trace; ``predictions``:
+    the best (query, class) pairs of the last block (:func:`postprocess`: ``boxes`` [K, 7],
+    ``scores`` [K], ``classes`` [K], ``queries`` [K]); ``match_gt`` [Q]: per query the index into
+    the frame's boxes that the Hungarian matcher gives it (-1: none) and ``match_cost`` [Q] its cost
+    (NaN: none); ``decoder_ms``: wall time of the decoder forward pass.
+    """
+
+    variant: str
+    priors: PriorOutputs
+    trace: DecoderTrace
+    predictions: dict[str, np.ndarray]
+    match_gt: np.ndarray
+    match_cost: np.ndarray
+    decoder_ms: float
+    cached: bool = field(default=False)
+
+    def outcomes(self, frame: Frame, min_score: float) -> dict[str, np.ndarray]:
+        """True and false positives and misses at BEV IoU 0.1 (:func:`frame_outcomes`)."""
+        p = self.predictions
+        return frame_outcomes(p["boxes"], p["scores"], p["classes"], frame.boxes, frame.classes, min_score)
+
+
+class Inspection:
+    """The decoders of every available variant over one backbone, with bounded caches of recent
+    frames' priors (:data:`PRIOR_FRAMES`) and decoder results (:data:`TRACES`). Thread-safe: one
+    frame is computed at a time."""
+
+    def __init__(self, backbone: str | Path, checkpoints: str | Path | dict[str, Path]):
+        self.source = BackboneSource(backbone)
+        self.oracle = OracleSource(self.source.features)
+        self.checkpoints = available(checkpoints) if isinstance(checkpoints, (str, Path)) else dict(checkpoints)
+        self._models: dict[str, PriorDETR3D] = {}
+        self._priors = BoundedLRU(PRIOR_FRAMES)
+        self._results = BoundedLRU(TRACES)
+        self._matcher = HungarianMatcher()
+        self._lock = threading.RLock()
+
+    @property
+    def variants(self) -> list[str]:
+        """The variants with a checkpoint, in the paper's order."""
+        return [v for v in ALL_VARIANTS if v in self.checkpoints]
+
+    def model(self, variant: str) -> PriorDETR3D:
+        if variant not in self.checkpoints:
+            have = ", ".join(self.variants) or "none"
+            raise UserError(f"no checkpoint for the variant {variant!r} (available: {have})")
+        with self._lock:
+            if variant not in self._models:
+                self._models[variant] = load_detector(self.checkpoints[variant])[0]
+            return self._models[variant]
+
+    def backbone_priors(self, frame: Frame) -> PriorOutputs:
+        """The backbone's priors of ``frame``, computed once while it stays in the LRU."""
+        key = (str(frame.log_dir), frame.index)
+        with self._lock:
+            priors = self._priors.get(key)
+            if priors is None:
+                priors = self.source(frame)
+                self._priors.put(key, priors)
+            return priors
+
+    def priors(self, frame: Frame, what: WhatIf = WhatIf()) -> PriorOutputs:
+        """The priors the decoder sees for ``frame`` under ``what``."""
+        base = self.backbone_priors(frame)
+        if what.oracle is not None:
+            self.oracle.knobs = what.oracle
+            base = self.oracle.with_features(frame, base.features)
+        return apply_what_ifs(base, frame.rig.camera_names, what)
+
+    def run(self, frame: Frame, variant: str, what: WhatIf = WhatIf()) -> FrameResult:
+        """Decoder output and full trace of ``frame`` under ``variant`` and ``what`` (cached)."""
+        key = (str(frame.log_dir), frame.index, variant, what)
+        with self._lock:
+            result = self._results.get(key)
+            if result is not None:
+                return dataclasses.replace(result, cached=True)
+            model = self.model(variant)
+            priors = self.priors(frame, what)
+            lidar = None
+            if model.config.priors.lidar:
+                points = frame.lidar()
+                if points is None:
+                    raise UserError(f"{frame.log_dir}: the variant {variant} needs lidar, and this log has none")
+                lidar = torch.from_numpy(points)
+            cams = camera_tensors(frame.rig)
+            start = time.perf_counter()
+            with torch.no_grad():
+                outputs, trace = model(priors, cams, lidar, trace="full")
+            decoder_ms = 1000 * (time.perf_counter() - start)
+            last = outputs[-1]
+            match_gt, match_cost = self._match(frame, last)
+            result = FrameResult(
+                variant, priors, trace, postprocess(last["logits"], last["boxes"]), match_gt, match_cost, decoder_ms
+            )
+            self._results.put(key, result)
+            return result
+
+    def _match(self, frame: Frame, last: dict) -> tuple[np.ndarray, np.ndarray]:
+        """Per query: the frame box the training matcher pairs it with (-1: none) and the cost."""
+        q = len(last["logits"])
+        match_gt, match_cost = np.full(q, -1, np.int64), np.full(q, np.nan)
+        targets = frame_targets(frame, TARGET_RANGE)
+        rows = np.flatnonzero(
+            (np.hypot(frame.boxes[:, 0], frame.boxes[:, 1]) <= TARGET_RANGE) & ~(frame.visibility <= 0)
+        )  # the frame boxes frame_targets kept, in its order
+        if len(rows) and q:
+            pred, tgt = self._matcher(last["logits"][None], last["boxes"][None], [targets])[0]
+            cost = self._matcher.cost_matrix(last["logits"], last["boxes"], targets["classes"], targets["boxes"])
+            match_gt[pred.numpy()] = rows[tgt.numpy()]
+            match_cost[pred.numpy()] = cost[pred, tgt].numpy()
+        return match_gt, match_cost

@@ -1,0 +1,119 @@
+"""Inference for inspection: what-ifs on the priors, cached runs, query matches, frame outcomes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from model.checkpoint import save_checkpoint
+from model.data.log import read_log
+from model.detector.decoder import DetectorConfig, PriorConfig, PriorDETR3D
+from model.detector.inspection import BoundedLRU, Inspection, ManualBox, WhatIf, apply_what_ifs
+from model.detector.matcher import HungarianMatcher
+from model.detector.metrics3d import frame_outcomes
+from model.detector.training import DETECTOR_KIND, frame_targets
+from model.detector.zoo import detector_path
+from model.errors import UserError
+from model.priors.backbone import MultiTaskBackbone
+from model.priors.oracle import OracleKnobs
+from model.priors.training import BACKBONE_KIND
+from tests.test_backbone import SMALL
+
+
+def small_config(priors: str) -> DetectorConfig:
+    return DetectorConfig(
+        priors=PriorConfig.parse(priors), embed_dim=16, num_heads=2, num_layers=3, ffn_dim=32,
+        num_queries=20, feature_channels=SMALL.fpn_channels, max_rays=8, lidar_queries=20,
+    )  # fmt: skip
+
+
+def write_small_zoo(folder, variants=("none", "feat", "feat,loc", "feat,loc,query", "feat,lidar")):
+    """An untrained backbone ``folder/backbone`` and one untrained decoder per variant, shipped layout."""
+    torch.manual_seed(0)
+    save_checkpoint(folder / "backbone", BACKBONE_KIND, SMALL, MultiTaskBackbone(SMALL).state_dict())
+    for v in variants:
+        save_checkpoint(
+            detector_path(folder, v), DETECTOR_KIND, small_config(v), PriorDETR3D(small_config(v)).state_dict()
+        )
+    return folder
+
+
+@pytest.fixture
+def inspection(tmp_path):
+    folder = write_small_zoo(tmp_path / "zoo")
+    return Inspection(folder / "backbone", folder)
+
+
+def test_what_ifs_blank_drop_delete_and_add(inspection, tiny_log):
+    frame = read_log(tiny_log).frames[0]
+    base = inspection.backbone_priors(frame)
+    cams = frame.rig.camera_names
+    counts = [len(d) for d in base.detections]
+    blank = apply_what_ifs(base, cams, WhatIf(blank_semantic=True, blank_depth=True))
+    assert blank.semantic.abs().sum() == 0 and blank.depth.abs().sum() == 0
+    assert torch.equal(base.semantic, inspection.backbone_priors(frame).semantic)  # the cached priors are untouched
+    added = ManualBox("CAM_BACK", (4.0, 5.0, 20.0, 30.0), 1, 0.7)
+    changed = apply_what_ifs(base, cams, WhatIf(drop_camera="CAM_FRONT", added=(added,)))
+    assert len(changed.detections[0]) == 0
+    assert len(changed.detections[1]) == counts[1] + 1
+    assert changed.detections[1].boxes[-1].tolist() == [4.0, 5.0, 20.0, 30.0]
+    assert changed.detections[1].classes[-1] == 1 and changed.detections[1].scores[-1] == pytest.approx(0.7)
+    if counts[0]:
+        deleted = apply_what_ifs(base, cams, WhatIf(deleted=(("CAM_FRONT", 0),)))
+        assert torch.equal(deleted.detections[0].boxes, base.detections[0].boxes[1:])
+    with pytest.raises(UserError, match="unknown camera 'CAM_LEFT'"):
+        apply_what_ifs(base, cams, WhatIf(drop_camera="CAM_LEFT"))
+
+
+def test_the_oracle_what_if_takes_boxes_from_the_ground_truth(inspection, tiny_log):
+    frame = read_log(tiny_log).frames[0]
+    priors = inspection.priors(frame, WhatIf(oracle=OracleKnobs()))
+    assert priors.detections[0].boxes.tolist() == [list(frame.boxes_2d["CAM_FRONT"].xyxy[0])]
+    assert len(priors.detections[1]) == 0  # nothing in the back camera
+    assert priors.features[0] is inspection.backbone_priors(frame).features[0]  # features reused
+
+
+def test_runs_are_cached_per_frame_variant_and_what_if(inspection, tiny_log):
+    frame = read_log(tiny_log).frames[1]
+    first = inspection.run(frame, "feat,loc,query")
+    again = inspection.run(frame, "feat,loc,query")
+    assert not first.cached and again.cached and again.trace is first.trace
+    other = inspection.run(frame, "feat,loc,query", WhatIf(blank_depth=True))
+    assert not other.cached
+    layers = inspection.model("feat,loc,query").config.num_layers
+    assert len(first.trace.layers) == layers and first.trace.layers[0].uv is not None  # full trace
+    with pytest.raises(UserError, match="no checkpoint for the variant 'feat,query'"):
+        inspection.run(frame, "feat,query")
+
+
+def test_query_matches_are_the_training_matcher(inspection, tiny_log):
+    frame = read_log(tiny_log).frames[0]
+    result = inspection.run(frame, "none")
+    last = result.trace.layers[-1]
+    logits = torch.logit(last.scores.clamp(1e-6, 1 - 1e-6))
+    pred, tgt = HungarianMatcher()(logits[None], last.boxes[None], [frame_targets(frame, 60.0)])[0]
+    assert sorted(np.flatnonzero(result.match_gt >= 0).tolist()) == sorted(pred.tolist())
+    assert np.isnan(result.match_cost[result.match_gt < 0]).all()
+    assert set(result.match_gt[result.match_gt >= 0].tolist()) == set(tgt.tolist())  # both boxes are targets
+
+
+def test_frame_outcomes_hand_worked():
+    gt = np.array([[10, 0, 0, 4, 2, 1.5, 0], [20, 5, 0, 4, 2, 1.5, 0], [70, 0, 0, 4, 2, 1.5, 0]], float)
+    boxes = np.array([[10.2, 0, 0, 4, 2, 1.5, 0], [10.1, 0, 0, 4, 2, 1.5, 0], [30, 0, 0, 4, 2, 1.5, 0],
+                      [20, 5, 0, 0.5, 0.5, 1.7, 0]], float)  # fmt: skip
+    scores = np.array([0.9, 0.8, 0.7, 0.1])
+    out = frame_outcomes(boxes, scores, np.array([0, 0, 0, 0]), gt, np.array([0, 0, 0]), min_score=0.3)
+    # The best-scored prediction takes box 0, the second finds it taken, the third hits nothing,
+    # the fourth is below the threshold; box 1 is missed and box 2 is beyond 50 m.
+    assert out["pred_match"].tolist() == [0, -1, -1, -2]
+    assert out["gt_match"].tolist() == [0, -1, -2]
+
+
+def test_bounded_lru_keeps_the_most_recent():
+    lru = BoundedLRU(2)
+    lru.put("a", 1)
+    lru.put("b", 2)
+    assert lru.get("a") == 1
+    lru.put("c", 3)
+    assert len(lru) == 2 and lru.get("b") is None and lru.get("a") == 1 and lru.get("c") == 3
