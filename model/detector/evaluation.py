@@ -25,16 +25,23 @@ SMEAR_DISTANCE = 4.0
 
 
 def postprocess(logits: torch.Tensor, boxes: torch.Tensor, k: int = MAX_PREDICTIONS) -> dict[str, np.ndarray]:
-    """The ``k`` best (query, class) pairs of the last block: ``boxes`` [k, 7], ``scores`` [k],
-    ``classes`` [k], ``queries`` [k] (index of the query each came from)."""
-    scores = torch.sigmoid(logits).flatten()  # (q * c,)
-    k = min(k, len(scores))
-    top, idx = scores.topk(k)
-    num_classes = logits.shape[1]
+    """The ``k`` best (query, class) pairs of the last block (``logits`` [Q, C], ``boxes`` [Q, 7]):
+    see :func:`top_predictions`."""
+    return top_predictions(torch.sigmoid(logits), boxes, k)
+
+
+def top_predictions(scores: torch.Tensor, boxes: torch.Tensor, k: int = MAX_PREDICTIONS) -> dict[str, np.ndarray]:
+    """The ``k`` best (query, class) pairs by sigmoid score (``scores`` [Q, C], ``boxes`` [Q, 7]):
+    ``boxes`` [k, 7], ``scores`` [k], ``classes`` [k], ``queries`` [k] (index of the query each
+    came from)."""
+    flat = scores.detach().flatten()  # (q * c,)
+    k = min(k, len(flat))
+    top, idx = flat.topk(k)
+    num_classes = scores.shape[1]
     query = idx // num_classes
     return {
-        "boxes": boxes[query].detach().numpy().astype(np.float64),
-        "scores": top.detach().numpy(),
+        "boxes": boxes.detach()[query].numpy().astype(np.float64),
+        "scores": top.numpy(),
         "classes": (idx % num_classes).numpy(),
         "queries": query.numpy(),
     }

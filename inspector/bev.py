@@ -1,0 +1,110 @@
+"""The bird's-eye view: ground truth against predictions, every query's predicted centre as a
+circle coloured by its score (so smearing along camera rays shows without post-processing, as in
+the paper's Fig. 3(a)), and the camera rays through the 2D box centroids. Pure: arrays in, an RGB
+image out (no viser here).
+
+BEV pixels: x (forward) points up the image, y (left) to the left, the ego origin at the centre;
+pixel centres at integers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from inspector.decoder_scene import score_colormap
+from inspector.scene import EGO_BOX, class_colors
+from model.detector.metrics3d import MAX_RANGE
+from model.geometry import bev_polygons
+
+#: Half the side of the view (metres) and its size (pixels).
+BEV_RANGE = 55.0
+BEV_SIZE = 550
+BACKGROUND = (24, 24, 28)
+RING_COLOR = (70, 70, 80)
+SUBPIXEL = 4  # cv2 fixed-point bits for sub-pixel drawing
+
+
+def bev_pixels(xy: np.ndarray, size: int = BEV_SIZE, half_range: float = BEV_RANGE) -> np.ndarray:
+    """BEV pixel coordinates ``[..., 2]`` (column, row) of ego-frame points ``[..., >=2]`` metres."""
+    xy = np.asarray(xy, dtype=np.float64)
+    per_pixel = 2 * half_range / size
+    col = (half_range - xy[..., 1]) / per_pixel - 0.5
+    row = (half_range - xy[..., 0]) / per_pixel - 0.5
+    return np.stack([col, row], axis=-1)
+
+
+@dataclass
+class BevLayers:
+    """What the BEV draws, in BEV pixels. ``gt`` [M, 4, 2] footprints with ``gt_colors`` [M, 3];
+    ``predictions`` [K, 4, 2] with ``pred_colors``; ``query_centres`` [Q, 2] with ``query_scores``
+    [Q]; ``rays`` [R, 2, 2] with ``ray_colors`` [R, 3]."""
+
+    gt: np.ndarray
+    gt_colors: np.ndarray
+    predictions: np.ndarray
+    pred_colors: np.ndarray
+    query_centres: np.ndarray
+    query_scores: np.ndarray
+    rays: np.ndarray
+    ray_colors: np.ndarray
+
+
+def bev_layers(
+    gt_boxes: np.ndarray,
+    gt_classes: np.ndarray,
+    pred_boxes: np.ndarray,
+    pred_colors: np.ndarray,
+    query_centres: np.ndarray,
+    query_scores: np.ndarray,
+    rays: np.ndarray,
+    ray_colors: np.ndarray,
+    size: int = BEV_SIZE,
+) -> BevLayers:
+    """BEV pixels of boxes ``[N, 7]``, query centres ``[Q, >=2]`` and ray segments ``[R, 2, >=2]``
+    (all ego frame, metres)."""
+    px = lambda a: bev_pixels(a, size)  # noqa: E731
+    return BevLayers(
+        gt=px(bev_polygons(np.asarray(gt_boxes).reshape(-1, 7))),
+        gt_colors=class_colors(gt_classes),
+        predictions=px(bev_polygons(np.asarray(pred_boxes).reshape(-1, 7))),
+        pred_colors=np.asarray(pred_colors, np.uint8).reshape(-1, 3),
+        query_centres=px(np.asarray(query_centres).reshape(-1, np.shape(query_centres)[-1])[:, :2]),
+        query_scores=np.asarray(query_scores, np.float64).reshape(-1),
+        rays=px(np.asarray(rays).reshape(-1, 2, np.shape(rays)[-1])[..., :2]),
+        ray_colors=np.asarray(ray_colors, np.uint8).reshape(-1, 3),
+    )
+
+
+def _fixed(points: np.ndarray) -> np.ndarray:
+    return np.round(points * (1 << SUBPIXEL)).astype(np.int32)
+
+
+def draw_bev(layers: BevLayers, size: int = BEV_SIZE, query_radius: int = 3) -> np.ndarray:
+    """The BEV image ``[size, size, 3]`` uint8 RGB: range rings every 10 m (the 50 m evaluation
+    range brighter), rays, ground truth filled, predictions outlined, query circles on top with
+    the best-scored drawn last."""
+    img = np.full((size, size, 3), BACKGROUND, np.uint8)
+    centre = bev_pixels(np.zeros(2), size)
+    per_metre = size / (2 * BEV_RANGE)
+    for r in range(10, int(BEV_RANGE) + 1, 10):
+        color = (120, 120, 130) if r == MAX_RANGE else RING_COLOR
+        cv2.circle(img, tuple(_fixed(centre)), int(r * per_metre * (1 << SUBPIXEL)), color, 1, cv2.LINE_AA, SUBPIXEL)
+    for seg, color in zip(layers.rays, layers.ray_colors):
+        cv2.line(img, *map(tuple, _fixed(seg)), tuple(int(c) for c in color), 1, cv2.LINE_AA, SUBPIXEL)
+    ego = bev_pixels(bev_polygons(EGO_BOX[None])[0], size)
+    cv2.fillPoly(img, [_fixed(ego)], (200, 200, 200), cv2.LINE_AA, SUBPIXEL)
+    if len(layers.gt):
+        fill = img.copy()
+        for poly, color in zip(layers.gt, layers.gt_colors):
+            cv2.fillPoly(fill, [_fixed(poly)], tuple(int(c) for c in color), cv2.LINE_AA, SUBPIXEL)
+        img = cv2.addWeighted(fill, 0.55, img, 0.45, 0)
+    for poly, color in zip(layers.predictions, layers.pred_colors):
+        cv2.polylines(img, [_fixed(poly)], True, tuple(int(c) for c in color), 1, cv2.LINE_AA, SUBPIXEL)
+    order = np.argsort(layers.query_scores, kind="stable")
+    for (x, y), color in zip(layers.query_centres[order], score_colormap(layers.query_scores[order])):
+        cv2.circle(img, (int(round(x)), int(round(y))), query_radius, tuple(int(c) for c in color), 1, cv2.LINE_AA)
+    cv2.putText(img, "BEV (x up, 10 m rings)", (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (220, 220, 220), 1, cv2.LINE_AA)
+    return img

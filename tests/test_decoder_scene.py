@@ -1,0 +1,126 @@
+"""Scene builders of the decoder, the BEV and the camera views: the arrays are what the geometry says."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from inspector.bev import BACKGROUND, BEV_RANGE, BEV_SIZE, bev_layers, bev_pixels, draw_bev
+from inspector.camera_views import CameraLayers, camera_layers, draw_camera, project_box_edges
+from inspector.decoder_scene import (
+    layer_predictions,
+    query_colors,
+    query_paths,
+    ray_ids,
+    reference_points,
+    score_shaded_colors,
+    source_rays,
+)
+from model.data.log import read_log
+from model.detector.inspection import Inspection, WhatIf
+from model.geometry import project_ego_points
+from model.priors.oracle import OracleKnobs
+from tests.test_inspection import write_small_zoo
+
+
+@pytest.fixture
+def run(tmp_path, tiny_log):
+    """A feat,loc decoder run on the tiny log with the oracle's boxes: one ray, in CAM_FRONT."""
+    zoo = write_small_zoo(tmp_path / "zoo", ("feat,loc", "none"))
+    inspection = Inspection(zoo / "backbone", zoo)
+    frame = read_log(tiny_log).frames[0]
+    return frame, inspection.run(frame, "feat,loc", WhatIf(oracle=OracleKnobs()))
+
+
+def test_reference_points_project_where_the_geometry_puts_them(run):
+    frame, result = run
+    camera = frame.rig.cameras[0]
+    for layer in range(len(result.trace.layers)):
+        points, colors = reference_points(result.trace, layer)
+        assert points.shape == (len(result.trace.origins), 3) and colors.shape == points.shape
+        layers = camera_layers(camera, np.zeros((0, 7)), [], np.zeros((0, 7)), [], points=points, point_colors=colors)
+        uv, depth = project_ego_points(points.astype(np.float64), camera.K, camera.T_ego_cam)
+        inside = (depth > 0) & (uv[:, 0] >= -0.5) & (uv[:, 0] < camera.width - 0.5)
+        inside &= (uv[:, 1] >= -0.5) & (uv[:, 1] < camera.height - 0.5)
+        np.testing.assert_allclose(layers.points, uv[inside], atol=1e-6)
+
+
+def test_source_rays_start_at_the_camera_and_pass_through_the_box_centroid(run):
+    frame, result = run
+    trace = result.trace
+    T = np.stack([c.T_ego_cam for c in frame.rig.cameras])
+    segments, colors, ids = source_rays(trace, T)
+    assert len(segments) == 1 and ids.tolist() == [0]  # camera 0, detection 0
+    np.testing.assert_allclose(segments[0, 0], T[0][:3, 3], atol=1e-6)
+    cam = frame.rig.cameras[0]
+    members = trace.initial_reference.numpy()[ray_ids(trace.origins) == 0].astype(np.float64)
+    far = members[np.argmax(np.linalg.norm(members - T[0][:3, 3], axis=1))]
+    np.testing.assert_allclose(segments[0, 1], far, atol=1e-5)
+    # Points inside the decoder's range (|x| < 60 m) lie exactly on the ray through the centroid.
+    uv, depth = project_ego_points(members[np.abs(members[:, 0]) < 59.9], cam.K, cam.T_ego_cam)
+    x0, y0, x1, y1 = frame.boxes_2d["CAM_FRONT"].xyxy[0]
+    np.testing.assert_allclose(uv, np.tile([(x0 + x1) / 2, (y0 + y1) / 2], (len(uv), 1)), atol=1e-3)
+    np.testing.assert_allclose(np.diff(np.sort(depth)), 5.0, atol=1e-3)
+    assert (colors[0] == query_colors(trace.origins)[ray_ids(trace.origins) == 0][0]).all()
+
+
+def test_query_paths_run_from_the_first_reference_to_the_predicted_centre(run):
+    _, result = run
+    trace = result.trace
+    queries = np.array([0, 3])
+    segments, colors = query_paths(trace, queries)
+    steps = len(trace.layers)
+    assert segments.shape == (2 * steps, 2, 3) and colors.shape == (2 * steps, 2, 3)
+    path0 = segments[:steps]
+    np.testing.assert_allclose(path0[0, 0], trace.layers[0].reference[0].numpy(), atol=1e-6)
+    np.testing.assert_allclose(path0[-1, 1], trace.layers[-1].boxes[0, :3].numpy(), atol=1e-6)
+    np.testing.assert_allclose(path0[1:, 0], path0[:-1, 1])  # a connected path
+    short, _ = query_paths(trace, queries, upto=0)
+    assert len(short) == 2
+    np.testing.assert_allclose(short[0, 1], trace.layers[0].boxes[0, :3].numpy(), atol=1e-6)
+
+
+def test_bev_circles_sit_at_the_predicted_centres(run):
+    frame, result = run
+    trace = result.trace
+    last = trace.layers[-1]
+    centres, scores = last.boxes[:, :3].numpy(), last.scores.max(1).values.numpy()
+    pred = layer_predictions(trace, len(trace.layers) - 1, k=5)
+    layers = bev_layers(
+        frame.boxes, frame.classes, pred["boxes"], score_shaded_colors(pred["classes"], pred["scores"]),
+        centres, scores, np.zeros((0, 2, 3)), np.zeros((0, 3)),
+    )  # fmt: skip
+    np.testing.assert_allclose(layers.query_centres, bev_pixels(centres[:, :2]))
+    # Forward is up the image, left is left; pixel centres at integers.
+    per_px = 2 * BEV_RANGE / BEV_SIZE
+    np.testing.assert_allclose(bev_pixels([[10.0, 0.0]]), [[BEV_SIZE / 2 - 0.5, BEV_SIZE / 2 - 0.5 - 10 / per_px]])
+    np.testing.assert_allclose(bev_pixels([[0.0, 5.0]]), [[BEV_SIZE / 2 - 0.5 - 5 / per_px, BEV_SIZE / 2 - 0.5]])
+    image = draw_bev(layers)
+    assert image.shape == (BEV_SIZE, BEV_SIZE, 3)
+    col, row = bev_pixels(frame.boxes[0, :2]).round().astype(int)  # the car ahead is filled in
+    assert (image[row, col] != BACKGROUND).any()
+
+
+def test_box_edges_are_projected_and_clipped_at_the_near_plane(run):
+    frame, _ = run
+    camera = frame.rig.cameras[0]  # front camera at x = 1.5 m looking along +x
+    ahead = np.array([[10.0, 0.0, 1.0, 2.0, 2.0, 2.0, 0.0]])
+    edges, owner = project_box_edges(ahead, camera)
+    assert len(edges) == 12 and (owner == 0).all()
+    behind = np.array([[-10.0, 0.0, 1.0, 2.0, 2.0, 2.0, 0.0]])
+    assert len(project_box_edges(behind, camera)[0]) == 0
+    across = np.array([[1.5, 0.0, 1.0, 4.0, 2.0, 2.0, 0.0]])  # straddles the camera plane
+    edges, _ = project_box_edges(across, camera)
+    assert 0 < len(edges) <= 12 and np.isfinite(edges).all()
+
+
+def test_sampling_locations_are_drawn_where_they_are(run):
+    frame, _ = run
+    camera = frame.rig.cameras[0]
+    image = np.zeros((camera.height, camera.width, 3), np.uint8)
+    layers = CameraLayers(np.zeros((0, 2, 2)), np.zeros((0, 3)), np.zeros((0, 2, 2)), np.zeros((0, 3)))
+    layers.samples = np.array([[31.0, 23.0]])
+    tile = draw_camera(image, "", layers, tile_width=camera.width * 2)  # scale 2
+    cx, cy = (31.0 + 0.5) * 2 - 0.5, (23.0 + 0.5) * 2 - 0.5
+    ring = tile[int(round(cy)) - 6 : int(round(cy)) + 7, int(round(cx)) - 6 : int(round(cx)) + 7].max(axis=2)
+    assert ring.max() > 100 and ring[6, 6] == 0  # a ring around the location, hollow in the middle
