@@ -1,21 +1,33 @@
-"""The live browser inspector: a viser server showing one frame of a log at a time.
+"""The live browser inspector: a viser server for looking inside the detector, frame by frame and
+query by query.
 
-The scene is the ego frame of the current frame: camera frustums with their images, ground-truth
-boxes, the lidar sweep, a grid and axes. Geometry comes from :mod:`inspector.scene`; this module
-only moves arrays to the screen.
+Every browser tab gets its own :class:`ClientView`: its own GUI, scene and view state, so two
+people on one server do not move each other's sliders. The logs and the decoders are shared
+(:class:`model.detector.inspection.Inspection` caches priors and traces for all tabs). Geometry
+comes from the pure builders (:mod:`inspector.scene`, :mod:`inspector.decoder_scene`,
+:mod:`inspector.bev`, :mod:`inspector.camera_views`); this module only moves arrays to the screen.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import ipaddress
+import sys
 import threading
 import time
+from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import viser
 
+from inspector import decoder_scene as ds
+from inspector.bev import bev_layers, draw_bev
+from inspector.camera_views import camera_layers, draw_camera, tile_grid
+from inspector.panels import ap_table, compare_summary, frame_metrics_text, query_text, variant_label
+from inspector.plots import line_plot
 from inspector.scene import (
     camera_frustum_pose,
-    camera_mosaic,
     ego_segments,
     frame_summary,
     frustum_image,
@@ -23,150 +35,691 @@ from inspector.scene import (
     lidar_colors,
     mosaic_order,
 )
+from model.classes import CLASS_NAMES
 from model.data.log import Log, find_logs, read_log
+from model.detector.decoder import PriorConfig
+from model.detector.inspection import FrameResult, Inspection, ManualBox, WhatIf
+from model.detector.zoo import SHIPPED, available
+from model.errors import UserError
+from model.priors.oracle import OracleKnobs
 
 FRUSTUM_SCALE = 0.8  # viser normalises a frustum's volume to this size (about metres)
 FRUSTUM_COLOR = (60, 60, 60)
 JPEG_QUALITY = 80
+COMPARE_COLOR = np.array([40, 230, 120], np.uint8)  # the second variant's predictions in compare mode
+PICK_DISTANCE = 2.0  # metres: a click selects the nearest reference point within this of the click ray
+TILE_WIDTH = 320
 
 
-def _add_frustums(server: viser.ViserServer, log: Log) -> list[viser.CameraFrustumHandle]:
-    """One frustum per camera of the rig, named like the physical tree: /ego/cameras/NAME."""
-    frustums = []
-    for camera in log.rig.cameras:
-        wxyz, position, fov_y, aspect = camera_frustum_pose(camera)
-        frustums.append(
-            server.scene.add_camera_frustum(
-                f"/ego/cameras/{camera.name}",
-                fov=fov_y,
-                aspect=aspect,
-                scale=FRUSTUM_SCALE,
-                color=FRUSTUM_COLOR,
-                thickness=1.5,
+@dataclass
+class ViewState:
+    """What one browser tab looks at."""
+
+    log: int = 0
+    frame: int = 0
+    variant: str = ""
+    layer: int = -1  # -1: the last block
+    min_score: float = 0.3
+    what: WhatIf = field(default_factory=WhatIf)
+    compare: str = ""  # second variant, "" for none
+    compare_mode: str = "overlay"
+    query: int = -1  # selected query, -1 for none
+
+
+@dataclass
+class Shared:
+    """What every tab shares: the logs (and those that failed to open), the decoders."""
+
+    logs: list[Log]
+    names: list[str]
+    errors: list[str]
+    inspection: Inspection | None
+    lock: threading.RLock = field(default_factory=threading.RLock)
+
+
+def open_logs_tolerantly(paths: list[str]) -> tuple[list[Log], list[str], list[str]]:
+    """Logs, their display names, and one line per log that failed to open (it is skipped)."""
+    logs, errors = [], []
+    for path in find_logs(paths):
+        try:
+            logs.append(read_log(path))
+        except UserError as e:
+            errors.append(str(e))
+    names = [log.path.name for log in logs]
+    if len(set(names)) < len(names):
+        names = [str(log.path) for log in logs]
+    return logs, names, errors
+
+
+class ClientView:
+    """One tab's GUI, scene and state, and the code that draws a frame for it."""
+
+    def __init__(self, client: viser.ClientHandle, shared: Shared):
+        self.client, self.shared = client, shared
+        self.state = ViewState()
+        variants = shared.inspection.variants if shared.inspection else []
+        if variants:
+            self.state.variant = "feat,loc,query" if "feat,loc,query" in variants else variants[-1]
+        self.timings: dict[str, list[float]] = {}
+        self._syncing = False  # True while the prior checkboxes follow the variant dropdown
+        self._last_step = 0.0
+        self._images: tuple[tuple[int, int], list[np.ndarray]] | None = None
+        self._build_scene()
+        self._build_gui(variants)
+        self.draw_frame()
+
+    # --- scene ---------------------------------------------------------------------------------
+
+    def _build_scene(self) -> None:
+        scene = self.client.scene
+        scene.set_up_direction("+z")
+        self.client.camera.position = (-14.0, 0.0, 9.0)
+        self.client.camera.look_at = (8.0, 0.0, 0.0)
+        scene.add_grid("/ego/grid", width=120.0, height=120.0, cell_size=1.0, section_size=10.0)
+        scene.add_frame("/ego/axes", axes_length=1.0, axes_radius=0.03)
+        ego, ego_colors = ego_segments()
+        scene.add_line_segments("/ego/vehicle", ego, ego_colors, thickness=2.0, thickness_units="screen")
+        self.frustums = self._add_frustums(self.log)
+
+        # The viser client rejects empty buffers: layers start from a hidden placeholder and are
+        # hidden rather than emptied.
+        def segments(name: str, thickness: float) -> viser.LineSegmentsHandle:
+            return scene.add_line_segments(
+                name,
+                np.zeros((1, 2, 3)),
+                np.zeros((1, 2, 3), np.uint8),
+                thickness=thickness,
                 thickness_units="screen",
-                format="jpeg",
-                jpeg_quality=JPEG_QUALITY,
-                wxyz=wxyz,
-                position=position,
+                visible=False,
+            )
+
+        def points(name: str, size: float) -> viser.PointCloudHandle:
+            return scene.add_point_cloud(
+                name, np.zeros((1, 3)), (0, 0, 0), point_size=size, point_shape="circle", visible=False
+            )
+
+        self.nodes = {
+            "gt": segments("/ego/ground_truth", 2.5),
+            "pred": segments("/ego/predictions", 2.0),
+            "compare": segments("/ego/compare", 2.0),
+            "rays": segments("/ego/rays", 1.0),
+            "paths": segments("/ego/query_paths", 1.5),
+            "refs": points("/ego/reference_points", 0.25),
+            "selected": points("/ego/selected_query", 0.7),
+            "lidar": points("/ego/lidar", 0.06),
+        }
+
+        @scene.on_click()
+        def _(event: viser.SceneClickEvent) -> None:
+            self.pick_query(np.array(event.ray_origin), np.array(event.ray_direction))
+
+    def _add_frustums(self, log: Log) -> list[viser.CameraFrustumHandle]:
+        """One frustum per camera of the rig, named like the physical tree: /ego/cameras/NAME."""
+        frustums = []
+        for camera in log.rig.cameras:
+            wxyz, position, fov_y, aspect = camera_frustum_pose(camera)
+            frustums.append(
+                self.client.scene.add_camera_frustum(
+                    f"/ego/cameras/{camera.name}",
+                    fov=fov_y,
+                    aspect=aspect,
+                    scale=FRUSTUM_SCALE,
+                    color=FRUSTUM_COLOR,
+                    thickness=1.5,
+                    thickness_units="screen",
+                    format="jpeg",
+                    jpeg_quality=JPEG_QUALITY,
+                    wxyz=wxyz,
+                    position=position,
+                )
+            )
+        return frustums
+
+    # --- GUI -----------------------------------------------------------------------------------
+
+    def _build_gui(self, variants: list[str]) -> None:
+        gui, shared = self.client.gui, self.shared
+        gui.configure_theme(control_width="large", show_share_button=False, dark_mode=True)
+        gui.main_panel.dock_left()
+        gui.main_panel.set_width(360)
+        tabs = gui.add_tab_group()
+        with tabs.add_tab("View", viser.Icon.EYE):
+            self._build_playback(gui)
+            self._build_model(gui, variants)
+            self._build_layers(gui)
+        with tabs.add_tab("What-ifs", viser.Icon.ADJUSTMENTS):
+            self._build_what_ifs(gui)
+        with tabs.add_tab("Query", viser.Icon.POINTER):
+            gui.add_markdown("Click a reference point in the 3D view, or pick a query by number.")
+            self.query_number = gui.add_number("Query", -1, min=-1, step=1)
+            self.query_number.on_update(lambda _: self._select(int(self.query_number.value)))
+            self.query_info = gui.add_markdown("")
+        with tabs.add_tab("Metrics", viser.Icon.CHART_BAR):
+            self.frame_metrics = gui.add_markdown("")
+            self.log_button = gui.add_button("Evaluate this log (all variants)", icon=viser.Icon.PLAYER_PLAY)
+            self.log_button.on_click(lambda _: self.evaluate_log())
+            self.log_metrics = gui.add_markdown("")
+            self.pr_images = [gui.add_image(np.zeros((2, 2, 3), np.uint8), label=c, visible=False) for c in CLASS_NAMES]
+        if shared.errors:
+            gui.add_markdown("**Logs that could not be opened**\n\n" + "\n".join(f"- {e}" for e in shared.errors))
+
+        # The camera views (front row, back row) above the BEV, beside the 3D scene.
+        views = gui.add_panel()
+        with views.add_tab("Cameras and BEV", viser.Icon.CAMERA):
+            self.mosaic = gui.add_image(np.zeros((2, 3, 3), np.uint8), format="jpeg", jpeg_quality=JPEG_QUALITY)
+            self.bev = gui.add_image(np.zeros((2, 2, 3), np.uint8), format="jpeg", jpeg_quality=90)
+            self.bev_note = gui.add_markdown("")
+        views.dock_right()
+        views.set_width(640)
+
+    def _build_playback(self, gui) -> None:
+        with gui.add_folder("Playback"):
+            if len(self.shared.logs) > 1:
+                self.log_dropdown = gui.add_dropdown("Log", self.shared.names, initial_value=self.shared.names[0])
+                self.log_dropdown.on_update(lambda _: self.set_log(self.shared.names.index(self.log_dropdown.value)))
+            self.frame_slider = gui.add_slider("Frame", min=0, max=len(self.log) - 1, step=1, initial_value=0)
+            self.frame_slider.on_update(lambda _: self.set_frame(int(self.frame_slider.value)))
+            buttons = gui.add_button_group("Step", ("◀ prev", "next ▶"))
+            buttons.on_click(lambda e: self.step(-1 if e.target.value == "◀ prev" else 1))
+            self.playing = gui.add_checkbox("Play", initial_value=False)
+            self.fps = gui.add_slider("FPS", min=1, max=10, step=1, initial_value=2)
+            self.info = gui.add_markdown("")
+
+    def _build_model(self, gui, variants: list[str]) -> None:
+        with gui.add_folder("Model"):
+            if not variants:
+                gui.add_markdown("No decoder checkpoints: showing the logs only.")
+                self.variant_dropdown = None
+                return
+            labels = [variant_label(v) for v in variants]
+            self._variant_of_label = dict(zip(labels, variants))
+            self.variant_dropdown = gui.add_dropdown("Variant", labels, initial_value=variant_label(self.state.variant))
+            self.variant_dropdown.on_update(
+                lambda _: self.set_variant(self._variant_of_label[self.variant_dropdown.value])
+            )
+            p = PriorConfig.parse(self.state.variant)
+            self.prior_boxes = {
+                "feat": gui.add_checkbox("Feature-map priors", initial_value=p.feature),
+                "loc": gui.add_checkbox("Location priors", initial_value=p.location),
+                "query": gui.add_checkbox("Query priors", initial_value=p.query),
+                "lidar": gui.add_checkbox("Lidar reference points", initial_value=p.lidar),
+            }
+            for box in self.prior_boxes.values():
+                box.on_update(lambda _: self.toggle_priors())
+            self.prior_note = gui.add_markdown("")
+            layers = self.shared.inspection.model(self.state.variant).config.num_layers
+            self.layer_slider = gui.add_slider("Decoder layer", min=1, max=layers, step=1, initial_value=layers)
+            self.layer_slider.on_update(lambda _: self.set_layer(int(self.layer_slider.value) - 1))
+            self.score_slider = gui.add_slider("Score threshold", min=0.0, max=1.0, step=0.05, initial_value=0.3)
+            self.score_slider.on_update(lambda _: self.set_min_score(float(self.score_slider.value)))
+            self.compare_dropdown = gui.add_dropdown("Compare with", ["off", *labels], initial_value="off")
+            self.compare_mode = gui.add_dropdown("Compare as", ["overlay", "side by side"], initial_value="overlay")
+            self.compare_dropdown.on_update(lambda _: self.set_compare())
+            self.compare_mode.on_update(lambda _: self.set_compare())
+
+    def _build_layers(self, gui) -> None:
+        with gui.add_folder("Layers", expand_by_default=False):
+            names = {
+                "gt": "Ground-truth boxes",
+                "pred": "Predicted boxes",
+                "refs": "Reference points",
+                "rays": "Camera rays",
+                "paths": "Query paths (above threshold)",
+                "lidar": "Lidar",
+                "images": "Images on frustums",
+            }
+            self.show = {k: gui.add_checkbox(label, initial_value=k != "paths") for k, label in names.items()}
+            for box in self.show.values():
+                box.on_update(lambda _: self.draw_model())
+            self.show["lidar"].on_update(lambda _: self.draw_frame())
+            self.show["images"].on_update(lambda _: self.draw_frame())
+
+    def _build_what_ifs(self, gui) -> None:
+        if self.shared.inspection is None:
+            gui.add_markdown("What-ifs need decoder checkpoints.")
+            return
+        gui.add_markdown("Change what the decoder sees and re-run it (cached backbone output).")
+        self.blank_semantic = gui.add_checkbox("Blank the semantic map", initial_value=False)
+        self.blank_depth = gui.add_checkbox("Blank the depth map", initial_value=False)
+        self.drop_camera = gui.add_dropdown(
+            "Drop 2D boxes of", ["none", *self.log.rig.camera_names], initial_value="none"
+        )
+        with gui.add_folder("Oracle priors"):
+            self.use_oracle = gui.add_checkbox("Use the ground-truth oracle", initial_value=False)
+            self.knobs = {
+                "box_jitter_px": gui.add_slider("Box jitter (px)", min=0.0, max=20.0, step=0.5, initial_value=0.0),
+                "miss_rate": gui.add_slider("Miss rate", min=0.0, max=1.0, step=0.05, initial_value=0.0),
+                "false_rate": gui.add_slider("False boxes per camera", min=0.0, max=5.0, step=0.25, initial_value=0.0),
+                "depth_noise": gui.add_slider("Depth noise", min=0.0, max=0.5, step=0.01, initial_value=0.0),
+                "semantic_blur": gui.add_slider(
+                    "Semantic blur (cells)", min=0.0, max=5.0, step=0.25, initial_value=0.0
+                ),
+            }
+        with gui.add_folder("Edit 2D boxes"):
+            self.edit_camera = gui.add_dropdown("Camera", list(self.log.rig.camera_names))
+            self.edit_box = gui.add_text("Box x0 y0 x1 y1 (px)", "150 90 200 130")
+            self.edit_class = gui.add_dropdown("Class", list(CLASS_NAMES))
+            add = gui.add_button("Add box")
+            self.delete_index = gui.add_number("Box index", 0, min=0, step=1)
+            delete = gui.add_button("Delete box")
+            clear = gui.add_button("Clear edits")
+            self.edit_note = gui.add_markdown("")
+        for handle in (self.blank_semantic, self.blank_depth, self.drop_camera, self.use_oracle, *self.knobs.values()):
+            handle.on_update(lambda _: self.update_what_ifs())
+        add.on_click(lambda _: self.add_box())
+        delete.on_click(lambda _: self.delete_box())
+        clear.on_click(lambda _: self.set_what(dataclasses.replace(self.state.what, added=(), deleted=())))
+
+    # --- state changes (each redraws only what it must) ----------------------------------------
+
+    @property
+    def log(self) -> Log:
+        return self.shared.logs[self.state.log]
+
+    def _timed(self, name: str, fn) -> None:
+        start = time.perf_counter()
+        fn()
+        self.timings.setdefault(name, []).append(1000 * (time.perf_counter() - start))
+
+    def set_log(self, index: int) -> None:
+        def change() -> None:
+            with self.shared.lock:
+                self.state.log, self.state.frame, self.state.query = index, 0, -1
+                self.state.what = WhatIf()
+                for frustum in self.frustums:
+                    frustum.remove()
+                self.frustums = self._add_frustums(self.log)  # the rig may differ
+                self.frame_slider.max = len(self.log) - 1
+                self.frame_slider.value = 0
+                self.draw_frame()
+
+        self._timed("log", change)
+
+    def set_frame(self, position: int) -> None:
+        if position != self.state.frame:
+            self.state.frame = min(position, len(self.log) - 1)
+            self.state.what = dataclasses.replace(self.state.what, added=(), deleted=())  # edits are per frame
+            self._timed("frame", self.draw_frame)
+
+    def step(self, delta: int) -> None:
+        self.frame_slider.value = (self.state.frame + delta) % len(self.log)
+
+    def set_variant(self, variant: str) -> None:
+        if variant == self.state.variant:
+            return
+        self.state.variant, self.state.query = variant, -1
+        p = PriorConfig.parse(variant)
+        self._syncing = True
+        try:
+            for name, on in (("feat", p.feature), ("loc", p.location), ("query", p.query), ("lidar", p.lidar)):
+                self.prior_boxes[name].value = on
+        finally:
+            self._syncing = False
+        if self.variant_dropdown.value != variant_label(variant):
+            self.variant_dropdown.value = variant_label(variant)
+        self.prior_note.content = f"Showing **{variant_label(variant)}**."
+        self._timed("variant", self.draw_model)
+
+    def toggle_priors(self) -> None:
+        """The per-prior checkboxes name a variant; switch to its checkpoint or say there is none."""
+        if self._syncing:
+            return
+        parts = [n for n in ("feat", "loc", "query", "lidar") if self.prior_boxes[n].value]
+        name = ",".join(parts) or "none"
+        try:
+            variant = PriorConfig.parse(name).name
+        except ValueError as e:
+            self.prior_note.content = f"{e}".replace("--priors: ", "")
+            return
+        if variant not in self.shared.inspection.variants:
+            have = ", ".join(variant_label(v) for v in self.shared.inspection.variants)
+            self.prior_note.content = f"No checkpoint for **{variant}**; available: {have}."
+            return
+        self._timed("prior toggle", lambda: self.set_variant(variant))
+
+    def set_layer(self, layer: int) -> None:
+        self.state.layer = layer
+        self._timed("layer", self.draw_model)
+
+    def set_min_score(self, value: float) -> None:
+        self.state.min_score = value
+        self._timed("threshold", self.draw_model)
+
+    def set_compare(self) -> None:
+        label = self.compare_dropdown.value
+        self.state.compare = "" if label == "off" else self._variant_of_label[label]
+        self.state.compare_mode = self.compare_mode.value
+        self._timed("compare", self.draw_model)
+
+    def set_what(self, what: WhatIf) -> None:
+        self.state.what = what
+        self._timed("what-if", self.draw_model)
+
+    def update_what_ifs(self) -> None:
+        knobs = OracleKnobs(**{k: float(h.value) for k, h in self.knobs.items()}) if self.use_oracle.value else None
+        drop = None if self.drop_camera.value == "none" else self.drop_camera.value
+        self.set_what(
+            dataclasses.replace(
+                self.state.what,
+                blank_semantic=self.blank_semantic.value,
+                blank_depth=self.blank_depth.value,
+                drop_camera=drop,
+                oracle=knobs,
             )
         )
-    return frustums
 
+    def add_box(self) -> None:
+        try:
+            x0, y0, x1, y1 = (float(v) for v in self.edit_box.value.replace(",", " ").split())
+        except ValueError:
+            self.edit_note.content = "Box: expected four numbers, x0 y0 x1 y1 in pixels."
+            return
+        if not (x1 > x0 and y1 > y0):
+            self.edit_note.content = "Box: expected x1 > x0 and y1 > y0."
+            return
+        box = ManualBox(self.edit_camera.value, (x0, y0, x1, y1), CLASS_NAMES.index(self.edit_class.value))
+        self.edit_note.content = f"Added a {self.edit_class.value} box to {box.camera}."
+        self.set_what(dataclasses.replace(self.state.what, added=(*self.state.what.added, box)))
 
-def serve(logs: list[str], host: str = "127.0.0.1", port: int = 8080, block: bool = True) -> viser.ViserServer | None:
-    """Serve the inspector on the logs named by ``logs`` (see :func:`find_logs`).
+    def delete_box(self) -> None:
+        pair = (self.edit_camera.value, int(self.delete_index.value))
+        self.edit_note.content = f"Deleted box {pair[1]} of {pair[0]} (indices as in the camera view)."
+        self.set_what(dataclasses.replace(self.state.what, deleted=(*self.state.what.deleted, pair)))
 
-    With ``block`` it plays frames until interrupted (Ctrl-C) and stops the server; without, it
-    plays on a daemon thread and returns the server for the caller to stop.
-    """
-    log_paths = find_logs(logs)
-    opened = [read_log(p) for p in log_paths]
-    names = [p.name for p in log_paths]
-    if len(set(names)) < len(names):
-        names = [str(p) for p in log_paths]
-    log = opened[0]
+    def _select(self, query: int) -> None:
+        self.state.query = query
+        self._timed("select", self.draw_model)
 
-    server = viser.ViserServer(host=host, port=port, label="priorlens", verbose=False)
-    server.gui.configure_theme(control_width="large", show_share_button=False)
-    server.scene.set_up_direction("+z")
-    # New clients (and "Reset view") look forward from behind and above the ego vehicle.
-    server.initial_camera.position = (-14.0, 0.0, 9.0)
-    server.initial_camera.look_at = (8.0, 0.0, 0.0)
+    def pick_query(self, origin: np.ndarray, direction: np.ndarray) -> None:
+        """Select the reference point (of the shown layer) nearest to the click ray."""
+        result = self.result()
+        if result is None:
+            return
+        refs, _ = ds.reference_points(result.trace, self.state.layer)
+        d = direction / np.linalg.norm(direction)
+        rel = refs - origin
+        along = np.clip(rel @ d, 0.0, None)
+        dist = np.linalg.norm(rel - along[:, None] * d, axis=1)
+        best = int(np.argmin(dist)) if len(dist) else -1
+        if best >= 0 and dist[best] <= PICK_DISTANCE:
+            self.query_number.value = best  # calls _select
 
-    server.scene.add_grid("/ego/grid", width=100.0, height=100.0, cell_size=1.0, section_size=10.0)
-    server.scene.add_frame("/ego/axes", axes_length=1.0, axes_radius=0.03)
-    ego, ego_colors = ego_segments()
-    server.scene.add_line_segments("/ego/vehicle", ego, ego_colors, thickness=2.0, thickness_units="screen")
-    frustums = _add_frustums(server, log)
-    # The viser client rejects empty buffers: start from one hidden placeholder and hide a layer
-    # rather than emptying it.
-    boxes = server.scene.add_line_segments(
-        "/ego/boxes", np.zeros((1, 2, 3)), (0, 0, 0), thickness=2.5, thickness_units="screen", visible=False
-    )
-    lidar = server.scene.add_point_cloud(
-        "/ego/lidar", np.zeros((1, 3)), (0, 0, 0), point_size=0.06, point_shape="circle", visible=False
-    )
+    # --- drawing -------------------------------------------------------------------------------
 
-    lock = threading.RLock()  # GUI callbacks run on a thread pool, playback on its own thread
+    def result(self, variant: str | None = None) -> FrameResult | None:
+        variant = variant or self.state.variant
+        if self.shared.inspection is None or not variant:
+            return None
+        frame = self.log.frames[self.state.frame]
+        return self.shared.inspection.run(frame, variant, self.state.what)
 
-    with server.gui.add_folder("Playback"):
-        if len(opened) > 1:
-            log_dropdown = server.gui.add_dropdown("Log", names, initial_value=names[0])
+    def _camera_images(self) -> list[np.ndarray]:
+        key = (self.state.log, self.state.frame)
+        if self._images is None or self._images[0] != key:
+            frame = self.log.frames[self.state.frame]
+            self._images = (key, [frame.image(c.name) for c in self.log.rig.cameras])
+        return self._images[1]
 
-            @log_dropdown.on_update
-            def _(_) -> None:
-                nonlocal log, frustums
-                with lock:
-                    log = opened[names.index(log_dropdown.value)]
-                    for frustum in frustums:
-                        frustum.remove()
-                    frustums = _add_frustums(server, log)  # the rig may differ
-                    frame_slider.value = 0
-                    frame_slider.max = len(log) - 1
-                    show_frame()  # also when the slider stayed at 0
-
-        frame_slider = server.gui.add_slider("Frame", min=0, max=len(log) - 1, step=1, initial_value=0)
-
-        @frame_slider.on_update
-        def _(_) -> None:
-            show_frame()
-
-        playing = server.gui.add_checkbox("Play", initial_value=False)
-        fps = server.gui.add_slider("FPS", min=1, max=30, step=1, initial_value=10)
-        info = server.gui.add_markdown("")
-
-    with server.gui.add_folder("Cameras"):
-        # The six views side by side with their ground-truth 2D boxes (the frustums in the 3D
-        # view carry the same images).
-        mosaic = server.gui.add_image(np.zeros((2, 3, 3), np.uint8), format="jpeg", jpeg_quality=JPEG_QUALITY)
-
-    with server.gui.add_folder("Layers"):
-        show_boxes = server.gui.add_checkbox("Boxes", initial_value=True)
-        show_lidar = server.gui.add_checkbox("Lidar", initial_value=True)
-        show_images = server.gui.add_checkbox("Images on frustums", initial_value=True)
-
-        @show_boxes.on_update
-        @show_lidar.on_update
-        @show_images.on_update
-        def _(_) -> None:
-            show_frame()
-
-    def show_frame() -> None:
-        """Draw the frame under the slider; images are read (and dropped) per frame."""
-        with lock:
-            position = min(frame_slider.value, len(log) - 1)
-            frame = log.frames[position]
-            segments, segment_colors = ground_truth_segments(frame.boxes, frame.classes)
-            points = frame.lidar() if show_lidar.value else None
-            full = [frame.image(c.name) for c in log.rig.cameras]
-            images = [frustum_image(img) if show_images.value else None for img in full]
-            order = mosaic_order(log.rig.camera_names)
-            boxes_2d = [frame.boxes_2d.get(log.rig.cameras[i].name) for i in order]
-            tiles = camera_mosaic(
-                [full[i] for i in order],
-                [log.rig.cameras[i].name for i in order],
-                [(b.xyxy, b.classes) if b is not None else (np.zeros((0, 4)), np.zeros(0, int)) for b in boxes_2d],
-            )
-            with server.atomic():
-                if len(segments) > 0:
-                    boxes.points, boxes.colors = segments, segment_colors
-                boxes.visible = show_boxes.value and len(segments) > 0
-                if points is not None and len(points) > 0:
+    def draw_frame(self) -> None:
+        """Everything that depends on the frame alone, then the model's layers."""
+        with self.shared.lock:
+            frame = self.log.frames[self.state.frame]
+            images = self._camera_images()
+            points = frame.lidar() if self.show["lidar"].value else None
+            with self.client.atomic():
+                for frustum, image in zip(self.frustums, images):
+                    frustum.image = frustum_image(image) if self.show["images"].value else None
+                lidar = self.nodes["lidar"]
+                if points is not None and len(points):
                     lidar.points, lidar.colors = points[:, :3], lidar_colors(points)
                 lidar.visible = points is not None and len(points) > 0
-                for frustum, image in zip(frustums, images):
-                    frustum.image = image
-                mosaic.image = tiles
-                info.content = frame_summary(position, len(log) - 1, frame.index, frame.timestamp, frame.classes)
+                self.info.content = frame_summary(
+                    self.state.frame, len(self.log) - 1, frame.index, frame.timestamp, frame.classes
+                )
+            self.draw_model()
+
+    def draw_model(self) -> None:
+        """The decoder's view of the current frame under the current state."""
+        with self.shared.lock:
+            frame = self.log.frames[self.state.frame]
+            result = self.result()
+            layer = self.state.layer if result is None else self.state.layer % len(result.trace.layers)
+            show = {k: h.value for k, h in self.show.items()}
+            gt_segments, gt_colors = ground_truth_segments(frame.boxes, frame.classes)
+            T = np.stack([c.T_ego_cam for c in self.log.rig.cameras])
+            pred = ds.layer_predictions(result.trace, layer) if result else None
+            compare = self.result(self.state.compare) if self.state.compare and result else None
+            with self.client.atomic():
+                self._set_segments("gt", gt_segments, gt_colors, show["gt"])
+                if result is None:
+                    for name in ("pred", "compare", "rays", "paths", "refs", "selected"):
+                        self.nodes[name].visible = False
+                    self.mosaic.image = self._mosaic(frame, None, None)
+                    self.bev.image = self._bev(frame, None, None, None)
+                    return
+                keep = pred["scores"] >= self.state.min_score
+                seg, col = ds.prediction_segments(pred["boxes"], pred["classes"], pred["scores"], self.state.min_score)
+                self._set_segments("pred", seg, col, show["pred"])
+                cpred = None
+                if compare is not None:
+                    cpred = ds.layer_predictions(compare.trace, len(compare.trace.layers) - 1)
+                    ck = cpred["scores"] >= self.state.min_score
+                    seg, col = ds.object_segments(cpred["boxes"][ck], np.tile(COMPARE_COLOR, (int(ck.sum()), 1)))
+                    self._set_segments("compare", seg, col, self.state.compare_mode == "overlay")
+                else:
+                    self.nodes["compare"].visible = False
+                refs, ref_colors = ds.reference_points(result.trace, layer)
+                self._set_points("refs", refs, ref_colors, show["refs"])
+                rays, ray_colors, _ = ds.source_rays(result.trace, T)
+                self._set_segments("rays", rays, ray_colors, show["rays"])
+                queries = np.unique(pred["queries"][keep])
+                seg, col = ds.query_paths(result.trace, queries, layer)
+                self._set_segments("paths", seg, col, show["paths"])
+                q = self.state.query
+                if 0 <= q < len(refs):
+                    self._set_points("selected", refs[q : q + 1], np.array([[255, 255, 255]], np.uint8), True)
+                else:
+                    self.nodes["selected"].visible = False
+                self.mosaic.image = self._mosaic(frame, result, pred)
+                self.bev.image = self._bev(frame, result, pred, cpred)
+                outcomes = result.outcomes(frame, self.state.min_score)
+                self.frame_metrics.content = frame_metrics_text(frame, outcomes, self.state.min_score)
+                if compare is not None:
+                    other = compare.outcomes(frame, self.state.min_score)
+                    self.bev_note.content = compare_summary(
+                        frame, self.state.variant, outcomes, self.state.compare, other
+                    )
+                else:
+                    self.bev_note.content = (
+                        f"{variant_label(self.state.variant)}, layer {layer + 1}: circles are every query's "
+                        f"predicted centre, coloured by score (dark low, yellow high); lines are the camera "
+                        f"rays through the 2D box centroids. {result.decoder_ms:.0f} ms decoder"
+                        f"{' (cached)' if result.cached else ''}."
+                    )
+                self.query_info.content = query_text(result, frame, q, layer) if q >= 0 else ""
+
+    def _set_segments(self, name: str, segments: np.ndarray, colors: np.ndarray, visible: bool) -> None:
+        node = self.nodes[name]
+        if len(segments):
+            node.points, node.colors = segments, colors
+        node.visible = visible and len(segments) > 0
+
+    def _set_points(self, name: str, points: np.ndarray, colors: np.ndarray, visible: bool) -> None:
+        node = self.nodes[name]
+        if len(points):
+            node.points, node.colors = points, colors
+        node.visible = visible and len(points) > 0
+
+    def _mosaic(self, frame, result: FrameResult | None, pred: dict | None) -> np.ndarray:
+        """The six views in rig order with ground truth, predictions, prior boxes, reference
+        points and the selected query's sampling locations."""
+        show = {k: h.value for k, h in self.show.items()}
+        images = self._camera_images()
+        cameras = self.log.rig.cameras
+        tiles = []
+        empty = np.zeros((0, 7))
+        for i in mosaic_order(self.log.rig.camera_names):
+            cam = cameras[i]
+            gt = frame.boxes if show["gt"] else empty
+            boxes, colors = empty, np.zeros((0, 3), np.uint8)
+            prior_boxes = prior_classes = refs = ref_colors = samples = None
+            if result is not None:
+                keep = pred["scores"] >= self.state.min_score
+                if show["pred"]:
+                    boxes = pred["boxes"][keep]
+                    colors = ds.score_shaded_colors(pred["classes"][keep], pred["scores"][keep])
+                det = result.priors.detections[i]
+                prior_boxes, prior_classes = det.boxes.numpy(), det.classes.numpy()
+                if show["refs"]:
+                    refs, ref_colors = ds.reference_points(result.trace, self.state.layer)
+                q = self.state.query
+                lt = result.trace.layers[self.state.layer]
+                if 0 <= q < len(result.trace.origins) and lt.uv is not None and bool(lt.valid[i, q]):
+                    samples = lt.uv[i, q].numpy()[None]
+            layers = camera_layers(
+                cam, gt, frame.classes, boxes, colors, prior_boxes, prior_classes, refs, ref_colors, samples
+            )
+            tiles.append(draw_camera(images[i], cam.name, layers, TILE_WIDTH))
+        return tile_grid(tiles, 3)
+
+    def _bev(self, frame, result: FrameResult | None, pred: dict | None, cpred: dict | None) -> np.ndarray:
+        empty7, empty3 = np.zeros((0, 7)), np.zeros((0, 3), np.uint8)
+        if result is None:
+            return draw_bev(
+                bev_layers(
+                    frame.boxes, frame.classes, empty7, empty3, np.zeros((0, 3)), [], np.zeros((0, 2, 3)), empty3
+                )
+            )
+        layer = self.state.layer
+        lt = result.trace.layers[layer]
+        keep = pred["scores"] >= self.state.min_score
+        T = np.stack([c.T_ego_cam for c in self.log.rig.cameras])
+        rays, ray_colors, _ = ds.source_rays(result.trace, T)
+        boxes, colors = pred["boxes"][keep], ds.score_shaded_colors(pred["classes"][keep], pred["scores"][keep])
+        if cpred is not None and self.state.compare_mode == "overlay":
+            ck = cpred["scores"] >= self.state.min_score
+            boxes = np.concatenate([boxes, cpred["boxes"][ck]])
+            colors = np.concatenate([colors, np.tile(COMPARE_COLOR, (int(ck.sum()), 1))])
+        image = draw_bev(
+            bev_layers(
+                frame.boxes, frame.classes, boxes, colors, lt.boxes[:, :3].numpy(), lt.scores.max(1).values.numpy(),
+                rays, ray_colors[:, 0],
+            )
+        )  # fmt: skip
+        if cpred is not None and self.state.compare_mode == "side by side":
+            other = self.result(self.state.compare)
+            ot = other.trace.layers[-1]
+            ck = cpred["scores"] >= self.state.min_score
+            orays, ocolors, _ = ds.source_rays(other.trace, T)
+            right = draw_bev(
+                bev_layers(
+                    frame.boxes, frame.classes, cpred["boxes"][ck],
+                    ds.score_shaded_colors(cpred["classes"][ck], cpred["scores"][ck]),
+                    ot.boxes[:, :3].numpy(), ot.scores.max(1).values.numpy(), orays, ocolors[:, 0],
+                )
+            )  # fmt: skip
+            image = np.concatenate([image, right], axis=1)
+        return image
+
+    def evaluate_log(self) -> None:
+        """AP per variant over the whole log under the current what-ifs, with PR curves (paper
+        Tables 1-2, Fig. 4)."""
+        inspection = self.shared.inspection
+        if inspection is None:
+            return
+        self.log_button.disabled = True
+        bar = self.client.gui.add_progress_bar(0.0, animated=True)
+        try:
+
+            def progress(done: int, total: int) -> None:
+                bar.value = 100.0 * done / total
+
+            results = inspection.evaluate(self.log, inspection.variants, self.state.what, progress)
+            self.log_metrics.content = ap_table(results, self.shared.names[self.state.log])
+            for c, (handle, name) in enumerate(zip(self.pr_images, CLASS_NAMES)):
+                series = {
+                    variant_label(v): (r["ap_bev_iou_0.1"]["recall"][c], r["ap_bev_iou_0.1"]["precision"][c])
+                    for v, r in results.items()
+                    if len(r["ap_bev_iou_0.1"]["recall"][c])
+                }
+                if series:
+                    handle.image = line_plot(series, f"PR at BEV IoU 0.1, {name} (x recall)", log_y=False)
+                    handle.visible = True
+        finally:
+            bar.remove()
+            self.log_button.disabled = False
+
+    def tick(self, now: float) -> None:
+        """Playback: step when playing and a frame period has passed."""
+        if self.playing.value and now - self._last_step >= 1.0 / self.fps.value:
+            self._last_step = now
+            self.step(1)
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def serve(
+    logs: list[str],
+    checkpoints: str | Path | None = SHIPPED,
+    backbone: str | Path | None = None,
+    host: str = "127.0.0.1",
+    port: int = 8080,
+    block: bool = True,
+) -> viser.ViserServer | None:
+    """Serve the inspector on the logs named by ``logs`` (see :func:`find_logs`) with the decoders
+    in ``checkpoints`` (``None``: logs only).
+
+    With ``block`` it plays frames until interrupted (Ctrl-C) and stops the server; without, it
+    returns the server (with ``server.views``, the live :class:`ClientView` of each tab) for the
+    caller to stop.
+    """
+    opened, names, errors = open_logs_tolerantly(logs)
+    for e in errors:
+        print(f"priorlens: warning: skipped a log: {e}", file=sys.stderr)
+    if not opened:
+        raise UserError(f"logs: none of {', '.join(logs)} could be opened")
+    inspection = None
+    if checkpoints is not None and available(checkpoints):
+        inspection = Inspection(backbone or Path(checkpoints) / "backbone", checkpoints)
+    shared = Shared(opened, names, errors, inspection)
+    if not is_loopback(host):
+        print(
+            f"priorlens: warning: serving on {host}: anyone who can reach this address can use the inspector",
+            file=sys.stderr,
+        )
+    server = viser.ViserServer(host=host, port=port, label="priorlens", verbose=False)
+    views: dict[int, ClientView] = {}
+    server.views = views  # type: ignore[attr-defined]
+
+    @server.on_client_connect
+    def _(client: viser.ClientHandle) -> None:
+        views[client.client_id] = ClientView(client, shared)
+
+    @server.on_client_disconnect
+    def _(client: viser.ClientHandle) -> None:
+        views.pop(client.client_id, None)
 
     def play_forever() -> None:
         while True:
-            if playing.value:
-                frame_slider.value = (frame_slider.value + 1) % len(log)
-            time.sleep(1.0 / fps.value)
+            for view in list(views.values()):
+                try:
+                    view.tick(time.monotonic())
+                except Exception as e:  # a closing tab must not stop playback for the others
+                    print(f"priorlens: warning: playback: {e}", file=sys.stderr)
+            time.sleep(0.05)
 
-    show_frame()
-    print(f"priorlens inspector: http://{host}:{server.get_port()}", flush=True)
+    variants = ", ".join(inspection.variants) if inspection else "none"
+    print(
+        f"priorlens inspector: http://{host}:{server.get_port()}  ({len(opened)} logs, decoders: {variants})",
+        flush=True,
+    )
     if not block:
         threading.Thread(target=play_forever, daemon=True).start()
         return server

@@ -21,7 +21,7 @@ from model.geometry import bev_polygons
 
 #: Half the side of the view (metres) and its size (pixels).
 BEV_RANGE = 55.0
-BEV_SIZE = 550
+BEV_SIZE = 600
 BACKGROUND = (24, 24, 28)
 RING_COLOR = (70, 70, 80)
 SUBPIXEL = 4  # cv2 fixed-point bits for sub-pixel drawing

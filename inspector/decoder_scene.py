@@ -119,5 +119,7 @@ def layer_predictions(trace: DecoderTrace, layer: int, k: int = MAX_PREDICTIONS)
 
 def score_colormap(scores: np.ndarray) -> np.ndarray:
     """Viridis colours ``[N, 3]`` uint8 (RGB) of scores in [0, 1]: dark low, yellow high."""
-    level = np.round(255 * np.clip(np.asarray(scores, dtype=np.float64), 0, 1)).astype(np.uint8)
+    level = np.round(255 * np.clip(np.asarray(scores, dtype=np.float64), 0, 1)).astype(np.uint8).reshape(-1)
+    if not len(level):
+        return np.zeros((0, 3), np.uint8)  # cv2 returns nothing for an empty map
     return np.ascontiguousarray(cv2.applyColorMap(level[:, None], cv2.COLORMAP_VIRIDIS)[:, 0, ::-1])

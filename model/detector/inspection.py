@@ -19,12 +19,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from model.data.log import Frame
+from model.data.log import Frame, Log
 from model.detector.decoder import DecoderTrace, PriorDETR3D, camera_tensors
 from model.detector.evaluation import postprocess
 from model.detector.matcher import HungarianMatcher
-from model.detector.metrics3d import frame_outcomes
-from model.detector.training import frame_targets, load_detector
+from model.detector.metrics3d import ap_bev_iou, ap_centre_distance, frame_outcomes
+from model.detector.training import frame_targets, load_detector, seen_by_a_camera
 from model.detector.zoo import ALL_VARIANTS, available
 from model.errors import UserError
 from model.priors.interface import Detections2D, PriorOutputs
@@ -193,8 +193,9 @@ class Inspection:
             base = self.oracle.with_features(frame, base.features)
         return apply_what_ifs(base, frame.rig.camera_names, what)
 
-    def run(self, frame: Frame, variant: str, what: WhatIf = WhatIf()) -> FrameResult:
-        """Decoder output and full trace of ``frame`` under ``variant`` and ``what`` (cached)."""
+    def run(self, frame: Frame, variant: str, what: WhatIf = WhatIf(), remember: bool = True) -> FrameResult:
+        """Decoder output and full trace of ``frame`` under ``variant`` and ``what`` (cached;
+        ``remember=False`` leaves the cache as it was, for sweeps over many frames)."""
         key = (str(frame.log_dir), frame.index, variant, what)
         with self._lock:
             result = self._results.get(key)
@@ -218,8 +219,27 @@ class Inspection:
             result = FrameResult(
                 variant, priors, trace, postprocess(last["logits"], last["boxes"]), match_gt, match_cost, decoder_ms
             )
-            self._results.put(key, result)
+            if remember:
+                self._results.put(key, result)
             return result
+
+    def evaluate(self, log: Log, variants: list[str], what: WhatIf = WhatIf(), progress=None) -> dict[str, dict]:
+        """AP at BEV IoU 0.1 and at 4 m of each variant over every frame of ``log`` under ``what``
+        (:func:`ap_bev_iou`, :func:`ap_centre_distance`: ``ap`` [C], PR curves). ``progress(done,
+        total)`` is called after each frame."""
+        found = {v: ([], []) for v in variants}
+        for i, frame in enumerate(log.frames):
+            seen = seen_by_a_camera(frame)
+            for v in variants:
+                p = self.run(frame, v, what, remember=False).predictions
+                found[v][0].append((p["boxes"], p["scores"], p["classes"]))
+                found[v][1].append((frame.boxes[seen], frame.classes[seen]))
+            if progress:
+                progress(i + 1, len(log))
+        return {
+            v: {"ap_bev_iou_0.1": ap_bev_iou(pred, gt), "ap_centre_4m": ap_centre_distance(pred, gt)}
+            for v, (pred, gt) in found.items()
+        }
 
     def _match(self, frame: Frame, last: dict) -> tuple[np.ndarray, np.ndarray]:
         """Per query: the frame box the training matcher pairs it with (-1: none) and the cost."""
@@ -227,7 +247,7 @@ class Inspection:
         match_gt, match_cost = np.full(q, -1, np.int64), np.full(q, np.nan)
         targets = frame_targets(frame, TARGET_RANGE)
         rows = np.flatnonzero(
-            (np.hypot(frame.boxes[:, 0], frame.boxes[:, 1]) <= TARGET_RANGE) & ~(frame.visibility <= 0)
+            (np.hypot(frame.boxes[:, 0], frame.boxes[:, 1]) <= TARGET_RANGE) & seen_by_a_camera(frame)
         )  # the frame boxes frame_targets kept, in its order
         if len(rows) and q:
             pred, tgt = self._matcher(last["logits"][None], last["boxes"][None], [targets])[0]

@@ -1,0 +1,121 @@
+"""Markdown for the inspector's panels: the selected query, the frame's outcomes, the comparison
+of two variants and the per-log AP table. Pure: results in, text out (no viser here).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from model.classes import CLASS_NAMES
+from model.data.log import Frame
+from model.detector.inspection import FrameResult
+from model.detector.queries import FROM_LIDAR, FROM_RAY
+from model.priors.interface import FEATURE_STRIDES
+
+VARIANT_LABELS = {
+    "none": "vanilla",
+    "feat": "+feat",
+    "feat,loc": "+feat +loc",
+    "feat,loc,query": "+feat +loc +query",
+    "feat,lidar": "+feat +lidar (ablation)",
+}
+
+
+def variant_label(variant: str) -> str:
+    """The name a variant has in the paper's tables (``none`` is vanilla)."""
+    return VARIANT_LABELS.get(variant, variant)
+
+
+def _object(frame: Frame, j: int) -> str:
+    x, y = frame.boxes[j, :2]
+    return f"{CLASS_NAMES[int(frame.classes[j])]} #{int(frame.track_ids[j])} at ({x:.1f}, {y:.1f}) m"
+
+
+def query_origin(result: FrameResult, q: int, cameras: tuple[str, ...], ray_step: float) -> str:
+    """Where query ``q`` came from, in words."""
+    o = result.trace.origins
+    kind = int(o.kind[q])
+    if kind == FROM_RAY:
+        cam, det, step = int(o.camera[q]), int(o.detection[q]), int(o.step[q])
+        d = result.priors.detections[cam]
+        x0, y0, x1, y1 = d.boxes[det].tolist()
+        cls = CLASS_NAMES[int(d.classes[det])]
+        return (
+            f"ray of {cameras[cam]} box {det} ({cls}, objectness {float(d.scores[det]):.2f}, "
+            f"[{x0:.0f}, {y0:.0f}, {x1:.0f}, {y1:.0f}] px), step {step} at {ray_step * (step + 1):.0f} m depth"
+        )
+    if kind == FROM_LIDAR:
+        return f"lidar point {int(o.lidar_index[q])}"
+    return f"learned slot {q}"
+
+
+def query_text(result: FrameResult, frame: Frame, q: int, layer: int, ray_step: float = 5.0) -> str:
+    """The selected query: origin, reference point and score per layer, its ground-truth match
+    and its attention weights per camera and level at ``layer``."""
+    trace = result.trace
+    if not 0 <= q < len(trace.origins):
+        return f"No query {q} (this frame has {len(trace.origins)})."
+    cameras = frame.rig.camera_names
+    lines = [f"**Query {q}**: {query_origin(result, q, cameras, ray_step)}", ""]
+    lines += ["| layer | reference x, y, z (m) | best score | class |", "|---:|---|---:|---|"]
+    for i, lt in enumerate(trace.layers):
+        x, y, z = lt.reference[q].tolist()
+        s = lt.scores[q]
+        mark = " ◀" if i == layer else ""
+        lines.append(
+            f"| {i + 1}{mark} | {x:.1f}, {y:.1f}, {z:.1f} | {float(s.max()):.3f} | {CLASS_NAMES[int(s.argmax())]} |"
+        )
+    j = int(result.match_gt[q])
+    lines.append("")
+    if j >= 0:
+        lines.append(f"Matched to {_object(frame, j)}, cost {result.match_cost[q]:.2f} (last layer).")
+    else:
+        lines.append("Not matched to a ground-truth box (the Hungarian matcher of training, last layer).")
+    weights = trace.layers[layer].weights
+    if weights is not None:
+        levels = [f"stride {s}" for s in FEATURE_STRIDES[: weights.shape[2]]]
+        lines += ["", f"Attention weights at layer {layer + 1} (0 where the point is not in view):", ""]
+        lines += ["| camera | " + " | ".join(levels) + " |", "|---|" + "---:|" * len(levels)]
+        for c, name in enumerate(cameras):
+            lines.append(f"| {name} | " + " | ".join(f"{float(w):.2f}" for w in weights[q, c]) + " |")
+    return "\n".join(lines)
+
+
+def frame_metrics_text(frame: Frame, outcomes: dict[str, np.ndarray], min_score: float) -> str:
+    """True and false positives and misses of the frame at BEV IoU 0.1 within 50 m."""
+    pred, gt = outcomes["pred_match"], outcomes["gt_match"]
+    lines = [f"**This frame** (BEV IoU 0.1, within 50 m, score >= {min_score:.2f})", ""]
+    tp, fp = int((pred >= 0).sum()), int((pred == -1).sum())
+    lines.append(f"true positives {tp} · false positives {fp} · misses {int((gt == -1).sum())}")
+    missed = [_object(frame, j) for j in np.flatnonzero(gt == -1)]
+    if missed:
+        lines += ["", "Missed: " + "; ".join(missed[:12]) + (" ..." if len(missed) > 12 else "")]
+    return "\n".join(lines)
+
+
+def compare_summary(frame: Frame, a: str, found_a: dict, b: str, found_b: dict) -> str:
+    """The ground-truth objects that only one of two variants finds (BEV IoU 0.1)."""
+    hit_a, hit_b = found_a["gt_match"] >= 0, found_b["gt_match"] >= 0
+    lines = [f"**{variant_label(a)}** (score-shaded) vs **{variant_label(b)}** (green)", ""]
+    for name, only in ((a, hit_a & ~hit_b), (b, hit_b & ~hit_a)):
+        objs = [_object(frame, j) for j in np.flatnonzero(only)]
+        lines.append(f"Only {variant_label(name)}: " + ("; ".join(objs) if objs else "none"))
+        lines.append("")
+    lines.append(
+        f"Both: {int((hit_a & hit_b).sum())} · neither: {int((~hit_a & ~hit_b & (found_a['gt_match'] != -2)).sum())}"
+    )
+    return "\n".join(lines)
+
+
+def ap_table(results: dict[str, dict], log_name: str) -> str:
+    """Markdown table of AP at IoU 0.1 and at 4 m per variant (``Inspection.evaluate``'s output)."""
+    lines = [
+        f"**{log_name}**: AP within 50 m",
+        "",
+        "| variant | IoU 0.1 V | IoU 0.1 H | 4 m V | 4 m H |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for v, r in results.items():
+        a, b = r["ap_bev_iou_0.1"]["ap"], r["ap_centre_4m"]["ap"]
+        lines.append(f"| {variant_label(v)} | {a[0]:.3f} | {a[1]:.3f} | {b[0]:.3f} | {b[1]:.3f} |")
+    return "\n".join(lines)
