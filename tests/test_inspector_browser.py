@@ -1,0 +1,139 @@
+"""The inspector in Debian's Chromium: prior toggles, the layer slider, frame steps and per-tab
+state, checked both on the page and in the server's scene."""
+
+from __future__ import annotations
+
+import os
+import re
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from playwright.sync_api import expect, sync_playwright
+
+from inspector.app import serve
+from inspector.scene import ground_truth_segments
+from model.data.log import read_log
+from tests.test_browser import CHROMIUM, CHROMIUM_ARGS, _free_port
+from tests.test_inspection import write_small_zoo
+
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.skipif(not CHROMIUM.exists(), reason="Debian's /usr/bin/chromium is not installed"),
+]
+TIMEOUT_MS = 20_000  # generous for a loaded CI machine; not a performance bound
+
+
+def wait_until(condition, timeout_s: float = 20.0):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = condition()
+        if value:
+            return value
+        time.sleep(0.05)
+    pytest.fail("the server did not reach the expected state")
+
+
+@pytest.fixture
+def server(tiny_log, tmp_path):
+    """The inspector in this process on the tiny log, with small untrained decoders of four
+    variants (no checkpoint for +feat alone)."""
+    zoo = write_small_zoo(tmp_path / "zoo", ("none", "feat,loc", "feat,loc,query", "feat,lidar"))
+    srv = serve([str(tiny_log)], zoo, host="127.0.0.1", port=_free_port(), block=False)
+    yield srv
+    srv.stop()
+
+
+def _screenshots(tmp_path: Path) -> Path:
+    out = Path(os.environ.get("PRIORLENS_SCREENSHOTS", tmp_path / "screenshots"))
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def _open(opener, srv):
+    """A new page (of a browser or a context) on the server, and the server's view of its tab."""
+    page = opener.new_page()
+    page.set_viewport_size({"width": 1600, "height": 1000})
+    before = set(srv.views)
+    page.goto(f"http://127.0.0.1:{srv.get_port()}")
+    expect(page.get_by_text(re.compile(r"Frame 0 / 2 · index 0"))).to_be_visible(timeout=TIMEOUT_MS)
+    (view_id,) = wait_until(lambda: set(srv.views) - before)  # client ids start at 0
+    return page, srv.views[view_id]
+
+
+def _slider_thumb(page, label: str):
+    slider_id = page.locator("label", has_text=re.compile(rf"^{label}$")).get_attribute("for")
+    return page.locator(f'[id="{slider_id}"] [role="slider"]')
+
+
+def test_toggle_a_prior_move_the_layer_and_step_a_frame(server, tiny_log, tmp_path):
+    shots = _screenshots(tmp_path)
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        try:
+            page, view = _open(browser, server)
+            assert view.state.variant == "feat,loc,query"
+            expect(page.get_by_text(re.compile(r"\+feat \+loc \+query, layer 3"))).to_be_visible(timeout=TIMEOUT_MS)
+            page.screenshot(path=str(shots / "inspector-start.png"))
+
+            # Turning the query priors off switches to the +feat +loc checkpoint.
+            page.get_by_label("Query priors").click()
+            wait_until(lambda: view.state.variant == "feat,loc")
+            expect(page.get_by_text(re.compile(r"\+feat \+loc, layer 3"))).to_be_visible(timeout=TIMEOUT_MS)
+            assert "prior toggle" in view.timings
+
+            # Turning location priors off too asks for +feat, which has no checkpoint: said, not done.
+            page.get_by_label("Location priors").click()
+            expect(page.get_by_text(re.compile(r"No checkpoint for feat; available:"))).to_be_visible(
+                timeout=TIMEOUT_MS
+            )
+            assert view.state.variant == "feat,loc"
+
+            # The layer slider moves the drawn reference points to that block's.
+            thumb = _slider_thumb(page, "Decoder layer")
+            thumb.focus()
+            thumb.press("ArrowLeft")
+            wait_until(lambda: view.state.layer == 1)
+            expect(page.get_by_text(re.compile(r"\+feat \+loc, layer 2"))).to_be_visible(timeout=TIMEOUT_MS)
+            result = view.result()
+            if len(result.trace.origins):
+                np.testing.assert_allclose(view.nodes["refs"].points, result.trace.layers[1].reference.numpy())
+            else:
+                assert not view.nodes["refs"].visible  # no 2D boxes, no ray queries
+            page.screenshot(path=str(shots / "inspector-layer-2.png"))
+
+            # Stepping a frame redraws the frame: images and ground truth are the next frame's.
+            mosaic_before = view.mosaic.image.copy()
+            page.get_by_role("button", name="next ▶").click()
+            expect(page.get_by_text(re.compile(r"Frame 1 / 2 · index 1"))).to_be_visible(timeout=TIMEOUT_MS)
+            wait_until(lambda: view.state.frame == 1)
+            frame = read_log(tiny_log).frames[1]
+            expected = ground_truth_segments(frame.boxes, frame.classes)[0]
+            wait_until(lambda: np.allclose(view.nodes["gt"].points, expected))  # drawn after the text
+            wait_until(lambda: not np.array_equal(view.mosaic.image, mosaic_before))  # the tiny log's images differ per frame
+            assert view.nodes["refs"].points.shape[1] == 3
+            page.screenshot(path=str(shots / "inspector-frame-1.png"))
+        finally:
+            browser.close()
+
+
+def test_each_tab_has_its_own_view_state(server):
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        try:
+            first, second = browser.new_context(), browser.new_context()
+            page_a, view_a = _open(first, server)
+            page_b, view_b = _open(second, server)
+            assert view_a is not view_b
+            page_a.get_by_role("button", name="next ▶").click()
+            expect(page_a.get_by_text(re.compile(r"Frame 1 / 2 · index 1"))).to_be_visible(timeout=TIMEOUT_MS)
+            page_b.get_by_label("Query priors").click()
+            wait_until(lambda: view_b.state.variant == "feat,loc")
+            # Each tab moved only itself.
+            assert view_a.state.frame == 1 and view_b.state.frame == 0
+            assert view_a.state.variant == "feat,loc,query" and view_b.state.variant == "feat,loc"
+            expect(page_b.get_by_text(re.compile(r"Frame 0 / 2 · index 0"))).to_be_visible(timeout=TIMEOUT_MS)
+            expect(page_a.get_by_label("Query priors")).to_be_checked()
+        finally:
+            browser.close()
