@@ -110,16 +110,16 @@ def _bgr(color) -> tuple[int, int, int]:
 
 def draw_camera(image: np.ndarray, label: str, layers: CameraLayers, tile_width: int = 320) -> np.ndarray:
     """The camera image scaled to ``tile_width`` with its overlays: ground truth solid, predictions
-    thin, prior boxes dashed corners, reference points as dots, sampling locations as rings."""
+    thin, prior boxes as corner marks, reference points as dots, sampling locations as rings."""
     scale = tile_width / image.shape[1]
     tile = cv2.resize(image, (tile_width, round(image.shape[0] * scale)), interpolation=cv2.INTER_AREA)
     for edges, colors, width in ((layers.gt_edges, layers.gt_colors, 2), (layers.pred_edges, layers.pred_colors, 1)):
         for (a, b), color in zip(_to_tile(edges, scale), colors):
             cv2.line(tile, tuple(a), tuple(b), _bgr(color), width, cv2.LINE_AA, SUBPIXEL)
     for box, color in zip(layers.prior_boxes, layers.prior_colors):
-        # Box edges enclose pixels: corners half a pixel outside the extreme pixel centres.
-        x0, y0 = _to_tile(box[:2] - 0.5, scale) >> SUBPIXEL
-        x1, y1 = _to_tile(box[2:] + 0.5, scale) >> SUBPIXEL
+        # xyxy are the outer edges of the box's pixels (half-integers); draw on the pixels inside.
+        x0, y0 = np.round((box[:2] + 0.5) * scale).astype(int)
+        x1, y1 = np.round((box[2:] + 0.5) * scale).astype(int) - 1
         lx, ly = max(2, (x1 - x0) // 4), max(2, (y1 - y0) // 4)
         for (px, py), (dx, dy) in (((x0, y0), (1, 1)), ((x1, y0), (-1, 1)), ((x0, y1), (1, -1)), ((x1, y1), (-1, -1))):
             cv2.line(tile, (px, py), (px + dx * lx, py), _bgr(color), 1)

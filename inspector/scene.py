@@ -131,28 +131,3 @@ def mosaic_order(names: tuple[str, ...]) -> list[int]:
     if set(names) == set(MOSAIC_ORDER):
         return [names.index(n) for n in MOSAIC_ORDER]
     return list(range(len(names)))
-
-
-def camera_mosaic(
-    images: list[np.ndarray],
-    labels: list[str],
-    boxes_2d: list[tuple[np.ndarray, np.ndarray]],
-    columns: int = 3,
-    tile_width: int = 320,
-) -> np.ndarray:
-    """One RGB image ``[rows * h, columns * tile_width, 3]`` of camera tiles, each labelled and
-    with its 2D boxes (``(xyxy [M, 4] pixels, classes [M])`` per image) drawn in class colours."""
-    tiles = []
-    for image, label, (xyxy, classes) in zip(images, labels, boxes_2d):
-        scale = tile_width / image.shape[1]
-        tile = cv2.resize(image, (tile_width, round(image.shape[0] * scale)), interpolation=cv2.INTER_AREA)
-        for box, colour in zip(xyxy, class_colors(classes)):
-            # Box edges enclose pixels: corners at pixel centres +-0.5, moved into the tile.
-            x0, y0, x1, y1 = np.round((box + 0.5) * scale).astype(int)
-            cv2.rectangle(tile, (x0, y0), (x1 - 1, y1 - 1), tuple(int(c) for c in colour), 1)
-        cv2.putText(tile, label, (4, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
-        tiles.append(tile)
-    blank = np.zeros_like(tiles[0])
-    tiles += [blank] * (-len(tiles) % columns)
-    rows = [np.concatenate(tiles[i : i + columns], axis=1) for i in range(0, len(tiles), columns)]
-    return np.concatenate(rows, axis=0)

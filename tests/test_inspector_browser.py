@@ -111,7 +111,9 @@ def test_toggle_a_prior_move_the_layer_and_step_a_frame(server, tiny_log, tmp_pa
             frame = read_log(tiny_log).frames[1]
             expected = ground_truth_segments(frame.boxes, frame.classes)[0]
             wait_until(lambda: np.allclose(view.nodes["gt"].points, expected))  # drawn after the text
-            wait_until(lambda: not np.array_equal(view.mosaic.image, mosaic_before))  # the tiny log's images differ per frame
+            wait_until(
+                lambda: not np.array_equal(view.mosaic.image, mosaic_before)
+            )  # the tiny log's images differ per frame
             assert view.nodes["refs"].points.shape[1] == 3
             page.screenshot(path=str(shots / "inspector-frame-1.png"))
         finally:

@@ -152,20 +152,24 @@ def test_frame_summary_names_frame_time_and_objects_per_class():
     assert "vehicle: 2" in text and "human: 1" in text
 
 
-def test_camera_mosaic_lays_out_the_rig_and_draws_boxes_in_class_colours():
-    from inspector.scene import MOSAIC_ORDER, camera_mosaic, mosaic_order
+def test_camera_views_lay_out_the_rig_and_mark_prior_boxes_in_class_colours():
+    from inspector.camera_views import CameraLayers, draw_camera, tile_grid
+    from inspector.scene import MOSAIC_ORDER, mosaic_order
 
     names = ("CAM_FRONT", "CAM_FRONT_LEFT", "CAM_FRONT_RIGHT", "CAM_BACK", "CAM_BACK_LEFT", "CAM_BACK_RIGHT")
     order = mosaic_order(names)
     assert [names[i] for i in order] == list(MOSAIC_ORDER)
     assert mosaic_order(("A", "B")) == [0, 1]
-    images = [np.zeros((100, 200, 3), np.uint8) for _ in range(5)]
-    boxes = [(np.zeros((0, 4)), np.zeros(0, int))] * 5
-    boxes[0] = (np.array([[19.5, 39.5, 59.5, 79.5]]), np.array([1]))  # a human, pixels 20..59 x 40..79
-    out = camera_mosaic(images, ["a", "b", "c", "d", "e"], boxes, columns=3, tile_width=100)
+    empty = CameraLayers(np.zeros((0, 2, 2)), np.zeros((0, 3)), np.zeros((0, 2, 2)), np.zeros((0, 3)))
+    marked = CameraLayers(np.zeros((0, 2, 2)), np.zeros((0, 3)), np.zeros((0, 2, 2)), np.zeros((0, 3)))
+    marked.prior_boxes = np.array([[19.5, 39.5, 59.5, 79.5]])  # a human box over pixels 20..59 x 40..79
+    marked.prior_colors = class_colors(np.array([1]))
+    tiles = [draw_camera(np.zeros((100, 200, 3), np.uint8), "", marked if i == 0 else empty, 100) for i in range(5)]
+    out = tile_grid(tiles, columns=3)
     assert out.shape == (100, 300, 3)  # two rows of three tiles of 100 x 50, the last one blank
     colour = class_colors(np.array([1]))[0]
-    # At half scale the box covers tile pixels 10..29 x 20..39: its edges are drawn there.
-    assert (out[20, 10:30] == colour).all() and (out[39, 10:30] == colour).all()
+    # At half scale the box covers tile pixels 10..29 x 20..39: its corners are marked there.
+    assert (out[20, 10:14] == colour).all() and (out[39, 26:30] == colour).all()
+    assert (out[20:24, 10] == colour).all() and (out[36:40, 29] == colour).all()
     assert (out[21:39, 11:29] == 0).all()
     assert (out[:, 200:][50:] == 0).all()
