@@ -23,7 +23,7 @@ import viser
 
 from inspector import decoder_scene as ds
 from inspector.bev import bev_layers, draw_bev
-from inspector.camera_views import camera_layers, draw_camera, tile_grid
+from inspector.camera_views import camera_layers, camera_tile, draw_overlays, tile_grid
 from inspector.panels import ap_table, compare_summary, frame_metrics_text, query_text, variant_label
 from inspector.plots import line_plot
 from inspector.scene import (
@@ -103,7 +103,7 @@ class ClientView:
         self.timings: dict[str, list[float]] = {}
         self._syncing = False  # True while the prior checkboxes follow the variant dropdown
         self._last_step = 0.0
-        self._images: tuple[tuple[int, int], list[np.ndarray]] | None = None
+        self._images: tuple[tuple[int, int], tuple[list, list]] | None = None
         self._build_scene()
         self._build_gui(variants)
         self.draw_frame()
@@ -436,12 +436,8 @@ class ClientView:
         if result is None:
             return
         refs, _ = ds.reference_points(result.trace, self.state.layer)
-        d = direction / np.linalg.norm(direction)
-        rel = refs - origin
-        along = np.clip(rel @ d, 0.0, None)
-        dist = np.linalg.norm(rel - along[:, None] * d, axis=1)
-        best = int(np.argmin(dist)) if len(dist) else -1
-        if best >= 0 and dist[best] <= PICK_DISTANCE:
+        best = ds.nearest_to_ray(refs, origin, direction, PICK_DISTANCE)
+        if best >= 0:
             self.query_number.value = best  # calls _select
 
     # --- drawing -------------------------------------------------------------------------------
@@ -454,10 +450,17 @@ class ClientView:
         return self.shared.inspection.run(frame, variant, self.state.what)
 
     def _camera_images(self) -> list[np.ndarray]:
+        """The current frame's camera images (read once per frame)."""
+        return self._frame_images()[0]
+
+    def _frame_images(self) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """The camera images of the current frame and their labelled, scaled view tiles."""
         key = (self.state.log, self.state.frame)
         if self._images is None or self._images[0] != key:
             frame = self.log.frames[self.state.frame]
-            self._images = (key, [frame.image(c.name) for c in self.log.rig.cameras])
+            images = [frame.image(c.name) for c in self.log.rig.cameras]
+            tiles = [camera_tile(img, c.name, TILE_WIDTH) for img, c in zip(images, self.log.rig.cameras)]
+            self._images = (key, (images, tiles))
         return self._images[1]
 
     def draw_frame(self) -> None:
@@ -554,7 +557,7 @@ class ClientView:
         """The six views in rig order with ground truth, predictions, prior boxes, reference
         points and the selected query's sampling locations."""
         show = {k: h.value for k, h in self.show.items()}
-        images = self._camera_images()
+        images, bases = self._frame_images()
         cameras = self.log.rig.cameras
         tiles = []
         empty = np.zeros((0, 7))
@@ -579,7 +582,7 @@ class ClientView:
             layers = camera_layers(
                 cam, gt, frame.classes, boxes, colors, prior_boxes, prior_classes, refs, ref_colors, samples
             )
-            tiles.append(draw_camera(images[i], cam.name, layers, TILE_WIDTH))
+            tiles.append(draw_overlays(bases[i], layers, TILE_WIDTH / images[i].shape[1]))
         return tile_grid(tiles, 3)
 
     def _bev(self, frame, result: FrameResult | None, pred: dict | None, cpred: dict | None) -> np.ndarray:

@@ -106,5 +106,4 @@ def draw_bev(layers: BevLayers, size: int = BEV_SIZE, query_radius: int = 3) -> 
     order = np.argsort(layers.query_scores, kind="stable")
     for (x, y), color in zip(layers.query_centres[order], score_colormap(layers.query_scores[order])):
         cv2.circle(img, (int(round(x)), int(round(y))), query_radius, tuple(int(c) for c in color), 1, cv2.LINE_AA)
-    cv2.putText(img, "BEV (x up, 10 m rings)", (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (220, 220, 220), 1, cv2.LINE_AA)
     return img

@@ -108,28 +108,55 @@ def _bgr(color) -> tuple[int, int, int]:
     return tuple(int(c) for c in color)
 
 
-def draw_camera(image: np.ndarray, label: str, layers: CameraLayers, tile_width: int = 320) -> np.ndarray:
-    """The camera image scaled to ``tile_width`` with its overlays: ground truth solid, predictions
-    thin, prior boxes as corner marks, reference points as dots, sampling locations as rings."""
+def _draw_segments(tile: np.ndarray, segments: np.ndarray, colors: np.ndarray, width: int) -> None:
+    """Fixed-point segments ``[E, 2, 2]`` drawn with one cv2 call per distinct colour."""
+    if not len(segments):
+        return
+    unique, inverse = np.unique(np.asarray(colors, np.uint8).reshape(-1, 3), axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    for k, color in enumerate(unique):
+        cv2.polylines(tile, list(segments[inverse == k]), False, _bgr(color), width, cv2.LINE_AA, SUBPIXEL)
+
+
+def camera_tile(image: np.ndarray, label: str, tile_width: int = 320) -> np.ndarray:
+    """The camera image scaled to ``tile_width`` pixels wide, labelled: the base of a view."""
     scale = tile_width / image.shape[1]
     tile = cv2.resize(image, (tile_width, round(image.shape[0] * scale)), interpolation=cv2.INTER_AREA)
-    for edges, colors, width in ((layers.gt_edges, layers.gt_colors, 2), (layers.pred_edges, layers.pred_colors, 1)):
-        for (a, b), color in zip(_to_tile(edges, scale), colors):
-            cv2.line(tile, tuple(a), tuple(b), _bgr(color), width, cv2.LINE_AA, SUBPIXEL)
+    cv2.putText(tile, label, (4, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
+    return tile
+
+
+def draw_overlays(tile: np.ndarray, layers: CameraLayers, scale: float) -> np.ndarray:
+    """A copy of ``tile`` (the camera image at ``scale`` tile pixels per camera pixel) with the
+    overlays: ground truth thick, predictions thin, prior boxes as corner marks, reference points
+    as dots, sampling locations as rings."""
+    tile = tile.copy()
+    _draw_segments(tile, _to_tile(layers.gt_edges, scale), layers.gt_colors, 2)
+    _draw_segments(tile, _to_tile(layers.pred_edges, scale), layers.pred_colors, 1)
     for box, color in zip(layers.prior_boxes, layers.prior_colors):
         # xyxy are the outer edges of the box's pixels (half-integers); draw on the pixels inside.
         x0, y0 = np.round((box[:2] + 0.5) * scale).astype(int)
         x1, y1 = np.round((box[2:] + 0.5) * scale).astype(int) - 1
         lx, ly = max(2, (x1 - x0) // 4), max(2, (y1 - y0) // 4)
-        for (px, py), (dx, dy) in (((x0, y0), (1, 1)), ((x1, y0), (-1, 1)), ((x0, y1), (1, -1)), ((x1, y1), (-1, -1))):
-            cv2.line(tile, (px, py), (px + dx * lx, py), _bgr(color), 1)
-            cv2.line(tile, (px, py), (px, py + dy * ly), _bgr(color), 1)
-    for (x, y), color in zip(_to_tile(layers.points, scale), layers.point_colors):
-        cv2.circle(tile, (int(x), int(y)), 2 << SUBPIXEL, _bgr(color), -1, cv2.LINE_AA, SUBPIXEL)
+        corners = np.array(
+            [
+                [[x0 + lx, y0], [x0, y0], [x0, y0 + ly]],
+                [[x1 - lx, y0], [x1, y0], [x1, y0 + ly]],
+                [[x0 + lx, y1], [x0, y1], [x0, y1 - ly]],
+                [[x1 - lx, y1], [x1, y1], [x1, y1 - ly]],
+            ]
+        )
+        cv2.polylines(tile, list(corners.astype(np.int32)), False, _bgr(color), 1)
+    for (x, y), color in zip(_to_tile(layers.points, scale), np.asarray(layers.point_colors).tolist()):
+        cv2.circle(tile, (int(x), int(y)), 2 << SUBPIXEL, color, -1, cv2.LINE_AA, SUBPIXEL)
     for x, y in _to_tile(layers.samples, scale):
         cv2.circle(tile, (int(x), int(y)), 5 << SUBPIXEL, SAMPLE_COLOR, 1, cv2.LINE_AA, SUBPIXEL)
-    cv2.putText(tile, label, (4, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
     return tile
+
+
+def draw_camera(image: np.ndarray, label: str, layers: CameraLayers, tile_width: int = 320) -> np.ndarray:
+    """:func:`camera_tile` then :func:`draw_overlays`."""
+    return draw_overlays(camera_tile(image, label, tile_width), layers, tile_width / image.shape[1])
 
 
 def tile_grid(tiles: list[np.ndarray], columns: int = 3) -> np.ndarray:

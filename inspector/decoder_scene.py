@@ -123,3 +123,15 @@ def score_colormap(scores: np.ndarray) -> np.ndarray:
     if not len(level):
         return np.zeros((0, 3), np.uint8)  # cv2 returns nothing for an empty map
     return np.ascontiguousarray(cv2.applyColorMap(level[:, None], cv2.COLORMAP_VIRIDIS)[:, 0, ::-1])
+
+
+def nearest_to_ray(points: np.ndarray, origin: np.ndarray, direction: np.ndarray, max_distance: float) -> int:
+    """Index of the point ``[N, 3]`` nearest to the ray ``origin + t * direction`` (t >= 0), or -1
+    when none lies within ``max_distance`` metres of it: what a click in the 3D view picks."""
+    d = np.asarray(direction, np.float64) / np.linalg.norm(direction)
+    rel = np.asarray(points, np.float64).reshape(-1, 3) - np.asarray(origin, np.float64)
+    along = np.clip(rel @ d, 0.0, None)
+    dist = np.linalg.norm(rel - along[:, None] * d, axis=1)
+    if not len(dist) or dist.min() > max_distance:
+        return -1
+    return int(np.argmin(dist))

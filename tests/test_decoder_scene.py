@@ -124,3 +124,14 @@ def test_sampling_locations_are_drawn_where_they_are(run):
     cx, cy = (31.0 + 0.5) * 2 - 0.5, (23.0 + 0.5) * 2 - 0.5
     ring = tile[int(round(cy)) - 6 : int(round(cy)) + 7, int(round(cx)) - 6 : int(round(cx)) + 7].max(axis=2)
     assert ring.max() > 100 and ring[6, 6] == 0  # a ring around the location, hollow in the middle
+
+
+def test_a_click_ray_picks_the_nearest_reference_point_in_front():
+    from inspector.decoder_scene import nearest_to_ray
+
+    points = np.array([[10.0, 0.5, 0.0], [10.0, -3.0, 0.0], [-10.0, 0.0, 0.0]])
+    origin, direction = np.zeros(3), np.array([2.0, 0.0, 0.0])
+    assert nearest_to_ray(points, origin, direction, 2.0) == 0
+    assert nearest_to_ray(points, origin, -direction, 2.0) == 2  # only what lies ahead of the eye
+    assert nearest_to_ray(points[1:2], origin, direction, 2.0) == -1  # too far from the ray
+    assert nearest_to_ray(np.zeros((0, 3)), origin, direction, 2.0) == -1

@@ -117,3 +117,15 @@ def test_bounded_lru_keeps_the_most_recent():
     assert lru.get("a") == 1
     lru.put("c", 3)
     assert len(lru) == 2 and lru.get("b") is None and lru.get("a") == 1 and lru.get("c") == 3
+
+
+def test_evaluating_a_log_gives_each_variant_its_ap(inspection, tiny_log):
+    log = read_log(tiny_log)
+    seen = []
+    results = inspection.evaluate(log, ["none", "feat,loc"], WhatIf(), lambda done, total: seen.append((done, total)))
+    assert seen == [(1, 3), (2, 3), (3, 3)]
+    for r in results.values():
+        ap = r["ap_bev_iou_0.1"]["ap"]
+        assert len(ap) == 2 and all(0.0 <= a <= 1.0 for a in ap)  # both classes have ground truth
+        assert r["ap_centre_4m"]["num_gt"].tolist() == [3, 3]  # the car and the person in 3 frames
+    assert len(inspection._results) == 0  # a sweep leaves the cache as it was

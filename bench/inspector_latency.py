@@ -1,0 +1,88 @@
+"""Server-side latency of the inspector on a sample log, against the budgets of DESIGN.md: a
+prior toggle re-renders the frame in at most 100 ms (p50, cached backbone output, decoder run);
+a layer change likewise (no decoder run); a frame step, backbone included, in at most 300 ms.
+
+A headless Chromium tab is connected so the server draws for a real client; each change is made
+through the tab's GUI handles (their callbacks run as a click would) and timed from the change to
+the last message queued for the tab. Each step goes to a frame not seen before, then toggles the
+query priors (a decoder run on the cached priors), then moves the layer slider.
+
+usage: python bench/inspector_latency.py [--log LOG] [--checkpoints DIR] [--steps N] [--json OUT]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import socket
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from playwright.sync_api import sync_playwright
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from inspector.app import serve  # noqa: E402
+
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--disable-background-networking",
+]
+BUDGETS_MS = {"prior toggle": 100.0, "layer": 100.0, "frame": 300.0}
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--log", default="sample_logs/test-000000")
+    ap.add_argument("--checkpoints", default="sample_logs/checkpoints")
+    ap.add_argument("--steps", type=int, default=20)
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args()
+    server = serve([a.log], a.checkpoints, host="127.0.0.1", port=_free_port(), block=False)
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
+            page = browser.new_page()
+            page.goto(f"http://127.0.0.1:{server.get_port()}")
+            deadline = time.monotonic() + 60
+            while not server.views and time.monotonic() < deadline:
+                time.sleep(0.1)
+            view = next(iter(server.views.values()))
+            if view.shared.inspection is None or "feat,loc" not in view.shared.inspection.variants:
+                sys.exit(
+                    f"inspector_latency: error: {a.checkpoints}: expected the feat,loc and feat,loc,query decoders"
+                )
+            view.timings.clear()
+            layers = int(view.layer_slider.max)
+            for i in range(min(a.steps, len(view.log) - 1)):
+                view.step(1)
+                query = view.prior_boxes["query"]
+                query.value = not query.value
+                view.layer_slider.value = layers - 1 - i % 2 if layers > 1 else 1
+            browser.close()
+    finally:
+        server.stop()
+    rows = {}
+    print(f"inspector latency, server side, {a.log} ({len(view.timings.get('frame', []))} steps)")
+    print(f"{'change':<14} {'p50 ms':>8} {'p95 ms':>8} {'budget':>8}")
+    for name, budget in BUDGETS_MS.items():
+        t = np.array(view.timings.get(name, [np.nan]))
+        rows[name] = {"p50_ms": float(np.percentile(t, 50)), "p95_ms": float(np.percentile(t, 95)), "budget_ms": budget}
+        print(f"{name:<14} {rows[name]['p50_ms']:>8.1f} {rows[name]['p95_ms']:>8.1f} {budget:>8.0f}")
+    if a.json:
+        Path(a.json).write_text(json.dumps(rows, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
