@@ -263,6 +263,7 @@ class ClientView:
                 "gt": "Ground-truth boxes",
                 "pred": "Predicted boxes",
                 "refs": "Reference points",
+                "priors2d": "2D prior boxes (camera views)",
                 "rays": "Camera rays",
                 "paths": "Query paths (above threshold)",
                 "lidar": "Lidar",
@@ -515,10 +516,11 @@ class ClientView:
                 self._set_points("refs", refs, ref_colors, show["refs"])
                 rays, ray_colors, _ = ds.source_rays(result.trace, T)
                 self._set_segments("rays", rays, ray_colors, show["rays"])
-                queries = np.unique(pred["queries"][keep])
-                seg, col = ds.query_paths(result.trace, queries, layer)
-                self._set_segments("paths", seg, col, show["paths"])
                 q = self.state.query
+                shown = pred["queries"][keep] if show["paths"] else np.zeros(0, np.int64)
+                queries = np.unique(np.concatenate([shown, [q] if 0 <= q < len(refs) else []]).astype(np.int64))
+                seg, col = ds.query_paths(result.trace, queries, layer)
+                self._set_segments("paths", seg, col, True)
                 if 0 <= q < len(refs):
                     self._set_points("selected", refs[q : q + 1], np.array([[255, 255, 255]], np.uint8), True)
                 else:
@@ -571,8 +573,9 @@ class ClientView:
                 if show["pred"]:
                     boxes = pred["boxes"][keep]
                     colors = ds.score_shaded_colors(pred["classes"][keep], pred["scores"][keep])
-                det = result.priors.detections[i]
-                prior_boxes, prior_classes = det.boxes.numpy(), det.classes.numpy()
+                if show["priors2d"]:
+                    det = result.priors.detections[i]
+                    prior_boxes, prior_classes = det.boxes.numpy(), det.classes.numpy()
                 if show["refs"]:
                     refs, ref_colors = ds.reference_points(result.trace, self.state.layer)
                 q = self.state.query
