@@ -22,8 +22,7 @@ import numpy as np
 import viser
 
 from inspector import decoder_scene as ds
-from inspector.bev import bev_layers, draw_bev
-from inspector.camera_views import camera_layers, camera_tile, draw_overlays, tile_grid
+from inspector.frame_view import COMPARE_COLOR, DrawOptions, bev_view, camera_tiles, camera_views, shown_predictions
 from inspector.panels import ap_table, compare_summary, frame_metrics_text, query_text, variant_label
 from inspector.plots import line_plot
 from inspector.scene import (
@@ -33,7 +32,6 @@ from inspector.scene import (
     frustum_image,
     ground_truth_segments,
     lidar_colors,
-    mosaic_order,
 )
 from model.classes import CLASS_NAMES
 from model.data.log import Log, find_logs, read_log
@@ -46,9 +44,7 @@ from model.priors.oracle import OracleKnobs
 FRUSTUM_SCALE = 0.8  # viser normalises a frustum's volume to this size (about metres)
 FRUSTUM_COLOR = (60, 60, 60)
 JPEG_QUALITY = 80
-COMPARE_COLOR = np.array([40, 230, 120], np.uint8)  # the second variant's predictions in compare mode
 PICK_DISTANCE = 2.0  # metres: a click selects the nearest reference point within this of the click ray
-TILE_WIDTH = 320
 
 
 @dataclass
@@ -460,8 +456,7 @@ class ClientView:
         if self._images is None or self._images[0] != key:
             frame = self.log.frames[self.state.frame]
             images = [frame.image(c.name) for c in self.log.rig.cameras]
-            tiles = [camera_tile(img, c.name, TILE_WIDTH) for img, c in zip(images, self.log.rig.cameras)]
-            self._images = (key, (images, tiles))
+            self._images = (key, (images, camera_tiles(frame, images)))
         return self._images[1]
 
     def draw_frame(self) -> None:
@@ -491,24 +486,21 @@ class ClientView:
             show = {k: h.value for k, h in self.show.items()}
             gt_segments, gt_colors = ground_truth_segments(frame.boxes, frame.classes)
             T = np.stack([c.T_ego_cam for c in self.log.rig.cameras])
-            pred = ds.layer_predictions(result.trace, layer) if result else None
+            pred = shown_predictions(result, self.options()) if result else None
             compare = self.result(self.state.compare) if self.state.compare and result else None
             with self.client.atomic():
                 self._set_segments("gt", gt_segments, gt_colors, show["gt"])
                 if result is None:
                     for name in ("pred", "compare", "rays", "paths", "refs", "selected"):
                         self.nodes[name].visible = False
-                    self.mosaic.image = self._mosaic(frame, None, None)
-                    self.bev.image = self._bev(frame, None, None, None)
+                    self.mosaic.image = self._mosaic(frame, None)
+                    self.bev.image = self._bev(frame, None, None)
                     return
-                keep = pred["scores"] >= self.state.min_score
                 seg, col = ds.prediction_segments(pred["boxes"], pred["classes"], pred["scores"], self.state.min_score)
                 self._set_segments("pred", seg, col, show["pred"])
-                cpred = None
                 if compare is not None:
-                    cpred = ds.layer_predictions(compare.trace, len(compare.trace.layers) - 1)
-                    ck = cpred["scores"] >= self.state.min_score
-                    seg, col = ds.object_segments(cpred["boxes"][ck], np.tile(COMPARE_COLOR, (int(ck.sum()), 1)))
+                    other = shown_predictions(compare, dataclasses.replace(self.options(), layer=-1))
+                    seg, col = ds.object_segments(other["boxes"], np.tile(COMPARE_COLOR, (len(other["boxes"]), 1)))
                     self._set_segments("compare", seg, col, self.state.compare_mode == "overlay")
                 else:
                     self.nodes["compare"].visible = False
@@ -517,7 +509,7 @@ class ClientView:
                 rays, ray_colors, _ = ds.source_rays(result.trace, T)
                 self._set_segments("rays", rays, ray_colors, show["rays"])
                 q = self.state.query
-                shown = pred["queries"][keep] if show["paths"] else np.zeros(0, np.int64)
+                shown = pred["queries"] if show["paths"] else np.zeros(0, np.int64)
                 queries = np.unique(np.concatenate([shown, [q] if 0 <= q < len(refs) else []]).astype(np.int64))
                 seg, col = ds.query_paths(result.trace, queries, layer)
                 self._set_segments("paths", seg, col, True)
@@ -525,8 +517,8 @@ class ClientView:
                     self._set_points("selected", refs[q : q + 1], np.array([[255, 255, 255]], np.uint8), True)
                 else:
                     self.nodes["selected"].visible = False
-                self.mosaic.image = self._mosaic(frame, result, pred)
-                self.bev.image = self._bev(frame, result, pred, cpred)
+                self.mosaic.image = self._mosaic(frame, result)
+                self.bev.image = self._bev(frame, result, compare)
                 outcomes = result.outcomes(frame, self.state.min_score)
                 self.frame_metrics.content = frame_metrics_text(frame, outcomes, self.state.min_score)
                 if compare is not None:
@@ -555,77 +547,26 @@ class ClientView:
             node.points, node.colors = points, colors
         node.visible = visible and len(points) > 0
 
-    def _mosaic(self, frame, result: FrameResult | None, pred: dict | None) -> np.ndarray:
-        """The six views in rig order with ground truth, predictions, prior boxes, reference
-        points and the selected query's sampling locations."""
-        show = {k: h.value for k, h in self.show.items()}
-        images, bases = self._frame_images()
-        cameras = self.log.rig.cameras
-        tiles = []
-        empty = np.zeros((0, 7))
-        for i in mosaic_order(self.log.rig.camera_names):
-            cam = cameras[i]
-            gt = frame.boxes if show["gt"] else empty
-            boxes, colors = empty, np.zeros((0, 3), np.uint8)
-            prior_boxes = prior_classes = refs = ref_colors = samples = None
-            if result is not None:
-                keep = pred["scores"] >= self.state.min_score
-                if show["pred"]:
-                    boxes = pred["boxes"][keep]
-                    colors = ds.score_shaded_colors(pred["classes"][keep], pred["scores"][keep])
-                if show["priors2d"]:
-                    det = result.priors.detections[i]
-                    prior_boxes, prior_classes = det.boxes.numpy(), det.classes.numpy()
-                if show["refs"]:
-                    refs, ref_colors = ds.reference_points(result.trace, self.state.layer)
-                q = self.state.query
-                lt = result.trace.layers[self.state.layer]
-                if 0 <= q < len(result.trace.origins) and lt.uv is not None and bool(lt.valid[i, q]):
-                    samples = lt.uv[i, q].numpy()[None]
-            layers = camera_layers(
-                cam, gt, frame.classes, boxes, colors, prior_boxes, prior_classes, refs, ref_colors, samples
-            )
-            tiles.append(draw_overlays(bases[i], layers, TILE_WIDTH / images[i].shape[1]))
-        return tile_grid(tiles, 3)
-
-    def _bev(self, frame, result: FrameResult | None, pred: dict | None, cpred: dict | None) -> np.ndarray:
-        empty7, empty3 = np.zeros((0, 7)), np.zeros((0, 3), np.uint8)
-        if result is None:
-            return draw_bev(
-                bev_layers(
-                    frame.boxes, frame.classes, empty7, empty3, np.zeros((0, 3)), [], np.zeros((0, 2, 3)), empty3
-                )
-            )
-        layer = self.state.layer
-        lt = result.trace.layers[layer]
-        keep = pred["scores"] >= self.state.min_score
-        T = np.stack([c.T_ego_cam for c in self.log.rig.cameras])
-        rays, ray_colors, _ = ds.source_rays(result.trace, T)
-        boxes, colors = pred["boxes"][keep], ds.score_shaded_colors(pred["classes"][keep], pred["scores"][keep])
-        if cpred is not None and self.state.compare_mode == "overlay":
-            ck = cpred["scores"] >= self.state.min_score
-            boxes = np.concatenate([boxes, cpred["boxes"][ck]])
-            colors = np.concatenate([colors, np.tile(COMPARE_COLOR, (int(ck.sum()), 1))])
-        image = draw_bev(
-            bev_layers(
-                frame.boxes, frame.classes, boxes, colors, lt.boxes[:, :3].numpy(), lt.scores.max(1).values.numpy(),
-                rays, ray_colors[:, 0],
-            )
+    def options(self) -> DrawOptions:
+        show = self.show
+        return DrawOptions(
+            self.state.layer, self.state.min_score, self.state.query,
+            show["gt"].value, show["pred"].value, show["refs"].value, show["priors2d"].value,
         )  # fmt: skip
-        if cpred is not None and self.state.compare_mode == "side by side":
-            other = self.result(self.state.compare)
-            ot = other.trace.layers[-1]
-            ck = cpred["scores"] >= self.state.min_score
-            orays, ocolors, _ = ds.source_rays(other.trace, T)
-            right = draw_bev(
-                bev_layers(
-                    frame.boxes, frame.classes, cpred["boxes"][ck],
-                    ds.score_shaded_colors(cpred["classes"][ck], cpred["scores"][ck]),
-                    ot.boxes[:, :3].numpy(), ot.scores.max(1).values.numpy(), orays, ocolors[:, 0],
-                )
-            )  # fmt: skip
-            image = np.concatenate([image, right], axis=1)
-        return image
+
+    def _mosaic(self, frame, result: FrameResult | None) -> np.ndarray:
+        images, bases = self._frame_images()
+        return camera_views(frame, images, bases, result, self.options())
+
+    def _bev(self, frame, result: FrameResult | None, compare: FrameResult | None) -> np.ndarray:
+        options = self.options()
+        if compare is None:
+            return bev_view(frame, result, options)
+        other = shown_predictions(compare, dataclasses.replace(options, layer=-1))
+        if self.state.compare_mode == "overlay":
+            return bev_view(frame, result, options, overlay=other)
+        right = bev_view(frame, compare, dataclasses.replace(options, layer=-1, query=-1))
+        return np.concatenate([bev_view(frame, result, options), right], axis=1)
 
     def evaluate_log(self) -> None:
         """AP per variant over the whole log under the current what-ifs, with PR curves (paper
