@@ -22,17 +22,11 @@ import numpy as np
 import viser
 
 from inspector import decoder_scene as ds
-from inspector.frame_view import COMPARE_COLOR, DrawOptions, bev_view, camera_tiles, camera_views, shown_predictions
+from inspector.frame_view import DrawOptions, bev_view, camera_tiles, camera_views, shown_predictions
 from inspector.panels import ap_table, compare_summary, frame_metrics_text, query_text, variant_label
 from inspector.plots import line_plot
-from inspector.scene import (
-    camera_frustum_pose,
-    ego_segments,
-    frame_summary,
-    frustum_image,
-    ground_truth_segments,
-    lidar_colors,
-)
+from inspector.scene import frame_summary, ground_truth_segments
+from inspector.scene_nodes import SceneNodes, Visible
 from model.classes import CLASS_NAMES
 from model.data.log import Log, find_logs, read_log
 from model.detector.decoder import PriorConfig
@@ -41,8 +35,6 @@ from model.detector.zoo import SHIPPED, available
 from model.errors import UserError
 from model.priors.oracle import OracleKnobs
 
-FRUSTUM_SCALE = 0.8  # viser normalises a frustum's volume to this size (about metres)
-FRUSTUM_COLOR = (60, 60, 60)
 JPEG_QUALITY = 80
 PICK_DISTANCE = 2.0  # metres: a click selects the nearest reference point within this of the click ray
 
@@ -107,69 +99,14 @@ class ClientView:
     # --- scene ---------------------------------------------------------------------------------
 
     def _build_scene(self) -> None:
-        scene = self.client.scene
-        scene.set_up_direction("+z")
         self.client.camera.position = (-14.0, 0.0, 9.0)
         self.client.camera.look_at = (8.0, 0.0, 0.0)
-        scene.add_grid("/ego/grid", width=120.0, height=120.0, cell_size=1.0, section_size=10.0)
-        scene.add_frame("/ego/axes", axes_length=1.0, axes_radius=0.03)
-        ego, ego_colors = ego_segments()
-        scene.add_line_segments("/ego/vehicle", ego, ego_colors, thickness=2.0, thickness_units="screen")
-        self.frustums = self._add_frustums(self.log)
+        self.scene = SceneNodes(self.client.scene, self.log.rig)
+        self.nodes = self.scene.nodes
 
-        # The viser client rejects empty buffers: layers start from a hidden placeholder and are
-        # hidden rather than emptied.
-        def segments(name: str, thickness: float) -> viser.LineSegmentsHandle:
-            return scene.add_line_segments(
-                name,
-                np.zeros((1, 2, 3)),
-                np.zeros((1, 2, 3), np.uint8),
-                thickness=thickness,
-                thickness_units="screen",
-                visible=False,
-            )
-
-        def points(name: str, size: float) -> viser.PointCloudHandle:
-            return scene.add_point_cloud(
-                name, np.zeros((1, 3)), (0, 0, 0), point_size=size, point_shape="circle", visible=False
-            )
-
-        self.nodes = {
-            "gt": segments("/ego/ground_truth", 2.5),
-            "pred": segments("/ego/predictions", 2.0),
-            "compare": segments("/ego/compare", 2.0),
-            "rays": segments("/ego/rays", 1.0),
-            "paths": segments("/ego/query_paths", 1.5),
-            "refs": points("/ego/reference_points", 0.25),
-            "selected": points("/ego/selected_query", 0.7),
-            "lidar": points("/ego/lidar", 0.06),
-        }
-
-        @scene.on_click()
+        @self.client.scene.on_click()
         def _(event: viser.SceneClickEvent) -> None:
             self.pick_query(np.array(event.ray_origin), np.array(event.ray_direction))
-
-    def _add_frustums(self, log: Log) -> list[viser.CameraFrustumHandle]:
-        """One frustum per camera of the rig, named like the physical tree: /ego/cameras/NAME."""
-        frustums = []
-        for camera in log.rig.cameras:
-            wxyz, position, fov_y, aspect = camera_frustum_pose(camera)
-            frustums.append(
-                self.client.scene.add_camera_frustum(
-                    f"/ego/cameras/{camera.name}",
-                    fov=fov_y,
-                    aspect=aspect,
-                    scale=FRUSTUM_SCALE,
-                    color=FRUSTUM_COLOR,
-                    thickness=1.5,
-                    thickness_units="screen",
-                    format="jpeg",
-                    jpeg_quality=JPEG_QUALITY,
-                    wxyz=wxyz,
-                    position=position,
-                )
-            )
-        return frustums
 
     # --- GUI -----------------------------------------------------------------------------------
 
@@ -323,9 +260,7 @@ class ClientView:
             with self.shared.lock:
                 self.state.log, self.state.frame, self.state.query = index, 0, -1
                 self.state.what = WhatIf()
-                for frustum in self.frustums:
-                    frustum.remove()
-                self.frustums = self._add_frustums(self.log)  # the rig may differ
+                self.scene.set_rig(self.log.rig)  # the rig may differ
                 self.frame_slider.max = len(self.log) - 1
                 self.frame_slider.value = 0
                 self.draw_frame()
@@ -459,19 +394,15 @@ class ClientView:
             self._images = (key, (images, camera_tiles(frame, images)))
         return self._images[1]
 
+    def visible(self) -> Visible:
+        return Visible(**{k: h.value for k, h in self.show.items() if k in Visible.__dataclass_fields__})
+
     def draw_frame(self) -> None:
         """Everything that depends on the frame alone, then the model's layers."""
         with self.shared.lock:
             frame = self.log.frames[self.state.frame]
-            images = self._camera_images()
-            points = frame.lidar() if self.show["lidar"].value else None
             with self.client.atomic():
-                for frustum, image in zip(self.frustums, images):
-                    frustum.image = frustum_image(image) if self.show["images"].value else None
-                lidar = self.nodes["lidar"]
-                if points is not None and len(points):
-                    lidar.points, lidar.colors = points[:, :3], lidar_colors(points)
-                lidar.visible = points is not None and len(points) > 0
+                self.scene.show_frame(frame, self._camera_images(), self.visible())
                 self.info.content = frame_summary(
                     self.state.frame, len(self.log) - 1, frame.index, frame.timestamp, frame.classes
                 )
@@ -482,43 +413,16 @@ class ClientView:
         with self.shared.lock:
             frame = self.log.frames[self.state.frame]
             result = self.result()
-            layer = self.state.layer if result is None else self.state.layer % len(result.trace.layers)
-            show = {k: h.value for k, h in self.show.items()}
-            gt_segments, gt_colors = ground_truth_segments(frame.boxes, frame.classes)
-            T = np.stack([c.T_ego_cam for c in self.log.rig.cameras])
-            pred = shown_predictions(result, self.options()) if result else None
             compare = self.result(self.state.compare) if self.state.compare and result else None
+            overlay = compare if self.state.compare_mode == "overlay" else None
             with self.client.atomic():
-                self._set_segments("gt", gt_segments, gt_colors, show["gt"])
-                if result is None:
-                    for name in ("pred", "compare", "rays", "paths", "refs", "selected"):
-                        self.nodes[name].visible = False
-                    self.mosaic.image = self._mosaic(frame, None)
-                    self.bev.image = self._bev(frame, None, None)
-                    return
-                seg, col = ds.prediction_segments(pred["boxes"], pred["classes"], pred["scores"], self.state.min_score)
-                self._set_segments("pred", seg, col, show["pred"])
-                if compare is not None:
-                    other = shown_predictions(compare, dataclasses.replace(self.options(), layer=-1))
-                    seg, col = ds.object_segments(other["boxes"], np.tile(COMPARE_COLOR, (len(other["boxes"]), 1)))
-                    self._set_segments("compare", seg, col, self.state.compare_mode == "overlay")
-                else:
-                    self.nodes["compare"].visible = False
-                refs, ref_colors = ds.reference_points(result.trace, layer)
-                self._set_points("refs", refs, ref_colors, show["refs"])
-                rays, ray_colors, _ = ds.source_rays(result.trace, T)
-                self._set_segments("rays", rays, ray_colors, show["rays"])
-                q = self.state.query
-                shown = pred["queries"] if show["paths"] else np.zeros(0, np.int64)
-                queries = np.unique(np.concatenate([shown, [q] if 0 <= q < len(refs) else []]).astype(np.int64))
-                seg, col = ds.query_paths(result.trace, queries, layer)
-                self._set_segments("paths", seg, col, True)
-                if 0 <= q < len(refs):
-                    self._set_points("selected", refs[q : q + 1], np.array([[255, 255, 255]], np.uint8), True)
-                else:
-                    self.nodes["selected"].visible = False
+                self.scene.set("gt", *ground_truth_segments(frame.boxes, frame.classes), self.show["gt"].value)
+                self.scene.show_result(frame, result, self.options(), self.visible(), overlay)
                 self.mosaic.image = self._mosaic(frame, result)
                 self.bev.image = self._bev(frame, result, compare)
+                if result is None:
+                    return
+                layer = self.state.layer % len(result.trace.layers)
                 outcomes = result.outcomes(frame, self.state.min_score)
                 self.frame_metrics.content = frame_metrics_text(frame, outcomes, self.state.min_score)
                 if compare is not None:
@@ -533,19 +437,8 @@ class ClientView:
                         f"rays through the 2D box centroids. {result.decoder_ms:.0f} ms decoder"
                         f"{' (cached)' if result.cached else ''}."
                     )
+                q = self.state.query
                 self.query_info.content = query_text(result, frame, q, layer) if q >= 0 else ""
-
-    def _set_segments(self, name: str, segments: np.ndarray, colors: np.ndarray, visible: bool) -> None:
-        node = self.nodes[name]
-        if len(segments):
-            node.points, node.colors = segments, colors
-        node.visible = visible and len(segments) > 0
-
-    def _set_points(self, name: str, points: np.ndarray, colors: np.ndarray, visible: bool) -> None:
-        node = self.nodes[name]
-        if len(points):
-            node.points, node.colors = points, colors
-        node.visible = visible and len(points) > 0
 
     def options(self) -> DrawOptions:
         show = self.show

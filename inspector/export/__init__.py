@@ -1,0 +1,1 @@
+"""Exporters of an inspection: Rerun recordings, viser recordings, video and the static site."""
