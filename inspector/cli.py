@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from inspector.export.commands import add_export
 from model.errors import UserError
 
 
@@ -202,6 +203,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_train(sub)
     _add_eval(sub)
     _add_cache(sub)
+    add_export(sub)
     _add_report(sub)
     return parser
 

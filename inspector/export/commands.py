@@ -1,0 +1,82 @@
+"""``priorlens export``: recordings, video or the static site of logs under some variants."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from model.errors import UserError
+
+FORMATS = {"rrd": ".rrd", "viser": ".viser", "mp4": ".mp4", "web": None}
+
+
+def _variants(text: str, found: list[str]) -> list[str]:
+    from model.detector.decoder import PriorConfig
+
+    if text == "all":
+        return found
+    if text == "":
+        return []
+    out = []
+    for part in text.split(";"):
+        try:
+            name = PriorConfig.parse(part.strip()).name
+        except ValueError as e:
+            raise UserError(str(e).replace("--priors", "--variants")) from None
+        if name not in found:
+            raise UserError(f"--variants: no checkpoint for {name}; available: {', '.join(found) or 'none'}")
+        out.append(name)
+    return out
+
+
+def targets(logs, variants: list[str], fmt: str, out: Path) -> list[Path]:
+    """The paths an export will write (the site folder for ``web``)."""
+    from inspector.export.naming import output_name
+
+    if fmt == "web":
+        return [out]
+    return [out / output_name(log.name, v, FORMATS[fmt]) for log in logs for v in (variants or [None])]
+
+
+def run_export(a: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from inspector.export.rrd import export_rrd
+    from inspector.export.site import export_web
+    from inspector.export.video import export_mp4
+    from inspector.export.viser_recording import export_viser
+    from model.data.log import open_logs
+    from model.detector.inspection import Inspection
+    from model.detector.zoo import available
+
+    logs = open_logs(a.logs)
+    found = list(available(a.checkpoints)) if Path(a.checkpoints).is_dir() else []
+    variants = _variants(a.variants, found)
+    inspection = Inspection(a.backbone or Path(a.checkpoints) / "backbone", a.checkpoints) if variants else None
+    out = Path(a.out)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out: {out} exists and is not a folder")
+    existing = [p for p in targets(logs, variants, a.format, out) if p.exists()]
+    if existing and not a.force:
+        raise UserError(f"--out: {existing[0]} exists; pass --force to overwrite")
+    frames = sum(len(log) for log in logs) * max(1, len(variants) if a.format != "rrd" else 1)
+    exporter = {"rrd": export_rrd, "viser": export_viser, "mp4": export_mp4, "web": export_web}[a.format]
+    with tqdm(total=frames, unit="frame", desc=f"export {a.format}") as bar:
+        written = exporter(logs, inspection, variants, out, progress=lambda: bar.update(1))
+    for path in written:
+        print(f"wrote {path}")
+    return 0
+
+
+def add_export(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("export", help="write .rrd or .viser recordings, .mp4 video or the static web site")
+    p.add_argument("logs", nargs="+", help="log folders, or folders that contain logs")
+    p.add_argument("--format", choices=sorted(FORMATS), required=True)
+    p.add_argument("--out", required=True, help="output folder (one file per log and variant; the site for web)")
+    p.add_argument(
+        "--variants", default="all", help="'all' (default), '' for the logs alone, or a ';' list like 'none;feat,loc'"
+    )
+    p.add_argument("--checkpoints", default="sample_logs/checkpoints", help="folder of decoders (default: shipped)")
+    p.add_argument("--backbone", default=None, help="backbone checkpoint (default: CHECKPOINTS/backbone)")
+    p.add_argument("--force", action="store_true", help="overwrite existing outputs")
+    p.set_defaults(func=run_export)

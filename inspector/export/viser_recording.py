@@ -1,0 +1,66 @@
+"""``.viser`` recordings: the inspector's 3D scene over a log's frames, played back by the viser
+client without a server (the static site in ``web/`` does this). The scene is drawn by the same
+:class:`~inspector.scene_nodes.SceneNodes` as a browser tab, into a server with no clients whose
+scene messages are serialised with the log's frame timing.
+"""
+
+from __future__ import annotations
+
+import socket
+from pathlib import Path
+
+import viser
+
+from inspector.export.naming import output_name
+from inspector.frame_view import DrawOptions
+from inspector.scene_nodes import SceneNodes, Visible
+from model.atomic import atomic_write_bytes
+from model.data.log import Log
+from model.detector.inspection import Inspection
+
+#: Playback period (seconds) between frames when a log's timestamps do not advance.
+DEFAULT_PERIOD = 0.5
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def record_log(log: Log, inspection: Inspection | None, variant: str | None, progress=None) -> bytes:
+    """The serialised recording of ``log`` under ``variant`` (None: the log alone)."""
+    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    try:
+        server.initial_camera.position = (-14.0, 0.0, 9.0)
+        server.initial_camera.look_at = (8.0, 0.0, 0.0)
+        nodes = SceneNodes(server.scene, log.rig)
+        serializer = server.get_scene_serializer()
+        visible, options = Visible(), DrawOptions()
+        for i, frame in enumerate(log.frames):
+            images = [frame.image(c.name) for c in log.rig.cameras]
+            result = inspection.run(frame, variant, remember=False) if inspection and variant else None
+            with server.atomic():
+                nodes.show_frame(frame, images, visible)
+                nodes.show_result(frame, result, options, visible)
+            nxt = log.frames[i + 1].timestamp - frame.timestamp if i + 1 < len(log) else DEFAULT_PERIOD
+            serializer.insert_sleep(nxt if nxt > 0 else DEFAULT_PERIOD)
+            if progress:
+                progress()
+        return serializer.serialize()
+    finally:
+        server.stop()
+
+
+def export_viser(
+    logs: list[Log], inspection: Inspection | None, variants: list[str], out: Path, progress=None
+) -> list[Path]:
+    """One ``<log>-<variant>.viser`` per log and variant (``<log>.viser`` without a model) in ``out``."""
+    written = []
+    for log in logs:
+        for variant in variants or [None]:
+            name = output_name(log.name, variant, ".viser")
+            path = Path(out) / name
+            atomic_write_bytes(path, record_log(log, inspection, variant, progress))
+            written.append(path)
+    return written
