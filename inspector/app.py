@@ -133,6 +133,12 @@ class ClientView:
             self.log_button.on_click(lambda _: self.evaluate_log())
             self.log_metrics = gui.add_markdown("")
             self.pr_images = [gui.add_image(np.zeros((2, 2, 3), np.uint8), label=c, visible=False) for c in CLASS_NAMES]
+        with tabs.add_tab("Export", viser.Icon.DOWNLOAD):
+            gui.add_markdown("The current log under the current variant; the browser downloads the file.")
+            self.export_format = gui.add_dropdown("Format", ["rrd", "viser", "mp4", "web (zip)"], initial_value="rrd")
+            export = gui.add_button("Export", icon=viser.Icon.DOWNLOAD)
+            export.on_click(lambda _: self.export())
+            self.export_note = gui.add_markdown("")
         if shared.errors:
             gui.add_markdown("**Logs that could not be opened**\n\n" + "\n".join(f"- {e}" for e in shared.errors))
 
@@ -488,6 +494,39 @@ class ClientView:
         finally:
             bar.remove()
             self.log_button.disabled = False
+
+    def export(self) -> None:
+        """Export the current log (current variant) and send it to this tab as a download."""
+        import shutil
+        import tempfile
+
+        from inspector.export.rrd import export_rrd
+        from inspector.export.site import export_web
+        from inspector.export.video import export_mp4
+        from inspector.export.viser_recording import export_viser
+
+        fmt = self.export_format.value.split()[0]
+        variants = [self.state.variant] if self.state.variant else []
+        exporter = {"rrd": export_rrd, "viser": export_viser, "mp4": export_mp4, "web": export_web}[fmt]
+        bar = self.client.gui.add_progress_bar(0.0, animated=True)
+        done = [0]
+
+        def progress() -> None:
+            done[0] += 1
+            bar.value = 100.0 * done[0] / len(self.log)
+
+        try:
+            with tempfile.TemporaryDirectory() as tmp:
+                written = exporter([self.log], self.shared.inspection, variants, Path(tmp) / "export", progress)
+                if fmt == "web":
+                    archive = shutil.make_archive(str(Path(tmp) / f"{self.log.name}-site"), "zip", written[0].parent)
+                    path = Path(archive)
+                else:
+                    path = written[0]
+                self.client.send_file_download(path.name, path.read_bytes(), save_immediately=True)
+                self.export_note.content = f"Sent {path.name} ({path.stat().st_size / 1e6:.1f} MB)."
+        finally:
+            bar.remove()
 
     def tick(self, now: float) -> None:
         """Playback: step when playing and a frame period has passed."""

@@ -139,3 +139,23 @@ def test_each_tab_has_its_own_view_state(server):
             expect(page_a.get_by_label("Query priors")).to_be_checked()
         finally:
             browser.close()
+
+
+def test_the_export_button_downloads_a_recording_of_the_log(server, tmp_path):
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        try:
+            context = browser.new_context(accept_downloads=True)
+            page, view = _open(context, server)
+            page.get_by_role("tab", name="Export").click()
+            with page.expect_download(timeout=60_000) as download:
+                page.get_by_role("button", name="Export").click()
+            assert download.value.suggested_filename == "tiny.rrd"
+            saved = tmp_path / "tiny.rrd"
+            download.value.save_as(saved)
+            from rerun.chunk import RrdReader
+
+            entities = {str(c.entity_path) for c in RrdReader(saved).stream()}
+            assert "/world/ego/feat-loc-query/predictions" in entities  # the tab's variant
+        finally:
+            browser.close()
