@@ -1,0 +1,58 @@
+"""Export speed and size on a sample log: frames per second of each format with model inference
+(backbone and decoder run for every frame, nothing cached), and bytes per frame. The budget
+(DESIGN.md) is at least 10 frames/s to .rrd with inference on the CPU.
+
+usage: python bench/export_speed.py [--log LOG] [--checkpoints DIR] [--variant V] [--formats rrd,viser,mp4]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from inspector.export.rrd import export_rrd  # noqa: E402
+from inspector.export.video import export_mp4  # noqa: E402
+from inspector.export.viser_recording import export_viser  # noqa: E402
+from model.data.log import read_log  # noqa: E402
+from model.detector.inspection import Inspection  # noqa: E402
+
+EXPORTERS = {"rrd": export_rrd, "viser": export_viser, "mp4": export_mp4}
+RRD_BUDGET_FPS = 10.0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--log", default="sample_logs/test-000000")
+    ap.add_argument("--checkpoints", default="sample_logs/checkpoints")
+    ap.add_argument("--variant", default="feat,loc,query")
+    ap.add_argument("--formats", default="rrd,viser,mp4")
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args()
+    log = read_log(a.log)
+    rows = {}
+    print(f"export of {a.log} ({len(log)} frames), variant {a.variant}, backbone and decoder per frame")
+    print(f"{'format':<7} {'frames/s':>9} {'KB/frame':>9}  budget")
+    for fmt in a.formats.split(","):
+        inspection = Inspection(Path(a.checkpoints) / "backbone", a.checkpoints)  # fresh: nothing cached
+        inspection.model(a.variant)  # loading the weights is not export time
+        with tempfile.TemporaryDirectory() as tmp:
+            start = time.perf_counter()
+            written = EXPORTERS[fmt]([log], inspection, [a.variant], Path(tmp))
+            seconds = time.perf_counter() - start
+            size = sum(p.stat().st_size for p in written)
+        rows[fmt] = {"frames_per_s": len(log) / seconds, "kb_per_frame": size / len(log) / 1e3}
+        budget = f">= {RRD_BUDGET_FPS:.0f} frames/s" if fmt == "rrd" else "-"
+        print(f"{fmt:<7} {rows[fmt]['frames_per_s']:>9.2f} {rows[fmt]['kb_per_frame']:>9.1f}  {budget}")
+    if a.json:
+        Path(a.json).write_text(json.dumps(rows, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
