@@ -23,7 +23,7 @@ bench: bootstrap
 
 # Regenerates the committed sample logs (two logs of the test preset).
 sample-logs: bootstrap
-	$(BIN)/priorlens synth --preset test --logs 2 --frames 40 --seed 0 --out sample_logs --sample --workers 2
+	$(BIN)/priorlens synth --preset test --logs 2 --frames 30 --seed 0 --out sample_logs --sample --workers 2
 	$(BIN)/python scripts/sample_logs_readme.py sample_logs
 
 # Retrains everything we ship from scratch (data, backbone, the decoders), ships the checkpoints

@@ -56,7 +56,7 @@ def inspector_url(request, tiny_log, tmp_path):
     if request.param == "tiny":
         target, last = tiny_log, 2
     else:
-        target, last = SAMPLE_LOGS, 39
+        target, last = SAMPLE_LOGS, 29
     port = _free_port()
     log = tmp_path / "inspector.out"
     cmd = [sys.executable, "-m", "inspector.cli", "inspect", str(target), "--host", "127.0.0.1", "--port", str(port)]
