@@ -155,7 +155,7 @@ class ClientView:
         with gui.add_folder("Playback"):
             if len(self.shared.logs) > 1:
                 self.log_dropdown = gui.add_dropdown("Log", self.shared.names, initial_value=self.shared.names[0])
-                self.log_dropdown.on_update(lambda _: self.set_log(self.shared.names.index(self.log_dropdown.value)))
+                self.log_dropdown.on_update(lambda _: self.set_log_by_name(self.log_dropdown.value))
             self.frame_slider = gui.add_slider("Frame", min=0, max=len(self.log) - 1, step=1, initial_value=0)
             self.frame_slider.on_update(lambda _: self.set_frame(int(self.frame_slider.value)))
             buttons = gui.add_button_group("Step", ("◀ prev", "next ▶"))
@@ -260,6 +260,12 @@ class ClientView:
         start = time.perf_counter()
         fn()
         self.timings.setdefault(name, []).append(1000 * (time.perf_counter() - start))
+
+    def set_log_by_name(self, name: str) -> None:
+        """Only the logs the server was started with can be opened: a name from the browser is
+        looked up among them, never used as a path."""
+        if name in self.shared.names:
+            self.set_log(self.shared.names.index(name))
 
     def set_log(self, index: int) -> None:
         def change() -> None:

@@ -113,3 +113,13 @@ def test_frame_slider_moves_the_server_to_the_next_frame(inspector_url):
             )
         finally:
             browser.close()
+
+
+def test_a_bad_log_among_good_ones_is_reported_and_skipped(tiny_log):
+    from inspector.app import open_logs_tolerantly
+
+    bad = shutil.copytree(tiny_log, tiny_log.parent / "broken")
+    (bad / "manifest.json").write_text("{not json")
+    logs, names, errors = open_logs_tolerantly([str(tiny_log.parent)])
+    assert names == ["tiny"] and len(logs) == 1
+    assert len(errors) == 1 and "broken" in errors[0] and "\n" not in errors[0]
