@@ -25,6 +25,7 @@ BEV_SIZE = 600
 BACKGROUND = (24, 24, 28)
 RING_COLOR = (70, 70, 80)
 SUBPIXEL = 4  # cv2 fixed-point bits for sub-pixel drawing
+RAY_OPACITY = 0.4
 
 
 def bev_pixels(xy: np.ndarray, size: int = BEV_SIZE, half_range: float = BEV_RANGE) -> np.ndarray:
@@ -92,8 +93,11 @@ def draw_bev(layers: BevLayers, size: int = BEV_SIZE, query_radius: int = 3) -> 
     for r in range(10, int(BEV_RANGE) + 1, 10):
         color = (120, 120, 130) if r == MAX_RANGE else RING_COLOR
         cv2.circle(img, tuple(_fixed(centre)), int(r * per_metre * (1 << SUBPIXEL)), color, 1, cv2.LINE_AA, SUBPIXEL)
-    for seg, color in zip(layers.rays, layers.ray_colors):
-        cv2.line(img, *map(tuple, _fixed(seg)), tuple(int(c) for c in color), 1, cv2.LINE_AA, SUBPIXEL)
+    if len(layers.rays):  # faint, so that dozens of rays do not hide what lies under them
+        rays = img.copy()
+        for seg, color in zip(layers.rays, layers.ray_colors):
+            cv2.line(rays, *map(tuple, _fixed(seg)), tuple(int(c) for c in color), 1, cv2.LINE_AA, SUBPIXEL)
+        img = cv2.addWeighted(rays, RAY_OPACITY, img, 1 - RAY_OPACITY, 0)
     ego = bev_pixels(bev_polygons(EGO_BOX[None])[0], size)
     cv2.fillPoly(img, [_fixed(ego)], (200, 200, 200), cv2.LINE_AA, SUBPIXEL)
     if len(layers.gt):

@@ -57,7 +57,7 @@ class SceneNodes:
             "compare": self._segments("/ego/compare", 2.0),
             "rays": self._segments("/ego/rays", 1.0),
             "paths": self._segments("/ego/query_paths", 1.5),
-            "refs": self._points("/ego/reference_points", 0.25),
+            "refs": self._points("/ego/reference_points", 0.18),
             "selected": self._points("/ego/selected_query", 0.7),
             "lidar": self._points("/ego/lidar", 0.06),
         }
