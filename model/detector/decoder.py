@@ -190,7 +190,8 @@ class DecoderLayer(nn.Module):
 
     def forward(self, q, q_pos, ref_norm, ref, features, cameras, image_size, trace=False):
         x = (q + q_pos)[:, None]  # (q, 1, d): MultiheadAttention's (length, batch, dim)
-        q = self.norms[0](q + self.dropout(self.self_attn(x, x, q[:, None])[0][:, 0]))
+        attended = self.self_attn(x, x, q[:, None], need_weights=False)[0][:, 0]  # fused attention kernel
+        q = self.norms[0](q + self.dropout(attended))
         attended, extra = self.cross_attn(q, ref_norm, ref, features, cameras, image_size, trace)
         q = self.norms[1](q + attended)
         q = self.norms[2](q + self.dropout(self.ffn(q)))
