@@ -77,7 +77,20 @@ def config_from_json(cls: type, raw: Any, file: Path) -> Any:
         if isinstance(expected, type) and not isinstance(value, expected):
             raise CheckpointError(f"{file}: config.{name}: expected {expected.__name__}, got {json.dumps(value)}")
         values[name] = value
-    return cls(**values)
+    try:
+        return cls(**values)
+    except (ValueError, TypeError) as e:  # the config's own checks (__post_init__)
+        raise CheckpointError(f"{file}: config: {e}") from None
+
+
+def check_sizes(config: Any, names: tuple[str, ...], maximum: int = 1 << 16) -> None:
+    """Raise ValueError unless each named field of ``config`` is an integer in 1..``maximum``
+    (or a tuple of them): sizes from a file must not allocate without bound."""
+    for name in names:
+        value = getattr(config, name)
+        for v in value if isinstance(value, tuple) else (value,):
+            if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= maximum:
+                raise ValueError(f"{name}: expected whole numbers from 1 to {maximum}, got {value!r}")
 
 
 def save_checkpoint(

@@ -269,6 +269,10 @@ def _check_size(path: Path, img: np.ndarray, cam: Camera) -> None:
 _NOT_SHOWN = object()  # ``got`` of a failure that shows no value (JSON null is a value worth showing)
 
 
+_MAX_INTEGER = 2**63 - 1  # what an int64 array holds
+_MAX_NUMBER = 1e300  # larger JSON integers do not fit a float
+
+
 class _Fields:
     """Typed access to manifest fields with one-line errors naming ``file: field``."""
 
@@ -285,13 +289,16 @@ class _Fields:
         return obj[key]
 
     def number(self, value: Any, where: str) -> float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or abs(value) > _MAX_NUMBER:
+            self.fail(where, "a finite number", value)
+        if not math.isfinite(value):
             self.fail(where, "a finite number", value)
         return float(value)
 
     def integer(self, value: Any, where: str, minimum: int | None = None) -> int:
-        if isinstance(value, bool) or not isinstance(value, int) or (minimum is not None and value < minimum):
-            self.fail(where, "an integer" + (f" >= {minimum}" if minimum is not None else ""), value)
+        wrong = isinstance(value, bool) or not isinstance(value, int)
+        if wrong or abs(value) > _MAX_INTEGER or (minimum is not None and value < minimum):
+            self.fail(where, "an integer" + (f" >= {minimum}" if minimum is not None else "") + " (64-bit)", value)
         return int(value)
 
     def matrix(self, value: Any, where: str, shape: tuple[int, int]) -> np.ndarray:

@@ -27,6 +27,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from model.checkpoint import check_sizes
 from model.detector.box_coding import decode_boxes
 from model.detector.queries import (
     QueryOrigins,
@@ -48,6 +49,12 @@ class PriorConfig:
     query: bool = False
     lidar: bool = False
 
+    def __post_init__(self):
+        if self.query and not self.location:
+            raise ValueError("--priors: query priors need loc (they initialise the ray queries)")
+        if self.location and self.lidar:
+            raise ValueError("--priors: loc and lidar both place the reference points; pick one")
+
     @staticmethod
     def parse(text: str) -> PriorConfig:
         """From ``none`` or a comma list of ``feat``, ``loc``, ``query``, ``lidar``."""
@@ -56,12 +63,7 @@ class PriorConfig:
         unknown = [p for p in parts if p not in names]
         if unknown:
             raise ValueError(f"--priors: expected none or a comma list of feat, loc, query, lidar; got {text!r}")
-        config = PriorConfig(**{names[p]: True for p in parts})
-        if config.query and not config.location:
-            raise ValueError("--priors: query priors need loc (they initialise the ray queries)")
-        if config.location and config.lidar:
-            raise ValueError("--priors: loc and lidar both place the reference points; pick one")
-        return config
+        return PriorConfig(**{names[p]: True for p in parts})
 
     @property
     def name(self) -> str:
@@ -95,6 +97,23 @@ class DetectorConfig:
     ray_max_depth: float = 60.0
     max_rays: int = 40
     lidar_queries: int = 480
+
+    def __post_init__(self):
+        check_sizes(self, ("embed_dim", "num_heads", "num_layers", "ffn_dim", "num_queries", "feature_channels"))
+        check_sizes(self, ("num_levels",), 3)
+        check_sizes(self, ("num_classes", "max_rays", "lidar_queries"), 4096)
+        if self.embed_dim % self.num_heads:
+            raise ValueError(f"embed_dim: expected a multiple of num_heads ({self.num_heads}), got {self.embed_dim}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"dropout: expected 0 <= dropout < 1, got {self.dropout}")
+        r = self.pc_range
+        if len(r) != 6 or not all(np.isfinite(r)) or not all(r[i] < r[i + 3] for i in range(3)):
+            raise ValueError(f"pc_range: expected finite (x, y, z) minima below maxima, got {r}")
+        if not (0 < self.ray_step <= self.ray_max_depth <= 1000):
+            raise ValueError(
+                "ray_step/ray_max_depth: expected 0 < step <= depth <= 1000 m, "
+                f"got {self.ray_step} and {self.ray_max_depth}"
+            )
 
 
 def inverse_sigmoid(x: torch.Tensor, eps: float = 1e-5) -> torch.Tensor:

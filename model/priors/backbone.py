@@ -16,6 +16,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from model.checkpoint import check_sizes
 from model.priors.interface import FEATURE_STRIDES, MAP_STRIDE, NUM_SEMANTIC
 
 # ImageNet-like statistics are as good as any for synthetic images; fixed so that a checkpoint
@@ -34,6 +35,12 @@ class BackboneConfig:
     fpn_channels: int = 64
     head_channels: int = 64
     num_classes: int = 2
+
+    def __post_init__(self):
+        check_sizes(self, ("widths", "blocks", "fpn_channels", "head_channels"), 4096)
+        check_sizes(self, ("num_classes",), 64)
+        if len(self.widths) != 5 or len(self.blocks) != 4:
+            raise ValueError(f"widths/blocks: expected 5 widths and 4 block counts, got {self.widths}, {self.blocks}")
 
     @property
     def feature_channels(self) -> int:

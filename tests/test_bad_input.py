@@ -1,0 +1,196 @@
+"""Bad input everywhere a user hands us a file or a value: every reader either loads it or fails
+with one clear line (a UserError), never a traceback or a hang. Property-based (hypothesis):
+valid logs and checkpoints are mutated at random."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from model.checkpoint import save_checkpoint
+from model.data.log import read_log
+from model.detector.decoder import PriorDETR3D
+from model.detector.training import DETECTOR_KIND, load_detector
+from model.errors import UserError
+from tests.conftest import write_tiny_log
+from tests.test_inspection import small_config
+
+REPO = Path(__file__).resolve().parents[1]
+SETTINGS = settings(
+    max_examples=60, deadline=5000, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow]
+)
+
+
+@pytest.fixture(scope="module")
+def pristine(tmp_path_factory) -> Path:
+    return write_tiny_log(tmp_path_factory.mktemp("pristine") / "tiny", frames=2)
+
+
+def _paths(obj, prefix=()):
+    """Every (path, value) inside a JSON document."""
+    yield prefix, obj
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            yield from _paths(v, (*prefix, k))
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj):
+            yield from _paths(v, (*prefix, i))
+
+
+BAD_VALUES = st.sampled_from(
+    [
+        None,
+        "",
+        "x",
+        -1,
+        0,
+        1e308,
+        -1e308,
+        math.nan,
+        math.inf,
+        [],
+        {},
+        [1, 2],
+        [[0.0] * 4] * 4,
+        True,
+        10**30,
+        "../../etc",
+    ]
+)
+
+
+def _load_or_one_line(log: Path) -> None:
+    try:
+        opened = read_log(log)
+        opened.validate_files()
+        for frame in opened.frames:
+            frame.lidar()
+    except UserError as e:
+        message = str(e)
+        assert message and "\n" not in message, message
+        assert "Traceback" not in message
+
+
+@SETTINGS
+@given(data=st.data())
+def test_a_mutated_manifest_loads_or_fails_in_one_line(pristine, tmp_path_factory, data):
+    log = Path(shutil.copytree(pristine, tmp_path_factory.mktemp("m") / "tiny"))
+    doc = json.loads((log / "manifest.json").read_text())
+    paths = [p for p, _ in _paths(doc) if p]
+    for _ in range(data.draw(st.integers(1, 3))):
+        path = data.draw(st.sampled_from(paths))
+        parent = doc
+        for key in path[:-1]:
+            parent = parent[key]
+        action = data.draw(st.sampled_from(["replace", "delete", "duplicate"]))
+        try:
+            if action == "delete":
+                del parent[path[-1]]
+            elif action == "duplicate" and isinstance(parent, list):
+                parent.append(parent[path[-1]])
+            else:
+                parent[path[-1]] = data.draw(BAD_VALUES)
+        except (KeyError, IndexError, TypeError):
+            continue  # an earlier mutation removed this place
+        paths = [p for p, _ in _paths(doc) if p]
+    (log / "manifest.json").write_text(json.dumps(doc))
+    _load_or_one_line(log)
+
+
+@SETTINGS
+@given(data=st.data())
+def test_truncated_or_replaced_files_fail_in_one_line(pristine, tmp_path_factory, data):
+    log = Path(shutil.copytree(pristine, tmp_path_factory.mktemp("f") / "tiny"))
+    files = sorted(p for p in log.rglob("*") if p.is_file())
+    target = data.draw(st.sampled_from(files))
+    raw = target.read_bytes()
+    how = data.draw(st.sampled_from(["truncate", "empty", "garbage", "other-image"]))
+    if how == "truncate":
+        target.write_bytes(raw[: data.draw(st.integers(0, max(0, len(raw) - 1)))])
+    elif how == "empty":
+        target.write_bytes(b"")
+    elif how == "garbage":
+        target.write_bytes(data.draw(st.binary(min_size=1, max_size=256)))
+    else:  # an image of the wrong size where a camera image belongs
+        import cv2
+
+        target.write_bytes(cv2.imencode(".jpg", np.zeros((7, 9, 3), np.uint8))[1].tobytes())
+    _load_or_one_line(log)
+
+
+def test_duplicate_camera_names_are_refused_in_one_line(pristine, tmp_path):
+    log = Path(shutil.copytree(pristine, tmp_path / "tiny"))
+    doc = json.loads((log / "manifest.json").read_text())
+    doc["rig"]["cameras"][1]["name"] = doc["rig"]["cameras"][0]["name"]
+    (log / "manifest.json").write_text(json.dumps(doc))
+    with pytest.raises(UserError) as e:
+        read_log(log)
+    assert "\n" not in str(e.value)
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("ckpt")
+    torch.manual_seed(0)
+    save_checkpoint(
+        folder / "detector", DETECTOR_KIND, small_config("none"), PriorDETR3D(small_config("none")).state_dict()
+    )
+    return folder
+
+
+@SETTINGS
+@given(data=st.data())
+def test_corrupt_or_mismatched_checkpoints_fail_in_one_line(checkpoint, tmp_path_factory, data):
+    folder = Path(shutil.copytree(checkpoint, tmp_path_factory.mktemp("c") / "ckpt"))
+    which = data.draw(st.sampled_from(["detector.safetensors", "detector.json"]))
+    target = folder / which
+    raw = target.read_bytes()
+    how = data.draw(st.sampled_from(["truncate", "garbage", "flip", "config"]))
+    if how == "truncate":
+        target.write_bytes(raw[: data.draw(st.integers(0, len(raw) - 1))])
+    elif how == "garbage":
+        target.write_bytes(data.draw(st.binary(max_size=512)))
+    elif how == "flip":
+        i = data.draw(st.integers(0, len(raw) - 1))
+        target.write_bytes(raw[:i] + bytes([raw[i] ^ 0xFF]) + raw[i + 1 :])
+    else:
+        doc = json.loads((folder / "detector.json").read_text())
+        key = data.draw(st.sampled_from(sorted(doc["config"])))
+        doc["config"][key] = data.draw(BAD_VALUES)
+        (folder / "detector.json").write_text(json.dumps(doc))
+    try:
+        load_detector(folder / "detector")
+    except UserError as e:
+        assert "\n" not in str(e), str(e)
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["synth", "--preset", "nope", "--out", "x"],
+        ["synth", "--preset", "train", "--logs", "-3", "--out", "x"],
+        ["inspect", "/no/such/folder", "--port", "1"],
+        ["eval", "--checkpoint", "/no/such/ckpt", "--logs", "sample_logs"],
+        ["export", "sample_logs", "--format", "gif", "--out", "x"],
+        ["train", "--priors", "feat,query", "--logs", "sample_logs", "--out", "x"],
+        ["info", "/no/such/log"],
+    ],
+)
+def test_bad_flags_exit_2_with_one_line_and_no_traceback(args, tmp_path):
+    cmd = [sys.executable, "-m", "inspector.cli", *args]
+    done = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2
+    assert "Traceback" not in done.stderr
+    lines = [line for line in done.stderr.splitlines() if line.strip()]
+    errors = [line for line in lines if line.startswith("priorlens") and ": error:" in line]
+    assert len(errors) == 1 and errors[0] == lines[-1], done.stderr  # argparse's usage may come first
