@@ -51,13 +51,14 @@ def _screenshots(tmp_path: Path) -> Path:
     return out
 
 
-def _open(opener, srv):
-    """A new page (of a browser or a context) on the server, and the server's view of its tab."""
+def _open(opener, srv, last: int = 2, timeout_ms: int = TIMEOUT_MS, size=(1600, 1000)):
+    """A new page (of a browser or a context) on the server, and the server's view of its tab
+    (``last``: the log's last frame position)."""
     page = opener.new_page()
-    page.set_viewport_size({"width": 1600, "height": 1000})
+    page.set_viewport_size({"width": size[0], "height": size[1]})
     before = set(srv.views)
     page.goto(f"http://127.0.0.1:{srv.get_port()}")
-    expect(page.get_by_text(re.compile(r"Frame 0 / 2 · index 0"))).to_be_visible(timeout=TIMEOUT_MS)
+    expect(page.get_by_text(re.compile(rf"Frame 0 / {last} · index 0"))).to_be_visible(timeout=timeout_ms)
     (view_id,) = wait_until(lambda: set(srv.views) - before)  # client ids start at 0
     return page, srv.views[view_id]
 
