@@ -30,7 +30,7 @@ from inspector.scene_nodes import SceneNodes, Visible
 from model.classes import CLASS_NAMES
 from model.data.log import Log, find_logs, read_log
 from model.detector.decoder import PriorConfig
-from model.detector.inspection import FrameResult, Inspection, ManualBox, WhatIf
+from model.detector.inspection import FrameResult, Inspection, ManualBox, WhatIf, source_index
 from model.detector.zoo import SHIPPED, available
 from model.errors import UserError
 from model.priors.oracle import OracleKnobs
@@ -242,12 +242,14 @@ class ClientView:
             add = gui.add_button("Add box")
             self.delete_index = gui.add_number("Box index", 0, min=0, step=1)
             delete = gui.add_button("Delete box")
+            delete_selected = gui.add_button("Delete the selected query's box")
             clear = gui.add_button("Clear edits")
             self.edit_note = gui.add_markdown("")
         for handle in (self.blank_semantic, self.blank_depth, self.drop_camera, self.use_oracle, *self.knobs.values()):
             handle.on_update(lambda _: self.update_what_ifs())
         add.on_click(lambda _: self.add_box())
         delete.on_click(lambda _: self.delete_box())
+        delete_selected.on_click(lambda _: self.delete_selected_box())
         clear.on_click(lambda _: self.set_what(dataclasses.replace(self.state.what, added=(), deleted=())))
 
     # --- state changes (each redraws only what it must) ----------------------------------------
@@ -369,6 +371,19 @@ class ClientView:
         pair = (self.edit_camera.value, int(self.delete_index.value))
         self.edit_note.content = f"Deleted box {pair[1]} of {pair[0]} (indices as in the camera view)."
         self.set_what(dataclasses.replace(self.state.what, deleted=(*self.state.what.deleted, pair)))
+
+    def delete_selected_box(self) -> None:
+        """Delete the 2D box whose ray the selected query came from."""
+        result = self.result()
+        q = self.state.query
+        if result is None or not 0 <= q < len(result.trace.origins) or int(result.trace.origins.camera[q]) < 0:
+            self.edit_note.content = "Select a query that came from a camera ray first (Query tab or a click)."
+            return
+        cam = self.log.rig.camera_names[int(result.trace.origins.camera[q])]
+        index = source_index(self.state.what.deleted, cam, int(result.trace.origins.detection[q]))
+        self.edit_note.content = f"Deleted box {index} of {cam}."
+        self.state.query = -1
+        self.set_what(dataclasses.replace(self.state.what, deleted=(*self.state.what.deleted, (cam, index))))
 
     def _select(self, query: int) -> None:
         self.state.query = query

@@ -129,3 +129,12 @@ def test_evaluating_a_log_gives_each_variant_its_ap(inspection, tiny_log):
         assert len(ap) == 2 and all(0.0 <= a <= 1.0 for a in ap)  # both classes have ground truth
         assert r["ap_centre_4m"]["num_gt"].tolist() == [3, 3]  # the car and the person in 3 frames
     assert len(inspection._results) == 0  # a sweep leaves the cache as it was
+
+
+def test_source_index_undoes_earlier_deletions():
+    from model.detector.inspection import source_index
+
+    deleted = (("CAM_FRONT", 1), ("CAM_FRONT", 3), ("CAM_BACK", 0))
+    # Source boxes 0 1 2 3 4 5 of CAM_FRONT with 1 and 3 gone leave 0 2 4 5.
+    assert [source_index(deleted, "CAM_FRONT", k) for k in range(4)] == [0, 2, 4, 5]
+    assert source_index(deleted, "CAM_BACK", 0) == 1 and source_index((), "CAM_BACK", 2) == 2

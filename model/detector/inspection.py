@@ -92,6 +92,16 @@ class WhatIf:
     added: tuple[ManualBox, ...] = ()
 
 
+def source_index(deleted: tuple[tuple[str, int], ...], camera: str, shown: int) -> int:
+    """The index among the source's boxes of ``camera`` of the ``shown``-th box left after the
+    ``deleted`` (camera, index) pairs were removed."""
+    index = shown
+    for gone in sorted({i for c, i in deleted if c == camera}):
+        if gone <= index:
+            index += 1
+    return index
+
+
 def apply_what_ifs(priors: PriorOutputs, cameras: tuple[str, ...], what: WhatIf) -> PriorOutputs:
     """A copy of ``priors`` with ``what``'s blanking, dropping, deletions and additions applied
     (``oracle`` is a choice of source, made before). Deleted indices refer to the source's boxes."""
