@@ -50,8 +50,16 @@ def test_rrd_has_the_rig_tree_every_variant_and_a_blueprint(tiny_log, zoo, tmp_p
         for entity in ("predictions", "reference_points", "rays", "layers/1/boxes", "layers/3/reference_points"):
             assert rows[f"/world/ego/{v}/{entity}"] == frames
         assert rows[f"/bev/{v}"] == frames and rows[f"/metrics/{v}/tp"] == frames
-    blueprint_entities = {str(c.entity_path) for c in reader.stream(store=reader.blueprints()[0])}
-    assert any("view" in e for e in blueprint_entities)  # views and containers are stored
+    views = {}  # the blueprint's views: origin -> kind
+    for chunk in reader.stream(store=reader.blueprints()[0]):
+        batch = chunk.to_record_batch()
+        if "ViewBlueprint:space_origin" in batch.schema.names:
+            origin = batch.column("ViewBlueprint:space_origin").to_pylist()[0][0]
+            views[origin] = batch.column("ViewBlueprint:class_identifier").to_pylist()[0][0]
+    assert views == {
+        "/world": "3D", "/world/ego/CAM_FRONT": "2D", "/world/ego/CAM_BACK": "2D",
+        "/bev/none": "2D", "/bev/feat-loc-query": "2D", "/metrics": "TimeSeries",
+    }  # fmt: skip
     cli = Path(sys.executable).with_name("rerun")
     verify = subprocess.run([str(cli), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=120)
     assert verify.returncode == 0, verify.stderr
