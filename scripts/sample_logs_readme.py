@@ -16,15 +16,18 @@ HEADER = """# Sample logs
 
 Two logs of the synthetic test preset (seeds never used for training), written by
 
-    make sample-logs   # priorlens synth --preset test --logs 2 --frames 40 --seed 0 --out sample_logs --sample
+    make sample-logs   # priorlens synth --preset test --logs 2 --frames 30 --seed 0 --out sample_logs --sample
 
 `--sample` stores them compactly: JPEG quality 80 and a lidar of 32 beams x 512 azimuth steps in
 float16. Each frame has six 384x224 camera images, z-depth and instance maps per camera, 3D boxes
 and per-camera 2D boxes. `make demo` opens them. Box counts are instances over all frames; tracks
 are distinct objects; distance is bird's-eye-view distance from the ego.
 
-`checkpoints/backbone.{safetensors,json}` is the trained 2D prior backbone (float16); how it was
-trained and what it scores are in `docs/backbone.md`.
+`checkpoints/` holds what we trained, in float16: `backbone.{safetensors,json}`, the 2D prior
+backbone (`docs/backbone.md`), and `detector-<variant>.{safetensors,json}` for the five decoder
+variants (`none`, `feat`, `feat-loc`, `feat-loc-query`, `feat-lidar`) with the learning histories
+of the two overfitting runs, `overfit-<variant>.json` (`docs/detector.md`, `docs/results.md`).
+`make retrain` retrains all of it from scratch.
 """
 
 
