@@ -19,7 +19,7 @@ test: bootstrap
 	$(BIN)/python -m pytest -q
 
 bench: bootstrap
-	$(BIN)/python bench/synth_fps.py
+	$(BIN)/python bench/run --json bench/last-run.json
 
 # Regenerates the committed sample logs (two logs of the test preset).
 sample-logs: bootstrap

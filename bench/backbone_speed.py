@@ -9,6 +9,7 @@ default configuration is timed: the cost does not depend on the weights.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import time
 from pathlib import Path
@@ -30,6 +31,7 @@ def main() -> None:
     ap.add_argument("--log", default="sample_logs/test-000000")
     ap.add_argument("--frames", type=int, default=20)
     ap.add_argument("--threads", type=int, default=0, help="torch threads (default: all cores)")
+    ap.add_argument("--json", default=None, help="also write the figures to this file")
     a = ap.parse_args()
     if a.threads:
         torch.set_num_threads(a.threads)
@@ -59,6 +61,9 @@ def main() -> None:
     print(f"  JPEG decoding:            {ms(decode):6.1f} ms per frame (p50)")
     print(f"  CNN + head decoding:      {ms(infer):6.1f} ms per frame (p50), {1000 * max(infer):.1f} ms max")
     print(f"  total:                    {ms(np.add(decode, infer)):6.1f} ms per frame (p50)")
+    if a.json:
+        figures = {"decode_ms": ms(decode), "infer_ms": ms(infer), "total_ms": ms(np.add(decode, infer))}
+        Path(a.json).write_text(json.dumps(figures, indent=1) + "\n")
 
 
 if __name__ == "__main__":

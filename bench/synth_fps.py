@@ -7,6 +7,7 @@ usage: python bench/synth_fps.py [--frames N] [--workers W]
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import tempfile
 import time
@@ -54,7 +55,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=20)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--json", default=None, help="also write the figures to this file")
     a = ap.parse_args()
+    figures = {}
     print(f"synthetic world, 6 cameras at {DEFAULT_WIDTH}x{DEFAULT_HEIGHT}, {os.cpu_count()} cores, {a.frames} frames")
     render, enc, t_world = run(0, a.frames)
     print(f"  draw world:              {t_world:6.2f} s per log")
@@ -68,6 +71,7 @@ def main() -> None:
         generate_log("test", 0, Path(tmp), SynthOptions(frames=a.frames))
         wall = time.perf_counter() - t
     print(f"  priorlens synth, 1 log:  {a.frames / wall:6.2f} frames/s (draw, render, encode, write; overlapped)")
+    figures["render_fps"], figures["synth_fps_1_process"] = a.frames / render, a.frames / wall
     if a.workers > 1:
         t = time.perf_counter()
         with ProcessPoolExecutor(a.workers) as pool:
@@ -75,6 +79,9 @@ def main() -> None:
         wall = time.perf_counter() - t
         total = a.workers * a.frames
         print(f"  {a.workers} workers (one log each): {total / wall:6.2f} frames/s, world drawing included")
+        figures[f"synth_fps_{a.workers}_workers"] = total / wall
+    if a.json:
+        Path(a.json).write_text(json.dumps(figures, indent=1) + "\n")
 
 
 if __name__ == "__main__":
