@@ -123,3 +123,29 @@ def test_a_bad_log_among_good_ones_is_reported_and_skipped(tiny_log):
     logs, names, errors = open_logs_tolerantly([str(tiny_log.parent)])
     assert names == ["tiny"] and len(logs) == 1
     assert len(errors) == 1 and "broken" in errors[0] and "\n" not in errors[0]
+
+
+def test_the_server_binds_loopback_unless_told_and_warns_when_told(tiny_log, capsys):
+    from inspector.app import is_loopback, serve
+
+    assert is_loopback("127.0.0.1") and is_loopback("localhost") and is_loopback("::1")
+    assert not is_loopback("0.0.0.0") and not is_loopback("192.168.1.4")
+    server = serve([str(tiny_log)], None, host="127.0.0.1", port=_free_port(), block=False)
+    server.stop()
+    assert "warning" not in capsys.readouterr().err
+    server = serve([str(tiny_log)], None, host="0.0.0.0", port=_free_port(), block=False)
+    server.stop()
+    assert "priorlens: warning: serving on 0.0.0.0" in capsys.readouterr().err
+
+
+def test_a_log_name_from_the_browser_is_never_a_path(tiny_log):
+    from inspector.app import ClientView
+
+    view = ClientView.__new__(ClientView)  # only the name lookup, no tab
+    calls = []
+    view.shared = type("S", (), {"names": ["tiny", "other"]})()
+    view.set_log = calls.append
+    for name in ("../../etc", "/etc/passwd", str(tiny_log), "tiny/.."):
+        view.set_log_by_name(name)
+    view.set_log_by_name("other")
+    assert calls == [1]
