@@ -77,8 +77,8 @@ def yaw_of_rotation(R: np.ndarray) -> np.ndarray:
 def is_rotation(R: np.ndarray, tol: float = 1e-4) -> bool:
     """True when ``R`` (3x3) is orthonormal with determinant +1 within ``tol``."""
     R = np.asarray(R, dtype=np.float64)
-    if R.shape != (3, 3) or not np.all(np.isfinite(R)):
-        return False
+    if R.shape != (3, 3) or not np.all(np.isfinite(R)) or np.abs(R).max() > 1.0 + tol:
+        return False  # entries of a rotation lie in [-1, 1]
     return bool(np.abs(R.T @ R - np.eye(3)).max() < tol and abs(np.linalg.det(R) - 1.0) < tol)
 
 
