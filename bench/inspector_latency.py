@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import socket
 import sys
 import time
 from pathlib import Path
@@ -26,6 +25,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from inspector.app import serve  # noqa: E402
+from inspector.export.viser_recording import free_port  # noqa: E402
 
 CHROMIUM_ARGS = [
     "--no-sandbox",
@@ -36,12 +36,6 @@ CHROMIUM_ARGS = [
 BUDGETS_MS = {"prior toggle": 100.0, "layer": 100.0, "frame": 300.0}
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--log", default="sample_logs/test-000000")
@@ -49,7 +43,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
-    server = serve([a.log], a.checkpoints, host="127.0.0.1", port=_free_port(), block=False)
+    server = serve([a.log], a.checkpoints, host="127.0.0.1", port=free_port(), block=False)
     try:
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)

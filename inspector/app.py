@@ -25,8 +25,8 @@ from inspector import decoder_scene as ds
 from inspector.frame_view import DrawOptions, bev_view, camera_tiles, camera_views, shown_predictions
 from inspector.panels import ap_table, compare_summary, frame_metrics_text, query_text, variant_label
 from inspector.plots import line_plot
-from inspector.scene import frame_summary, ground_truth_segments
-from inspector.scene_nodes import SceneNodes, Visible
+from inspector.scene import frame_summary
+from inspector.scene_nodes import JPEG_QUALITY, SceneNodes, Visible
 from model.classes import CLASS_NAMES
 from model.data.log import Log, find_logs, read_log
 from model.detector.decoder import PriorConfig
@@ -35,7 +35,6 @@ from model.detector.zoo import SHIPPED, available
 from model.errors import UserError
 from model.priors.oracle import OracleKnobs
 
-JPEG_QUALITY = 80
 PICK_DISTANCE = 2.0  # metres: a click selects the nearest reference point within this of the click ray
 
 
@@ -443,7 +442,6 @@ class ClientView:
             compare = self.result(self.state.compare) if self.state.compare and result else None
             overlay = compare if self.state.compare_mode == "overlay" else None
             with self.client.atomic():
-                self.scene.set("gt", *ground_truth_segments(frame.boxes, frame.classes), self.show["gt"].value)
                 self.scene.show_result(frame, result, self.options(), self.visible(), overlay)
                 self.mosaic.image = self._mosaic(frame, result)
                 self.bev.image = self._bev(frame, result, compare)

@@ -96,7 +96,7 @@ class SceneNodes:
         node.visible = visible and len(data) > 0
 
     def show_frame(self, frame: Frame, images: list[np.ndarray], visible: Visible) -> None:
-        """What depends on the frame alone: frustum images, lidar, ground truth."""
+        """What depends on the frame alone and no drawing toggle of the model's: frustum images, lidar."""
         for frustum, image in zip(self.frustums, images):
             frustum.image = frustum_image(image) if visible.images else None
         points = frame.lidar() if visible.lidar else None
@@ -104,7 +104,6 @@ class SceneNodes:
             self.set("lidar", points[:, :3], lidar_colors(points), True)
         else:
             self.nodes["lidar"].visible = False
-        self.set("gt", *ground_truth_segments(frame.boxes, frame.classes), visible.gt)
 
     def show_result(
         self,
@@ -114,8 +113,10 @@ class SceneNodes:
         visible: Visible,
         compare: FrameResult | None = None,
     ) -> None:
-        """The decoder's layers: predictions (and ``compare``'s in green), reference points, rays,
-        query paths (confident queries and the selected one) and the selected query."""
+        """Ground truth and the decoder's layers: predictions (and ``compare``'s in green),
+        reference points, rays, query paths (confident queries and the selected one) and the
+        selected query."""
+        self.set("gt", *ground_truth_segments(frame.boxes, frame.classes), visible.gt)
         if result is None:
             for name in ("pred", "compare", "rays", "paths", "refs", "selected"):
                 self.nodes[name].visible = False

@@ -497,7 +497,8 @@ def test_statistics_count_box_instances_by_class_and_bev_distance_band(tmp_path)
     assert stats["boxes"]["vehicle"] == {"0-20": 2, "20-30": 1, "30-40": 0, "40-50": 1, "50-60": 0, ">60": 0}
     assert stats["boxes"]["human"] == {"0-20": 1, "20-30": 0, "30-40": 0, "40-50": 0, "50-60": 0, ">60": 2}
     assert stats["tracks"] == {"vehicle": 3, "human": 3}
-    assert stats["frames"] == 2 and stats["duration_s"] == pytest.approx(0.1)
+    span = log.frames[-1].timestamp - log.frames[0].timestamp  # from the manifest's timestamps, not a clock
+    assert stats["frames"] == 2 and stats["duration_s"] == pytest.approx(span) and span == pytest.approx(0.1)
     assert stats["boxes_2d"] is None and stats["lidar_sweeps"] == 0 and stats["lidar_points_mean"] is None
     assert stats["dense"] == {"depth": 0, "instances": 0}
     json.dumps(stats)  # plain values only

@@ -22,7 +22,8 @@ from model.detector.inspection import Inspection
 DEFAULT_PERIOD = 0.5
 
 
-def _free_port() -> int:
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on now."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
@@ -30,7 +31,7 @@ def _free_port() -> int:
 
 def record_log(log: Log, inspection: Inspection | None, variant: str | None, progress=None) -> bytes:
     """The serialised recording of ``log`` under ``variant`` (None: the log alone)."""
-    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
     try:
         server.initial_camera.position = (-14.0, 0.0, 9.0)
         server.initial_camera.look_at = (8.0, 0.0, 0.0)

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import io
 import json
-import math
 import shutil
 import tempfile
 from dataclasses import dataclass, field
@@ -289,9 +288,8 @@ class _Fields:
         return obj[key]
 
     def number(self, value: Any, where: str) -> float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or abs(value) > _MAX_NUMBER:
-            self.fail(where, "a finite number", value)
-        if not math.isfinite(value):
+        # `not abs(v) <= max` also refuses NaN and infinity.
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not abs(value) <= _MAX_NUMBER:
             self.fail(where, "a finite number", value)
         return float(value)
 

@@ -22,7 +22,7 @@ import torch
 from model.data.log import Frame, Log
 from model.detector.decoder import DecoderTrace, PriorDETR3D, camera_tensors
 from model.detector.evaluation import postprocess
-from model.detector.matcher import HungarianMatcher
+from model.detector.matcher import HungarianMatcher, assign
 from model.detector.metrics3d import ap_bev_iou, ap_centre_distance, frame_outcomes
 from model.detector.training import frame_targets, load_detector, seen_by_a_camera
 from model.detector.zoo import ALL_VARIANTS, available
@@ -260,8 +260,8 @@ class Inspection:
             (np.hypot(frame.boxes[:, 0], frame.boxes[:, 1]) <= TARGET_RANGE) & seen_by_a_camera(frame)
         )  # the frame boxes frame_targets kept, in its order
         if len(rows) and q:
-            pred, tgt = self._matcher(last["logits"][None], last["boxes"][None], [targets])[0]
             cost = self._matcher.cost_matrix(last["logits"], last["boxes"], targets["classes"], targets["boxes"])
+            pred, tgt = assign(cost)
             match_gt[pred.numpy()] = rows[tgt.numpy()]
             match_cost[pred.numpy()] = cost[pred, tgt].numpy()
         return match_gt, match_cost

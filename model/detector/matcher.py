@@ -105,8 +105,12 @@ class HungarianMatcher(nn.Module):
                 indices.append((empty, empty.clone()))
                 continue
             cost = self.cost_matrix(logits[b], boxes[b], target["classes"], target["boxes"])  # [Q, M]
-            pred_idx, target_idx = linear_sum_assignment(cost.cpu().double().numpy())
-            indices.append(
-                (torch.as_tensor(pred_idx, dtype=torch.int64), torch.as_tensor(target_idx, dtype=torch.int64))
-            )
+            indices.append(assign(cost))
         return indices
+
+
+def assign(cost: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The optimal one-to-one assignment of a cost matrix ``[Q, M]``: ``(pred_idx, target_idx)``
+    int64 CPU tensors of length min(Q, M), pred_idx ascending."""
+    pred_idx, target_idx = linear_sum_assignment(cost.cpu().double().numpy())
+    return torch.as_tensor(pred_idx, dtype=torch.int64), torch.as_tensor(target_idx, dtype=torch.int64)
