@@ -112,7 +112,8 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--backbone", default="sample_logs/checkpoints/backbone", help="frozen backbone checkpoint")
     p.add_argument("--cache", default="data/cache", help="feature cache folder")
     p.add_argument("--epochs", type=int, default=12)
-    p.add_argument("--lr", type=float, default=2e-4)
+    p.add_argument("--lr", type=float, default=4e-4)
+    p.add_argument("--batch-size", type=int, default=4, help="frames per optimizer step (and process)")
     p.add_argument("--max-frames", type=int, default=0, help="train on at most this many frames (0 = all)")
     p.add_argument("--seed", type=int, default=0)
 

@@ -31,7 +31,7 @@ def decoder_time_ms(model, logs, priors_of, frames: int = 10) -> float:
         lidar = torch.from_numpy(frame.lidar()) if model.config.priors.lidar else None
         t = time.perf_counter()
         with torch.no_grad():
-            model(priors, cams, lidar)
+            model.forward_frame(priors, cams, lidar)
         times.append(time.perf_counter() - t)
     return 1000 * float(np.median(times)) if times else float("nan")
 
@@ -91,19 +91,24 @@ def build_report(folder: Path, logs: list, cache: FeatureCache, out: Path) -> st
     lines += [
         "## Smearing and reference-point coverage",
         "",
-        "Smearing: confident predictions (score >= 0.3) on a camera ray through a true object but more",
-        "than 4 m from every true object of their class, per true object. Coverage: distance from each",
-        "true object within 50 m to the nearest initial reference point (paper Fig. 3(b)).",
+        "Smearing as the paper's Fig. 3(a) shows it: every query of the last block, no score cut,",
+        "whose predicted centre lies on a camera ray through a true object (inside the bearings its",
+        "footprint covers, 2 degrees wider) but more than 4 m from every true object; given per true",
+        "object and as a fraction of all queries. Beside it the earlier measure: confident predictions",
+        "(score >= 0.3) on such a ray and 4 m from every object of their class, per true object.",
+        "Coverage: distance from each true object within 50 m to the nearest initial reference point",
+        "(paper Fig. 3(b)).",
         "",
-        "| variant | smeared per object | coverage V, median (m) | V within 4 m "
-        "| coverage H, median (m) | H within 4 m | decoder ms/frame |",
-        "|---|---:|---:|---:|---:|---:|---:|",
+        "| variant | smearing queries per object | fraction of queries | confident smeared per object "
+        "| coverage V, median (m) | V within 4 m | coverage H, median (m) | H within 4 m | decoder ms/frame |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for priors, f in figures.items():
         cov = f["coverage_m"]
         v, h = cov["vehicle"], cov["human"]
         lines.append(
-            f"| {priors} | {f['smearing']['per_object']:.3f} | {v['median']:.2f} | {100 * v['within_4m']:.0f} % | "
+            f"| {priors} | {f['smearing_queries']['per_object']:.2f} | {f['smearing_queries']['fraction']:.3f} "
+            f"| {f['smearing']['per_object']:.3f} | {v['median']:.2f} | {100 * v['within_4m']:.0f} % | "
             f"{h['median']:.2f} | {100 * h['within_4m']:.0f} % | {f['decoder_ms']:.0f} |"
         )
     lines.append("")
@@ -152,8 +157,13 @@ def _paper_checks(figures: dict, histories: dict) -> list[str]:
         gains = {b: v[b] - v[a] for a, b in zip(VARIANTS, VARIANTS[1:])}
         steps = ", ".join(f"{k} {100 * g:+.1f}" for k, g in gains.items())
         lines.append(f"- largest single gain: {max(gains, key=gains.get)} ({steps}).")
+        q_all, q_none = (figures[p]["smearing_queries"]["per_object"] for p in ("feat,loc,query", "none"))
         s_all, s_none = figures["feat,loc,query"]["smearing"]["per_object"], figures["none"]["smearing"]["per_object"]
-        lines.append(f"- smearing, all priors / vanilla: {s_all:.3f} / {s_none:.3f} (paper claim: at most a third).")
+        lines.append(
+            f"- smearing (all queries, Fig. 3(a)), all priors / vanilla: {q_all:.2f} / {q_none:.2f} = "
+            f"{q_all / max(q_none, 1e-9):.2f} (paper claim: at most a third); confident predictions: "
+            f"{s_all:.3f} / {s_none:.3f}."
+        )
     if all(p in histories for p in OVERFIT):
         vanilla, priors = (histories[p] for p in OVERFIT)
         final = vanilla["loss"][-1]["total"]

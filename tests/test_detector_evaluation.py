@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from model.detector.evaluation import coverage_distances, postprocess, smearing_count
+from model.detector.evaluation import coverage_distances, postprocess, smearing_count, smearing_queries
 
 
 def _box(x: float, y: float, cls_size=(4.5, 1.9, 1.6)) -> list[float]:
@@ -34,6 +34,22 @@ def test_prediction_on_a_ray_through_an_object_but_at_the_wrong_depth_smears():
     # Low score: not confident.
     assert smearing_count(pred, gt, gt_classes, camera) == (1, 3)
     assert smearing_count(pred, gt[:0], gt_classes[:0], camera) == (0, 3)
+
+
+def test_every_query_on_a_ray_through_an_object_but_away_from_it_smears_whatever_its_score():
+    camera = np.array([[0.0, 0.0, 1.5], [0.0, 0.0, 1.5]])
+    gt = np.array([_box(20.0, 0.0)])  # 4.5 x 1.9 m: from the origin its corners span +-3.1 degrees
+    centres = np.array(
+        [
+            [20.5, 0.3, 0.5],  # on the object
+            [40.0, 1.5, 0.5],  # behind it, 2.1 degrees off its centre: inside its footprint's bearings
+            [40.0, 4.0, 0.5],  # 5.7 degrees off: past the 3.1 + 2 degree band, beside the object
+            [10.0, -0.5, 0.5],  # in front of it on the ray, 10 m away
+            [80.0, 0.0, 0.5],  # on the ray but beyond the evaluation range
+        ]
+    )
+    assert smearing_queries(centres, gt, camera).tolist() == [False, True, False, True, False]
+    assert not smearing_queries(centres, gt[:0], camera).any()
 
 
 def test_coverage_is_the_distance_to_the_nearest_reference_point():

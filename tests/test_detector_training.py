@@ -13,7 +13,8 @@ import torch.nn.functional as F
 
 from model.checkpoint import CheckpointError, checkpoint_paths
 from model.data.log import read_log
-from model.detector.decoder import DetectorConfig, PriorConfig, PriorDETR3D, camera_tensors
+from model.detector.box_coding import decode_boxes
+from model.detector.decoder import DetectorConfig, FrameInputs, PriorConfig, PriorDETR3D, camera_tensors
 from model.detector.losses import SetCriterion
 from model.detector.training import DetectorTrainConfig, frame_targets, load_detector, train_detector
 from model.priors.interface import FEATURE_STRIDES
@@ -47,7 +48,7 @@ def test_a_few_training_steps_lower_the_loss(tiny_log, priors):
     targets = [frame_targets(frame, 60.0)]
     losses = []
     for _ in range(25):
-        outputs, _ = model(inputs, cams, lidar)
+        outputs, _ = model.forward_frame(inputs, cams, lidar)
         loss = criterion([{k: v[None] for k, v in o.items()} for o in outputs], targets)["total"]
         optimizer.zero_grad()
         loss.backward()
@@ -106,3 +107,53 @@ def test_two_process_gloo_ddp_gives_the_same_weights_on_both_ranks(tmp_path):
     torch.manual_seed(0)  # train_detector's seed: the same initial weights
     initial = PriorDETR3D(small_config("feat,loc,query")).state_dict()
     assert sum(not torch.equal(a[k], initial[k]) for k in a) > len(a) // 2  # training moved them
+
+
+@pytest.mark.parametrize("priors", ["none", "feat,loc,query", "feat,lidar"])
+def test_a_padded_batch_predicts_what_each_frame_predicts_alone(tmp_path, priors):
+    from tests.conftest import write_tiny_log
+
+    log = read_log(write_tiny_log(tmp_path / "log", frames=3))
+    oracle = OracleSource(stand_in_features)
+    cams = camera_tensors(log.rig)
+    frames = [FrameInputs(oracle(f), cams, torch.from_numpy(f.lidar())) for f in log.frames]
+    if priors == "feat,loc,query":  # frames with different numbers of ray queries, one with none
+        frames[0].priors.detections = [
+            d if c == 0 else type(d).empty() for c, d in enumerate(frames[0].priors.detections)
+        ]
+        frames[2].priors.detections = [type(d).empty() for d in frames[2].priors.detections]
+    torch.manual_seed(0)
+    model = PriorDETR3D(small_config(priors)).eval()
+    with torch.no_grad():
+        batched, traces = model(frames, trace="full")
+        for b, frame in enumerate(frames):
+            alone, trace = model.forward_frame(frame.priors, frame.cameras, frame.lidar, trace="full")
+            n = len(alone[-1]["logits"])
+            assert int(batched[-1]["valid"][b].sum()) == n
+            for key in ("logits", "boxes"):
+                assert torch.allclose(batched[-1][key][b, :n], alone[-1][key], atol=1e-5), key
+            assert torch.allclose(traces[b].layers[-1].weights, trace.layers[-1].weights, atol=1e-6)
+    if priors == "feat,loc,query":
+        assert [int(v.sum()) for v in batched[0]["valid"]][2] == 0 < int(batched[0]["valid"][1].sum())
+    # A frame without queries in the batch leaves the loss and every gradient finite.
+    model.train()
+    targets = [frame_targets(f, 60.0) for f in log.frames]
+    SetCriterion()(model(frames)[0], targets)["total"].backward()
+    assert all(torch.isfinite(p.grad).all() for p in model.parameters() if p.grad is not None)
+
+
+def test_padded_query_slots_are_never_matched_and_take_no_loss():
+    torch.manual_seed(0)
+    logits = torch.randn(2, 5, 2, requires_grad=True)
+    code = torch.randn(2, 5, 8, requires_grad=True)
+    valid = torch.tensor([[True, True, True, True, True], [True, True, False, False, False]])
+    targets = [
+        {"classes": torch.tensor([0, 1, 0]), "boxes": torch.tensor([[5.0, 0, 0, 4, 2, 1.5, 0]] * 3)},
+        {"classes": torch.tensor([1, 0, 1]), "boxes": torch.tensor([[5.0, 0, 0, 4, 2, 1.5, 0]] * 3)},
+    ]
+    criterion = SetCriterion()
+    indices = criterion.matcher(logits.detach(), decode_boxes(code.detach()), targets, valid)
+    assert set(indices[1][0].tolist()) == {0, 1}  # two real queries for three boxes
+    criterion([{"logits": logits, "code": code, "valid": valid}], targets)["total"].backward()
+    assert logits.grad[1, 2:].abs().sum() == 0 and code.grad[1, 2:].abs().sum() == 0
+    assert logits.grad[1, :2].abs().sum() > 0

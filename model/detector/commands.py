@@ -31,6 +31,8 @@ def run_train(a: argparse.Namespace) -> int:
         raise UserError(str(e)) from None
     if a.epochs < 1 or a.lr <= 0:
         raise UserError(f"--epochs/--lr: expected epochs >= 1 and lr > 0, got {a.epochs} and {a.lr}")
+    if not 1 <= a.batch_size <= 256:
+        raise UserError(f"--batch-size: expected 1 to 256 frames per step, got {a.batch_size}")
     logs = open_logs(a.logs)
     cache = _cache(a, logs)
     rank, world = distributed_context()
@@ -39,7 +41,7 @@ def run_train(a: argparse.Namespace) -> int:
 
         dist.barrier()  # rank 0 filled the cache
     config = DetectorConfig(priors=priors)
-    train = DetectorTrainConfig(epochs=a.epochs, lr=a.lr, max_frames=a.max_frames, seed=a.seed)
+    train = DetectorTrainConfig(epochs=a.epochs, lr=a.lr, batch_size=a.batch_size, max_frames=a.max_frames, seed=a.seed)
     path, _ = train_detector(logs, cache, Path(a.out), config, train)
     if rank == 0:
         print(f"wrote {path}")

@@ -84,10 +84,10 @@ class DetectorConfig:
 
     priors: PriorConfig = field(default_factory=PriorConfig)
     embed_dim: int = 128
-    num_heads: int = 8
+    num_heads: int = 4  # 32 dimensions a head, as DETR3D's 8 heads of its 256
     num_layers: int = 6
     ffn_dim: int = 256
-    dropout: float = 0.1
+    dropout: float = 0.0  # the decoders underfit; dropout also cost half of a training step
     num_queries: int = 300
     feature_channels: int = 64
     num_levels: int = 3
@@ -179,14 +179,16 @@ class CrossAttention(nn.Module):
         image_size: tuple[int, int],
         trace: bool = False,
     ) -> tuple[torch.Tensor, dict]:
-        """``query`` [Q, D]; ``ref_norm`` [Q, 3] in [0, 1]; ``ref`` [Q, 3] metres."""
-        n_cam = features[0].shape[0]
-        uv, depth = project_points(ref, cameras["K"], cameras["T_cam_ego"])  # (n, q, 2), (n, q)
-        mask = visible(uv, depth, image_size)  # (n, q)
-        sampled = sample_features(features, uv, mask, image_size)  # (q, n, l, c)
-        w = torch.sigmoid(self.weights(query)).view(-1, self.num_cams, self.num_levels)[:, :n_cam]
-        w = w * mask.T[:, :, None].float()  # (q, n, l)
-        out = (sampled * w[..., None]).sum(dim=(1, 2))  # (q, c)
+        """``query`` [B, Q, D]; ``ref_norm`` [B, Q, 3] in [0, 1]; ``ref`` [B, Q, 3] metres;
+        ``features`` per level [B, N_cam, C, h, w]; ``cameras`` with ``K`` [B, N_cam, 3, 3] and
+        ``T_cam_ego`` [B, N_cam, 4, 4]. Returns [B, Q, D]."""
+        n_cam = features[0].shape[1]
+        uv, depth = project_points(ref, cameras["K"], cameras["T_cam_ego"])  # (b, n, q, 2), (b, n, q)
+        mask = visible(uv, depth, image_size)  # (b, n, q)
+        sampled = sample_features(features, uv, mask, image_size)  # (b, q, n, l, c)
+        w = torch.sigmoid(self.weights(query)).unflatten(-1, (self.num_cams, self.num_levels))[:, :, :n_cam]
+        w = w * mask.transpose(1, 2)[..., None].float()  # (b, q, n, l)
+        out = torch.einsum("bqnlc,bqnl->bqc", sampled, w)  # (b, q, c)
         out = self.dropout(self.output(out)) + self.position(inverse_sigmoid(ref_norm))
         extra = {"uv": uv, "valid": mask, "weights": w} if trace else {}
         return out, extra
@@ -196,7 +198,7 @@ class DecoderLayer(nn.Module):
     def __init__(self, config: DetectorConfig, in_channels: int):
         super().__init__()
         d = config.embed_dim
-        self.self_attn = nn.MultiheadAttention(d, config.num_heads, dropout=config.dropout)
+        self.self_attn = nn.MultiheadAttention(d, config.num_heads, dropout=config.dropout, batch_first=True)
         self.cross_attn = CrossAttention(config, in_channels)
         self.ffn = nn.Sequential(
             nn.Linear(d, config.ffn_dim),
@@ -207,14 +209,28 @@ class DecoderLayer(nn.Module):
         self.norms = nn.ModuleList(nn.LayerNorm(d) for _ in range(3))
         self.dropout = nn.Dropout(config.dropout)
 
-    def forward(self, q, q_pos, ref_norm, ref, features, cameras, image_size, trace=False):
-        x = (q + q_pos)[:, None]  # (q, 1, d): MultiheadAttention's (length, batch, dim)
-        attended = self.self_attn(x, x, q[:, None], need_weights=False)[0][:, 0]  # fused attention kernel
+    def forward(self, q, q_pos, padding, ref_norm, ref, features, cameras, image_size, trace=False):
+        """``q``, ``q_pos`` [B, Q, D]; ``padding`` [B, Q] true for the padded query slots (None
+        when there are none); the rest as :class:`CrossAttention`."""
+        x = q + q_pos
+        # need_weights=False takes the fused attention kernel; padded slots are never attended to.
+        attended = self.self_attn(x, x, q, key_padding_mask=padding, need_weights=False)[0]
         q = self.norms[0](q + self.dropout(attended))
         attended, extra = self.cross_attn(q, ref_norm, ref, features, cameras, image_size, trace)
         q = self.norms[1](q + attended)
         q = self.norms[2](q + self.dropout(self.ffn(q)))
         return q, extra
+
+
+@dataclass
+class FrameInputs:
+    """What the decoder reads of one frame: its 2D priors, its cameras (``K``, ``T_ego_cam``,
+    ``T_cam_ego`` [N_cam, ...], :func:`camera_tensors`) and, for the lidar ablation, its lidar
+    points [P, 3+] (ego frame)."""
+
+    priors: PriorOutputs
+    cameras: dict
+    lidar: torch.Tensor | None = None
 
 
 class PriorDETR3D(nn.Module):
@@ -259,7 +275,7 @@ class PriorDETR3D(nn.Module):
     # --- queries ---------------------------------------------------------------------------------
 
     def initial_queries(self, priors: PriorOutputs, cameras: dict, lidar: torch.Tensor | None):
-        """``(q_feat [Q, D], q_pos [Q, D], ref_norm [Q, 3], origins)`` for this frame."""
+        """``(q_feat [Q, D], q_pos [Q, D], ref_norm [Q, 3], origins)`` for one frame."""
         p, cfg = self.config.priors, self.config
         if p.location:
             ref, origins = ray_reference_points(
@@ -299,7 +315,7 @@ class PriorDETR3D(nn.Module):
 
     # --- forward ---------------------------------------------------------------------------------
 
-    def forward(
+    def forward_frame(
         self,
         priors: PriorOutputs,
         cameras: dict,
@@ -313,31 +329,79 @@ class PriorDETR3D(nn.Module):
         l, w, h, sin, cos yaw), ``boxes`` [Q, 7]; and, when ``trace`` is true, a
         :class:`DecoderTrace` (``trace="full"`` adds the sampling locations and weights).
         """
-        features = self.image_features(priors)
-        q, q_pos, ref_norm, origins = self.initial_queries(priors, cameras, lidar)
+        outputs, traces = self([FrameInputs(priors, cameras, lidar)], trace)
+        single = [{k: v[0] for k, v in o.items() if k != "valid"} for o in outputs]
+        return single, (traces[0] if trace else None)
+
+    def forward(
+        self, frames: list[FrameInputs], trace: bool | str = False
+    ) -> tuple[list[dict], list[DecoderTrace] | None]:
+        """Predictions of every block for a batch of frames, their query sets padded to the
+        largest.
+
+        Returns a list over blocks of dicts with ``logits`` [B, Q, C], ``code`` [B, Q, 8],
+        ``boxes`` [B, Q, 7] and ``valid`` [B, Q] (false for padded slots, whose outputs mean
+        nothing); and, when ``trace`` is true, one :class:`DecoderTrace` per frame (its own
+        queries only).
+        """
+        if not frames:
+            raise ValueError("the decoder needs at least one frame")
+        shapes = {(tuple(f.priors.features[0].shape[:1]), tuple(f.priors.image_size)) for f in frames}
+        if len(shapes) > 1:
+            raise ValueError(f"frames of one batch need the same cameras and image size, got {sorted(shapes)}")
+        image_size = frames[0].priors.image_size
+        starts = [self.initial_queries(f.priors, f.cameras, f.lidar) for f in frames]
+        counts = [len(s[2]) for s in starts]
+        q, q_pos, ref_norm = (_pad_stack([s[k] for s in starts], max(counts)) for k in range(3))  # (b, q, ...)
+        valid = torch.arange(q.shape[1])[None, :] < torch.tensor(counts)[:, None]  # (b, q)
+        padding = None if bool(valid.all()) else ~valid
+        if padding is not None:
+            # A frame without queries keeps one padded slot to attend to: a row with every key
+            # masked has no softmax (NaN), which would reach the gradients through the loss mask.
+            padding[:, 0] &= valid.any(dim=1)
+        features = [torch.stack(level) for level in zip(*(self.image_features(f.priors) for f in frames))]
+        cameras = {k: torch.stack([f.cameras[k] for f in frames]) for k in ("K", "T_cam_ego")}
         initial = self.denormalise(ref_norm)
         outputs, layers = [], []
         for layer, cls_head, reg_head in zip(self.layers, self.cls_heads, self.reg_heads):
             ref = self.denormalise(ref_norm)
-            q, extra = layer(q, q_pos, ref_norm, ref, features, cameras, priors.image_size, trace == "full")
+            q, extra = layer(q, q_pos, padding, ref_norm, ref, features, cameras, image_size, trace == "full")
             logits = cls_head(q)
             reg = reg_head(q)
-            centre_norm = torch.sigmoid(inverse_sigmoid(ref_norm) + reg[:, :3])
+            centre_norm = torch.sigmoid(inverse_sigmoid(ref_norm) + reg[..., :3])
             centre = self.denormalise(centre_norm)
-            code = torch.cat([centre, reg[:, 3:]], dim=1)
+            code = torch.cat([centre, reg[..., 3:]], dim=-1)
             boxes = decode_boxes(code)
-            outputs.append({"logits": logits, "code": code, "boxes": boxes})
+            outputs.append({"logits": logits, "code": code, "boxes": boxes, "valid": valid})
             if trace:
-                layers.append(
-                    LayerTrace(
-                        ref.detach(),
-                        boxes.detach(),
-                        torch.sigmoid(logits).detach(),
-                        **{k: v.detach() for k, v in extra.items()},
-                    )
-                )
+                layers.append((ref, boxes, torch.sigmoid(logits), extra))
             ref_norm = centre_norm.detach()  # refinement: the next block samples at the new centre
-        return outputs, (DecoderTrace(layers, origins, initial.detach()) if trace else None)
+        if not trace:
+            return outputs, None
+        traces = []
+        for b, n in enumerate(counts):
+            per_layer = [
+                LayerTrace(
+                    ref[b, :n].detach(),
+                    boxes[b, :n].detach(),
+                    scores[b, :n].detach(),
+                    **{k: _frame_slice(k, v[b], n) for k, v in extra.items()},
+                )
+                for ref, boxes, scores, extra in layers
+            ]
+            traces.append(DecoderTrace(per_layer, starts[b][3], initial[b, :n].detach()))
+        return outputs, traces
+
+
+def _pad_stack(tensors: list[torch.Tensor], length: int) -> torch.Tensor:
+    """Stack ``[Q_i, ...]`` tensors into ``[B, length, ...]``, zero-padded (padding is masked)."""
+    return torch.stack([F.pad(t, (0, 0) * (t.dim() - 1) + (0, length - len(t))) for t in tensors])
+
+
+def _frame_slice(key: str, value: torch.Tensor, n: int) -> torch.Tensor:
+    """One frame's own queries of a full-trace tensor: ``uv`` [N_cam, Q, 2] and ``valid``
+    [N_cam, Q] have queries second, ``weights`` [Q, N_cam, L] first."""
+    return (value[:n] if key == "weights" else value[:, :n]).detach()
 
 
 def camera_tensors(rig) -> dict[str, torch.Tensor]:

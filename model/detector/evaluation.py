@@ -13,6 +13,7 @@ from model.data.log import Log
 from model.detector.decoder import PriorDETR3D, camera_tensors
 from model.detector.metrics3d import MAX_RANGE, ap_bev_iou, ap_centre_distance
 from model.detector.training import seen_by_a_camera
+from model.geometry import bev_polygons
 
 #: Predictions kept per frame (best scores over queries and classes, as DETR3D does).
 MAX_PREDICTIONS = 100
@@ -76,6 +77,38 @@ def smearing_count(
     return smeared, int(len(boxes))
 
 
+def smearing_queries(centres: np.ndarray, gt_boxes: np.ndarray, camera_centres: np.ndarray) -> np.ndarray:
+    """The paper's Fig. 3(a) in a number: which queries of the last block smear.
+
+    Every query counts, with no score cut and no post-processing. A query smears when, seen from
+    some camera centre ``[N_cam, 3]``, its predicted BEV centre (``centres`` [Q, 3], ego frame,
+    metres) lies inside the bearing interval that a true object's footprint covers (widened by
+    SMEAR_BEARING), that is on a camera ray through the object, while it is more than
+    SMEAR_DISTANCE from every true object (``gt_boxes`` [M, 7]). Only queries within MAX_RANGE
+    count. Returns the mask ``[Q]``.
+    """
+    centres = np.asarray(centres, dtype=np.float64)
+    near = np.hypot(centres[:, 0], centres[:, 1]) <= MAX_RANGE
+    if not len(gt_boxes) or not near.any():
+        return np.zeros(len(centres), dtype=bool)
+    far = np.hypot(centres[:, None, 0] - gt_boxes[None, :, 0], centres[:, None, 1] - gt_boxes[None, :, 1])
+    candidates = near & (far > SMEAR_DISTANCE).all(axis=1)  # (q,)
+    corners = bev_polygons(gt_boxes)  # (m, 4, 2)
+    on_ray = np.zeros(len(centres), dtype=bool)
+    for c in camera_centres[:, :2]:
+        centre_bearing = np.arctan2(gt_boxes[:, 1] - c[1], gt_boxes[:, 0] - c[0])  # (m,)
+        corner_bearing = np.arctan2(corners[..., 1] - c[1], corners[..., 0] - c[0])  # (m, 4)
+        half_width = np.abs(_angle_diff(corner_bearing, centre_bearing[:, None])).max(axis=1) + SMEAR_BEARING
+        bearing = np.arctan2(centres[:, 1] - c[1], centres[:, 0] - c[0])  # (q,)
+        on_ray |= (np.abs(_angle_diff(bearing[:, None], centre_bearing[None, :])) <= half_width[None, :]).any(axis=1)
+    return candidates & on_ray
+
+
+def _angle_diff(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a - b`` wrapped to [-pi, pi)."""
+    return (a - b + np.pi) % (2 * np.pi) - np.pi
+
+
 def coverage_distances(reference: np.ndarray, gt_boxes: np.ndarray) -> np.ndarray:
     """BEV distance ``[M]`` (metres) from each true object to its nearest reference point [Q, 3]."""
     if not len(gt_boxes):
@@ -90,6 +123,7 @@ def evaluate_detector(model: PriorDETR3D, logs: list[Log], priors_of, progress: 
     """Figures of a decoder on every frame of ``logs``; ``priors_of(frame)`` gives its priors."""
     predictions, truths, dumps = [], [], []
     smeared = confident = 0
+    smeared_queries = queries = 0
     coverage = {name: [] for name in CLASS_NAMES}
     frames = [fr for log in logs for fr in log.frames]
     cams_of: dict[int, dict] = {}
@@ -98,7 +132,7 @@ def evaluate_detector(model: PriorDETR3D, logs: list[Log], priors_of, progress: 
         cams = cams_of.setdefault(id(rig), camera_tensors(rig))
         lidar = torch.from_numpy(frame.lidar()) if model.config.priors.lidar else None
         with torch.no_grad():
-            outputs, trace = model(priors_of(frame), cams, lidar, trace=True)
+            outputs, trace = model.forward_frame(priors_of(frame), cams, lidar, trace=True)
         pred = postprocess(outputs[-1]["logits"], outputs[-1]["boxes"])
         seen = seen_by_a_camera(frame)
         gt_boxes, gt_classes = frame.boxes[seen], frame.classes[seen]
@@ -107,6 +141,8 @@ def evaluate_detector(model: PriorDETR3D, logs: list[Log], priors_of, progress: 
         centres = cams["T_ego_cam"][:, :3, 3].numpy()
         s, c = smearing_count(pred, gt_boxes, gt_classes, centres)
         smeared, confident = smeared + s, confident + c
+        smear = smearing_queries(outputs[-1]["boxes"][:, :3].numpy(), gt_boxes, centres)
+        smeared_queries, queries = smeared_queries + int(smear.sum()), queries + len(smear)
         near = np.hypot(gt_boxes[:, 0], gt_boxes[:, 1]) <= MAX_RANGE
         dist = coverage_distances(trace.initial_reference.numpy(), gt_boxes[near])
         for cls, d in zip(gt_classes[near], dist):
@@ -134,6 +170,12 @@ def evaluate_detector(model: PriorDETR3D, logs: list[Log], priors_of, progress: 
             "smeared": smeared,
             "confident": confident,
             "per_object": smeared / max(num_gt, 1),
+        },
+        "smearing_queries": {
+            "smeared": smeared_queries,
+            "queries": queries,
+            "per_object": smeared_queries / max(num_gt, 1),
+            "fraction": smeared_queries / max(queries, 1),
         },
         "coverage_m": {
             n: {

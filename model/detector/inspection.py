@@ -222,7 +222,7 @@ class Inspection:
             cams = camera_tensors(frame.rig)
             start = time.perf_counter()
             with torch.no_grad():
-                outputs, trace = model(priors, cams, lidar, trace="full")
+                outputs, trace = model.forward_frame(priors, cams, lidar, trace="full")
             decoder_ms = 1000 * (time.perf_counter() - start)
             last = outputs[-1]
             match_gt, match_cost = self._match(frame, last)

@@ -61,7 +61,8 @@ class SetCriterion(nn.Module):
         boxes = output["boxes"] if "boxes" in output else decode_boxes(code)  # [B, Q, 7]
         if logits.shape[-1] != self.num_classes:
             raise ValueError(f"logits have {logits.shape[-1]} classes, the criterion {self.num_classes}")
-        indices = self.matcher(logits.detach(), boxes.detach(), targets)
+        valid = output.get("valid")  # [B, Q] or None: padded query slots take no loss
+        indices = self.matcher(logits.detach(), boxes.detach(), targets, valid)
 
         batch_idx = torch.cat([torch.full_like(pred, b) for b, (pred, _) in enumerate(indices)])  # [K]
         pred_idx = torch.cat([pred for pred, _ in indices])  # [K]
@@ -71,7 +72,10 @@ class SetCriterion(nn.Module):
 
         onehot = torch.zeros_like(logits)  # [B, Q, C]
         onehot[batch_idx, pred_idx, matched_classes.to(logits.device, torch.long)] = 1.0
-        loss_class = sigmoid_focal_loss(logits, onehot, self.alpha, self.gamma).sum() / num_boxes
+        focal = sigmoid_focal_loss(logits, onehot, self.alpha, self.gamma)  # [B, Q, C]
+        if valid is not None:
+            focal = focal * valid[..., None].to(focal)
+        loss_class = focal.sum() / num_boxes
 
         target_code = encode_boxes(matched_boxes.to(code))  # [K, 8]
         l1 = (code[batch_idx, pred_idx] - target_code).abs() * self.code_weights.to(code)  # [K, 8]
@@ -88,7 +92,9 @@ class SetCriterion(nn.Module):
                 "logits": Tensor of dim [batch_size, num_queries, num_classes], raw sigmoid logits,
                 "code": Tensor of dim [batch_size, num_queries, 8], the regressed box code,
                 "boxes" (optional): Tensor of dim [batch_size, num_queries, 7], matched on;
-                    decode_boxes(code) when absent.
+                    decode_boxes(code) when absent,
+                "valid" (optional): bool Tensor of dim [batch_size, num_queries], false for the
+                    padded slots of a batch (no match, no loss).
             targets: one dict per frame with "classes" [num_target_boxes] int64 and "boxes"
                 [num_target_boxes, 7] (ego frame, metres, radians).
 

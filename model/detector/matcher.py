@@ -81,7 +81,11 @@ class HungarianMatcher(nn.Module):
 
     @torch.no_grad()
     def forward(
-        self, logits: torch.Tensor, boxes: torch.Tensor, targets: list[dict[str, torch.Tensor]]
+        self,
+        logits: torch.Tensor,
+        boxes: torch.Tensor,
+        targets: list[dict[str, torch.Tensor]],
+        valid: torch.Tensor | None = None,
     ) -> list[tuple[torch.Tensor, torch.Tensor]]:
         """Match every frame of a batch.
 
@@ -91,6 +95,8 @@ class HungarianMatcher(nn.Module):
             targets: one dict per frame with
                 "classes": Tensor of dim [num_target_boxes] (int64 class ids),
                 "boxes": Tensor of dim [num_target_boxes, 7].
+            valid: optional bool Tensor of dim [batch_size, num_queries]; queries where it is
+                false (padding of a batch) are never matched.
 
         Returns:
             One (pred_idx, target_idx) pair of int64 CPU tensors per frame, each of length
@@ -104,8 +110,10 @@ class HungarianMatcher(nn.Module):
                 empty = torch.empty(0, dtype=torch.int64)
                 indices.append((empty, empty.clone()))
                 continue
-            cost = self.cost_matrix(logits[b], boxes[b], target["classes"], target["boxes"])  # [Q, M]
-            indices.append(assign(cost))
+            keep = torch.arange(logits.shape[1]) if valid is None else valid[b].nonzero()[:, 0].cpu()  # [Q_b]
+            cost = self.cost_matrix(logits[b, keep], boxes[b, keep], target["classes"], target["boxes"])  # [Q_b, M]
+            pred_idx, target_idx = assign(cost)
+            indices.append((keep[pred_idx], target_idx))
         return indices
 
 

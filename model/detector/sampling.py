@@ -18,20 +18,22 @@ MIN_DEPTH = 0.1
 
 
 def project_points(points: torch.Tensor, K: torch.Tensor, T_cam_ego: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Pixels and z-depths of ego-frame points in every camera.
+    """Pixels and z-depths of ego-frame points in every camera, for one frame or a batch.
 
-    ``points`` [Q, 3] metres; ``K`` [N_cam, 3, 3]; ``T_cam_ego`` [N_cam, 4, 4] (ego to camera).
-    Returns ``uv`` [N_cam, Q, 2] pixels and ``depth`` [N_cam, Q] metres.
+    ``points`` [..., Q, 3] metres; ``K`` [..., N_cam, 3, 3]; ``T_cam_ego`` [..., N_cam, 4, 4] (ego to
+    camera), with the same leading (batch) dimensions. Returns ``uv`` [..., N_cam, Q, 2] pixels and
+    ``depth`` [..., N_cam, Q] metres.
     """
-    p_cam = torch.einsum("nij,qj->nqi", T_cam_ego[:, :3, :3], points) + T_cam_ego[:, None, :3, 3]  # (n, q, 3)
+    R, t = T_cam_ego[..., :3, :3], T_cam_ego[..., :3, 3]
+    p_cam = torch.einsum("...nij,...qj->...nqi", R, points) + t[..., :, None, :]  # (..., n, q, 3)
     depth = p_cam[..., 2]
-    uvw = torch.einsum("nij,nqj->nqi", K, p_cam)
+    uvw = torch.einsum("...nij,...nqj->...nqi", K, p_cam)
     uv = uvw[..., :2] / depth.clamp(min=MIN_DEPTH)[..., None]
     return uv, depth
 
 
 def visible(uv: torch.Tensor, depth: torch.Tensor, image_size: tuple[int, int]) -> torch.Tensor:
-    """Mask ``[N_cam, Q]`` of projections in front of the camera and inside the image."""
+    """Mask ``[..., N_cam, Q]`` of projections in front of the camera and inside the image."""
     h, w = image_size
     u, v = uv[..., 0], uv[..., 1]
     return (depth > MIN_DEPTH) & (u >= -0.5) & (u < w - 0.5) & (v >= -0.5) & (v < h - 0.5)
@@ -47,15 +49,18 @@ def normalise_pixels(uv: torch.Tensor, image_size: tuple[int, int]) -> torch.Ten
 def sample_features(
     features: list[torch.Tensor], uv: torch.Tensor, mask: torch.Tensor, image_size: tuple[int, int]
 ) -> torch.Tensor:
-    """Bilinear samples of every level at every projection.
+    """Bilinear samples of every level at every projection, for one frame or a batch.
 
-    ``features``: per level ``[N_cam, C, h_l, w_l]``; ``uv`` [N_cam, Q, 2] pixels; ``mask``
-    [N_cam, Q] (samples outside it are zeroed). Returns ``[Q, N_cam, L, C]``.
+    ``features``: per level ``[..., N_cam, C, h_l, w_l]``; ``uv`` [..., N_cam, Q, 2] pixels;
+    ``mask`` [..., N_cam, Q] (samples outside it are zeroed). Returns ``[..., Q, N_cam, L, C]``.
     """
-    grid = normalise_pixels(uv, image_size)[:, :, None, :]  # (n, q, 1, 2)
+    lead, (n, q) = uv.shape[:-3], uv.shape[-3:-1]
+    grid = normalise_pixels(uv, image_size).reshape(lead.numel() * n, q, 1, 2)  # (b * n, q, 1, 2)
     levels = []
     for feat in features:
-        s = F.grid_sample(feat, grid, mode="bilinear", padding_mode="zeros", align_corners=False)  # (n, c, q, 1)
-        levels.append(s[..., 0].permute(2, 0, 1))  # (q, n, c)
-    out = torch.stack(levels, dim=2)  # (q, n, l, c)
-    return out * mask.T[:, :, None, None]
+        c = feat.shape[-3]
+        flat = feat.reshape(lead.numel() * n, *feat.shape[-3:])  # (b * n, c, h, w)
+        s = F.grid_sample(flat, grid, mode="bilinear", padding_mode="zeros", align_corners=False)  # (b * n, c, q, 1)
+        levels.append(s.reshape(*lead, n, c, q).movedim(-1, -3))  # (..., q, n, c)
+    out = torch.stack(levels, dim=-2)  # (..., q, n, l, c)
+    return out * mask.transpose(-1, -2)[..., None, None]

@@ -2,7 +2,8 @@
 
 The backbone is frozen; its outputs per frame come from the :class:`FeatureCache`, so epochs cost
 only the decoder. Hungarian matching and the set loss on every block, AdamW (lr 2e-4, weight decay
-1e-5) with warm-up and cosine decay, no augmentation (DESIGN.md). One frame per step per process.
+1e-5) with warm-up and cosine decay, no augmentation (DESIGN.md). ``batch_size`` frames per step
+per process: their query sets are padded to the largest and matched frame by frame.
 
 Runs in one process, or under ``torchrun --nproc_per_node=N`` with DistributedDataParallel (gloo
 on CPU, nccl on GPU): each process takes every N-th frame and gradients are averaged across them;
@@ -23,7 +24,7 @@ from tqdm import tqdm
 
 from model.checkpoint import checkpoint_paths, load_module_state, read_checkpoint, save_checkpoint
 from model.data.log import Log
-from model.detector.decoder import DetectorConfig, PriorDETR3D, camera_tensors
+from model.detector.decoder import DetectorConfig, FrameInputs, PriorDETR3D, camera_tensors
 from model.detector.losses import SetCriterion
 from model.errors import UserError
 from model.training_state import resume_training_state, save_training_state, warmup_cosine_lr
@@ -36,10 +37,12 @@ HISTORY_KEYS = ("loss", "epochs", "train_frames", "world_size")
 @dataclass(frozen=True)
 class DetectorTrainConfig:
     """How the decoder is trained. ``target_range``: ground-truth boxes farther than this (BEV,
-    metres) or seen by no camera are not targets; ``max_frames``: cap on training frames."""
+    metres) or seen by no camera are not targets; ``max_frames``: cap on training frames;
+    ``batch_size``: frames per optimizer step and process; ``checkpoint_every``: steps."""
 
     epochs: int = 12
-    lr: float = 2e-4
+    batch_size: int = 4
+    lr: float = 4e-4
     weight_decay: float = 1e-5
     warmup_steps: int = 100
     seed: int = 0
@@ -86,6 +89,33 @@ def training_frames(logs: list[Log], config: DetectorTrainConfig) -> list[tuple[
     return items
 
 
+def training_step(
+    model, criterion: SetCriterion, optimizer, inputs: list[FrameInputs], targets: list[dict], bf16: bool = False
+) -> dict:
+    """One optimizer step on a batch of frames (``model`` may be wrapped in DDP); returns the
+    losses, detached. ``bf16``: forward and loss under bfloat16 autocast."""
+    with torch.autocast(next(model.parameters()).device.type, dtype=torch.bfloat16, enabled=bf16):
+        outputs, _ = model(inputs)
+        losses = criterion(outputs, targets)
+    optimizer.zero_grad(set_to_none=True)
+    losses["total"].backward()
+    torch.nn.utils.clip_grad_norm_(model.parameters(), 35.0)
+    optimizer.step()
+    return {k: v.detach() for k, v in losses.items()}
+
+
+def batch_inputs(frames, priors_of, lidar: bool, cameras_of: dict) -> list[FrameInputs]:
+    """What the decoder reads of each frame; ``cameras_of`` caches the camera tensors per rig."""
+    return [
+        FrameInputs(
+            priors_of(frame),
+            cameras_of.setdefault(id(frame.rig), camera_tensors(frame.rig)),
+            torch.from_numpy(frame.lidar()) if lidar else None,
+        )
+        for frame in frames
+    ]
+
+
 def train_detector(
     logs: list[Log],
     priors_of,
@@ -109,7 +139,10 @@ def train_detector(
     per_rank = len(items) // world
     if per_rank == 0:
         raise UserError(f"train: {len(items)} training frames cannot be shared by {world} processes")
-    total = per_rank * train.epochs
+    if train.batch_size < 1:
+        raise UserError(f"--batch-size: expected at least 1 frame per step, got {train.batch_size}")
+    per_epoch = -(-per_rank // train.batch_size)  # steps; the last batch of an epoch may be smaller
+    total = per_epoch * train.epochs
     history: dict = {"loss": [], "epochs": [], "train_frames": len(items), "world_size": world}
     step = 0
     resumed = resume_training_state(out / "last", STATE_KIND, config, model, optimizer, asdict(train), HISTORY_KEYS)
@@ -118,41 +151,33 @@ def train_detector(
     # Frames without detections leave the query-prior layers unused: tell DDP not to wait for them.
     ddp = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True) if world > 1 else model
     cameras_of: dict[int, dict] = {}
-    bar = tqdm(
-        total=total, initial=step, unit="frame", desc=f"train {config.priors.name}", disable=not progress or rank
-    )
+    bar = tqdm(total=total, initial=step, unit="step", desc=f"train {config.priors.name}", disable=not progress or rank)
     running, count = 0.0, 0
     model.train()
     while step < total:
-        epoch = step // per_rank
+        epoch = step // per_epoch
         g = torch.Generator().manual_seed(train.seed + epoch)  # the same order on every rank
         order = torch.randperm(len(items), generator=g).tolist()
         mine = order[rank::world][:per_rank]
-        for k in mine[step - epoch * per_rank :]:
-            log, i = items[k]
-            frame = log.frames[i]
-            cams = cameras_of.setdefault(id(log), camera_tensors(log.rig))
-            lidar = torch.from_numpy(frame.lidar()) if config.priors.lidar else None
+        batches = [mine[i : i + train.batch_size] for i in range(0, per_rank, train.batch_size)]
+        for batch in batches[step - epoch * per_epoch :]:
+            frames = [items[k][0].frames[items[k][1]] for k in batch]
+            inputs = batch_inputs(frames, priors_of, config.priors.lidar, cameras_of)
             for group in optimizer.param_groups:
                 group["lr"] = lr_at(step, total, train)
-            outputs, _ = ddp(priors_of(frame), cams, lidar)
-            batched = [{key: v[None] for key, v in o.items()} for o in outputs]
-            losses = criterion(batched, [frame_targets(frame, train.target_range)])
-            optimizer.zero_grad(set_to_none=True)
-            losses["total"].backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), 35.0)
-            optimizer.step()
+            targets = [frame_targets(frame, train.target_range) for frame in frames]
+            losses = training_step(ddp, criterion, optimizer, inputs, targets)
             step += 1
             running += losses["total"].item()
             count += 1
             bar.update(1)
             if count == 25:
-                history["loss"].append({"step": step, "epoch": step / per_rank, "total": running / count})
+                history["loss"].append({"step": step, "epoch": step / per_epoch, "total": running / count})
                 bar.set_postfix(loss=f"{running / count:.3f}")
                 running, count = 0.0, 0
-            if rank == 0 and (step % train.checkpoint_every == 0 or step % per_rank == 0):
-                if step % per_rank == 0:
-                    history["epochs"].append({"epoch": step // per_rank, "step": step})
+            if rank == 0 and (step % train.checkpoint_every == 0 or step % per_epoch == 0):
+                if step % per_epoch == 0:
+                    history["epochs"].append({"epoch": step // per_epoch, "step": step})
                 save_training_state(out / "last", STATE_KIND, config, model, optimizer, step, asdict(train), history)
             if step >= total:
                 break
