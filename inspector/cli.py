@@ -114,6 +114,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--epochs", type=int, default=12)
     p.add_argument("--lr", type=float, default=4e-4)
     p.add_argument("--batch-size", type=int, default=4, help="frames per optimizer step (and process)")
+    p.add_argument("--oracle", action="store_true", help="ground-truth 2D priors (the decoder's upper bound)")
     p.add_argument("--max-frames", type=int, default=0, help="train on at most this many frames (0 = all)")
     p.add_argument("--seed", type=int, default=0)
 
@@ -133,6 +134,7 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--cache", default="data/cache", help="feature cache folder")
     p.add_argument("--json", default=None, help="write the figures as JSON to this file")
     p.add_argument("--dump-predictions", default=None, help="write every frame's predictions and ground truth")
+    p.add_argument("--oracle", action="store_true", help="ground-truth 2D priors instead of the backbone's")
 
     def run(a: argparse.Namespace) -> int:
         from model.detector.commands import run_eval
@@ -156,6 +158,40 @@ def _add_cache(sub: argparse._SubParsersAction) -> None:
         cache = FeatureCache(a.cache, BackboneSource(a.backbone))
         computed = cache.build(open_logs(a.logs))
         print(f"{cache.folder}: {computed} frames computed, the rest were cached")
+        return 0
+
+    p.set_defaults(func=run)
+
+
+def _add_diagnose(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("diagnose", help="localisation error along and across camera rays, per band and block")
+    p.add_argument("--checkpoints", default="sample_logs/checkpoints", help="folder of shipped decoders")
+    p.add_argument("--variants", nargs="*", default=None, help="variants to diagnose (default: all shipped)")
+    p.add_argument("--logs", nargs="*", default=None, help="logs to evaluate (default: the test preset)")
+    p.add_argument("--backbone", default="sample_logs/checkpoints/backbone", help="backbone checkpoint")
+    p.add_argument("--cache", default="data/cache", help="feature cache folder")
+    p.add_argument("--presets-dir", default="data", help="where the test preset logs live (made if missing)")
+    p.add_argument("--out", default="docs/diagnosis.md")
+
+    def run(a: argparse.Namespace) -> int:
+        from pathlib import Path
+
+        from inspector.diagnosis_report import build_diagnosis
+        from model.data.log import open_logs
+        from model.detector.zoo import available
+        from model.errors import UserError
+        from model.priors.cache import FeatureCache
+        from model.priors.commands import preset_logs
+        from model.priors.sources import BackboneSource
+
+        unknown = sorted(set(a.variants or []) - set(available(Path(a.checkpoints))))
+        if unknown:
+            raise UserError(f"--variants: {', '.join(unknown)} not in {a.checkpoints}")
+        logs = open_logs(a.logs) if a.logs else preset_logs(Path(a.presets_dir), "test")
+        cache = FeatureCache(a.cache, BackboneSource(a.backbone))
+        cache.build(logs)
+        build_diagnosis(Path(a.checkpoints), logs, cache, Path(a.out), a.variants)
+        print(f"wrote {a.out}")
         return 0
 
     p.set_defaults(func=run)
@@ -206,6 +242,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_cache(sub)
     add_export(sub)
     _add_report(sub)
+    _add_diagnose(sub)
     return parser
 
 

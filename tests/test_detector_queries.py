@@ -115,3 +115,34 @@ def test_query_prior_pooling_equals_a_hand_computed_weighted_mean():
     assert torch.equal(row[6:8], torch.tensor([0.0, 1.0]))  # class one-hot
     assert torch.isclose(row[8], torch.tensor(0.8))  # objectness
     assert torch.allclose(row[9:], torch.tensor([19.0 / 48, 12.0 / 32, 22.0 / 48, 16.0 / 32]))
+
+
+def test_lidar_reference_points_spread_over_the_ground_plane_not_the_densest_returns():
+    from model.detector.queries import FROM_LIDAR, lidar_reference_points
+
+    g = torch.Generator().manual_seed(1)
+    dense = torch.rand(5000, 3, generator=g) * torch.tensor([4.0, 4.0, 0.2])  # the road next to the car
+    far = torch.tensor([[30.0 + 2.5 * k, 10.0, 1.0] for k in range(8)])  # one return each on 8 distant objects
+    points = torch.cat([dense, far])
+    ref, origins = lidar_reference_points(points, 12)
+    assert len(ref) == 12 and (origins.kind == FROM_LIDAR).all()
+    assert torch.equal(ref, points[origins.lidar_index])
+    assert (ref[:, 0] >= 30).sum() == 8  # every distant return's cell is kept; the dense patch has 4 cells
+    again, _ = lidar_reference_points(points, 12)
+    assert torch.equal(ref, again)
+    assert len(lidar_reference_points(points[:0], 12)[0]) == 0
+
+
+def test_rays_among_equal_scores_go_to_the_larger_boxes_of_every_camera():
+    from model.detector.queries import ray_reference_points
+    from model.priors.interface import Detections2D
+
+    def dets(sizes):
+        boxes = torch.tensor([[10.0, 10.0, 10.0 + s, 10.0 + s] for s in sizes])
+        return Detections2D(boxes, torch.zeros(len(sizes), dtype=torch.long), torch.ones(len(sizes)))
+
+    K = torch.tensor([[100.0, 0, 50], [0, 100.0, 50], [0, 0, 1]]).repeat(2, 1, 1)
+    T = torch.eye(4).repeat(2, 1, 1)
+    _, origins = ray_reference_points([dets([4.0, 5.0, 6.0]), dets([30.0, 40.0])], K, T, 5.0, 10.0, max_rays=3)
+    kept = sorted(set(zip(origins.camera.tolist(), origins.detection.tolist())))
+    assert kept == [(0, 2), (1, 0), (1, 1)]  # not the first three boxes of camera 0

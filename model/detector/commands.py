@@ -13,15 +13,21 @@ from model.detector.evaluation import evaluate_detector
 from model.detector.training import DetectorTrainConfig, distributed_context, load_detector, train_detector
 from model.errors import UserError
 from model.priors.cache import FeatureCache
+from model.priors.oracle import OracleSource
 from model.priors.sources import BackboneSource
 
 
-def _cache(a: argparse.Namespace, logs) -> FeatureCache:
+def _priors_source(a: argparse.Namespace, logs):
+    """The 2D priors of a frame: the backbone's, through the feature cache, or with ``--oracle``
+    the ground-truth oracle's boxes, semantic and depth maps around the backbone's features."""
     cache = FeatureCache(a.cache, BackboneSource(a.backbone))
     rank, _ = distributed_context()
     if rank == 0:
         cache.build(logs)  # one pass of the backbone; later epochs read it back
-    return cache
+    if not a.oracle:
+        return cache
+    oracle = OracleSource(cache.source.features)
+    return lambda frame: oracle.with_features(frame, cache(frame).features)
 
 
 def run_train(a: argparse.Namespace) -> int:
@@ -34,15 +40,18 @@ def run_train(a: argparse.Namespace) -> int:
     if not 1 <= a.batch_size <= 256:
         raise UserError(f"--batch-size: expected 1 to 256 frames per step, got {a.batch_size}")
     logs = open_logs(a.logs)
-    cache = _cache(a, logs)
+    priors_of = _priors_source(a, logs)
     rank, world = distributed_context()
     if world > 1:
         import torch.distributed as dist
 
         dist.barrier()  # rank 0 filled the cache
     config = DetectorConfig(priors=priors)
-    train = DetectorTrainConfig(epochs=a.epochs, lr=a.lr, batch_size=a.batch_size, max_frames=a.max_frames, seed=a.seed)
-    path, _ = train_detector(logs, cache, Path(a.out), config, train)
+    source = "oracle" if a.oracle else "backbone"
+    train = DetectorTrainConfig(
+        epochs=a.epochs, lr=a.lr, batch_size=a.batch_size, max_frames=a.max_frames, seed=a.seed, priors_source=source
+    )
+    path, _ = train_detector(logs, priors_of, Path(a.out), config, train)
     if rank == 0:
         print(f"wrote {path}")
     return 0
@@ -67,8 +76,7 @@ DETECTOR_HEADER = (
 def run_eval(a: argparse.Namespace) -> int:
     model, doc = load_detector(a.checkpoint)
     logs = open_logs(a.logs)
-    cache = _cache(a, logs)
-    figures = evaluate_detector(model, logs, cache, progress=True)
+    figures = evaluate_detector(model, logs, _priors_source(a, logs), progress=True)
     dumps = figures.pop("predictions")
     print("AP within 50 m at BEV IoU 0.1 and at 4 m centre distance (V vehicle, H human); smear: smeared")
     print("confident predictions per true object; cov: median distance (m) from objects to reference points")

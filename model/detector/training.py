@@ -38,7 +38,9 @@ HISTORY_KEYS = ("loss", "epochs", "train_frames", "world_size")
 class DetectorTrainConfig:
     """How the decoder is trained. ``target_range``: ground-truth boxes farther than this (BEV,
     metres) or seen by no camera are not targets; ``max_frames``: cap on training frames;
-    ``batch_size``: frames per optimizer step and process; ``checkpoint_every``: steps."""
+    ``batch_size``: frames per optimizer step and process; ``checkpoint_every``: steps;
+    ``priors_source``: where the 2D priors came from (``backbone`` or the ground-truth ``oracle``),
+    recorded with the run."""
 
     epochs: int = 12
     batch_size: int = 4
@@ -49,6 +51,7 @@ class DetectorTrainConfig:
     max_frames: int = 0
     target_range: float = 60.0
     checkpoint_every: int = 200
+    priors_source: str = "backbone"
 
 
 def seen_by_a_camera(frame) -> np.ndarray:
@@ -171,7 +174,7 @@ def train_detector(
             running += losses["total"].item()
             count += 1
             bar.update(1)
-            if count == 25:
+            if count == 25 or (count and step % per_epoch == 0):  # every 25 steps and at each epoch's end
                 history["loss"].append({"step": step, "epoch": step / per_epoch, "total": running / count})
                 bar.set_postfix(loss=f"{running / count:.3f}")
                 running, count = 0.0, 0

@@ -1,0 +1,149 @@
+"""Where a decoder's localisation error lies: along the camera ray (depth) or across it, by
+distance band, and how it changes from one decoder block to the next.
+
+For every true object within ``MAX_RANGE`` that some camera sees, the query that finds it is the
+confident query (score of the object's class at least ``FOUND_SCORE`` in the last block) whose
+predicted centre lies nearest to it in BEV; an object with no confident query within
+``FOUND_DISTANCE`` is not found. The error of that query's centre at every block, and of its
+initial reference point, is split in BEV against the ray from the camera that looks most
+directly at the object: ``along`` is the signed part along the ray (positive: too far), ``across``
+the part across it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from model.classes import CLASS_NAMES
+from model.data.log import Log
+from model.detector.decoder import PriorDETR3D, camera_tensors
+from model.detector.metrics3d import MAX_RANGE
+from model.detector.training import seen_by_a_camera
+
+#: Distance bands (BEV metres from the ego origin) of the tables.
+DISTANCE_BANDS: tuple[tuple[float, float], ...] = ((0.0, 10.0), (10.0, 20.0), (20.0, 30.0), (30.0, 50.0))
+#: A query is confident in a class at this sigmoid score (as the smearing measure's confident).
+FOUND_SCORE = 0.3
+#: An object is found when a confident query of its class predicts a centre this close (metres).
+FOUND_DISTANCE = 4.0
+
+
+def viewing_rays(centres: np.ndarray, cam_centres: np.ndarray, cam_axes: np.ndarray) -> np.ndarray:
+    """Unit BEV directions ``[M, 2]`` from the camera that looks most directly at each of the
+    BEV points ``centres`` [M, 2]; ``cam_centres`` [N_cam, 2] and ``cam_axes`` [N_cam, 2] (optical
+    axes in BEV, unit)."""
+    d = centres[:, None, :] - cam_centres[None, :, :]  # (m, n, 2)
+    d = d / np.linalg.norm(d, axis=-1, keepdims=True).clip(1e-9)
+    best = np.einsum("mnk,nk->mn", d, cam_axes).argmax(axis=1)  # (m,)
+    return d[np.arange(len(centres)), best]
+
+
+def split_error(pred: np.ndarray, truth: np.ndarray, ray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(along, across)`` metres of BEV errors ``pred - truth`` (``[..., 2]``) against unit rays
+    ``[..., 2]``: ``along`` signed (positive: farther than the object), ``across`` unsigned."""
+    e = pred - truth
+    along = (e * ray).sum(-1)
+    across = np.abs(e[..., 0] * ray[..., 1] - e[..., 1] * ray[..., 0])
+    return along, across
+
+
+def frame_errors(outputs: list[dict], initial: np.ndarray, gt_boxes: np.ndarray, gt_classes: np.ndarray, cams: dict):
+    """Per true object ``[M]`` of one frame: whether it was found, and the along / across errors
+    ``[M, 1 + L]`` of the finding query's initial reference point and of its centre after each of
+    the L blocks (NaN where not found). ``outputs`` as the decoder returns them for one frame,
+    ``initial`` [Q, 3] the initial reference points."""
+    m, n_layers = len(gt_boxes), len(outputs)
+    along, across = np.full((m, 1 + n_layers), np.nan), np.full((m, 1 + n_layers), np.nan)
+    found = np.zeros(m, dtype=bool)
+    if not m or not len(initial):
+        return found, along, across
+    scores = torch.sigmoid(outputs[-1]["logits"]).numpy()  # (q, c)
+    centres = np.stack([initial[:, :2]] + [o["boxes"][:, :2].numpy() for o in outputs])  # (1 + l, q, 2)
+    T = cams["T_ego_cam"].numpy()
+    rays = viewing_rays(gt_boxes[:, :2], T[:, :2, 3], _unit(T[:, :2, 2]))  # (m, 2)
+    for k in range(m):
+        confident = scores[:, int(gt_classes[k])] >= FOUND_SCORE
+        if not confident.any():
+            continue
+        dist = np.linalg.norm(centres[-1] - gt_boxes[k, :2], axis=1)
+        dist[~confident] = np.inf
+        q = int(dist.argmin())
+        if dist[q] > FOUND_DISTANCE:
+            continue
+        found[k] = True
+        along[k], across[k] = split_error(centres[:, q], gt_boxes[k, :2], rays[k])
+    return found, along, across
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=-1, keepdims=True).clip(1e-9)
+
+
+def localisation_errors(model: PriorDETR3D, logs: list[Log], priors_of, progress: bool = False) -> dict:
+    """Along- and across-ray errors of a decoder over every frame of ``logs``.
+
+    Returns ``records``: per true object its class id, BEV distance (m), whether it was found, and
+    ``along`` / ``across`` ``[1 + L]`` (initial reference point, then each block); and the summary
+    of :func:`summarise`.
+    """
+    records = []
+    for frame in tqdm([fr for log in logs for fr in log.frames], desc="diagnose", disable=not progress, leave=False):
+        cams = camera_tensors(frame.rig)
+        lidar = torch.from_numpy(frame.lidar()) if model.config.priors.lidar else None
+        with torch.no_grad():
+            outputs, trace = model.forward_frame(priors_of(frame), cams, lidar, trace=True)
+        seen = seen_by_a_camera(frame)
+        boxes, classes = frame.boxes[seen], frame.classes[seen]
+        near = np.hypot(boxes[:, 0], boxes[:, 1]) <= MAX_RANGE
+        boxes, classes = boxes[near], classes[near]
+        found, along, across = frame_errors(outputs, trace.initial_reference.numpy(), boxes, classes, cams)
+        for k in range(len(boxes)):
+            records.append(
+                {
+                    "class": int(classes[k]),
+                    "distance": float(np.hypot(*boxes[k, :2])),
+                    "found": bool(found[k]),
+                    "along": along[k],
+                    "across": across[k],
+                }
+            )
+    return {"records": records, "summary": summarise(records, model.config.num_layers)}
+
+
+def summarise(records: list[dict], num_layers: int) -> dict:
+    """Per class: per distance band the number of objects, the fraction found, and the median
+    |along| and across error (m) of the last block; per layer (initial reference, blocks 1..L) the
+    median |along| and across over all found objects."""
+    out = {}
+    for c, name in enumerate(CLASS_NAMES):
+        mine = [r for r in records if r["class"] == c]
+        bands = []
+        for lo, hi in DISTANCE_BANDS:
+            band = [r for r in mine if lo <= r["distance"] < hi]
+            got = [r for r in band if r["found"]]
+            bands.append(
+                {
+                    "band": [lo, hi],
+                    "objects": len(band),
+                    "found": len(got) / len(band) if band else float("nan"),
+                    "along_m": _median([abs(r["along"][-1]) for r in got]),
+                    "across_m": _median([r["across"][-1] for r in got]),
+                }
+            )
+        got = [r for r in mine if r["found"]]
+        layers = [
+            {
+                "layer": layer,
+                "along_m": _median([abs(r["along"][layer]) for r in got]),
+                "across_m": _median([r["across"][layer] for r in got]),
+            }
+            for layer in range(num_layers + 1)
+        ]
+        out[name] = {"bands": bands, "layers": layers}
+    return out
+
+
+def _median(values: list[float]) -> float:
+    return float(np.median(values)) if values else float("nan")
