@@ -208,10 +208,10 @@ class ClientView:
                 "images": "Images on frustums",
             }
             self.show = {k: gui.add_checkbox(label, initial_value=k != "paths") for k, label in names.items()}
-            for box in self.show.values():
-                box.on_update(lambda _: self.draw_model())
-            self.show["lidar"].on_update(lambda _: self.draw_frame())
-            self.show["images"].on_update(lambda _: self.draw_frame())
+            for key, box in self.show.items():
+                # The lidar and the images belong to the frame, which redraws the model after it.
+                frame_layer = key in ("lidar", "images")
+                box.on_update(lambda _, f=frame_layer: self.draw_frame() if f else self.draw_model())
 
     def _build_what_ifs(self, gui) -> None:
         if self.shared.inspection is None:

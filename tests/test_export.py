@@ -97,6 +97,18 @@ def test_existing_outputs_need_force_and_failures_leave_nothing(tiny_log, zoo, t
     assert sorted(p.name for p in out.iterdir()) == ["tiny-none.viser"]  # nothing half-written
 
 
+@pytest.mark.parametrize("fmt", ["rrd", "viser", "mp4", "web"])
+def test_a_second_export_into_the_same_folder_refuses_without_force(tiny_log, zoo, tmp_path, capsys, fmt):
+    out = tmp_path / "out"
+    assert _export(tiny_log, zoo, fmt, out, "--variants", "none") == 0
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    assert before
+    assert _export(tiny_log, zoo, fmt, out, "--variants", "none") == 2
+    assert "exists; pass --force" in capsys.readouterr().err
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before  # the first export is intact
+    assert _export(tiny_log, zoo, fmt, out, "--variants", "none", "--force") == 0
+
+
 @pytest.mark.browser
 @pytest.mark.skipif(not CHROMIUM.exists(), reason="Debian's /usr/bin/chromium is not installed")
 def test_the_static_site_plays_a_recording_from_a_plain_file_server(tiny_log, zoo, tmp_path):

@@ -121,6 +121,26 @@ def test_toggle_a_prior_move_the_layer_and_step_a_frame(server, tiny_log, tmp_pa
             browser.close()
 
 
+def test_one_layer_checkbox_toggle_draws_the_model_once(server):
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        try:
+            page, view = _open(browser, server)
+            expect(page.get_by_text(re.compile(r"\+feat \+loc \+query, layer 3"))).to_be_visible(timeout=TIMEOUT_MS)
+            draws = []
+            original = view.draw_model
+            view.draw_model = lambda: (draws.append(1), original())
+            page.get_by_text("Layers", exact=True).click()
+            for label, key in (("Lidar", "lidar"), ("Images on frustums", "images"), ("Camera rays", "rays")):
+                before = len(draws)
+                page.get_by_label(label, exact=True).click()
+                wait_until(lambda key=key: not view.show[key].value)
+                time.sleep(0.5)  # a second, duplicate draw would follow within this
+                assert len(draws) - before == 1, label
+        finally:
+            browser.close()
+
+
 def test_each_tab_has_its_own_view_state(server):
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)

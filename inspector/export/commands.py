@@ -5,9 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from inspector.export.naming import EXPORTS, output_paths
 from model.errors import UserError
-
-FORMATS = {"rrd": ".rrd", "viser": ".viser", "mp4": ".mp4", "web": None}
 
 
 def _variants(text: str, found: list[str]) -> list[str]:
@@ -29,15 +28,6 @@ def _variants(text: str, found: list[str]) -> list[str]:
     return out
 
 
-def targets(logs, variants: list[str], fmt: str, out: Path) -> list[Path]:
-    """The paths an export will write (the site folder for ``web``)."""
-    from inspector.export.naming import output_name
-
-    if fmt == "web":
-        return [out]
-    return [out / output_name(log.name, v, FORMATS[fmt]) for log in logs for v in (variants or [None])]
-
-
 def run_export(a: argparse.Namespace) -> int:
     from tqdm import tqdm
 
@@ -56,7 +46,7 @@ def run_export(a: argparse.Namespace) -> int:
     out = Path(a.out)
     if out.exists() and not out.is_dir():
         raise UserError(f"--out: {out} exists and is not a folder")
-    existing = [p for p in targets(logs, variants, a.format, out) if p.exists()]
+    existing = [p for p in output_paths(a.format, [log.name for log in logs], variants, out) if p.exists()]
     if existing and not a.force:
         raise UserError(f"--out: {existing[0]} exists; pass --force to overwrite")
     frames = sum(len(log) for log in logs) * max(1, len(variants) if a.format != "rrd" else 1)
@@ -71,7 +61,7 @@ def run_export(a: argparse.Namespace) -> int:
 def add_export(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("export", help="write .rrd or .viser recordings, .mp4 video or the static web site")
     p.add_argument("logs", nargs="+", help="log folders, or folders that contain logs")
-    p.add_argument("--format", choices=sorted(FORMATS), required=True)
+    p.add_argument("--format", choices=sorted(EXPORTS), required=True)
     p.add_argument("--out", required=True, help="output folder (one file per log and variant; the site for web)")
     p.add_argument(
         "--variants", default="all", help="'all' (default), '' for the logs alone, or a ';' list like 'none;feat,loc'"

@@ -25,6 +25,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from inspector import decoder_scene as ds
+from inspector.export.naming import output_paths
 from inspector.frame_view import DrawOptions, bev_view, shown_predictions
 from inspector.scene import CLASS_COLORS, lidar_colors, mosaic_order
 from model.classes import CLASS_NAMES
@@ -130,7 +131,7 @@ def export_rrd(
     written = []
     Path(out).mkdir(parents=True, exist_ok=True)
     for log in logs:
-        path = Path(out) / f"{log.name}.rrd"
+        path = output_paths("rrd", [log.name], variants, Path(out))[0]
         partial = path.with_name(f".{path.name}.partial")  # renamed into place when complete
         rec = rr.RecordingStream(APP_ID, recording_id=f"{APP_ID}-{log.name}")
         try:
