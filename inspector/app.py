@@ -29,8 +29,8 @@ from inspector.scene import frame_summary
 from inspector.scene_nodes import JPEG_QUALITY, SceneNodes, Visible
 from model.classes import CLASS_NAMES
 from model.data.log import Log, find_logs, read_log
-from model.detector.decoder import PriorConfig
 from model.detector.inspection import FrameResult, Inspection, ManualBox, WhatIf, source_index
+from model.detector.variants import ALL_PRIORS, PRIORS, Prior, name_of, prior_names
 from model.detector.zoo import SHIPPED, available
 from model.errors import UserError
 from model.priors.oracle import OracleKnobs
@@ -86,9 +86,8 @@ class ClientView:
         self.state = ViewState()
         variants = shared.inspection.variants if shared.inspection else []
         if variants:
-            self.state.variant = "feat,loc,query" if "feat,loc,query" in variants else variants[-1]
+            self.state.variant = ALL_PRIORS if ALL_PRIORS in variants else variants[-1]
         self.timings: dict[str, list[float]] = {}
-        self._syncing = False  # True while the prior checkboxes follow the variant dropdown
         self._last_step = 0.0
         self._images: tuple[tuple[int, int], tuple[list, list]] | None = None
         self._build_scene()
@@ -175,15 +174,12 @@ class ClientView:
             self.variant_dropdown.on_update(
                 lambda _: self.set_variant(self._variant_of_label[self.variant_dropdown.value])
             )
-            p = PriorConfig.parse(self.state.variant)
-            self.prior_boxes = {
-                "feat": gui.add_checkbox("Feature-map priors", initial_value=p.feature),
-                "loc": gui.add_checkbox("Location priors", initial_value=p.location),
-                "query": gui.add_checkbox("Query priors", initial_value=p.query),
-                "lidar": gui.add_checkbox("Lidar reference points", initial_value=p.lidar),
-            }
-            for box in self.prior_boxes.values():
-                box.on_update(lambda _: self.toggle_priors())
+            shown = prior_names(self.state.variant)
+            self.prior_boxes = {}
+            for prior in PRIORS:
+                box = gui.add_checkbox(prior.label, initial_value=prior.name in shown)
+                box.on_update(lambda _, prior=prior: self.toggle_prior(prior))
+                self.prior_boxes[prior.name] = box
             self.prior_note = gui.add_markdown("")
             layers = self.shared.inspection.model(self.state.variant).config.num_layers
             self.layer_slider = gui.add_slider("Decoder layer", min=1, max=layers, step=1, initial_value=layers)
@@ -293,26 +289,25 @@ class ClientView:
         if variant == self.state.variant:
             return
         self.state.variant, self.state.query = variant, -1
-        p = PriorConfig.parse(variant)
-        self._syncing = True
-        try:
-            for name, on in (("feat", p.feature), ("loc", p.location), ("query", p.query), ("lidar", p.lidar)):
-                self.prior_boxes[name].value = on
-        finally:
-            self._syncing = False
+        # The widgets follow the state; their callbacks see nothing to change and return.
+        shown = prior_names(variant)
+        for prior in PRIORS:
+            self.prior_boxes[prior.name].value = prior.name in shown
         if self.variant_dropdown.value != variant_label(variant):
             self.variant_dropdown.value = variant_label(variant)
         self.prior_note.content = f"Showing **{variant_label(variant)}**."
         self._timed("variant", self.draw_model)
 
-    def toggle_priors(self) -> None:
-        """The per-prior checkboxes name a variant; switch to its checkpoint or say there is none."""
-        if self._syncing:
-            return
-        parts = [n for n in ("feat", "loc", "query", "lidar") if self.prior_boxes[n].value]
-        name = ",".join(parts) or "none"
+    def toggle_prior(self, prior: Prior) -> None:
+        """One prior's checkbox flips that prior of the shown variant: switch to the variant it
+        names, or say there is no checkpoint for it."""
+        shown = prior_names(self.state.variant)
+        on = self.prior_boxes[prior.name].value
+        if on == (prior.name in shown):
+            return  # the box already says what is shown
+        name = name_of(shown | {prior.name} if on else shown - {prior.name})
         try:
-            variant = PriorConfig.parse(name).name
+            variant = name_of(prior_names(name))
         except ValueError as e:
             self.prior_note.content = f"{e}".replace("--priors: ", "")
             return

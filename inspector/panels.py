@@ -10,20 +10,8 @@ from model.classes import CLASS_NAMES
 from model.data.log import Frame
 from model.detector.inspection import FrameResult
 from model.detector.queries import FROM_LIDAR, FROM_RAY
+from model.detector.variants import label as variant_label
 from model.priors.interface import FEATURE_STRIDES
-
-VARIANT_LABELS = {
-    "none": "vanilla",
-    "feat": "+feat",
-    "feat,loc": "+feat +loc",
-    "feat,loc,query": "+feat +loc +query",
-    "feat,lidar": "+feat +lidar (ablation)",
-}
-
-
-def variant_label(variant: str) -> str:
-    """The name a variant has in the paper's tables (``none`` is vanilla)."""
-    return VARIANT_LABELS.get(variant, variant)
 
 
 def _object(frame: Frame, j: int) -> str:

@@ -19,7 +19,8 @@ from model.atomic import atomic_write_bytes, atomic_write_text
 from model.detector.decoder import camera_tensors
 from model.detector.evaluation import evaluate_detector
 from model.detector.training import load_detector
-from model.detector.zoo import ABLATION, OVERFIT, VARIANTS, available, overfit_history
+from model.detector.variants import ABLATION, ALL_PRIORS, ALL_VARIANTS, OVERFIT, PAPER_VARIANTS, VANILLA, label
+from model.detector.zoo import available, overfit_history
 from model.priors.cache import FeatureCache
 
 
@@ -49,7 +50,7 @@ def build_report(folder: Path, logs: list, cache: FeatureCache, out: Path) -> st
     PNGs; returns the markdown."""
     out.parent.mkdir(parents=True, exist_ok=True)
     figures, found = {}, available(folder)
-    missing = [p for p in (*VARIANTS, ABLATION) if p not in found]
+    missing = [p for p in ALL_VARIANTS if p not in found]
     training = {}
     for priors, path in found.items():
         model, doc = load_detector(path)
@@ -68,14 +69,17 @@ def build_report(folder: Path, logs: list, cache: FeatureCache, out: Path) -> st
         "",
         "## Training",
         "",
-        "| variant | epochs | training frames | steps | final training loss |",
-        "|---|---:|---:|---:|---:|",
+        "| variant | epochs | training frames | frames per step | steps | final training loss |",
+        "|---|---:|---:|---:|---:|---:|",
     ]
     for priors, h in training.items():
         cfg, loss = h.get("train_config", {}), h.get("loss", [])
         final = f"{loss[-1]['total']:.2f}" if loss else "-"
         steps = loss[-1]["step"] if loss else 0
-        lines.append(f"| {priors} | {cfg.get('epochs', '-')} | {h.get('train_frames', '-')} | {steps} | {final} |")
+        lines.append(
+            f"| {priors} | {cfg.get('epochs', '-')} | {h.get('train_frames', '-')} | {cfg.get('batch_size', 1)} "
+            f"| {steps} | {final} |"
+        )
     lines.append("")
     for title, key in (
         ("Table 1: AP at BEV IoU 0.1", "ap_bev_iou_0.1"),
@@ -83,8 +87,8 @@ def build_report(folder: Path, logs: list, cache: FeatureCache, out: Path) -> st
     ):
         lines += [f"## {title}", "", "| variant | VEHICLE | HUMAN |", "|---|---:|---:|"]
         for priors, f in figures.items():
-            label = f"{priors} (lidar ablation)" if priors == ABLATION else priors
-            lines.append(f"| {label} | {f[key]['vehicle']:.3f} | {f[key]['human']:.3f} |")
+            name = f"{priors} (lidar ablation)" if priors == ABLATION else priors
+            lines.append(f"| {name} | {f[key]['vehicle']:.3f} | {f[key]['human']:.3f} |")
         lines.append("")
     histories = {p: h for p in OVERFIT if (h := overfit_history(folder, p)) is not None}
     lines += _paper_checks(figures, histories)
@@ -146,23 +150,38 @@ def _paper_checks(figures: dict, histories: dict) -> list[str]:
     lines = ["## Against the paper", ""]
     v = {p: f["ap_bev_iou_0.1"]["vehicle"] for p, f in figures.items()}
     h = {p: f["ap_bev_iou_0.1"]["human"] for p, f in figures.items()}
-    if all(p in v for p in VARIANTS):
-        order = all(v[a] < v[b] for a, b in zip(VARIANTS, VARIANTS[1:]))
-        values = ", ".join(f"{v[p]:.3f}" for p in VARIANTS)
+    if all(p in v for p in PAPER_VARIANTS):
+        order = all(v[a] < v[b] for a, b in zip(PAPER_VARIANTS, PAPER_VARIANTS[1:]))
+        values = ", ".join(f"{v[p]:.3f}" for p in PAPER_VARIANTS)
         lines.append(f"- VEHICLE AP@0.1 rises in the paper's order: {'yes' if order else 'no'} ({values}).")
+        h4 = {p: f["ap_centre_4m"]["human"] for p, f in figures.items()}
         lines.append(
-            f"- all priors minus vanilla: {100 * (v['feat,loc,query'] - v['none']):+.1f} AP points VEHICLE, "
-            f"{100 * (h['feat,loc,query'] - h['none']):+.1f} HUMAN (paper: at least +10 and +8)."
+            f"- all priors minus vanilla: {100 * (v[ALL_PRIORS] - v[VANILLA]):+.1f} AP points VEHICLE, "
+            f"{100 * (h[ALL_PRIORS] - h[VANILLA]):+.1f} HUMAN at IoU 0.1, "
+            f"{100 * (h4[ALL_PRIORS] - h4[VANILLA]):+.1f} HUMAN at 4 m (paper: at least +10 and +8)."
         )
-        gains = {b: v[b] - v[a] for a, b in zip(VARIANTS, VARIANTS[1:])}
+        gains = {b: v[b] - v[a] for a, b in zip(PAPER_VARIANTS, PAPER_VARIANTS[1:])}
         steps = ", ".join(f"{k} {100 * g:+.1f}" for k, g in gains.items())
         lines.append(f"- largest single gain: {max(gains, key=gains.get)} ({steps}).")
-        q_all, q_none = (figures[p]["smearing_queries"]["per_object"] for p in ("feat,loc,query", "none"))
-        s_all, s_none = figures["feat,loc,query"]["smearing"]["per_object"], figures["none"]["smearing"]["per_object"]
+        q_all, q_none = (figures[p]["smearing_queries"]["per_object"] for p in (ALL_PRIORS, VANILLA))
+        s_all, s_none = (figures[p]["smearing"]["per_object"] for p in (ALL_PRIORS, VANILLA))
         lines.append(
             f"- smearing (all queries, Fig. 3(a)), all priors / vanilla: {q_all:.2f} / {q_none:.2f} = "
             f"{q_all / max(q_none, 1e-9):.2f} (paper claim: at most a third); confident predictions: "
             f"{s_all:.3f} / {s_none:.3f}."
+        )
+    rays = "feat,loc"
+    if ABLATION in figures and rays in figures:
+        parts = []
+        for key, metric in (("ap_bev_iou_0.1", "IoU 0.1"), ("ap_centre_4m", "4 m")):
+            for cls in ("vehicle", "human"):
+                lidar, ray = figures[ABLATION][key][cls], figures[rays][key][cls]
+                parts.append(f"{cls} {metric} {lidar:.3f} vs {ray:.3f}")
+        cov = figures[ABLATION]["coverage_m"]
+        lines.append(
+            f"- {label(ABLATION)} against {label(rays)}: " + "; ".join(parts) + " (paper: close for VEHICLE, "
+            f"better for HUMAN). Lidar coverage: median {cov['vehicle']['median']:.2f} m vehicles, "
+            f"{cov['human']['median']:.2f} m humans."
         )
     if all(p in histories for p in OVERFIT):
         vanilla, priors = (histories[p] for p in OVERFIT)

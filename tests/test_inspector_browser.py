@@ -121,7 +121,7 @@ def test_toggle_a_prior_move_the_layer_and_step_a_frame(server, tiny_log, tmp_pa
             browser.close()
 
 
-def test_one_layer_checkbox_toggle_draws_the_model_once(server):
+def test_one_checkbox_toggle_draws_the_model_once(server):
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
         try:
@@ -137,6 +137,14 @@ def test_one_layer_checkbox_toggle_draws_the_model_once(server):
                 wait_until(lambda key=key: not view.show[key].value)
                 time.sleep(0.5)  # a second, duplicate draw would follow within this
                 assert len(draws) - before == 1, label
+            # A prior toggle changes the variant once and draws once: the checkboxes and the
+            # dropdown that follow the new variant do not draw again.
+            before = len(draws)
+            page.get_by_label("Query priors").click()
+            wait_until(lambda: view.state.variant == "feat,loc")
+            time.sleep(0.5)
+            assert len(draws) - before == 1
+            assert [view.prior_boxes[n].value for n in ("feat", "loc", "query", "lidar")] == [True, True, False, False]
         finally:
             browser.close()
 

@@ -10,7 +10,7 @@ from model.errors import UserError
 
 
 def _variants(text: str, found: list[str]) -> list[str]:
-    from model.detector.decoder import PriorConfig
+    from model.detector.variants import name_of, prior_names
 
     if text == "all":
         return found
@@ -19,7 +19,7 @@ def _variants(text: str, found: list[str]) -> list[str]:
     out = []
     for part in text.split(";"):
         try:
-            name = PriorConfig.parse(part.strip()).name
+            name = name_of(prior_names(part.strip()))
         except ValueError as e:
             raise UserError(str(e).replace("--priors", "--variants")) from None
         if name not in found:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from model.detector.zoo import slug
+from model.detector.variants import slug
 
 #: format -> (file suffix, one file per variant?); ``web`` writes a whole site folder.
 EXPORTS: dict[str, tuple[str | None, bool]] = {

@@ -31,7 +31,7 @@ from inspector.scene import CLASS_COLORS, lidar_colors, mosaic_order
 from model.classes import CLASS_NAMES
 from model.data.log import Log
 from model.detector.inspection import Inspection
-from model.detector.zoo import slug
+from model.detector.variants import slug
 from model.geometry import quaternion_xyzw, rotation_z
 
 APP_ID = "priorlens"

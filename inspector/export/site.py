@@ -21,10 +21,10 @@ from inspector.export.naming import output_name
 from inspector.export.video import composite
 from inspector.export.viser_recording import record_log
 from inspector.frame_view import DrawOptions
-from inspector.panels import variant_label
 from model.atomic import atomic_write_bytes, atomic_write_text, replace_directory
 from model.data.log import Log
 from model.detector.inspection import Inspection
+from model.detector.variants import label as variant_label
 
 WEB = Path(__file__).resolve().parents[2] / "web"
 VISER_CLIENT = Path(viser.__file__).parent / "client" / "build" / "index.html"

@@ -13,9 +13,9 @@ import numpy as np
 
 from inspector.export.naming import output_name
 from inspector.frame_view import DrawOptions, bev_view, camera_tiles, camera_views
-from inspector.panels import variant_label
 from model.data.log import Frame, Log
 from model.detector.inspection import FrameResult, Inspection
+from model.detector.variants import label as variant_label
 from model.errors import UserError
 
 CAPTION_HEIGHT = 28

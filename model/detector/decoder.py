@@ -36,6 +36,7 @@ from model.detector.queries import (
     ray_reference_points,
 )
 from model.detector.sampling import project_points, sample_features, visible
+from model.detector.variants import PRIORS, check_combination, name_of, prior_names
 from model.priors.interface import NUM_SEMANTIC, PriorOutputs
 
 
@@ -50,29 +51,17 @@ class PriorConfig:
     lidar: bool = False
 
     def __post_init__(self):
-        if self.query and not self.location:
-            raise ValueError("--priors: query priors need loc (they initialise the ray queries)")
-        if self.location and self.lidar:
-            raise ValueError("--priors: loc and lidar both place the reference points; pick one")
+        check_combination([p.name for p in PRIORS if getattr(self, p.field)])
 
     @staticmethod
     def parse(text: str) -> PriorConfig:
-        """From ``none`` or a comma list of ``feat``, ``loc``, ``query``, ``lidar``."""
-        names = {"feat": "feature", "loc": "location", "query": "query", "lidar": "lidar"}
-        parts = [] if text in ("", "none") else text.split(",")
-        unknown = [p for p in parts if p not in names]
-        if unknown:
-            raise ValueError(f"--priors: expected none or a comma list of feat, loc, query, lidar; got {text!r}")
-        return PriorConfig(**{names[p]: True for p in parts})
+        """From ``none`` or a comma list of prior names (``feat``, ``loc``, ``query``, ``lidar``)."""
+        parts = prior_names(text)
+        return PriorConfig(**{p.field: True for p in PRIORS if p.name in parts})
 
     @property
     def name(self) -> str:
-        parts = [
-            n
-            for n, on in (("feat", self.feature), ("loc", self.location), ("query", self.query), ("lidar", self.lidar))
-            if on
-        ]
-        return ",".join(parts) or "none"
+        return name_of([p.name for p in PRIORS if getattr(self, p.field)])
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,8 @@ from model.detector.evaluation import postprocess
 from model.detector.matcher import HungarianMatcher, assign
 from model.detector.metrics3d import ap_bev_iou, ap_centre_distance, frame_outcomes
 from model.detector.training import frame_targets, load_detector, seen_by_a_camera
-from model.detector.zoo import ALL_VARIANTS, available
+from model.detector.variants import ALL_VARIANTS
+from model.detector.zoo import available
 from model.errors import UserError
 from model.priors.interface import Detections2D, PriorOutputs
 from model.priors.oracle import OracleKnobs, OracleSource

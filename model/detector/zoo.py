@@ -14,17 +14,10 @@ from pathlib import Path
 
 from model.atomic import atomic_write_text
 from model.checkpoint import checkpoint_paths, save_half_copy
+from model.detector.variants import ALL_VARIANTS, OVERFIT, slug
 from model.errors import UserError
 
-VARIANTS = ("none", "feat", "feat,loc", "feat,loc,query")  # the paper's Tables 1 and 2, in order
-ABLATION = "feat,lidar"  # lidar points instead of rays, beside feat,loc
-ALL_VARIANTS = (*VARIANTS, ABLATION)
-OVERFIT = ("none", "feat,loc,query")  # vanilla and all priors (paper Fig. 5)
 SHIPPED = Path("sample_logs/checkpoints")
-
-
-def slug(priors: str) -> str:
-    return priors.replace(",", "-")
 
 
 def run_folder(runs: str | Path, priors: str, overfit: bool = False) -> Path:

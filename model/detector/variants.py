@@ -1,0 +1,96 @@
+"""The decoder's priors and the paper's variants, with their names and labels: the one table the
+command line, the decoder config, the shipped set, the report and the inspector loop over.
+
+A variant is named by its priors, ``none`` or a comma list in this table's order
+(``feat,loc,query``); checkpoints and run folders spell it with dashes (``feat-loc-query``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Prior:
+    """One 2D prior: its ``--priors`` name, its :class:`PriorConfig` field and its label."""
+
+    name: str
+    field: str
+    label: str
+
+
+#: The priors, in the order a variant's name lists them.
+PRIORS: tuple[Prior, ...] = (
+    Prior("feat", "feature", "Feature-map priors"),
+    Prior("loc", "location", "Location priors"),
+    Prior("query", "query", "Query priors"),
+    Prior("lidar", "lidar", "Lidar reference points"),
+)
+
+
+@dataclass(frozen=True)
+class Variant:
+    """A decoder variant: ``name`` as ``--priors`` spells it, ``label`` as the paper's tables do,
+    ``ablation`` for the lidar ablation beside the paper's Tables 1 and 2."""
+
+    name: str
+    label: str
+    ablation: bool = False
+
+    @property
+    def slug(self) -> str:
+        return slug(self.name)
+
+
+VANILLA = "none"
+ALL_PRIORS = "feat,loc,query"
+ABLATION = "feat,lidar"
+#: Every variant we train and ship: the paper's Tables 1 and 2 in order, then the ablation.
+TABLE: tuple[Variant, ...] = (
+    Variant(VANILLA, "vanilla"),
+    Variant("feat", "+feat"),
+    Variant("feat,loc", "+feat +loc"),
+    Variant(ALL_PRIORS, "+feat +loc +query"),
+    Variant(ABLATION, "+feat +lidar (ablation)", ablation=True),
+)
+PAPER_VARIANTS: tuple[str, ...] = tuple(v.name for v in TABLE if not v.ablation)
+ALL_VARIANTS: tuple[str, ...] = tuple(v.name for v in TABLE)
+#: The overfitting runs of the paper's Sec. IV-D (Fig. 5): vanilla and all priors.
+OVERFIT: tuple[str, ...] = (VANILLA, ALL_PRIORS)
+
+_BY_NAME = {v.name: v for v in TABLE}
+
+
+def slug(name: str) -> str:
+    """The variant's name in file and folder names: ``feat,loc`` -> ``feat-loc``."""
+    return name.replace(",", "-")
+
+
+def label(name: str) -> str:
+    """The label of a variant (``none`` is vanilla); a name outside the table is its own label."""
+    return _BY_NAME[name].label if name in _BY_NAME else name
+
+
+def name_of(parts) -> str:
+    """The variant named by a set of prior names, in the table's order (``none`` for none)."""
+    order = [p.name for p in PRIORS if p.name in parts]
+    return ",".join(order) or VANILLA
+
+
+def check_combination(parts) -> None:
+    """Raise ValueError (naming ``--priors``) unless the priors ``parts`` can be combined."""
+    if "query" in parts and "loc" not in parts:
+        raise ValueError("--priors: query priors need loc (they initialise the ray queries)")
+    if "loc" in parts and "lidar" in parts:
+        raise ValueError("--priors: loc and lidar both place the reference points; pick one")
+
+
+def prior_names(text: str) -> frozenset[str]:
+    """The priors of a variant named ``none`` or by a comma list of prior names; ValueError
+    (naming ``--priors``) for an unknown name or a combination that cannot be."""
+    parts = [] if text in ("", VANILLA) else text.split(",")
+    known = [p.name for p in PRIORS]
+    if any(p not in known for p in parts):
+        raise ValueError(f"--priors: expected {VANILLA} or a comma list of {', '.join(known)}; got {text!r}")
+    check_combination(parts)
+    return frozenset(parts)

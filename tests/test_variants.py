@@ -1,0 +1,34 @@
+"""The variants table: names, labels, slugs and which priors combine."""
+
+from __future__ import annotations
+
+import pytest
+
+from model.detector.decoder import PriorConfig
+from model.detector.variants import ALL_VARIANTS, PRIORS, TABLE, label, name_of, prior_names, slug
+
+
+def test_every_variant_round_trips_through_its_priors_and_the_decoder_config():
+    for name in ALL_VARIANTS:
+        assert name_of(prior_names(name)) == name
+        assert PriorConfig.parse(name).name == name
+    assert name_of({"query", "feat", "loc"}) == "feat,loc,query"  # the table's order, not the caller's
+    assert name_of(set()) == "none"
+
+
+def test_labels_and_slugs_are_unique_and_unknown_names_keep_their_own():
+    assert len({v.label for v in TABLE}) == len({v.slug for v in TABLE}) == len(TABLE)
+    assert label("none") == "vanilla" and label("feat,loc") == "+feat +loc" and label("other") == "other"
+    assert slug("feat,loc,query") == "feat-loc-query"
+    assert [p.name for p in PRIORS] == ["feat", "loc", "query", "lidar"]
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [("feat,query", "query priors need loc"), ("loc,lidar", "pick one"), ("feat,depth", "expected none or a comma")],
+)
+def test_impossible_combinations_are_named(text, message):
+    with pytest.raises(ValueError, match=message):
+        prior_names(text)
+    with pytest.raises(ValueError, match=message):
+        PriorConfig.parse(text)
