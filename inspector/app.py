@@ -181,7 +181,7 @@ class ClientView:
                 box.on_update(lambda _, prior=prior: self.toggle_prior(prior))
                 self.prior_boxes[prior.name] = box
             self.prior_note = gui.add_markdown("")
-            layers = self.shared.inspection.model(self.state.variant).config.num_layers
+            layers = self.shared.inspection.model(self.state.variant).num_layers
             self.layer_slider = gui.add_slider("Decoder layer", min=1, max=layers, step=1, initial_value=layers)
             self.layer_slider.on_update(lambda _: self.set_layer(int(self.layer_slider.value) - 1))
             self.score_slider = gui.add_slider("Score threshold", min=0.0, max=1.0, step=0.05, initial_value=0.3)

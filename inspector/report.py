@@ -18,6 +18,7 @@ from inspector.plots import line_plot, png_bytes
 from model.atomic import atomic_write_bytes, atomic_write_text
 from model.detector.decoder import camera_tensors
 from model.detector.evaluation import evaluate_detector
+from model.detector.interface import run_on_frame
 from model.detector.training import load_detector
 from model.detector.variants import ABLATION, ALL_PRIORS, ALL_VARIANTS, OVERFIT, PAPER_VARIANTS, VANILLA, label
 from model.detector.zoo import available, overfit_history
@@ -29,10 +30,8 @@ def decoder_time_ms(model, logs, priors_of, frames: int = 10) -> float:
     times = []
     for frame in [fr for log in logs for fr in log.frames][:frames]:
         priors, cams = priors_of(frame), camera_tensors(frame.rig)
-        lidar = torch.from_numpy(frame.lidar()) if model.config.priors.lidar else None
         t = time.perf_counter()
-        with torch.no_grad():
-            model.forward_frame(priors, cams, lidar)
+        run_on_frame(model, frame, priors, cameras=cams)
         times.append(time.perf_counter() - t)
     return 1000 * float(np.median(times)) if times else float("nan")
 

@@ -138,3 +138,32 @@ def test_source_index_undoes_earlier_deletions():
     # Source boxes 0 1 2 3 4 5 of CAM_FRONT with 1 and 3 gone leave 0 2 4 5.
     assert [source_index(deleted, "CAM_FRONT", k) for k in range(4)] == [0, 2, 4, 5]
     assert source_index(deleted, "CAM_BACK", 0) == 1 and source_index((), "CAM_BACK", 2) == 2
+
+
+class FixedBoxes:
+    """A detector that is not our decoder: two queries with fixed boxes and scores, one block."""
+
+    num_layers = 1
+    needs_lidar = False
+
+    def forward_frame(self, priors, cameras, lidar=None, trace=False):
+        from model.detector.box_coding import encode_boxes
+        from model.detector.decoder import DecoderTrace, LayerTrace
+        from model.detector.queries import QueryOrigins
+
+        boxes = torch.tensor([[10.0, 0.0, 0.8, 4.5, 1.9, 1.6, 0.0], [20.0, 5.0, 0.9, 0.6, 0.6, 1.8, 0.0]])
+        logits = torch.tensor([[3.0, -5.0], [-5.0, 2.0]])
+        out = [{"logits": logits, "code": encode_boxes(boxes), "boxes": boxes}]
+        layer = LayerTrace(boxes[:, :3], boxes, torch.sigmoid(logits))
+        return out, (DecoderTrace([layer], QueryOrigins.learned(2), boxes[:, :3]) if trace else None)
+
+
+def test_any_detector_of_the_protocol_plugs_into_the_inspection(tmp_path, tiny_log):
+    zoo = write_small_zoo(tmp_path / "zoo", ("none",))
+    inspection = Inspection(zoo / "backbone", zoo, detectors={"fixed": FixedBoxes()})
+    assert inspection.variants == ["none", "fixed"]
+    assert inspection.model("fixed").num_layers == 1
+    result = inspection.run(read_log(tiny_log).frames[0], "fixed")
+    assert result.predictions["scores"][0] == pytest.approx(torch.sigmoid(torch.tensor(3.0)).item())
+    assert result.predictions["classes"][:2].tolist() == [0, 1]
+    np.testing.assert_allclose(result.predictions["boxes"][0, :2], [10.0, 0.0])

@@ -253,6 +253,14 @@ class PriorDETR3D(nn.Module):
             "range_size", torch.tensor(config.pc_range[3:]) - torch.tensor(config.pc_range[:3]), persistent=False
         )
 
+    @property
+    def num_layers(self) -> int:
+        return self.config.num_layers
+
+    @property
+    def needs_lidar(self) -> bool:
+        return self.config.priors.lidar
+
     # --- reference space -------------------------------------------------------------------------
 
     def normalise(self, points: torch.Tensor) -> torch.Tensor:

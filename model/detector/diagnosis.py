@@ -18,7 +18,8 @@ from tqdm import tqdm
 
 from model.classes import CLASS_NAMES
 from model.data.log import Log
-from model.detector.decoder import PriorDETR3D, camera_tensors
+from model.detector.decoder import camera_tensors
+from model.detector.interface import Detector, run_on_frame
 from model.detector.metrics3d import MAX_RANGE
 from model.detector.training import seen_by_a_camera
 
@@ -81,7 +82,7 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v, axis=-1, keepdims=True).clip(1e-9)
 
 
-def localisation_errors(model: PriorDETR3D, logs: list[Log], priors_of, progress: bool = False) -> dict:
+def localisation_errors(model: Detector, logs: list[Log], priors_of, progress: bool = False) -> dict:
     """Along- and across-ray errors of a decoder over every frame of ``logs``.
 
     Returns ``records``: per true object its class id, BEV distance (m), whether it was found, and
@@ -91,9 +92,7 @@ def localisation_errors(model: PriorDETR3D, logs: list[Log], priors_of, progress
     records = []
     for frame in tqdm([fr for log in logs for fr in log.frames], desc="diagnose", disable=not progress, leave=False):
         cams = camera_tensors(frame.rig)
-        lidar = torch.from_numpy(frame.lidar()) if model.config.priors.lidar else None
-        with torch.no_grad():
-            outputs, trace = model.forward_frame(priors_of(frame), cams, lidar, trace=True)
+        outputs, trace = run_on_frame(model, frame, priors_of(frame), trace=True, cameras=cams)
         seen = seen_by_a_camera(frame)
         boxes, classes = frame.boxes[seen], frame.classes[seen]
         near = np.hypot(boxes[:, 0], boxes[:, 1]) <= MAX_RANGE
@@ -109,7 +108,7 @@ def localisation_errors(model: PriorDETR3D, logs: list[Log], priors_of, progress
                     "across": across[k],
                 }
             )
-    return {"records": records, "summary": summarise(records, model.config.num_layers)}
+    return {"records": records, "summary": summarise(records, model.num_layers)}
 
 
 def summarise(records: list[dict], num_layers: int) -> dict:

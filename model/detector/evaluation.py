@@ -10,8 +10,9 @@ from tqdm import tqdm
 
 from model.classes import CLASS_NAMES
 from model.data.log import Log
-from model.detector.decoder import PriorDETR3D, camera_tensors
-from model.detector.metrics3d import MAX_RANGE, ap_bev_iou, ap_centre_distance
+from model.detector.decoder import camera_tensors
+from model.detector.interface import Detector, run_on_frame
+from model.detector.metrics3d import MAX_RANGE, paper_aps
 from model.detector.training import seen_by_a_camera
 from model.geometry import bev_polygons
 
@@ -119,7 +120,7 @@ def coverage_distances(reference: np.ndarray, gt_boxes: np.ndarray) -> np.ndarra
     return d.min(axis=1)
 
 
-def evaluate_detector(model: PriorDETR3D, logs: list[Log], priors_of, progress: bool = False) -> dict:
+def evaluate_detector(model: Detector, logs: list[Log], priors_of, progress: bool = False) -> dict:
     """Figures of a decoder on every frame of ``logs``; ``priors_of(frame)`` gives its priors."""
     predictions, truths, dumps = [], [], []
     smeared = confident = 0
@@ -128,11 +129,8 @@ def evaluate_detector(model: PriorDETR3D, logs: list[Log], priors_of, progress: 
     frames = [fr for log in logs for fr in log.frames]
     cams_of: dict[int, dict] = {}
     for frame in tqdm(frames, unit="frame", desc="eval", disable=not progress, leave=False):
-        rig = frame.rig
-        cams = cams_of.setdefault(id(rig), camera_tensors(rig))
-        lidar = torch.from_numpy(frame.lidar()) if model.config.priors.lidar else None
-        with torch.no_grad():
-            outputs, trace = model.forward_frame(priors_of(frame), cams, lidar, trace=True)
+        cams = cams_of.setdefault(id(frame.rig), camera_tensors(frame.rig))
+        outputs, trace = run_on_frame(model, frame, priors_of(frame), trace=True, cameras=cams)
         pred = postprocess(outputs[-1]["logits"], outputs[-1]["boxes"])
         seen = seen_by_a_camera(frame)
         gt_boxes, gt_classes = frame.boxes[seen], frame.classes[seen]
@@ -156,8 +154,8 @@ def evaluate_detector(model: PriorDETR3D, logs: list[Log], priors_of, progress: 
             }
         )
     num_gt = sum(int((np.hypot(b[:, 0], b[:, 1]) <= MAX_RANGE).sum()) for b, _ in truths)
-    ap_iou = ap_bev_iou(predictions, truths)
-    ap_dist = ap_centre_distance(predictions, truths)
+    aps = paper_aps(predictions, truths)
+    ap_iou, ap_dist = aps["ap_bev_iou_0.1"], aps["ap_centre_4m"]
     return {
         "frames": len(frames),
         "ap_bev_iou_0.1": {n: float(ap_iou["ap"][c]) for c, n in enumerate(CLASS_NAMES)},

@@ -20,11 +20,12 @@ import numpy as np
 import torch
 
 from model.data.log import Frame, Log
-from model.detector.decoder import DecoderTrace, PriorDETR3D, camera_tensors
+from model.detector.decoder import DecoderTrace
 from model.detector.evaluation import postprocess
+from model.detector.interface import Detector, run_on_frame
 from model.detector.matcher import HungarianMatcher, assign
-from model.detector.metrics3d import ap_bev_iou, ap_centre_distance, frame_outcomes
-from model.detector.training import frame_targets, load_detector, seen_by_a_camera
+from model.detector.metrics3d import frame_outcomes, paper_aps
+from model.detector.training import frame_targets, load_detector, seen_by_a_camera, target_rows
 from model.detector.variants import ALL_VARIANTS
 from model.detector.zoo import available
 from model.errors import UserError
@@ -162,11 +163,19 @@ class Inspection:
     frames' priors (:data:`PRIOR_FRAMES`) and decoder results (:data:`TRACES`). Thread-safe: one
     frame is computed at a time."""
 
-    def __init__(self, backbone: str | Path, checkpoints: str | Path | dict[str, Path]):
+    def __init__(
+        self,
+        backbone: str | Path,
+        checkpoints: str | Path | dict[str, Path],
+        detectors: dict[str, Detector] | None = None,
+    ):
+        """``checkpoints``: a folder of shipped decoders or variant -> checkpoint; ``detectors``:
+        further detectors by name (any :class:`Detector`), shown after the decoder variants."""
         self.source = BackboneSource(backbone)
         self.oracle = OracleSource(self.source.features)
         self.checkpoints = available(checkpoints) if isinstance(checkpoints, (str, Path)) else dict(checkpoints)
-        self._models: dict[str, PriorDETR3D] = {}
+        self._models: dict[str, Detector] = dict(detectors or {})
+        self._plugged = list(detectors or {})
         self._priors = BoundedLRU(PRIOR_FRAMES)
         self._results = BoundedLRU(TRACES)
         self._matcher = HungarianMatcher()
@@ -174,11 +183,11 @@ class Inspection:
 
     @property
     def variants(self) -> list[str]:
-        """The variants with a checkpoint, in the paper's order."""
-        return [v for v in ALL_VARIANTS if v in self.checkpoints]
+        """The variants with a checkpoint, in the paper's order, then the plugged-in detectors."""
+        return [v for v in ALL_VARIANTS if v in self.checkpoints] + self._plugged
 
-    def model(self, variant: str) -> PriorDETR3D:
-        if variant not in self.checkpoints:
+    def model(self, variant: str) -> Detector:
+        if variant not in self.checkpoints and variant not in self._models:
             have = ", ".join(self.variants) or "none"
             raise UserError(f"no checkpoint for the variant {variant!r} (available: {have})")
         with self._lock:
@@ -212,18 +221,10 @@ class Inspection:
             result = self._results.get(key)
             if result is not None:
                 return dataclasses.replace(result, cached=True)
-            model = self.model(variant)
+            detector = self.model(variant)
             priors = self.priors(frame, what)
-            lidar = None
-            if model.config.priors.lidar:
-                points = frame.lidar()
-                if points is None:
-                    raise UserError(f"{frame.log_dir}: the variant {variant} needs lidar, and this log has none")
-                lidar = torch.from_numpy(points)
-            cams = camera_tensors(frame.rig)
             start = time.perf_counter()
-            with torch.no_grad():
-                outputs, trace = model.forward_frame(priors, cams, lidar, trace="full")
+            outputs, trace = run_on_frame(detector, frame, priors, trace="full")
             decoder_ms = 1000 * (time.perf_counter() - start)
             last = outputs[-1]
             match_gt, match_cost = self._match(frame, last)
@@ -247,19 +248,14 @@ class Inspection:
                 found[v][1].append((frame.boxes[seen], frame.classes[seen]))
             if progress:
                 progress(i + 1, len(log))
-        return {
-            v: {"ap_bev_iou_0.1": ap_bev_iou(pred, gt), "ap_centre_4m": ap_centre_distance(pred, gt)}
-            for v, (pred, gt) in found.items()
-        }
+        return {v: paper_aps(pred, gt) for v, (pred, gt) in found.items()}
 
     def _match(self, frame: Frame, last: dict) -> tuple[np.ndarray, np.ndarray]:
         """Per query: the frame box the training matcher pairs it with (-1: none) and the cost."""
         q = len(last["logits"])
         match_gt, match_cost = np.full(q, -1, np.int64), np.full(q, np.nan)
         targets = frame_targets(frame, TARGET_RANGE)
-        rows = np.flatnonzero(
-            (np.hypot(frame.boxes[:, 0], frame.boxes[:, 1]) <= TARGET_RANGE) & seen_by_a_camera(frame)
-        )  # the frame boxes frame_targets kept, in its order
+        rows = target_rows(frame, TARGET_RANGE)  # the frame boxes of the targets, in their order
         if len(rows) and q:
             cost = self._matcher.cost_matrix(last["logits"], last["boxes"], targets["classes"], targets["boxes"])
             pred, tgt = assign(cost)

@@ -217,6 +217,17 @@ def ap_centre_distance(
     return ap_3d(predictions, ground_truth, "distance", threshold, classes, max_range)
 
 
+def paper_aps(
+    predictions: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]], ground_truth: Sequence[tuple[np.ndarray, ...]]
+) -> dict[str, dict]:
+    """Both of the paper's APs over a set of frames: ``ap_bev_iou_0.1`` and ``ap_centre_4m``, each
+    as :func:`ap_3d` returns it."""
+    return {
+        "ap_bev_iou_0.1": ap_bev_iou(predictions, ground_truth),
+        "ap_centre_4m": ap_centre_distance(predictions, ground_truth),
+    }
+
+
 def frame_outcomes(
     boxes: np.ndarray,
     scores: np.ndarray,
