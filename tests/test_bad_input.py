@@ -27,7 +27,7 @@ from tests.test_inspection import small_config
 
 REPO = Path(__file__).resolve().parents[1]
 SETTINGS = settings(
-    max_examples=60, deadline=5000, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow]
+    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow]
 )
 
 

@@ -1,0 +1,108 @@
+"""The files of a log, version 1: the format's constants, its one error type, and the codecs of
+its images, depth and instance maps and lidar points. Every decoding problem is a
+:class:`LogFormatError` whose message is one line naming the file."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import cv2
+import numpy as np
+
+from model.errors import UserError
+
+if TYPE_CHECKING:
+    from model.data.records import Camera
+
+FORMAT_NAME = "priorlens-log"
+FORMAT_VERSION = 1
+MANIFEST = "manifest.json"
+#: uint16 depth PNGs store ``round(z * DEPTH_SCALE)``: 1/256 m steps, up to 255.99 m.
+DEPTH_SCALE = 256.0
+
+
+class LogFormatError(UserError, ValueError):
+    """A log that does not follow the format; the message is one line naming file and field."""
+
+
+def read_bytes(path: Path) -> bytes:
+    try:
+        return path.read_bytes()
+    except FileNotFoundError:
+        raise LogFormatError(f"{path}: file is missing") from None
+    except OSError as e:
+        raise LogFormatError(f"{path}: cannot be read ({e.strerror})") from None
+
+
+def read_jpeg(path: Path) -> np.ndarray:
+    """Decode a JPEG to RGB ``[H, W, 3]`` uint8; a truncated or corrupt file is an error."""
+    data = read_bytes(path)
+    if len(data) < 4 or data[:2] != b"\xff\xd8":
+        raise LogFormatError(f"{path}: not a JPEG (no start-of-image marker)")
+    if data.rstrip(b"\x00")[-2:] != b"\xff\xd9":
+        raise LogFormatError(f"{path}: truncated JPEG (no end-of-image marker)")
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if img is None:
+        raise LogFormatError(f"{path}: JPEG does not decode")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def read_png16(path: Path) -> np.ndarray:
+    """Decode a single-channel 16-bit PNG to ``[H, W]`` uint16."""
+    data = read_bytes(path)
+    if data[:8] != b"\x89PNG\r\n\x1a\n":
+        raise LogFormatError(f"{path}: not a PNG")
+    if b"IEND" not in data[-12:]:
+        raise LogFormatError(f"{path}: truncated PNG (no IEND chunk)")
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise LogFormatError(f"{path}: PNG does not decode")
+    if img.ndim != 2 or img.dtype != np.uint16:
+        raise LogFormatError(f"{path}: expected a single-channel 16-bit PNG, got {img.dtype} {img.shape}")
+    return img
+
+
+def read_lidar(path: Path) -> np.ndarray:
+    """Load lidar points ``[P, 4]`` float32 from a ``.npy`` (float16 or float32, no pickles)."""
+    data = read_bytes(path)
+    try:
+        arr = np.load(io.BytesIO(data), allow_pickle=False)
+    except (ValueError, EOFError) as e:
+        raise LogFormatError(f"{path}: not a numeric .npy array ({e})") from None
+    if not isinstance(arr, np.ndarray):  # an .npz archive
+        raise LogFormatError(f"{path}: expected a .npy array, got an .npz archive")
+    if arr.ndim != 2 or arr.shape[1] not in (3, 4) or arr.dtype not in (np.float16, np.float32):
+        raise LogFormatError(f"{path}: expected float16/float32 points [P, 3 or 4], got {arr.dtype} {arr.shape}")
+    arr = arr.astype(np.float32)
+    if arr.shape[1] == 3:
+        arr = np.concatenate([arr, np.ones((len(arr), 1), np.float32)], axis=1)
+    if not np.all(np.isfinite(arr)):
+        raise LogFormatError(f"{path}: lidar points contain NaN or infinite values")
+    return arr
+
+
+def check_image_size(path: Path, img: np.ndarray, cam: Camera) -> None:
+    if img.shape[0] != cam.height or img.shape[1] != cam.width:
+        raise LogFormatError(
+            f"{path}: image is {img.shape[1]}x{img.shape[0]} but rig camera {cam.name} is {cam.width}x{cam.height}"
+        )
+
+
+def encode_jpeg(rgb: np.ndarray, quality: int = 90) -> bytes:
+    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    assert ok
+    return buf.tobytes()
+
+
+def encode_png16(img: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", img.astype(np.uint16), [cv2.IMWRITE_PNG_COMPRESSION, 6])
+    assert ok
+    return buf.tobytes()
+
+
+def encode_npy(arr: np.ndarray) -> bytes:
+    buf = io.BytesIO()
+    np.save(buf, arr, allow_pickle=False)
+    return buf.getvalue()

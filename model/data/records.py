@@ -1,0 +1,163 @@
+"""The records of a log: its rig (cameras), its frames (ground truth, lazily read files) and the
+log itself (model/data/reader.py builds them from a manifest, model/data/writer.py writes them)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from model.data.codecs import DEPTH_SCALE, MANIFEST, LogFormatError, check_image_size, read_jpeg, read_lidar, read_png16
+
+
+@dataclass(frozen=True)
+class Camera:
+    """One camera of the rig. ``K`` [3, 3] in pixels, ``T_ego_cam`` [4, 4] camera to ego."""
+
+    name: str
+    K: np.ndarray
+    width: int
+    height: int
+    T_ego_cam: np.ndarray
+
+
+@dataclass(frozen=True)
+class Rig:
+    """The sensors of a log. ``T_ego_lidar`` [4, 4] is the lidar mount (None without lidar)."""
+
+    cameras: tuple[Camera, ...]
+    T_ego_lidar: np.ndarray | None = None
+
+    @property
+    def camera_names(self) -> tuple[str, ...]:
+        return tuple(c.name for c in self.cameras)
+
+    def camera(self, name: str) -> Camera:
+        for c in self.cameras:
+            if c.name == name:
+                return c
+        raise KeyError(name)
+
+
+@dataclass(frozen=True)
+class Boxes2D:
+    """2D boxes of the visible part of objects in one camera.
+
+    ``xyxy`` [M, 4] pixels enclosing the visible pixels (pixel centres at integers, so a box over
+    columns 3..5 spans 2.5..5.5); ``visible_fraction`` [M] visible pixels over the pixels of the
+    unoccluded, untruncated object; ``pixels`` [M] visible pixel count.
+    """
+
+    track_ids: np.ndarray
+    classes: np.ndarray
+    xyxy: np.ndarray
+    visible_fraction: np.ndarray
+    pixels: np.ndarray
+
+    @staticmethod
+    def empty() -> Boxes2D:
+        return Boxes2D(
+            np.zeros(0, np.int64),
+            np.zeros(0, np.int64),
+            np.zeros((0, 4)),
+            np.zeros(0),
+            np.zeros(0, np.int64),
+        )
+
+    def __len__(self) -> int:
+        return len(self.track_ids)
+
+
+@dataclass
+class Frame:
+    """One time step of a log. Images and dense ground truth are read from disk on first use.
+
+    ``boxes`` [N, 7] ego-frame 3D boxes ``(x, y, z, l, w, h, yaw)``; ``classes`` [N] class ids;
+    ``track_ids`` [N]; ``subtypes`` N names; ``visibility`` [N] best visible fraction over the
+    cameras (NaN where unknown); ``lidar_points`` [N] lidar returns inside the box (-1 unknown).
+    """
+
+    log_dir: Path
+    index: int
+    timestamp: float
+    T_world_ego: np.ndarray
+    boxes: np.ndarray
+    classes: np.ndarray
+    track_ids: np.ndarray
+    subtypes: tuple[str, ...]
+    visibility: np.ndarray
+    lidar_points: np.ndarray
+    image_files: dict[str, str]
+    lidar_file: str | None = None
+    depth_files: dict[str, str] = field(default_factory=dict)
+    instance_files: dict[str, str] = field(default_factory=dict)
+    boxes_2d: dict[str, Boxes2D] = field(default_factory=dict)
+    rig: Rig | None = None
+
+    def image(self, camera: str) -> np.ndarray:
+        """RGB image ``[H, W, 3]`` uint8 of one camera."""
+        img = read_jpeg(self.log_dir / self.image_files[camera])
+        check_image_size(self.log_dir / self.image_files[camera], img, self.rig.camera(camera))
+        return img
+
+    def depth(self, camera: str) -> np.ndarray | None:
+        """Camera z-depth ``[H, W]`` float32 metres, 0 where nothing was hit; None if not logged."""
+        name = self.depth_files.get(camera)
+        if name is None:
+            return None
+        raw = read_png16(self.log_dir / name)
+        check_image_size(self.log_dir / name, raw, self.rig.camera(camera))
+        return raw.astype(np.float32) / DEPTH_SCALE
+
+    def instances(self, camera: str) -> np.ndarray | None:
+        """Instance ids ``[H, W]`` int64 (track ids, 0 = no object); None if not logged."""
+        name = self.instance_files.get(camera)
+        if name is None:
+            return None
+        raw = read_png16(self.log_dir / name)
+        check_image_size(self.log_dir / name, raw, self.rig.camera(camera))
+        return raw.astype(np.int64)
+
+    def lidar(self) -> np.ndarray | None:
+        """Lidar points ``[P, 4]`` float32 (x, y, z metres in the ego frame, intensity 0..1)."""
+        if self.lidar_file is None:
+            return None
+        return read_lidar(self.log_dir / self.lidar_file)
+
+
+@dataclass
+class Log:
+    """A validated log: its rig, its frames, and the source metadata of the manifest."""
+
+    path: Path
+    name: str
+    rig: Rig
+    frames: list[Frame]
+    source: dict[str, Any]
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def validate_files(self, progress=None) -> None:
+        """Open every file the manifest names and check it decodes with the rig's size.
+
+        ``progress`` optionally wraps the list of frames (e.g. ``tqdm``). An error names the file,
+        the problem and the manifest field that names the file.
+        """
+        frames = progress(self.frames) if progress else self.frames
+        for i, fr in enumerate(frames):
+            for cam in self.rig.camera_names:
+                _named_by(f"frames[{i}].images.{cam}", fr.image, cam)
+                _named_by(f"frames[{i}].depth.{cam}", fr.depth, cam)
+                _named_by(f"frames[{i}].instances.{cam}", fr.instances, cam)
+            _named_by(f"frames[{i}].lidar", fr.lidar)
+
+
+def _named_by(where: str, read, *args) -> None:
+    """Call ``read(*args)``; add the manifest field ``where`` to a :class:`LogFormatError`."""
+    try:
+        read(*args)
+    except LogFormatError as e:
+        raise LogFormatError(f"{e} (named by {MANIFEST} {where})") from None
