@@ -6,20 +6,17 @@ world. Log ``i`` of a preset uses seed ``PRESET_BASE[preset] + i``.
 
 from __future__ import annotations
 
-import argparse
 from collections import deque
-from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from model.data.log import LogWriter
 from model.data.synth.render import Renderer
 from model.data.synth.rig import DEFAULT_HEIGHT, DEFAULT_WIDTH, make_rig
 from model.data.synth.world import draw_world
-from model.errors import UserError
 
 PRESET_BASE = {"train": 1_000_000, "val": 2_000_000, "test": 3_000_000}
 PRESET_SPAN = 1_000_000  # logs per preset
@@ -109,39 +106,23 @@ def _write_frame(w: LogWriter, fr, opts: SynthOptions) -> None:
     )
 
 
-def _generate_quiet(args: tuple) -> Path:
+def generate_log_quiet(args: tuple) -> Path:
     return generate_log(*args)
 
 
-def run_synth_command(a: argparse.Namespace) -> int:
-    """``priorlens synth``: generate ``--logs`` logs of ``--preset`` into ``--out``."""
-    for flag, value, lo in (("--logs", a.logs, 1), ("--frames", a.frames, 1), ("--workers", a.workers, 1)):
-        if value < lo:
-            raise UserError(f"{flag}: expected an integer >= {lo}, got {value}")
-    try:
-        preset_seed(a.preset, a.seed)
-    except ValueError as e:
-        raise UserError(str(e)) from None
-    if a.seed + a.logs > PRESET_SPAN:
-        raise UserError(
-            f"--seed/--logs: logs {a.seed}..{a.seed + a.logs - 1} run past the preset's {PRESET_SPAN} seeds"
-        )
-    width, height = a.width or DEFAULT_WIDTH, a.height or DEFAULT_HEIGHT
-    if width < 32 or height < 32:
-        raise UserError(f"--width/--height: expected at least 32 pixels, got {width}x{height}")
-    out = Path(a.out)
-    if out.exists() and not out.is_dir():
-        raise UserError(f"--out: {out} exists and is not a folder")
-    opts = SynthOptions(a.frames, width, height, not a.no_dense, not a.no_lidar, a.sample)
-    jobs = [(a.preset, a.seed + i, out, opts) for i in range(a.logs)]
-    with tqdm(total=a.logs * a.frames, unit="frame", desc=f"synth {a.preset}") as bar:
-        if a.workers == 1:
-            for job in jobs:
-                path = generate_log(*job, progress=bar.update)
-                bar.write(f"wrote {path}")
-        else:
-            with ProcessPoolExecutor(a.workers) as pool:
-                for path in pool.map(_generate_quiet, jobs):
-                    bar.update(a.frames)
-                    bar.write(f"wrote {path}")
-    return 0
+#: Logs of each preset that eval-backbone generates when none are on disk.
+PRESET_LOGS = {"val": 6, "test": 8}
+PRESET_FRAMES = 40
+
+
+def preset_logs(presets_dir: Path, preset: str) -> list:
+    """The preset's evaluation logs under ``presets_dir/preset``, generated when missing."""
+    from model.data.log import open_logs
+
+    folder = presets_dir / preset
+    n = PRESET_LOGS[preset]
+    missing = [i for i in range(n) if not (folder / log_name(preset, i) / "manifest.json").is_file()]
+    for i in missing:
+        print(f"generating {preset} log {i + 1}/{n} into {folder}")
+        generate_log(preset, i, folder, SynthOptions(frames=PRESET_FRAMES))
+    return open_logs([str(folder / log_name(preset, i)) for i in range(n)])

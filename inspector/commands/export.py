@@ -1,4 +1,5 @@
-"""``priorlens export``: recordings, video or the static site of logs under some variants."""
+"""``priorlens export``: recordings, video or the static site of logs under some variants
+(docs/exports.md)."""
 
 from __future__ import annotations
 
@@ -58,7 +59,7 @@ def run_export(a: argparse.Namespace) -> int:
     return 0
 
 
-def add_export(sub: argparse._SubParsersAction) -> None:
+def add(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("export", help="write .rrd or .viser recordings, .mp4 video or the static web site")
     p.add_argument("logs", nargs="+", help="log folders, or folders that contain logs")
     p.add_argument("--format", choices=sorted(EXPORTS), required=True)

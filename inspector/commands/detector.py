@@ -1,0 +1,154 @@
+"""``priorlens train``, ``priorlens eval`` and ``priorlens cache``: the DETR3D decoder with 2D
+priors, and the backbone's feature cache it trains on."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from model.errors import UserError
+
+
+def add(sub: argparse._SubParsersAction) -> None:
+    add_train(sub)
+    add_eval(sub)
+    add_cache(sub)
+
+
+def _priors_source(a: argparse.Namespace, logs):
+    """The 2D priors of a frame: the backbone's, through the feature cache, or with ``--oracle``
+    the ground-truth oracle's boxes, semantic and depth maps around the backbone's features."""
+    from model.detector.training import distributed_context
+    from model.priors.cache import FeatureCache
+    from model.priors.oracle import OracleSource
+    from model.priors.sources import BackboneSource
+
+    cache = FeatureCache(a.cache, BackboneSource(a.backbone))
+    rank, _ = distributed_context()
+    if rank == 0:
+        cache.build(logs)  # one pass of the backbone; later epochs read it back
+    if not a.oracle:
+        return cache
+    oracle = OracleSource(cache.source.features)
+    return lambda frame: oracle.with_features(frame, cache(frame).features)
+
+
+def add_train(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train", help="train the DETR3D decoder with 2D priors (torchrun-ready)")
+    p.add_argument("--priors", required=True, help="none, feat, feat,loc, feat,loc,query or feat,lidar")
+    p.add_argument("--logs", nargs="+", required=True, help="training logs (log folders or folders of logs)")
+    p.add_argument("--out", required=True, help="run folder (resumed when it holds an unfinished run)")
+    p.add_argument("--backbone", default="sample_logs/checkpoints/backbone", help="frozen backbone checkpoint")
+    p.add_argument("--cache", default="data/cache", help="feature cache folder")
+    p.add_argument("--epochs", type=int, default=12)
+    p.add_argument("--lr", type=float, default=4e-4)
+    p.add_argument("--batch-size", type=int, default=4, help="frames per optimizer step (and process)")
+    p.add_argument("--oracle", action="store_true", help="ground-truth 2D priors (the decoder's upper bound)")
+    p.add_argument("--max-frames", type=int, default=0, help="train on at most this many frames (0 = all)")
+    p.add_argument("--seed", type=int, default=0)
+
+    p.set_defaults(func=run_train)
+
+
+def run_train(a: argparse.Namespace) -> int:
+    from model.data.log import open_logs
+    from model.detector.decoder import DetectorConfig, PriorConfig
+    from model.detector.training import DetectorTrainConfig, distributed_context, train_detector
+
+    try:
+        priors = PriorConfig.parse(a.priors)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    if a.epochs < 1 or a.lr <= 0:
+        raise UserError(f"--epochs/--lr: expected epochs >= 1 and lr > 0, got {a.epochs} and {a.lr}")
+    if not 1 <= a.batch_size <= 256:
+        raise UserError(f"--batch-size: expected 1 to 256 frames per step, got {a.batch_size}")
+    logs = open_logs(a.logs)
+    priors_of = _priors_source(a, logs)
+    rank, world = distributed_context()
+    if world > 1:
+        import torch.distributed as dist
+
+        dist.barrier()  # rank 0 filled the cache
+    config = DetectorConfig(priors=priors)
+    source = "oracle" if a.oracle else "backbone"
+    train = DetectorTrainConfig(
+        epochs=a.epochs, lr=a.lr, batch_size=a.batch_size, max_frames=a.max_frames, seed=a.seed, priors_source=source
+    )
+    path, _ = train_detector(logs, priors_of, Path(a.out), config, train)
+    if rank == 0:
+        print(f"wrote {path}")
+    return 0
+
+
+def add_eval(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("eval", help="3D AP, smearing and reference coverage of a trained decoder")
+    p.add_argument("--checkpoint", required=True, help="detector checkpoint")
+    p.add_argument("--logs", nargs="+", required=True, help="logs to evaluate")
+    p.add_argument("--backbone", default="sample_logs/checkpoints/backbone", help="backbone checkpoint")
+    p.add_argument("--cache", default="data/cache", help="feature cache folder")
+    p.add_argument("--json", default=None, help="write the figures as JSON to this file")
+    p.add_argument("--dump-predictions", default=None, help="write every frame's predictions and ground truth")
+    p.add_argument("--oracle", action="store_true", help="ground-truth 2D priors instead of the backbone's")
+
+    p.set_defaults(func=run_eval)
+
+
+def run_eval(a: argparse.Namespace) -> int:
+    from model.atomic import atomic_write_text
+    from model.data.log import open_logs
+    from model.detector.evaluation import evaluate_detector
+    from model.detector.training import load_detector
+
+    model, doc = load_detector(a.checkpoint)
+    logs = open_logs(a.logs)
+    figures = evaluate_detector(model, logs, _priors_source(a, logs), progress=True)
+    dumps = figures.pop("predictions")
+    print("AP within 50 m at BEV IoU 0.1 and at 4 m centre distance (V vehicle, H human); smear: smeared")
+    print("confident predictions per true object; cov: median distance (m) from objects to reference points")
+    print(DETECTOR_HEADER)
+    print(format_detector_figures(model.config.priors.name, figures))
+    if a.json:
+        atomic_write_text(a.json, json.dumps(figures, indent=1) + "\n")
+        print(f"wrote {a.json}")
+    if a.dump_predictions:
+        atomic_write_text(a.dump_predictions, json.dumps({"frames": dumps}) + "\n")
+        print(f"wrote {a.dump_predictions}")
+    return 0
+
+
+def format_detector_figures(name: str, f: dict) -> str:
+    ap1, ap4 = f["ap_bev_iou_0.1"], f["ap_centre_4m"]
+    cov = f["coverage_m"]
+    return (
+        f"{name:<16} {f['frames']:>6}  {ap1['vehicle']:>8.3f} {ap1['human']:>8.3f}  "
+        f"{ap4['vehicle']:>8.3f} {ap4['human']:>8.3f}"
+        f"  {f['smearing']['per_object']:>8.3f}  {cov['vehicle']['median']:>6.2f} {cov['human']['median']:>6.2f}"
+    )
+
+
+DETECTOR_HEADER = (
+    f"{'variant':<16} {'frames':>6}  {'IoU0.1 V':>8} {'IoU0.1 H':>8}  {'4m V':>8} {'4m H':>8}  {'smear':>8}  "
+    f"{'cov V':>6} {'cov H':>6}"
+)
+
+
+def add_cache(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("cache", help="run the backbone once over logs and keep its priors for training and eval")
+    p.add_argument("--logs", nargs="+", required=True, help="log folders, or folders that contain logs")
+    p.add_argument("--backbone", default="sample_logs/checkpoints/backbone", help="backbone checkpoint")
+    p.add_argument("--cache", default="data/cache", help="feature cache folder")
+
+    p.set_defaults(func=run_cache)
+
+
+def run_cache(a: argparse.Namespace) -> int:
+    from model.data.log import open_logs
+    from model.priors.cache import FeatureCache
+    from model.priors.sources import BackboneSource
+
+    cache = FeatureCache(a.cache, BackboneSource(a.backbone))
+    computed = cache.build(open_logs(a.logs))
+    print(f"{cache.folder}: {computed} frames computed, the rest were cached")
+    return 0
