@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from inspector.colours import BEV_BACKGROUND, BEV_EGO_COLOR, RANGE_RING_COLOR, RING_COLOR
 from inspector.decoder_scene import score_colormap
 from inspector.scene import EGO_BOX, class_colors
 from model.detector.metrics3d import MAX_RANGE
@@ -22,8 +23,6 @@ from model.geometry import bev_polygons
 #: Half the side of the view (metres) and its size (pixels).
 BEV_RANGE = 55.0
 BEV_SIZE = 600
-BACKGROUND = (24, 24, 28)
-RING_COLOR = (70, 70, 80)
 SUBPIXEL = 4  # cv2 fixed-point bits for sub-pixel drawing
 RAY_OPACITY = 0.4
 
@@ -87,11 +86,11 @@ def draw_bev(layers: BevLayers, size: int = BEV_SIZE, query_radius: int = 3) -> 
     """The BEV image ``[size, size, 3]`` uint8 RGB: range rings every 10 m (the 50 m evaluation
     range brighter), rays, ground truth filled, predictions outlined, query circles on top with
     the best-scored drawn last."""
-    img = np.full((size, size, 3), BACKGROUND, np.uint8)
+    img = np.full((size, size, 3), BEV_BACKGROUND, np.uint8)
     centre = bev_pixels(np.zeros(2), size)
     per_metre = size / (2 * BEV_RANGE)
     for r in range(10, int(BEV_RANGE) + 1, 10):
-        color = (120, 120, 130) if r == MAX_RANGE else RING_COLOR
+        color = RANGE_RING_COLOR if r == MAX_RANGE else RING_COLOR
         cv2.circle(img, tuple(_fixed(centre)), int(r * per_metre * (1 << SUBPIXEL)), color, 1, cv2.LINE_AA, SUBPIXEL)
     if len(layers.rays):  # faint, so that dozens of rays do not hide what lies under them
         rays = img.copy()
@@ -99,7 +98,7 @@ def draw_bev(layers: BevLayers, size: int = BEV_SIZE, query_radius: int = 3) -> 
             cv2.line(rays, *map(tuple, _fixed(seg)), tuple(int(c) for c in color), 1, cv2.LINE_AA, SUBPIXEL)
         img = cv2.addWeighted(rays, RAY_OPACITY, img, 1 - RAY_OPACITY, 0)
     ego = bev_pixels(bev_polygons(EGO_BOX[None])[0], size)
-    cv2.fillPoly(img, [_fixed(ego)], (200, 200, 200), cv2.LINE_AA, SUBPIXEL)
+    cv2.fillPoly(img, [_fixed(ego)], BEV_EGO_COLOR, cv2.LINE_AA, SUBPIXEL)
     if len(layers.gt):
         fill = img.copy()
         for poly, color in zip(layers.gt, layers.gt_colors):

@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from inspector.colours import LABEL_COLOR, SAMPLE_COLOR
 from inspector.scene import class_colors
 from model.data.log import Camera
 from model.geometry import BOX_EDGES, box_corners, invert_transform, project, transform_points
@@ -17,7 +18,6 @@ from model.geometry import BOX_EDGES, box_corners, invert_transform, project, tr
 #: Edges are clipped to points at least this far in front of the camera (metres).
 NEAR = 0.1
 SUBPIXEL = 4
-SAMPLE_COLOR = (255, 255, 255)
 
 
 def project_box_edges(boxes: np.ndarray, camera: Camera, near: float = NEAR) -> tuple[np.ndarray, np.ndarray]:
@@ -122,7 +122,7 @@ def camera_tile(image: np.ndarray, label: str, tile_width: int = 320) -> np.ndar
     """The camera image scaled to ``tile_width`` pixels wide, labelled: the base of a view."""
     scale = tile_width / image.shape[1]
     tile = cv2.resize(image, (tile_width, round(image.shape[0] * scale)), interpolation=cv2.INTER_AREA)
-    cv2.putText(tile, label, (4, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
+    cv2.putText(tile, label, (4, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.4, LABEL_COLOR, 1, cv2.LINE_AA)
     return tile
 
 

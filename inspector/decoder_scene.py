@@ -11,24 +11,11 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from inspector.colours import FADED, LEARNED_COLOR, LIDAR_QUERY_COLOR, RAY_PALETTE
 from inspector.scene import class_colors, object_segments
 from model.detector.decoder import DecoderTrace
 from model.detector.evaluation import MAX_PREDICTIONS, top_predictions
 from model.detector.queries import FROM_LIDAR, FROM_RAY, QueryOrigins
-
-#: Qualitative colours for the source rays (cycled).
-RAY_PALETTE = np.array(
-    [
-        [230, 25, 75], [60, 180, 75], [255, 225, 25], [0, 130, 200], [245, 130, 48], [145, 30, 180],
-        [70, 240, 240], [240, 50, 230], [210, 245, 60], [250, 190, 212], [0, 128, 128], [220, 190, 255],
-        [170, 110, 40], [255, 250, 200], [128, 0, 0], [170, 255, 195], [128, 128, 0], [255, 215, 180],
-    ],
-    dtype=np.uint8,
-)  # fmt: skip
-LEARNED_COLOR = np.array([150, 150, 150], dtype=np.uint8)
-LIDAR_QUERY_COLOR = np.array([140, 230, 255], dtype=np.uint8)
-#: Colour a prediction fades to as its score goes to zero.
-FADED = np.array([90, 90, 90], dtype=np.float64)
 
 
 def ray_ids(origins: QueryOrigins) -> np.ndarray:

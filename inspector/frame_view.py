@@ -12,13 +12,12 @@ import numpy as np
 from inspector import decoder_scene as ds
 from inspector.bev import bev_layers, draw_bev
 from inspector.camera_views import camera_layers, camera_tile, draw_overlays, tile_grid
+from inspector.colours import COMPARE_COLOR
 from inspector.scene import mosaic_order
 from model.data.log import Frame
 from model.detector.inspection import FrameResult
 
 TILE_WIDTH = 320
-#: The second variant's predictions in compare mode.
-COMPARE_COLOR = np.array([40, 230, 120], np.uint8)
 
 
 @dataclass(frozen=True)

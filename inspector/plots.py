@@ -8,7 +8,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-COLOURS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (90, 90, 90)]  # RGB
+from inspector.colours import PLOT_COLOURS
 
 
 def line_plot(series: dict[str, tuple[np.ndarray, np.ndarray]], title: str, log_y: bool, size=(560, 360)) -> np.ndarray:
@@ -41,7 +41,7 @@ def line_plot(series: dict[str, tuple[np.ndarray, np.ndarray]], title: str, log_
         yy = np.log10(np.clip(y, 1e-4, None)) if log_y else y
         ok = np.isfinite(yy)
         pts = np.round(px(x[ok], yy[ok])).astype(np.int32)
-        colour = COLOURS[k % len(COLOURS)]
+        colour = PLOT_COLOURS[k % len(PLOT_COLOURS)]
         cv2.polylines(img, [pts], False, colour, 2 if len(pts) > 1 else 1, cv2.LINE_AA)
         for p in pts if len(pts) < 20 else []:
             cv2.circle(img, tuple(int(c) for c in p), 3, colour, -1, cv2.LINE_AA)

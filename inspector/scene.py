@@ -9,22 +9,13 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from inspector.colours import CLASS_COLORS, EGO_COLOR, UNKNOWN_COLOR
 from model.classes import CLASS_NAMES
 from model.data.log import Camera
 from model.geometry import BOX_EDGES, box_corners, quaternion_wxyz
 
-# viser hands per-vertex colours to three.js as linear RGB, so they render lighter than given:
-# these are chosen for how they look on screen.
-
-#: Box colour per class id: vehicle orange, human blue.
-CLASS_COLORS = np.array([[255, 60, 0], [0, 50, 255]], dtype=np.uint8)
-assert len(CLASS_COLORS) == len(CLASS_NAMES)
-#: Colour of ids outside :data:`CLASS_COLORS`.
-UNKNOWN_COLOR = np.array([160, 160, 160], dtype=np.uint8)
-
 #: Nominal ego vehicle box (x, y, z, l, w, h, yaw) in metres: the rig does not record its size.
 EGO_BOX = np.array([0.0, 0.0, 0.8, 4.6, 1.9, 1.6, 0.0])
-EGO_COLOR = np.array([90, 90, 90], dtype=np.uint8)
 
 #: Heights (metres, ego z) mapped to the two ends of the lidar colour map.
 LIDAR_HEIGHT_RANGE = (-0.5, 3.0)

@@ -11,15 +11,14 @@ import numpy as np
 import viser
 
 from inspector import decoder_scene as ds
-from inspector.frame_view import COMPARE_COLOR, DrawOptions, shown_predictions
+from inspector.colours import COMPARE_COLOR, FRUSTUM_COLOR, SELECTED_COLOR
+from inspector.frame_view import DrawOptions, shown_predictions
 from inspector.scene import camera_frustum_pose, ego_segments, frustum_image, ground_truth_segments, lidar_colors
 from model.data.log import Frame, Rig
 from model.detector.inspection import FrameResult
 
 FRUSTUM_SCALE = 0.8  # viser normalises a frustum's volume to this size (about metres)
-FRUSTUM_COLOR = (60, 60, 60)
 JPEG_QUALITY = 80
-SELECTED_COLOR = np.array([[255, 255, 255]], np.uint8)
 
 
 @dataclass(frozen=True)

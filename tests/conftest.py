@@ -1,12 +1,28 @@
-"""Shared fixtures: a tiny, hand-made log written with the real LogWriter."""
+"""Shared fixtures and helpers of the tests: a tiny, hand-made log written with the real LogWriter,
+small untrained models in the shipped layout, and Debian's Chromium with the helpers that drive
+the inspector in it."""
 
 from __future__ import annotations
 
+import re
+import socket
+import subprocess
+import time
+from pathlib import Path
+
 import numpy as np
 import pytest
+import torch
+from playwright.sync_api import expect
 
+from model.checkpoint import save_checkpoint
 from model.data.log import Camera, LogWriter, Rig
+from model.detector.decoder import DetectorConfig, PriorConfig, PriorDETR3D
+from model.detector.training import DETECTOR_KIND
+from model.detector.zoo import detector_path
 from model.geometry import camera_rotation, intrinsics_from_fov, make_transform
+from model.priors.backbone import BackboneConfig, MultiTaskBackbone
+from model.priors.training import BACKBONE_KIND
 
 
 def tiny_rig(width: int = 64, height: int = 48) -> Rig:
@@ -49,3 +65,85 @@ def write_tiny_log(path, frames: int = 3, dense: bool = True, lidar: bool = True
 def tiny_log(tmp_path):
     """Path of a freshly written 3-frame log with dense ground truth and lidar."""
     return write_tiny_log(tmp_path / "tiny")
+
+
+# --- small untrained models ----------------------------------------------------------------------
+
+
+SMALL = BackboneConfig(widths=(8, 16, 16, 24, 32), blocks=(1, 1, 1, 1), fpn_channels=16, head_channels=16)
+
+
+def small_config(priors: str) -> DetectorConfig:
+    return DetectorConfig(
+        priors=PriorConfig.parse(priors), embed_dim=16, num_heads=2, num_layers=3, ffn_dim=32,
+        num_queries=20, feature_channels=SMALL.fpn_channels, max_rays=8, lidar_queries=20,
+    )  # fmt: skip
+
+
+def write_small_zoo(folder, variants=("none", "feat", "feat,loc", "feat,loc,query", "feat,lidar")):
+    """An untrained backbone ``folder/backbone`` and one untrained decoder per variant, shipped layout."""
+    torch.manual_seed(0)
+    save_checkpoint(folder / "backbone", BACKBONE_KIND, SMALL, MultiTaskBackbone(SMALL).state_dict())
+    for v in variants:
+        save_checkpoint(
+            detector_path(folder, v), DETECTOR_KIND, small_config(v), PriorDETR3D(small_config(v)).state_dict()
+        )
+    return folder
+
+
+# --- the browser ---------------------------------------------------------------------------------
+
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--disable-background-networking",
+]
+START_TIMEOUT_S = 20.0  # generous for a loaded CI machine; not a performance bound
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for_port(proc: subprocess.Popen, port: int, log: Path) -> None:
+    deadline = time.monotonic() + START_TIMEOUT_S
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            pytest.fail(f"inspector exited with {proc.returncode}:\n{log.read_text()}")
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
+            return
+        except OSError:
+            time.sleep(0.1)
+    pytest.fail(f"inspector did not answer on port {port}:\n{log.read_text()}")
+
+
+#: Page waits in the browser tests (ms): generous for a loaded CI machine, not a performance bound.
+TIMEOUT_MS = 20_000
+
+
+def wait_until(condition, timeout_s: float = 20.0):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = condition()
+        if value:
+            return value
+        time.sleep(0.05)
+    pytest.fail("the server did not reach the expected state")
+
+
+def open_inspector_page(opener, srv, last: int = 2, timeout_ms: int = TIMEOUT_MS, size=(1600, 1000)):
+    """A new page (of a browser or a context) on the server, and the server's view of its tab
+    (``last``: the log's last frame position)."""
+    page = opener.new_page()
+    page.set_viewport_size({"width": size[0], "height": size[1]})
+    before = set(srv.views)
+    page.goto(f"http://127.0.0.1:{srv.get_port()}")
+    expect(page.get_by_text(re.compile(rf"Frame 0 / {last} · index 0"))).to_be_visible(timeout=timeout_ms)
+    (view_id,) = wait_until(lambda: set(srv.views) - before)  # client ids start at 0
+    return page, srv.views[view_id]

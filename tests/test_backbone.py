@@ -11,13 +11,12 @@ import torch
 from inspector.cli import main
 from model.checkpoint import CheckpointError, checkpoint_paths, save_checkpoint
 from model.data.log import open_logs
-from model.priors.backbone import BackboneConfig, MultiTaskBackbone
+from model.priors.backbone import MultiTaskBackbone
 from model.priors.interface import FEATURE_STRIDES, MAP_STRIDE
 from model.priors.losses import backbone_loss
 from model.priors.sources import backbone_priors
 from model.priors.training import BACKBONE_KIND, BackboneFrames, TrainConfig, load_backbone, train_backbone
-
-SMALL = BackboneConfig(widths=(8, 16, 16, 24, 32), blocks=(1, 1, 1, 1), fpn_channels=16, head_channels=16)
+from tests.conftest import SMALL
 
 
 def test_backbone_outputs_have_the_documented_shapes():

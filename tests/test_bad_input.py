@@ -22,8 +22,7 @@ from model.data.log import read_log
 from model.detector.decoder import PriorDETR3D
 from model.detector.training import DETECTOR_KIND, load_detector
 from model.errors import UserError
-from tests.conftest import write_tiny_log
-from tests.test_inspection import small_config
+from tests.conftest import small_config, write_tiny_log
 
 REPO = Path(__file__).resolve().parents[1]
 SETTINGS = settings(

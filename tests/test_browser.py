@@ -4,10 +4,8 @@ from __future__ import annotations
 
 import re
 import shutil
-import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -15,37 +13,9 @@ from playwright.sync_api import expect, sync_playwright
 
 from inspector.app import find_logs
 from model.errors import UserError
+from tests.conftest import CHROMIUM, CHROMIUM_ARGS, free_port, wait_for_port
 
 REPO = Path(__file__).resolve().parents[1]
-CHROMIUM = Path("/usr/bin/chromium")
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--use-angle=swiftshader",
-    "--enable-unsafe-swiftshader",
-    "--disable-background-networking",
-]
-START_TIMEOUT_S = 20.0  # generous for a loaded CI machine; not a performance bound
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _wait_for_port(proc: subprocess.Popen, port: int, log: Path) -> None:
-    deadline = time.monotonic() + START_TIMEOUT_S
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            pytest.fail(f"inspector exited with {proc.returncode}:\n{log.read_text()}")
-        try:
-            socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
-            return
-        except OSError:
-            time.sleep(0.1)
-    pytest.fail(f"inspector did not answer on port {port}:\n{log.read_text()}")
-
-
 SAMPLE_LOGS = REPO / "sample_logs"
 
 
@@ -57,13 +27,13 @@ def inspector_url(request, tiny_log, tmp_path):
         target, last = tiny_log, 2
     else:
         target, last = SAMPLE_LOGS, 29
-    port = _free_port()
+    port = free_port()
     log = tmp_path / "inspector.out"
     cmd = [sys.executable, "-m", "inspector.cli", "inspect", str(target), "--host", "127.0.0.1", "--port", str(port)]
     with open(log, "w") as out:
         proc = subprocess.Popen(cmd, cwd=REPO, stdout=out, stderr=subprocess.STDOUT)
     try:
-        _wait_for_port(proc, port, log)
+        wait_for_port(proc, port, log)
         yield f"http://127.0.0.1:{port}", last
     finally:
         proc.terminate()
@@ -130,10 +100,10 @@ def test_the_server_binds_loopback_unless_told_and_warns_when_told(tiny_log, cap
 
     assert is_loopback("127.0.0.1") and is_loopback("localhost") and is_loopback("::1")
     assert not is_loopback("0.0.0.0") and not is_loopback("192.168.1.4")
-    server = serve([str(tiny_log)], None, host="127.0.0.1", port=_free_port(), block=False)
+    server = serve([str(tiny_log)], None, host="127.0.0.1", port=free_port(), block=False)
     server.stop()
     assert "warning" not in capsys.readouterr().err
-    server = serve([str(tiny_log)], None, host="0.0.0.0", port=_free_port(), block=False)
+    server = serve([str(tiny_log)], None, host="0.0.0.0", port=free_port(), block=False)
     server.stop()
     assert "priorlens: warning: serving on 0.0.0.0" in capsys.readouterr().err
 

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from inspector.bev import BACKGROUND, BEV_RANGE, BEV_SIZE, bev_layers, bev_pixels, draw_bev
+from inspector.bev import BEV_RANGE, BEV_SIZE, bev_layers, bev_pixels, draw_bev
 from inspector.camera_views import CameraLayers, camera_layers, draw_camera, project_box_edges
+from inspector.colours import BEV_BACKGROUND, COMPARE_COLOR
 from inspector.decoder_scene import (
     layer_predictions,
     query_colors,
@@ -20,7 +21,7 @@ from model.data.log import read_log
 from model.detector.inspection import Inspection, WhatIf
 from model.geometry import project_ego_points
 from model.priors.oracle import OracleKnobs
-from tests.test_inspection import write_small_zoo
+from tests.conftest import write_small_zoo
 
 
 @pytest.fixture
@@ -98,7 +99,7 @@ def test_bev_circles_sit_at_the_predicted_centres(run):
     image = draw_bev(layers)
     assert image.shape == (BEV_SIZE, BEV_SIZE, 3)
     col, row = bev_pixels(frame.boxes[0, :2]).round().astype(int)  # the car ahead is filled in
-    assert (image[row, col] != BACKGROUND).any()
+    assert (image[row, col] != BEV_BACKGROUND).any()
 
 
 def test_box_edges_are_projected_and_clipped_at_the_near_plane(run):
@@ -138,7 +139,7 @@ def test_a_click_ray_picks_the_nearest_reference_point_in_front():
 
 
 def test_frame_views_compose_the_cameras_and_the_bev(run):
-    from inspector.frame_view import COMPARE_COLOR, DrawOptions, bev_view, camera_tiles, camera_views
+    from inspector.frame_view import DrawOptions, bev_view, camera_tiles, camera_views
 
     frame, result = run
     images = [frame.image(c.name) for c in frame.rig.cameras]

@@ -15,8 +15,7 @@ import pytest
 from playwright.sync_api import expect, sync_playwright
 
 from inspector.cli import main
-from tests.test_browser import CHROMIUM, CHROMIUM_ARGS, _free_port, _wait_for_port
-from tests.test_inspection import write_small_zoo
+from tests.conftest import CHROMIUM, CHROMIUM_ARGS, free_port, wait_for_port, write_small_zoo
 
 VARIANTS = ("none", "feat,loc,query")
 
@@ -119,7 +118,7 @@ def test_the_static_site_plays_a_recording_from_a_plain_file_server(tiny_log, zo
     for e in entries:
         assert (site / e["recording"]).stat().st_size > 1000 and (site / e["thumbnail"]).read_bytes()[:2] == b"\xff\xd8"
     shutil.rmtree(zoo)  # nothing of the model is needed to view the site
-    port = _free_port()
+    port = free_port()
     log = tmp_path / "http.out"
     with open(log, "w") as f:
         server = subprocess.Popen(
@@ -127,7 +126,7 @@ def test_the_static_site_plays_a_recording_from_a_plain_file_server(tiny_log, zo
             stdout=f, stderr=subprocess.STDOUT,
         )  # fmt: skip
     try:
-        _wait_for_port(server, port, log)
+        wait_for_port(server, port, log)
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
             try:

@@ -6,37 +6,14 @@ import numpy as np
 import pytest
 import torch
 
-from model.checkpoint import save_checkpoint
 from model.data.log import read_log
-from model.detector.decoder import DetectorConfig, PriorConfig, PriorDETR3D
 from model.detector.inspection import BoundedLRU, Inspection, ManualBox, WhatIf, apply_what_ifs
 from model.detector.matcher import HungarianMatcher
 from model.detector.metrics3d import frame_outcomes
-from model.detector.training import DETECTOR_KIND, frame_targets
-from model.detector.zoo import detector_path
+from model.detector.training import frame_targets
 from model.errors import UserError
-from model.priors.backbone import MultiTaskBackbone
 from model.priors.oracle import OracleKnobs
-from model.priors.training import BACKBONE_KIND
-from tests.test_backbone import SMALL
-
-
-def small_config(priors: str) -> DetectorConfig:
-    return DetectorConfig(
-        priors=PriorConfig.parse(priors), embed_dim=16, num_heads=2, num_layers=3, ffn_dim=32,
-        num_queries=20, feature_channels=SMALL.fpn_channels, max_rays=8, lidar_queries=20,
-    )  # fmt: skip
-
-
-def write_small_zoo(folder, variants=("none", "feat", "feat,loc", "feat,loc,query", "feat,lidar")):
-    """An untrained backbone ``folder/backbone`` and one untrained decoder per variant, shipped layout."""
-    torch.manual_seed(0)
-    save_checkpoint(folder / "backbone", BACKBONE_KIND, SMALL, MultiTaskBackbone(SMALL).state_dict())
-    for v in variants:
-        save_checkpoint(
-            detector_path(folder, v), DETECTOR_KIND, small_config(v), PriorDETR3D(small_config(v)).state_dict()
-        )
-    return folder
+from tests.conftest import write_small_zoo
 
 
 @pytest.fixture

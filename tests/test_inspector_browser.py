@@ -15,24 +15,20 @@ from playwright.sync_api import expect, sync_playwright
 from inspector.app import serve
 from inspector.scene import ground_truth_segments
 from model.data.log import read_log
-from tests.test_browser import CHROMIUM, CHROMIUM_ARGS, _free_port
-from tests.test_inspection import write_small_zoo
+from tests.conftest import (
+    CHROMIUM,
+    CHROMIUM_ARGS,
+    TIMEOUT_MS,
+    free_port,
+    open_inspector_page,
+    wait_until,
+    write_small_zoo,
+)
 
 pytestmark = [
     pytest.mark.browser,
     pytest.mark.skipif(not CHROMIUM.exists(), reason="Debian's /usr/bin/chromium is not installed"),
 ]
-TIMEOUT_MS = 20_000  # generous for a loaded CI machine; not a performance bound
-
-
-def wait_until(condition, timeout_s: float = 20.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = condition()
-        if value:
-            return value
-        time.sleep(0.05)
-    pytest.fail("the server did not reach the expected state")
 
 
 @pytest.fixture
@@ -40,7 +36,7 @@ def server(tiny_log, tmp_path):
     """The inspector in this process on the tiny log, with small untrained decoders of four
     variants (no checkpoint for +feat alone)."""
     zoo = write_small_zoo(tmp_path / "zoo", ("none", "feat,loc", "feat,loc,query", "feat,lidar"))
-    srv = serve([str(tiny_log)], zoo, host="127.0.0.1", port=_free_port(), block=False)
+    srv = serve([str(tiny_log)], zoo, host="127.0.0.1", port=free_port(), block=False)
     yield srv
     srv.stop()
 
@@ -49,18 +45,6 @@ def _screenshots(tmp_path: Path) -> Path:
     out = Path(os.environ.get("PRIORLENS_SCREENSHOTS", tmp_path / "screenshots"))
     out.mkdir(parents=True, exist_ok=True)
     return out
-
-
-def _open(opener, srv, last: int = 2, timeout_ms: int = TIMEOUT_MS, size=(1600, 1000)):
-    """A new page (of a browser or a context) on the server, and the server's view of its tab
-    (``last``: the log's last frame position)."""
-    page = opener.new_page()
-    page.set_viewport_size({"width": size[0], "height": size[1]})
-    before = set(srv.views)
-    page.goto(f"http://127.0.0.1:{srv.get_port()}")
-    expect(page.get_by_text(re.compile(rf"Frame 0 / {last} · index 0"))).to_be_visible(timeout=timeout_ms)
-    (view_id,) = wait_until(lambda: set(srv.views) - before)  # client ids start at 0
-    return page, srv.views[view_id]
 
 
 def _slider_thumb(page, label: str):
@@ -73,7 +57,7 @@ def test_toggle_a_prior_move_the_layer_and_step_a_frame(server, tiny_log, tmp_pa
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
         try:
-            page, view = _open(browser, server)
+            page, view = open_inspector_page(browser, server)
             assert view.state.variant == "feat,loc,query"
             expect(page.get_by_text(re.compile(r"\+feat \+loc \+query, layer 3"))).to_be_visible(timeout=TIMEOUT_MS)
             page.screenshot(path=str(shots / "inspector-start.png"))
@@ -125,7 +109,7 @@ def test_one_checkbox_toggle_draws_the_model_once(server):
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
         try:
-            page, view = _open(browser, server)
+            page, view = open_inspector_page(browser, server)
             expect(page.get_by_text(re.compile(r"\+feat \+loc \+query, layer 3"))).to_be_visible(timeout=TIMEOUT_MS)
             draws = []
             original = view.draw_model
@@ -154,8 +138,8 @@ def test_each_tab_has_its_own_view_state(server):
         browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
         try:
             first, second = browser.new_context(), browser.new_context()
-            page_a, view_a = _open(first, server)
-            page_b, view_b = _open(second, server)
+            page_a, view_a = open_inspector_page(first, server)
+            page_b, view_b = open_inspector_page(second, server)
             assert view_a is not view_b
             page_a.get_by_role("button", name="next ▶").click()
             expect(page_a.get_by_text(re.compile(r"Frame 1 / 2 · index 1"))).to_be_visible(timeout=TIMEOUT_MS)
@@ -175,7 +159,7 @@ def test_the_export_button_downloads_a_recording_of_the_log(server, tmp_path):
         browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
         try:
             context = browser.new_context(accept_downloads=True)
-            page, view = _open(context, server)
+            page, view = open_inspector_page(context, server)
             page.get_by_role("tab", name="Export").click()
             with page.expect_download(timeout=60_000) as download:
                 page.get_by_role("button", name="Export").click()

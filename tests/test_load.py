@@ -11,10 +11,15 @@ from playwright.sync_api import expect, sync_playwright
 
 import model.detector.inspection as inspection_module
 from inspector.app import serve
-from tests.conftest import write_tiny_log
-from tests.test_browser import CHROMIUM, CHROMIUM_ARGS, _free_port
-from tests.test_inspection import write_small_zoo
-from tests.test_inspector_browser import _open, wait_until
+from tests.conftest import (
+    CHROMIUM,
+    CHROMIUM_ARGS,
+    free_port,
+    open_inspector_page,
+    wait_until,
+    write_small_zoo,
+    write_tiny_log,
+)
 
 pytestmark = [
     pytest.mark.browser,
@@ -31,12 +36,15 @@ def test_eight_tabs_scrub_and_toggle_and_the_caches_stay_bounded(tmp_path, monke
     monkeypatch.setattr(inspection_module, "TRACES", 6)
     log = write_tiny_log(tmp_path / "long", frames=FRAMES)
     zoo = write_small_zoo(tmp_path / "zoo", ("feat,loc", "feat,loc,query"))
-    server = serve([str(log)], zoo, host="127.0.0.1", port=_free_port(), block=False)
+    server = serve([str(log)], zoo, host="127.0.0.1", port=free_port(), block=False)
     try:
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
             try:
-                tabs = [_open(browser.new_context(), server, FRAMES - 1, 90_000, (1000, 700)) for _ in range(TABS)]
+                tabs = [
+                    open_inspector_page(browser.new_context(), server, FRAMES - 1, 90_000, (1000, 700))
+                    for _ in range(TABS)
+                ]
                 for step in range(STEPS):
                     for k, (page, _) in enumerate(tabs):
                         if (step + k) % 2:

@@ -14,7 +14,7 @@ from model.priors.backbone import MultiTaskBackbone
 from model.priors.cache import FeatureCache
 from model.priors.sources import BackboneSource
 from model.priors.training import BACKBONE_KIND
-from tests.test_backbone import SMALL
+from tests.conftest import SMALL
 
 
 def _config(priors: str) -> DetectorConfig:

@@ -5,9 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from inspector.colours import CLASS_COLORS, UNKNOWN_COLOR
 from inspector.scene import (
-    CLASS_COLORS,
-    UNKNOWN_COLOR,
     box_heading_segments,
     box_line_segments,
     camera_frustum_pose,

@@ -25,9 +25,10 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from inspector import decoder_scene as ds
+from inspector.colours import CLASS_COLORS
 from inspector.export.naming import output_paths
 from inspector.frame_view import DrawOptions, bev_view, shown_predictions
-from inspector.scene import CLASS_COLORS, lidar_colors, mosaic_order
+from inspector.scene import lidar_colors, mosaic_order
 from model.classes import CLASS_NAMES
 from model.data.log import Log
 from model.detector.inspection import Inspection

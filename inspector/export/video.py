@@ -11,6 +11,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from inspector.colours import CAPTION_COLOR
 from inspector.export.naming import output_name
 from inspector.frame_view import DrawOptions, bev_view, camera_tiles, camera_views
 from model.data.log import Frame, Log
@@ -41,7 +42,7 @@ def composite(frame: Frame, result: FrameResult | None, variant: str | None, opt
     canvas[CAPTION_HEIGHT + views.shape[0] :, left : left + bev.shape[1]] = bev
     label = variant_label(variant) if variant else "ground truth"
     text = f"{frame.log_dir.name}  frame {frame.index}  t = {frame.timestamp:.1f} s  {label}"
-    cv2.putText(canvas, text, (8, 19), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (235, 235, 235), 1, cv2.LINE_AA)
+    cv2.putText(canvas, text, (8, 19), cv2.FONT_HERSHEY_SIMPLEX, 0.55, CAPTION_COLOR, 1, cv2.LINE_AA)
     if canvas.shape[0] % 2:  # codecs like even sizes
         canvas = np.concatenate([canvas, np.zeros((1, width, 3), np.uint8)])
     return canvas
