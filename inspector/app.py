@@ -22,7 +22,7 @@ import numpy as np
 import viser
 
 from inspector import decoder_scene as ds
-from inspector.frame_view import DrawOptions, bev_view, camera_tiles, camera_views, shown_predictions
+from inspector.frame_view import DrawOptions, bev_view, camera_tiles, camera_views, result_drawables
 from inspector.panels import ap_table, compare_summary, frame_metrics_text, query_text, variant_label
 from inspector.plots import line_plot
 from inspector.scene import frame_summary
@@ -430,19 +430,26 @@ class ClientView:
             self.draw_model()
 
     def draw_model(self) -> None:
-        """The decoder's view of the current frame under the current state."""
+        """The decoder's view of the current frame under the current state: what it shows is built
+        once (:func:`result_drawables`) and handed to the 3D scene, the camera views and the BEV."""
         with self.shared.lock:
             frame = self.log.frames[self.state.frame]
             result = self.result()
             compare = self.result(self.state.compare) if self.state.compare and result else None
-            overlay = compare if self.state.compare_mode == "overlay" else None
+            overlay = self.state.compare_mode == "overlay"
+            options = self.options()
+            drawn = result_drawables(frame, result, options, compare if overlay else None)
+            images, bases = self._frame_images()
+            bev = bev_view(frame, drawn, options, overlay=overlay)
+            if compare is not None and not overlay:  # side by side: the compared variant's own BEV
+                right = dataclasses.replace(options, layer=-1, query=-1)
+                bev = np.concatenate([bev, bev_view(frame, result_drawables(frame, compare, right), right)], axis=1)
             with self.client.atomic():
-                self.scene.show_result(frame, result, self.options(), self.visible(), overlay)
-                self.mosaic.image = self._mosaic(frame, result)
-                self.bev.image = self._bev(frame, result, compare)
+                self.scene.show_result(frame, drawn, options, self.visible())
+                self.mosaic.image = camera_views(frame, images, bases, drawn, options)
+                self.bev.image = bev
                 if result is None:
                     return
-                layer = self.state.layer % len(result.trace.layers)
                 outcomes = result.outcomes(frame, self.state.min_score)
                 self.frame_metrics.content = frame_metrics_text(frame, outcomes, self.state.min_score)
                 if compare is not None:
@@ -452,13 +459,13 @@ class ClientView:
                     )
                 else:
                     self.bev_note.content = (
-                        f"{variant_label(self.state.variant)}, layer {layer + 1}: circles are every query's "
+                        f"{variant_label(self.state.variant)}, layer {drawn.layer + 1}: circles are every query's "
                         f"predicted centre, coloured by score (dark low, yellow high); lines are the camera "
                         f"rays through the 2D box centroids. {result.decoder_ms:.0f} ms decoder"
                         f"{' (cached)' if result.cached else ''}."
                     )
                 q = self.state.query
-                self.query_info.content = query_text(result, frame, q, layer) if q >= 0 else ""
+                self.query_info.content = query_text(result, frame, q, drawn.layer) if q >= 0 else ""
 
     def options(self) -> DrawOptions:
         show = self.show
@@ -466,20 +473,6 @@ class ClientView:
             self.state.layer, self.state.min_score, self.state.query,
             show["gt"].value, show["pred"].value, show["refs"].value, show["priors2d"].value,
         )  # fmt: skip
-
-    def _mosaic(self, frame, result: FrameResult | None) -> np.ndarray:
-        images, bases = self._frame_images()
-        return camera_views(frame, images, bases, result, self.options())
-
-    def _bev(self, frame, result: FrameResult | None, compare: FrameResult | None) -> np.ndarray:
-        options = self.options()
-        if compare is None:
-            return bev_view(frame, result, options)
-        other = shown_predictions(compare, dataclasses.replace(options, layer=-1))
-        if self.state.compare_mode == "overlay":
-            return bev_view(frame, result, options, overlay=other)
-        right = bev_view(frame, compare, dataclasses.replace(options, layer=-1, query=-1))
-        return np.concatenate([bev_view(frame, result, options), right], axis=1)
 
     def evaluate_log(self) -> None:
         """AP per variant over the whole log under the current what-ifs, with PR curves (paper

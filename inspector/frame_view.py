@@ -41,6 +41,48 @@ def shown_predictions(result: FrameResult, options: DrawOptions) -> dict[str, np
     return {k: v[keep] for k, v in pred.items()}
 
 
+@dataclass
+class ResultDrawables:
+    """What one redraw shows of a decoder result, built once (:func:`result_drawables`) and handed
+    to the 3D scene, the camera views and the BEV.
+
+    ``pred``: the shown predictions (``boxes`` [P, 7], ``scores``, ``classes``, ``queries`` [P])
+    and ``pred_colors`` [P, 3] their score-shaded colours; ``refs`` [Q, 3] the shown block's
+    reference points and ``ref_colors`` [Q, 3]; ``rays`` [R, 2, 3] the camera rays through the 2D
+    box centroids and ``ray_colors`` [R, 2, 3]; ``compare`` the last block's predictions of a
+    second variant above the same threshold, or None.
+    """
+
+    result: FrameResult
+    layer: int
+    pred: dict[str, np.ndarray]
+    pred_colors: np.ndarray
+    refs: np.ndarray
+    ref_colors: np.ndarray
+    rays: np.ndarray
+    ray_colors: np.ndarray
+    compare: dict[str, np.ndarray] | None = None
+
+
+def result_drawables(
+    frame: Frame, result: FrameResult | None, options: DrawOptions, compare: FrameResult | None = None
+) -> ResultDrawables | None:
+    """Everything a redraw of ``result`` shows under ``options`` (None without a result)."""
+    if result is None:
+        return None
+    pred = shown_predictions(result, options)
+    refs, ref_colors = ds.reference_points(result.trace, options.layer)
+    T = np.stack([c.T_ego_cam for c in frame.rig.cameras])
+    rays, ray_colors, _ = ds.source_rays(result.trace, T)
+    other = None
+    if compare is not None:
+        other = shown_predictions(compare, DrawOptions(layer=-1, min_score=options.min_score))
+    return ResultDrawables(
+        result, options.layer % len(result.trace.layers), pred,
+        ds.score_shaded_colors(pred["classes"], pred["scores"]), refs, ref_colors, rays, ray_colors, other,
+    )  # fmt: skip
+
+
 def camera_tiles(frame: Frame, images: list[np.ndarray], tile_width: int = TILE_WIDTH) -> list[np.ndarray]:
     """The labelled, scaled base tile of each camera (rig order); cache them per frame."""
     return [camera_tile(img, c.name, tile_width) for img, c in zip(images, frame.rig.cameras)]
@@ -50,30 +92,28 @@ def camera_views(
     frame: Frame,
     images: list[np.ndarray],
     bases: list[np.ndarray],
-    result: FrameResult | None,
+    drawn: ResultDrawables | None,
     options: DrawOptions,
     columns: int = 3,
 ) -> np.ndarray:
     """The cameras in mosaic order (front row, back row) with ground truth, predictions, prior
     boxes, reference points and the selected query's sampling location."""
     empty = np.zeros((0, 7))
-    pred = shown_predictions(result, options) if result is not None else None
-    refs = ref_colors = None
-    if result is not None and options.refs:
-        refs, ref_colors = ds.reference_points(result.trace, options.layer)
     tiles = []
     for i in mosaic_order(frame.rig.camera_names):
         cam = frame.rig.cameras[i]
         boxes, colors = empty, np.zeros((0, 3), np.uint8)
-        prior_boxes = prior_classes = samples = None
-        if result is not None:
+        prior_boxes = prior_classes = samples = refs = ref_colors = None
+        if drawn is not None:
             if options.pred:
-                boxes, colors = pred["boxes"], ds.score_shaded_colors(pred["classes"], pred["scores"])
+                boxes, colors = drawn.pred["boxes"], drawn.pred_colors
+            if options.refs:
+                refs, ref_colors = drawn.refs, drawn.ref_colors
             if options.priors2d:
-                det = result.priors.detections[i]
+                det = drawn.result.priors.detections[i]
                 prior_boxes, prior_classes = det.boxes.numpy(), det.classes.numpy()
-            q, lt = options.query, result.trace.layers[options.layer]
-            if 0 <= q < len(result.trace.origins) and lt.uv is not None and bool(lt.valid[i, q]):
+            q, lt = options.query, drawn.result.trace.layers[drawn.layer]
+            if 0 <= q < len(drawn.result.trace.origins) and lt.uv is not None and bool(lt.valid[i, q]):
                 samples = lt.uv[i, q].numpy()[None]
         gt = frame.boxes if options.gt else empty
         layers = camera_layers(
@@ -83,30 +123,24 @@ def camera_views(
     return tile_grid(tiles, columns)
 
 
-def bev_view(
-    frame: Frame,
-    result: FrameResult | None,
-    options: DrawOptions,
-    overlay: dict[str, np.ndarray] | None = None,
-) -> np.ndarray:
-    """The BEV of the frame: ground truth, the shown predictions (and ``overlay``'s boxes in
-    :data:`COMPARE_COLOR`), every query's predicted centre coloured by score and the camera rays."""
+def bev_view(frame: Frame, drawn: ResultDrawables | None, options: DrawOptions, overlay: bool = False) -> np.ndarray:
+    """The BEV of the frame: ground truth, the shown predictions (with ``overlay`` the compared
+    variant's boxes too, in :data:`COMPARE_COLOR`), every query's predicted centre coloured by
+    score and the camera rays."""
     empty7, empty3 = np.zeros((0, 7)), np.zeros((0, 3), np.uint8)
-    if result is None:
+    if drawn is None:
         return draw_bev(
             bev_layers(frame.boxes, frame.classes, empty7, empty3, np.zeros((0, 3)), [], np.zeros((0, 2, 3)), empty3)
         )
-    lt = result.trace.layers[options.layer]
-    pred = shown_predictions(result, options)
-    boxes, colors = pred["boxes"], ds.score_shaded_colors(pred["classes"], pred["scores"])
-    if overlay is not None:
-        boxes = np.concatenate([boxes, overlay["boxes"]])
-        colors = np.concatenate([colors, np.tile(COMPARE_COLOR, (len(overlay["boxes"]), 1))])
-    T = np.stack([c.T_ego_cam for c in frame.rig.cameras])
-    rays, ray_colors, _ = ds.source_rays(result.trace, T)
+    lt = drawn.result.trace.layers[drawn.layer]
+    boxes, colors = drawn.pred["boxes"], drawn.pred_colors
+    if overlay and drawn.compare is not None:
+        other = drawn.compare["boxes"]
+        boxes = np.concatenate([boxes, other])
+        colors = np.concatenate([colors, np.tile(COMPARE_COLOR, (len(other), 1))])
     gt = frame.boxes if options.gt else empty7
     layers = bev_layers(
         gt, frame.classes, boxes if options.pred else empty7, colors, lt.boxes[:, :3].numpy(),
-        lt.scores.max(1).values.numpy(), rays, ray_colors[:, 0],
+        lt.scores.max(1).values.numpy(), drawn.rays, drawn.ray_colors[:, 0],
     )  # fmt: skip
     return draw_bev(layers)

@@ -12,10 +12,9 @@ import viser
 
 from inspector import decoder_scene as ds
 from inspector.colours import COMPARE_COLOR, FRUSTUM_COLOR, SELECTED_COLOR
-from inspector.frame_view import DrawOptions, shown_predictions
+from inspector.frame_view import DrawOptions, ResultDrawables
 from inspector.scene import camera_frustum_pose, ego_segments, frustum_image, ground_truth_segments, lidar_colors
 from model.data.log import Frame, Rig
-from model.detector.inspection import FrameResult
 
 FRUSTUM_SCALE = 0.8  # viser normalises a frustum's volume to this size (about metres)
 JPEG_QUALITY = 80
@@ -104,43 +103,30 @@ class SceneNodes:
         else:
             self.nodes["lidar"].visible = False
 
-    def show_result(
-        self,
-        frame: Frame,
-        result: FrameResult | None,
-        options: DrawOptions,
-        visible: Visible,
-        compare: FrameResult | None = None,
-    ) -> None:
-        """Ground truth and the decoder's layers: predictions (and ``compare``'s in green),
-        reference points, rays, query paths (confident queries and the selected one) and the
-        selected query."""
+    def show_result(self, frame: Frame, drawn: ResultDrawables | None, options: DrawOptions, visible: Visible) -> None:
+        """Ground truth and the decoder's layers: predictions (and the compared variant's in
+        green), reference points, rays, query paths (confident queries and the selected one) and
+        the selected query."""
         self.set("gt", *ground_truth_segments(frame.boxes, frame.classes), visible.gt)
-        if result is None:
+        if drawn is None:
             for name in ("pred", "compare", "rays", "paths", "refs", "selected"):
                 self.nodes[name].visible = False
             return
-        pred = shown_predictions(result, options)
+        pred = drawn.pred
         self.set("pred", *ds.prediction_segments(pred["boxes"], pred["classes"], pred["scores"], 0.0), visible.pred)
-        if compare is not None:
-            other = shown_predictions(compare, DrawOptions(layer=-1, min_score=options.min_score))
-            self.set(
-                "compare", *ds.object_segments(other["boxes"], np.tile(COMPARE_COLOR, (len(other["boxes"]), 1))), True
-            )
+        if drawn.compare is not None:
+            other = drawn.compare["boxes"]
+            self.set("compare", *ds.object_segments(other, np.tile(COMPARE_COLOR, (len(other), 1))), True)
         else:
             self.nodes["compare"].visible = False
-        refs, ref_colors = ds.reference_points(result.trace, options.layer)
-        self.set("refs", refs, ref_colors, visible.refs)
-        T = np.stack([c.T_ego_cam for c in frame.rig.cameras])
-        rays, ray_colors, _ = ds.source_rays(result.trace, T)
-        self.set("rays", rays, ray_colors, visible.rays)
+        self.set("refs", drawn.refs, drawn.ref_colors, visible.refs)
+        self.set("rays", drawn.rays, drawn.ray_colors, visible.rays)
         q = options.query
-        selected = [q] if 0 <= q < len(refs) else []
+        selected = [q] if 0 <= q < len(drawn.refs) else []
         shown = pred["queries"] if visible.paths else np.zeros(0, np.int64)
         queries = np.unique(np.concatenate([shown, selected]).astype(np.int64))
-        layer = options.layer % len(result.trace.layers)
-        self.set("paths", *ds.query_paths(result.trace, queries, layer), True)
+        self.set("paths", *ds.query_paths(drawn.result.trace, queries, drawn.layer), True)
         if selected:
-            self.set("selected", refs[q : q + 1], SELECTED_COLOR, True)
+            self.set("selected", drawn.refs[q : q + 1], SELECTED_COLOR, True)
         else:
             self.nodes["selected"].visible = False

@@ -139,16 +139,20 @@ def test_a_click_ray_picks_the_nearest_reference_point_in_front():
 
 
 def test_frame_views_compose_the_cameras_and_the_bev(run):
-    from inspector.frame_view import DrawOptions, bev_view, camera_tiles, camera_views
+    from inspector.frame_view import DrawOptions, bev_view, camera_tiles, camera_views, result_drawables
 
     frame, result = run
     images = [frame.image(c.name) for c in frame.rig.cameras]
     bases = camera_tiles(frame, images, tile_width=128)
-    mosaic = camera_views(frame, images, bases, result, DrawOptions(min_score=0.0), columns=2)
+    options = DrawOptions(min_score=0.0)
+    mosaic = camera_views(frame, images, bases, result_drawables(frame, result, options), options, columns=2)
     assert mosaic.shape == (96, 256, 3)  # two 64 x 48 cameras at 128 px wide, side by side
-    plain = bev_view(frame, result, DrawOptions(min_score=1.1))  # nothing above the threshold
+    options = DrawOptions(min_score=1.1)  # nothing above the threshold
+    drawn = result_drawables(frame, result, options)
+    plain = bev_view(frame, drawn, options)
     box = np.array([[20.0, 20.0, 1.0, 6.0, 3.0, 2.0, 0.0]])
-    with_overlay = bev_view(frame, result, DrawOptions(min_score=1.1), overlay={"boxes": box})
+    drawn.compare = {"boxes": box}
+    with_overlay = bev_view(frame, drawn, options, overlay=True)
     col, row = bev_pixels(box[0, :2] + [3.0, 0.0]).round().astype(int)  # the front edge's middle
     near = with_overlay[row - 1 : row + 2, col - 1 : col + 2].reshape(-1, 3)
     assert (np.abs(near.astype(int) - COMPARE_COLOR).sum(1) < 60).any()

@@ -105,7 +105,24 @@ def test_toggle_a_prior_move_the_layer_and_step_a_frame(server, tiny_log, tmp_pa
             browser.close()
 
 
-def test_one_checkbox_toggle_draws_the_model_once(server):
+def test_one_checkbox_toggle_draws_the_model_once(server, monkeypatch):
+    import inspector.decoder_scene as ds
+    import inspector.frame_view as frame_view
+
+    built = {"shown_predictions": 0, "reference_points": 0, "source_rays": 0}
+
+    def counted(module, name):
+        original = getattr(module, name)
+
+        def wrapper(*args, **kwargs):
+            built[name] += 1
+            return original(*args, **kwargs)
+
+        monkeypatch.setattr(module, name, wrapper)
+
+    counted(frame_view, "shown_predictions")
+    counted(ds, "reference_points")
+    counted(ds, "source_rays")
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
         try:
@@ -113,19 +130,21 @@ def test_one_checkbox_toggle_draws_the_model_once(server):
             expect(page.get_by_text(re.compile(r"\+feat \+loc \+query, layer 3"))).to_be_visible(timeout=TIMEOUT_MS)
             draws = []
             original = view.draw_model
-            view.draw_model = lambda: (draws.append(1), original())
+            view.draw_model = lambda: (original(), draws.append(1))  # counted once drawn
             page.get_by_text("Layers", exact=True).click()
             for label, key in (("Lidar", "lidar"), ("Images on frustums", "images"), ("Camera rays", "rays")):
-                before = len(draws)
+                before, counts = len(draws), dict(built)
                 page.get_by_label(label, exact=True).click()
-                wait_until(lambda key=key: not view.show[key].value)
+                wait_until(lambda key=key, before=before: not view.show[key].value and len(draws) > before)
                 time.sleep(0.5)  # a second, duplicate draw would follow within this
                 assert len(draws) - before == 1, label
+                # One redraw builds each drawable once for the 3D scene, the cameras and the BEV.
+                assert {k: built[k] - counts[k] for k in built} == dict.fromkeys(built, 1), label
             # A prior toggle changes the variant once and draws once: the checkboxes and the
             # dropdown that follow the new variant do not draw again.
             before = len(draws)
             page.get_by_label("Query priors").click()
-            wait_until(lambda: view.state.variant == "feat,loc")
+            wait_until(lambda: view.state.variant == "feat,loc" and len(draws) > before)
             time.sleep(0.5)
             assert len(draws) - before == 1
             assert [view.prior_boxes[n].value for n in ("feat", "loc", "query", "lidar")] == [True, True, False, False]

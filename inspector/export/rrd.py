@@ -27,7 +27,7 @@ import rerun.blueprint as rrb
 from inspector import decoder_scene as ds
 from inspector.colours import CLASS_COLORS
 from inspector.export.naming import output_paths
-from inspector.frame_view import DrawOptions, bev_view, shown_predictions
+from inspector.frame_view import DrawOptions, bev_view, result_drawables, shown_predictions
 from inspector.scene import lidar_colors, mosaic_order
 from model.classes import CLASS_NAMES
 from model.data.log import Log
@@ -97,25 +97,23 @@ def log_frame(
     rec.log("/world/ego/ground_truth", _boxes(frame.boxes, frame.classes))
     if inspection is None:
         return
-    T_cams = np.stack([c.T_ego_cam for c in log.rig.cameras])
     for variant in variants:
         result = inspection.run(frame, variant, remember=False)
         base = f"/world/ego/{slug(variant)}"
         options = DrawOptions()
-        pred = shown_predictions(result, options)
+        drawn = result_drawables(frame, result, options)
+        pred = drawn.pred
         labels = [f"{CLASS_NAMES[int(c)]} {s:.2f}" for c, s in zip(pred["classes"], pred["scores"])]
-        colors = ds.score_shaded_colors(pred["classes"], pred["scores"])
-        rec.log(f"{base}/predictions", _boxes(pred["boxes"], pred["classes"], labels, colors))
-        refs, ref_colors = ds.reference_points(result.trace, -1)
-        rec.log(f"{base}/reference_points", rr.Points3D(refs, colors=ref_colors, radii=0.12))
-        rays, ray_colors, _ = ds.source_rays(result.trace, T_cams)
-        rec.log(f"{base}/rays", rr.LineStrips3D(rays, colors=ray_colors[:, 0], radii=0.02))
+        rec.log(f"{base}/predictions", _boxes(pred["boxes"], pred["classes"], labels, drawn.pred_colors))
+        ref_colors = drawn.ref_colors
+        rec.log(f"{base}/reference_points", rr.Points3D(drawn.refs, colors=ref_colors, radii=0.12))
+        rec.log(f"{base}/rays", rr.LineStrips3D(drawn.rays, colors=drawn.ray_colors[:, 0], radii=0.02))
         for k in range(len(result.trace.layers)):
             layer = shown_predictions(result, DrawOptions(layer=k))
             rec.log(f"{base}/layers/{k + 1}/boxes", _boxes(layer["boxes"], layer["classes"]))
             refs_k, _ = ds.reference_points(result.trace, k)
             rec.log(f"{base}/layers/{k + 1}/reference_points", rr.Points3D(refs_k, colors=ref_colors, radii=0.1))
-        rec.log(f"/bev/{slug(variant)}", rr.Image(bev_view(frame, result, options)).compress(jpeg_quality=85))
+        rec.log(f"/bev/{slug(variant)}", rr.Image(bev_view(frame, drawn, options)).compress(jpeg_quality=85))
         outcomes = result.outcomes(frame, options.min_score)
         for name, value in (
             ("tp", (outcomes["pred_match"] >= 0).sum()),

@@ -13,7 +13,7 @@ import numpy as np
 
 from inspector.colours import CAPTION_COLOR
 from inspector.export.naming import output_name
-from inspector.frame_view import DrawOptions, bev_view, camera_tiles, camera_views
+from inspector.frame_view import DrawOptions, bev_view, camera_tiles, camera_views, result_drawables
 from model.data.log import Frame, Log
 from model.detector.inspection import FrameResult, Inspection
 from model.detector.variants import label as variant_label
@@ -33,8 +33,9 @@ def frame_rate(log: Log) -> float:
 def composite(frame: Frame, result: FrameResult | None, variant: str | None, options: DrawOptions) -> np.ndarray:
     """One video frame ``[H, W, 3]`` uint8 RGB: a caption, the camera views, the BEV centred below."""
     images = [frame.image(c.name) for c in frame.rig.cameras]
-    views = camera_views(frame, images, camera_tiles(frame, images), result, options)
-    bev = bev_view(frame, result, options)
+    drawn = result_drawables(frame, result, options)
+    views = camera_views(frame, images, camera_tiles(frame, images), drawn, options)
+    bev = bev_view(frame, drawn, options)
     width = max(views.shape[1], bev.shape[1])
     canvas = np.zeros((CAPTION_HEIGHT + views.shape[0] + bev.shape[0], width, 3), np.uint8)
     canvas[CAPTION_HEIGHT : CAPTION_HEIGHT + views.shape[0], : views.shape[1]] = views

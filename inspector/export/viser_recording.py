@@ -12,7 +12,7 @@ from pathlib import Path
 import viser
 
 from inspector.export.naming import output_name
-from inspector.frame_view import DrawOptions
+from inspector.frame_view import DrawOptions, result_drawables
 from inspector.scene_nodes import SceneNodes, Visible
 from model.atomic import atomic_write_bytes
 from model.data.log import Log
@@ -43,7 +43,7 @@ def record_log(log: Log, inspection: Inspection | None, variant: str | None, pro
             result = inspection.run(frame, variant, remember=False) if inspection and variant else None
             with server.atomic():
                 nodes.show_frame(frame, images, visible)
-                nodes.show_result(frame, result, options, visible)
+                nodes.show_result(frame, result_drawables(frame, result, options), options, visible)
             nxt = log.frames[i + 1].timestamp - frame.timestamp if i + 1 < len(log) else DEFAULT_PERIOD
             serializer.insert_sleep(nxt if nxt > 0 else DEFAULT_PERIOD)
             if progress:
