@@ -157,3 +157,12 @@ def test_padded_query_slots_are_never_matched_and_take_no_loss():
     criterion([{"logits": logits, "code": code, "valid": valid}], targets)["total"].backward()
     assert logits.grad[1, 2:].abs().sum() == 0 and code.grad[1, 2:].abs().sum() == 0
     assert logits.grad[1, :2].abs().sum() > 0
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has a GPU")
+def test_asking_for_a_gpu_that_is_not_there_is_one_line(capsys):
+    from inspector.cli import main
+
+    assert main(["train", "--priors", "none", "--logs", "sample_logs", "--out", "unused", "--device", "cuda"]) == 2
+    err = capsys.readouterr().err
+    assert "--device: cuda asked for, but torch sees no GPU" in err and err.count("\n") == 1

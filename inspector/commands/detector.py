@@ -16,7 +16,7 @@ def add(sub: argparse._SubParsersAction) -> None:
     add_cache(sub)
 
 
-def _priors_source(a: argparse.Namespace, logs):
+def _priors_source(a: argparse.Namespace, logs, device: str = "cpu"):
     """The 2D priors of a frame: the backbone's, through the feature cache, or with ``--oracle``
     the ground-truth oracle's boxes, semantic and depth maps around the backbone's features."""
     from model.detector.training import distributed_context
@@ -25,7 +25,7 @@ def _priors_source(a: argparse.Namespace, logs):
     from model.priors.sources import BackboneSource
 
     cache = FeatureCache(a.cache, BackboneSource(a.backbone))
-    rank, _ = distributed_context()
+    rank, _ = distributed_context(device)
     if rank == 0:
         cache.build(logs)  # one pass of the backbone; later epochs read it back
     if not a.oracle:
@@ -45,16 +45,16 @@ def add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--lr", type=float, default=4e-4)
     p.add_argument("--batch-size", type=int, default=4, help="frames per optimizer step (and process)")
     p.add_argument("--oracle", action="store_true", help="ground-truth 2D priors (the decoder's upper bound)")
+    p.add_argument("--device", default="cpu", help="cpu (default) or cuda: train on the GPU (nccl under torchrun)")
     p.add_argument("--max-frames", type=int, default=0, help="train on at most this many frames (0 = all)")
     p.add_argument("--seed", type=int, default=0)
-
     p.set_defaults(func=run_train)
 
 
 def run_train(a: argparse.Namespace) -> int:
     from model.data.log import open_logs
     from model.detector.decoder import DetectorConfig, PriorConfig
-    from model.detector.training import DetectorTrainConfig, distributed_context, train_detector
+    from model.detector.training import DetectorTrainConfig, distributed_context, train_detector, training_device
 
     try:
         priors = PriorConfig.parse(a.priors)
@@ -64,9 +64,10 @@ def run_train(a: argparse.Namespace) -> int:
         raise UserError(f"--epochs/--lr: expected epochs >= 1 and lr > 0, got {a.epochs} and {a.lr}")
     if not 1 <= a.batch_size <= 256:
         raise UserError(f"--batch-size: expected 1 to 256 frames per step, got {a.batch_size}")
+    device = training_device(a.device)
     logs = open_logs(a.logs)
-    priors_of = _priors_source(a, logs)
-    rank, world = distributed_context()
+    priors_of = _priors_source(a, logs, device)
+    rank, world = distributed_context(device)
     if world > 1:
         import torch.distributed as dist
 
@@ -76,7 +77,7 @@ def run_train(a: argparse.Namespace) -> int:
     train = DetectorTrainConfig(
         epochs=a.epochs, lr=a.lr, batch_size=a.batch_size, max_frames=a.max_frames, seed=a.seed, priors_source=source
     )
-    path, _ = train_detector(logs, priors_of, Path(a.out), config, train)
+    path, _ = train_detector(logs, priors_of, Path(a.out), config, train, device=device)
     if rank == 0:
         print(f"wrote {path}")
     return 0

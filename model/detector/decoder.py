@@ -281,7 +281,8 @@ class PriorDETR3D(nn.Module):
         elif p.lidar:
             if lidar is None:
                 raise ValueError("the lidar ablation needs the frame's lidar points")
-            ref, origins = lidar_reference_points(lidar, cfg.lidar_queries)
+            ref, origins = lidar_reference_points(lidar.cpu(), cfg.lidar_queries)  # drawn on the CPU
+            ref = ref.to(self.range_min.device)
         else:
             q_pos = self.q_pos.weight
             ref_norm = torch.sigmoid(self.pos_to_ref(q_pos))
@@ -297,7 +298,7 @@ class PriorDETR3D(nn.Module):
                 [torch.zeros(1, dtype=torch.long), torch.cumsum(torch.tensor([len(d) for d in priors.detections]), 0)]
             )
             rows = flat[origins.camera.clamp(min=0)] + origins.detection.clamp(min=0)
-            q_feat = self.query_prior(inputs[rows]) + q_pos if len(rows) else q_pos
+            q_feat = self.query_prior(inputs[rows.to(inputs.device)]) + q_pos if len(rows) else q_pos
         else:
             q_feat = self.shared_feat.expand(len(ref_norm), -1)
         return q_feat, q_pos, ref_norm, origins
@@ -350,7 +351,7 @@ class PriorDETR3D(nn.Module):
         starts = [self.initial_queries(f.priors, f.cameras, f.lidar) for f in frames]
         counts = [len(s[2]) for s in starts]
         q, q_pos, ref_norm = (_pad_stack([s[k] for s in starts], max(counts)) for k in range(3))  # (b, q, ...)
-        valid = torch.arange(q.shape[1])[None, :] < torch.tensor(counts)[:, None]  # (b, q)
+        valid = torch.arange(q.shape[1], device=q.device)[None, :] < torch.tensor(counts, device=q.device)[:, None]
         padding = None if bool(valid.all()) else ~valid
         if padding is not None:
             # A frame without queries keeps one padded slot to attend to: a row with every key

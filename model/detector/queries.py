@@ -62,16 +62,18 @@ def ray_reference_points(
     the ``max_rays`` best-scoring 2D detections (all cameras; ties go to the larger box), at
     z-depths ``step, 2 step, ..., <= max_depth``; and their origins. ``K`` [N_cam, 3, 3],
     ``T_ego_cam`` [N_cam, 4, 4]."""
-    depths = torch.arange(1, int(max_depth / step + 1e-6) + 1, dtype=torch.float32) * step  # (s,)
+    device = K.device
+    depths = torch.arange(1, int(max_depth / step + 1e-6) + 1, dtype=torch.float32, device=device) * step  # (s,)
     cams, dets, centres, scores = [], [], [], []
     for c, det in enumerate(detections):
         if len(det):
-            cams.append(torch.full((len(det),), c, dtype=torch.long))
-            dets.append(torch.arange(len(det)))
+            cams.append(torch.full((len(det),), c, dtype=torch.long, device=device))
+            dets.append(torch.arange(len(det), device=device))
             centres.append(box_centres(det.boxes.float()))
             scores.append(det.scores.float())
     if not cams:
-        return torch.zeros(0, 3), _ray_origins(torch.zeros(0, dtype=torch.long), torch.zeros(0, dtype=torch.long), 0)
+        none = torch.zeros(0, dtype=torch.long)
+        return torch.zeros(0, 3, device=device), _ray_origins(none, none, 0)
     cam, det, uv, score = (torch.cat(x) for x in (cams, dets, centres, scores))
     # Best score first; among equal scores (the oracle gives every box 1) the larger box first, so
     # that a cut at max_rays drops distant objects rather than whole cameras.
@@ -80,15 +82,16 @@ def ray_reference_points(
     by_area = torch.argsort(area, descending=True, stable=True)
     keep = by_area[torch.argsort(score[by_area], descending=True, stable=True)][:max_rays]
     cam, det, uv = cam[keep], det[keep], uv[keep]
-    pix = torch.cat([uv, torch.ones(len(uv), 1)], dim=1)  # (r, 3)
+    pix = torch.cat([uv, torch.ones(len(uv), 1, device=device)], dim=1)  # (r, 3)
     rays_cam = torch.einsum("rij,rj->ri", torch.linalg.inv(K[cam]), pix)  # z component 1
     rays_ego = torch.einsum("rij,rj->ri", T_ego_cam[cam, :3, :3], rays_cam)  # (r, 3)
     origins = T_ego_cam[cam, :3, 3]  # (r, 3)
     points = origins[:, None, :] + depths[None, :, None] * rays_ego[:, None, :]  # (r, s, 3)
-    return points.reshape(-1, 3), _ray_origins(cam, det, len(depths))
+    return points.reshape(-1, 3), _ray_origins(cam.cpu(), det.cpu(), len(depths))
 
 
 def _ray_origins(cam: torch.Tensor, det: torch.Tensor, steps: int) -> QueryOrigins:
+    """Origins (on the CPU, like all :class:`QueryOrigins`) of ``steps`` queries per ray."""
     n = len(cam) * steps
     return QueryOrigins(
         kind=torch.full((n,), FROM_RAY, dtype=torch.long),
@@ -148,13 +151,14 @@ def query_prior_inputs(
     """
     H, W = image_size
     n_cam, _, hf, wf = features.shape
+    device = features.device
     # Semantic and depth at the feature grid, so all three maps share one set of cells.
     sem = F.adaptive_avg_pool2d(semantic, (hf, wf))
     dep = F.adaptive_avg_pool2d(depth, (hf, wf))
     maps = torch.cat([features, sem, dep], dim=1).flatten(2)  # (n, c + 4, hf * wf)
     stride_y, stride_x = H / hf, W / wf
-    cy = torch.arange(hf, dtype=torch.float32) * stride_y + (stride_y - 1) / 2  # cell centres, pixels
-    cx = torch.arange(wf, dtype=torch.float32) * stride_x + (stride_x - 1) / 2
+    cy = torch.arange(hf, dtype=torch.float32, device=device) * stride_y + (stride_y - 1) / 2  # cell centres, px
+    cx = torch.arange(wf, dtype=torch.float32, device=device) * stride_x + (stride_x - 1) / 2
     rows = []
     for c, det in enumerate(detections):
         if not len(det):
@@ -169,8 +173,8 @@ def query_prior_inputs(
         centre = box_centres(b)
         j = ((centre[:, 0] - (stride_x - 1) / 2) / stride_x).round().clamp(0, wf - 1).long()
         i = ((centre[:, 1] - (stride_y - 1) / 2) / stride_y).round().clamp(0, hf - 1).long()
-        inside[torch.arange(len(b)), i * wf + j] = True
-        channel = torch.tensor([semantic_channel(int(k)) for k in det.classes])
+        inside[torch.arange(len(b), device=device), i * wf + j] = True
+        channel = torch.tensor([semantic_channel(int(k)) for k in det.classes.tolist()], device=device)
         weight = inside.float() * sem[c].flatten(1)[channel]  # (m, cells): class probability in the box
         weight = weight + 1e-6 * inside.float()  # a box on no cell of its class still averages its cells
         pooled = (weight @ maps[c].T) / weight.sum(1, keepdim=True)  # (m, c + 4)
@@ -178,4 +182,4 @@ def query_prior_inputs(
         box = torch.stack([centre[:, 0] / W, centre[:, 1] / H, (b[:, 2] - b[:, 0]) / W, (b[:, 3] - b[:, 1]) / H], 1)
         rows.append(torch.cat([pooled, one_hot, det.scores.float()[:, None], box], dim=1))
     width = features.shape[1] + 4 + num_classes + 1 + 4
-    return torch.cat(rows) if rows else torch.zeros(0, width)
+    return torch.cat(rows) if rows else torch.zeros(0, width, device=device)

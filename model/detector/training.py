@@ -81,12 +81,25 @@ def lr_at(step: int, total: int, config: DetectorTrainConfig) -> float:
     return warmup_cosine_lr(step, total, config.lr, config.warmup_steps)
 
 
-def distributed_context() -> tuple[int, int]:
-    """``(rank, world size)``; joins the process group when started by torchrun."""
+def distributed_context(device: str = "cpu") -> tuple[int, int]:
+    """``(rank, world size)``; joins the process group when started by torchrun (nccl for a GPU
+    run, each process on the GPU of its local rank; gloo on the CPU)."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world > 1 and not dist.is_initialized():
-        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+        if device == "cuda":
+            torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
+        dist.init_process_group("nccl" if device == "cuda" else "gloo")
     return (dist.get_rank(), world) if world > 1 else (0, 1)
+
+
+def training_device(name: str) -> str:
+    """``cpu`` or ``cuda`` (the process's GPU under torchrun); a GPU that is not there is a
+    one-line error."""
+    if name not in ("cpu", "cuda"):
+        raise UserError(f"--device: expected cpu or cuda, got {name!r}")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise UserError("--device: cuda asked for, but torch sees no GPU on this machine")
+    return name
 
 
 def training_frames(logs: list[Log], config: DetectorTrainConfig) -> list[tuple[Log, int]]:
@@ -113,12 +126,13 @@ def training_step(
     return {k: v.detach() for k, v in losses.items()}
 
 
-def batch_inputs(frames, priors_of, lidar: bool, cameras_of: dict) -> list[FrameInputs]:
-    """What the decoder reads of each frame; ``cameras_of`` caches the camera tensors per rig."""
+def batch_inputs(frames, priors_of, lidar: bool, cameras_of: dict, device: str = "cpu") -> list[FrameInputs]:
+    """What the decoder reads of each frame, on ``device``; ``cameras_of`` caches the camera
+    tensors per rig. Lidar points stay on the CPU, where the ablation draws its queries."""
     return [
         FrameInputs(
-            priors_of(frame),
-            cameras_of.setdefault(id(frame.rig), camera_tensors(frame.rig)),
+            priors_of(frame).to(device),
+            cameras_of.setdefault(id(frame.rig), {k: v.to(device) for k, v in camera_tensors(frame.rig).items()}),
             torch.from_numpy(frame.lidar()) if lidar else None,
         )
         for frame in frames
@@ -132,18 +146,21 @@ def train_detector(
     config: DetectorConfig,
     train: DetectorTrainConfig = DetectorTrainConfig(),
     progress: bool = True,
+    device: str = "cpu",
 ) -> tuple[Path, PriorDETR3D]:
     """Train (or resume) a decoder; ``priors_of(frame) -> PriorOutputs`` (the feature cache).
+    ``device``: ``cpu`` or ``cuda``; a run may resume on another device than it started on.
 
-    Returns the finished checkpoint's weights path and the trained model (on every rank).
+    Returns the finished checkpoint's weights path and the trained model (on every rank, on the
+    CPU).
     """
-    rank, world = distributed_context()
+    rank, world = distributed_context(device)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(train.seed)
-    model = PriorDETR3D(config)
+    model = PriorDETR3D(config).to(device)
     optimizer = torch.optim.AdamW(model.parameters(), lr=train.lr, weight_decay=train.weight_decay)
-    criterion = SetCriterion(num_classes=config.num_classes)
+    criterion = SetCriterion(num_classes=config.num_classes).to(device)
     items = training_frames(logs, train)
     per_rank = len(items) // world
     if per_rank == 0:
@@ -158,7 +175,10 @@ def train_detector(
     if resumed is not None:
         step, history = resumed
     # Frames without detections leave the query-prior layers unused: tell DDP not to wait for them.
-    ddp = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True) if world > 1 else model
+    ddp = model
+    if world > 1:
+        ids = [torch.cuda.current_device()] if device == "cuda" else None
+        ddp = torch.nn.parallel.DistributedDataParallel(model, device_ids=ids, find_unused_parameters=True)
     cameras_of: dict[int, dict] = {}
     bar = tqdm(total=total, initial=step, unit="step", desc=f"train {config.priors.name}", disable=not progress or rank)
     running, count = 0.0, 0
@@ -171,7 +191,7 @@ def train_detector(
         batches = [mine[i : i + train.batch_size] for i in range(0, per_rank, train.batch_size)]
         for batch in batches[step - epoch * per_epoch :]:
             frames = [items[k][0].frames[items[k][1]] for k in batch]
-            inputs = batch_inputs(frames, priors_of, config.priors.lidar, cameras_of)
+            inputs = batch_inputs(frames, priors_of, config.priors.lidar, cameras_of, device)
             for group in optimizer.param_groups:
                 group["lr"] = lr_at(step, total, train)
             targets = [frame_targets(frame, train.target_range) for frame in frames]
@@ -197,7 +217,7 @@ def train_detector(
         save_checkpoint(final, DETECTOR_KIND, config, model.state_dict(), history)
     if world > 1:
         dist.barrier()
-    return checkpoint_paths(final)[0], model
+    return checkpoint_paths(final)[0], model.cpu()
 
 
 def load_detector(path: str | Path) -> tuple[PriorDETR3D, dict]:

@@ -46,6 +46,9 @@ class Detections2D:
     def empty() -> Detections2D:
         return Detections2D(torch.zeros(0, 4), torch.zeros(0, dtype=torch.long), torch.zeros(0))
 
+    def to(self, device: torch.device | str) -> Detections2D:
+        return Detections2D(self.boxes.to(device), self.classes.to(device), self.scores.to(device))
+
 
 @dataclass
 class PriorOutputs:
@@ -63,6 +66,16 @@ class PriorOutputs:
     semantic: torch.Tensor
     depth: torch.Tensor
     image_size: tuple[int, int]
+
+    def to(self, device: torch.device | str) -> PriorOutputs:
+        """The same priors on ``device`` (a GPU for training there)."""
+        return PriorOutputs(
+            [f.to(device) for f in self.features],
+            [d.to(device) for d in self.detections],
+            self.semantic.to(device),
+            self.depth.to(device),
+            self.image_size,
+        )
 
 
 class PriorSource(Protocol):
