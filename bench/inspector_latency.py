@@ -58,12 +58,12 @@ def main() -> None:
                     f"inspector_latency: error: {a.checkpoints}: expected the feat,loc and feat,loc,query decoders"
                 )
             view.timings.clear()
-            layers = int(view.layer_slider.max)
+            layers = int(view.model_panel.layer_slider.max)
             for i in range(min(a.steps, len(view.log) - 1)):
-                view.step(1)
-                query = view.prior_boxes["query"]
+                view.playback.step(1)
+                query = view.model_panel.prior_boxes["query"]
                 query.value = not query.value
-                view.layer_slider.value = layers - 1 - i % 2 if layers > 1 else 1
+                view.model_panel.layer_slider.value = layers - 1 - i % 2 if layers > 1 else 1
             browser.close()
     finally:
         server.stop()

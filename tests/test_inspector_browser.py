@@ -89,7 +89,7 @@ def test_toggle_a_prior_move_the_layer_and_step_a_frame(server, tiny_log, tmp_pa
             page.screenshot(path=str(shots / "inspector-layer-2.png"))
 
             # Stepping a frame redraws the frame: images and ground truth are the next frame's.
-            mosaic_before = view.mosaic.image.copy()
+            mosaic_before = view.cameras.mosaic.image.copy()
             page.get_by_role("button", name="next ▶").click()
             expect(page.get_by_text(re.compile(r"Frame 1 / 2 · index 1"))).to_be_visible(timeout=TIMEOUT_MS)
             wait_until(lambda: view.state.frame == 1)
@@ -97,7 +97,7 @@ def test_toggle_a_prior_move_the_layer_and_step_a_frame(server, tiny_log, tmp_pa
             expected = ground_truth_segments(frame.boxes, frame.classes)[0]
             wait_until(lambda: np.allclose(view.nodes["gt"].points, expected))  # drawn after the text
             wait_until(
-                lambda: not np.array_equal(view.mosaic.image, mosaic_before)
+                lambda: not np.array_equal(view.cameras.mosaic.image, mosaic_before)
             )  # the tiny log's images differ per frame
             assert view.nodes["refs"].points.shape[1] == 3
             page.screenshot(path=str(shots / "inspector-frame-1.png"))
@@ -135,7 +135,7 @@ def test_one_checkbox_toggle_draws_the_model_once(server, monkeypatch):
             for label, key in (("Lidar", "lidar"), ("Images on frustums", "images"), ("Camera rays", "rays")):
                 before, counts = len(draws), dict(built)
                 page.get_by_label(label, exact=True).click()
-                wait_until(lambda key=key, before=before: not view.show[key].value and len(draws) > before)
+                wait_until(lambda key=key, before=before: not view.layers.show[key].value and len(draws) > before)
                 time.sleep(0.5)  # a second, duplicate draw would follow within this
                 assert len(draws) - before == 1, label
                 # One redraw builds each drawable once for the 3D scene, the cameras and the BEV.
@@ -147,7 +147,8 @@ def test_one_checkbox_toggle_draws_the_model_once(server, monkeypatch):
             wait_until(lambda: view.state.variant == "feat,loc" and len(draws) > before)
             time.sleep(0.5)
             assert len(draws) - before == 1
-            assert [view.prior_boxes[n].value for n in ("feat", "loc", "query", "lidar")] == [True, True, False, False]
+            boxes = view.model_panel.prior_boxes
+            assert [boxes[n].value for n in ("feat", "loc", "query", "lidar")] == [True, True, False, False]
         finally:
             browser.close()
 

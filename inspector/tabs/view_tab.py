@@ -1,0 +1,138 @@
+"""The View tab: playback (log, frame, play), the model (variant, per-prior checkboxes, decoder
+layer, score threshold, compare) and the drawing layers."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from model.detector.variants import PRIORS, Prior, name_of, prior_names
+from model.detector.variants import label as variant_label
+
+if TYPE_CHECKING:
+    from inspector.app import ClientView
+
+#: The drawing toggles of the Layers folder: key -> label. The lidar and the images belong to the
+#: frame (they redraw the frame, which redraws the model after it); the others to the model.
+LAYERS = {
+    "gt": "Ground-truth boxes",
+    "pred": "Predicted boxes",
+    "refs": "Reference points",
+    "priors2d": "2D prior boxes (camera views)",
+    "rays": "Camera rays",
+    "paths": "Query paths (above threshold)",
+    "lidar": "Lidar",
+    "images": "Images on frustums",
+}
+FRAME_LAYERS = ("lidar", "images")
+
+
+class Playback:
+    """Log, frame slider, step buttons, play and its rate, and the frame's summary."""
+
+    def __init__(self, gui, view: ClientView):
+        self.view = view
+        shared = view.shared
+        with gui.add_folder("Playback"):
+            if len(shared.logs) > 1:
+                self.log_dropdown = gui.add_dropdown("Log", shared.names, initial_value=shared.names[0])
+                self.log_dropdown.on_update(lambda _: view.set_log_by_name(self.log_dropdown.value))
+            self.frame_slider = gui.add_slider("Frame", min=0, max=len(view.log) - 1, step=1, initial_value=0)
+            self.frame_slider.on_update(lambda _: view.set_frame(int(self.frame_slider.value)))
+            buttons = gui.add_button_group("Step", ("◀ prev", "next ▶"))
+            buttons.on_click(lambda e: self.step(-1 if e.target.value == "◀ prev" else 1))
+            self.playing = gui.add_checkbox("Play", initial_value=False)
+            self.fps = gui.add_slider("FPS", min=1, max=10, step=1, initial_value=2)
+            self.info = gui.add_markdown("")
+        self._last_step = 0.0
+
+    def step(self, delta: int) -> None:
+        self.frame_slider.value = (self.view.state.frame + delta) % len(self.view.log)  # calls set_frame
+
+    def new_log(self) -> None:
+        self.frame_slider.max = len(self.view.log) - 1
+        self.frame_slider.value = 0
+
+    def tick(self, now: float) -> None:
+        """Step when playing and a frame period has passed."""
+        if self.playing.value and now - self._last_step >= 1.0 / self.fps.value:
+            self._last_step = now
+            self.step(1)
+
+
+class ModelPanel:
+    """The variant (dropdown and one checkbox per prior), the decoder layer, the score threshold
+    and the variant to compare with."""
+
+    def __init__(self, gui, view: ClientView, variants: list[str]):
+        self.view = view
+        self.variant_dropdown = None
+        with gui.add_folder("Model"):
+            if not variants:
+                gui.add_markdown("No decoder checkpoints: showing the logs only.")
+                return
+            labels = [variant_label(v) for v in variants]
+            self.variant_of_label = dict(zip(labels, variants))
+            self.variant_dropdown = gui.add_dropdown("Variant", labels, initial_value=variant_label(view.state.variant))
+            self.variant_dropdown.on_update(
+                lambda _: view.set_variant(self.variant_of_label[self.variant_dropdown.value])
+            )
+            shown = prior_names(view.state.variant)
+            self.prior_boxes = {}
+            for prior in PRIORS:
+                box = gui.add_checkbox(prior.label, initial_value=prior.name in shown)
+                box.on_update(lambda _, prior=prior: self.toggle_prior(prior))
+                self.prior_boxes[prior.name] = box
+            self.prior_note = gui.add_markdown("")
+            layers = view.shared.inspection.model(view.state.variant).num_layers
+            self.layer_slider = gui.add_slider("Decoder layer", min=1, max=layers, step=1, initial_value=layers)
+            self.layer_slider.on_update(lambda _: view.set_layer(int(self.layer_slider.value) - 1))
+            self.score_slider = gui.add_slider("Score threshold", min=0.0, max=1.0, step=0.05, initial_value=0.3)
+            self.score_slider.on_update(lambda _: view.set_min_score(float(self.score_slider.value)))
+            self.compare_dropdown = gui.add_dropdown("Compare with", ["off", *labels], initial_value="off")
+            self.compare_mode = gui.add_dropdown("Compare as", ["overlay", "side by side"], initial_value="overlay")
+            self.compare_dropdown.on_update(lambda _: self.compare_changed())
+            self.compare_mode.on_update(lambda _: self.compare_changed())
+
+    def toggle_prior(self, prior: Prior) -> None:
+        """One prior's checkbox flips that prior of the shown variant: switch to the variant it
+        names, or say there is no checkpoint for it."""
+        view = self.view
+        shown = prior_names(view.state.variant)
+        on = self.prior_boxes[prior.name].value
+        if on == (prior.name in shown):
+            return  # the box already says what is shown
+        name = name_of(shown | {prior.name} if on else shown - {prior.name})
+        try:
+            variant = name_of(prior_names(name))
+        except ValueError as e:
+            self.prior_note.content = f"{e}".replace("--priors: ", "")
+            return
+        if variant not in view.shared.inspection.variants:
+            have = ", ".join(variant_label(v) for v in view.shared.inspection.variants)
+            self.prior_note.content = f"No checkpoint for **{variant}**; available: {have}."
+            return
+        view.timed("prior toggle", lambda: view.set_variant(variant))
+
+    def show_variant(self, variant: str) -> None:
+        """The widgets follow the state; their callbacks see nothing to change and return."""
+        shown = prior_names(variant)
+        for prior in PRIORS:
+            self.prior_boxes[prior.name].value = prior.name in shown
+        if self.variant_dropdown.value != variant_label(variant):
+            self.variant_dropdown.value = variant_label(variant)
+        self.prior_note.content = f"Showing **{variant_label(variant)}**."
+
+    def compare_changed(self) -> None:
+        label = self.compare_dropdown.value
+        self.view.set_compare("" if label == "off" else self.variant_of_label[label], self.compare_mode.value)
+
+
+class Layers:
+    """One checkbox per drawing (:data:`LAYERS`)."""
+
+    def __init__(self, gui, view: ClientView):
+        with gui.add_folder("Layers", expand_by_default=False):
+            self.show = {k: gui.add_checkbox(label, initial_value=k != "paths") for k, label in LAYERS.items()}
+        for key, box in self.show.items():
+            frame_layer = key in FRAME_LAYERS
+            box.on_update(lambda _, f=frame_layer: view.draw_frame() if f else view.draw_model())
