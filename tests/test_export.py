@@ -150,3 +150,26 @@ def test_the_static_site_plays_a_recording_from_a_plain_file_server(tiny_log, zo
     finally:
         server.terminate()
         server.wait(timeout=10)
+
+
+def test_output_names_from_manifests_never_become_paths():
+    from inspector.export.naming import output_name, safe_name
+
+    assert safe_name("test-000001") == "test-000001"
+    for hostile in ("../../x", "/etc/passwd", "sub/dir", "a\\b", "..", "", "\x00\x1b[31m", "name\nline"):
+        name = output_name(hostile, "feat,loc", ".rrd")
+        assert "/" not in name and "\\" not in name and not name.startswith(".")
+        assert name.isprintable() and name.endswith("-feat-loc.rrd")
+    assert len(safe_name("x" * 1000)) <= 120
+
+
+@pytest.mark.parametrize("fmt", ["rrd", "viser", "mp4"])
+def test_a_hostile_log_name_is_written_inside_the_output_folder(tiny_log, zoo, tmp_path, fmt):
+    manifest = tiny_log / "manifest.json"
+    doc = json.loads(manifest.read_text())
+    doc["name"] = "../../escaped"
+    manifest.write_text(json.dumps(doc))
+    out = tmp_path / "deep" / "er" / "out"
+    assert _export(tiny_log, zoo, fmt, out, "--variants", "none") == 0
+    written = [p for p in tmp_path.rglob("*") if p.is_file() and "escaped" in p.name]
+    assert written and all(out in p.parents for p in written)

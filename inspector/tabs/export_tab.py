@@ -10,6 +10,8 @@ from typing import TYPE_CHECKING
 
 import viser
 
+from inspector.export.naming import safe_name
+
 if TYPE_CHECKING:
     from inspector.app import ClientView
 
@@ -44,7 +46,8 @@ class ExportTab:
             with tempfile.TemporaryDirectory() as tmp:
                 written = exporter([view.log], view.shared.inspection, variants, Path(tmp) / "export", progress)
                 if fmt == "web":
-                    archive = shutil.make_archive(str(Path(tmp) / f"{view.log.name}-site"), "zip", written[0].parent)
+                    stem = f"{safe_name(view.log.name)}-site"
+                    archive = shutil.make_archive(str(Path(tmp) / stem), "zip", written[0].parent)
                     path = Path(archive)
                 else:
                     path = written[0]
