@@ -11,7 +11,9 @@ comes from the pure builders (:mod:`inspector.scene`, :mod:`inspector.decoder_sc
 from __future__ import annotations
 
 import dataclasses
+import errno
 import ipaddress
+import socket
 import sys
 import threading
 import time
@@ -278,6 +280,27 @@ class ClientView:
                 self.query_tab.refresh(frame, drawn, self.state.query)
 
 
+def check_address(host: str, port: int) -> None:
+    """A one-line error unless ``host`` is an address this machine can bind and ``port`` is free
+    there (``0`` picks a free one): viser would otherwise move to another port without a word."""
+    if not host or any(c.isspace() for c in host):
+        raise UserError(f"--host: expected an address such as 127.0.0.1, got {host!r}")
+    if not 0 <= port <= 65535:
+        raise UserError(f"--port: expected 0 to 65535 (0: any free port), got {port}")
+    if port == 0:
+        return
+    try:
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        with socket.socket(family, socket.SOCK_STREAM) as s:
+            s.bind((host, port))
+    except socket.gaierror:
+        raise UserError(f"--host: {host!r} is not an address of this machine") from None
+    except OSError as e:
+        if e.errno == errno.EADDRINUSE:
+            raise UserError(f"--port: {port} is in use on {host}; pick another, or --port 0 for any free one") from None
+        raise UserError(f"--host/--port: cannot listen on {host}:{port} ({e.strerror})") from None
+
+
 def is_loopback(host: str) -> bool:
     if host == "localhost":
         return True
@@ -302,6 +325,11 @@ def serve(
     returns the server (with ``server.views``, the live :class:`ClientView` of each tab) for the
     caller to stop.
     """
+    check_address(host, port)
+    if port == 0:
+        with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
+            s.bind((host, 0))
+            port = s.getsockname()[1]
     opened, names, errors = open_logs_tolerantly(logs)
     for e in errors:
         print(f"priorlens: warning: skipped a log: {e}", file=sys.stderr)

@@ -119,3 +119,31 @@ def test_a_log_name_from_the_browser_is_never_a_path(tiny_log):
         view.set_log_by_name(name)
     view.set_log_by_name("other")
     assert calls == [1]
+
+
+def test_a_port_in_use_or_out_of_range_and_a_bad_host_are_one_line(tiny_log, capsys):
+    import socket
+
+    from inspector.app import serve
+    from inspector.cli import main
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        assert main(["inspect", str(tiny_log), "--no-model", "--port", str(port)]) == 2
+        assert f"--port: {port} is in use on 127.0.0.1" in capsys.readouterr().err
+    for flags, message in (
+        (["--port", "70000"], "--port: expected 0 to 65535"),
+        (["--port", "-1"], "--port: expected 0 to 65535"),
+        (["--host", ""], "--host: expected an address"),
+        (["--host", "nonexistent.invalid"], "is not an address of this machine"),
+    ):
+        assert main(["inspect", str(tiny_log), "--no-model", *flags]) == 2
+        err = capsys.readouterr().err
+        assert message in err and err.count("\n") == 1
+    server = serve([str(tiny_log)], None, host="127.0.0.1", port=0, block=False)  # 0: any free port
+    try:
+        assert server.get_port() > 0
+    finally:
+        server.stop()
