@@ -338,6 +338,10 @@ def serve(
     inspection = None
     if checkpoints is not None and available(checkpoints):
         inspection = Inspection(backbone or Path(checkpoints) / "backbone", checkpoints)
+        for e in inspection.validate():  # every checkpoint is loaded before the URL is printed
+            print(f"priorlens: warning: skipped a decoder: {e}", file=sys.stderr)
+        if not inspection.variants:
+            inspection = None
     shared = Shared(opened, names, errors, inspection)
     if not is_loopback(host):
         print(

@@ -144,3 +144,21 @@ def test_any_detector_of_the_protocol_plugs_into_the_inspection(tmp_path, tiny_l
     assert result.predictions["scores"][0] == pytest.approx(torch.sigmoid(torch.tensor(3.0)).item())
     assert result.predictions["classes"][:2].tolist() == [0, 1]
     np.testing.assert_allclose(result.predictions["boxes"][0, :2], [10.0, 0.0])
+
+
+def test_a_checkpoint_is_served_as_its_config_says_and_a_broken_one_is_skipped(tmp_path):
+    import shutil
+
+    from model.checkpoint import checkpoint_paths
+    from model.detector.zoo import detector_path
+
+    zoo = write_small_zoo(tmp_path / "zoo", ("none", "feat,loc", "feat,loc,query"))
+    files = zip(checkpoint_paths(detector_path(zoo, "none")), checkpoint_paths(detector_path(zoo, "feat,loc")))
+    for src, dst in files:
+        shutil.copy(src, dst)  # vanilla's files under the name of +feat +loc
+    checkpoint_paths(detector_path(zoo, "feat,loc,query"))[0].write_bytes(b"not safetensors")
+    inspection = Inspection(zoo / "backbone", zoo)
+    errors = inspection.validate()
+    assert inspection.variants == ["none"]
+    assert len(errors) == 2 and all("\n" not in e for e in errors)
+    assert any("a checkpoint of none, not of feat,loc" in e for e in errors)

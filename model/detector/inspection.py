@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from model.checkpoint import CheckpointError
 from model.data.log import Frame, Log
 from model.detector.decoder import DecoderTrace
 from model.detector.evaluation import postprocess
@@ -192,8 +193,26 @@ class Inspection:
             raise UserError(f"no checkpoint for the variant {variant!r} (available: {have})")
         with self._lock:
             if variant not in self._models:
-                self._models[variant] = load_detector(self.checkpoints[variant])[0]
+                path = self.checkpoints[variant]
+                detector = load_detector(path)[0]
+                if detector.config.priors.name != variant:  # the config decides, not the file name
+                    raise CheckpointError(
+                        f"{path}.json: config.priors: this is a checkpoint of {detector.config.priors.name}, "
+                        f"not of {variant}"
+                    )
+                self._models[variant] = detector
             return self._models[variant]
+
+    def validate(self) -> list[str]:
+        """Load every checkpoint now; drop the ones that cannot serve and return one line each."""
+        errors = []
+        for variant in list(self.checkpoints):
+            try:
+                self.model(variant)
+            except UserError as e:
+                errors.append(str(e))
+                del self.checkpoints[variant]
+        return errors
 
     def backbone_priors(self, frame: Frame) -> PriorOutputs:
         """The backbone's priors of ``frame``, computed once while it stays in the LRU."""
