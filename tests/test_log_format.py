@@ -6,7 +6,11 @@ import copy
 import io
 import json
 import math
+import os
 import shutil
+import subprocess
+import sys
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -531,3 +535,56 @@ def test_a_copied_log_reads_from_its_new_place(tiny_log, tmp_path):
     log = read_log(moved)
     log.validate_files()
     assert log.frames[0].log_dir == moved
+
+
+def _first_image(log_dir):
+    doc = json.loads((log_dir / "manifest.json").read_text())
+    return log_dir / doc["frames"][0]["images"]["CAM_FRONT"]
+
+
+@pytest.mark.parametrize("target", ["fifo", "device", "outside"])
+def test_a_symlink_that_is_not_a_regular_file_of_the_log_is_refused_without_hanging(tmp_path, target):
+    log_dir = write_tiny_log(tmp_path / "log")
+    image = _first_image(log_dir)
+    if target == "fifo":  # inside the log folder, but a read would wait for a writer forever
+        os.mkfifo(log_dir / "fifo")
+        aim = log_dir / "fifo"
+    elif target == "device":
+        aim = Path("/dev/zero")
+    else:
+        aim = tmp_path / "elsewhere.jpg"
+        aim.write_bytes(image.read_bytes())
+    image.unlink()
+    image.symlink_to(aim)
+    cmd = [sys.executable, "-m", "inspector.cli", "info", str(log_dir)]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and image.name in lines[0]
+    assert ("not a regular file" if target == "fifo" else "outside the log folder") in lines[0]
+
+
+def test_a_lidar_header_that_declares_a_huge_array_is_refused_before_allocating(tmp_path):
+    log_dir = write_tiny_log(tmp_path / "log")
+    doc = json.loads((log_dir / "manifest.json").read_text())
+    lidar = log_dir / doc["frames"][0]["lidar"]
+    header = "{'descr': '<f4', 'fortran_order': False, 'shape': (50000000000, 4), }"
+    header += " " * (117 - len(header)) + "\n"
+    lidar.write_bytes(b"\x93NUMPY\x01\x00" + len(header).to_bytes(2, "little") + header.encode() + b"\0" * 64)
+    log = read_log(log_dir)
+    with pytest.raises(LogFormatError, match="points declared, more than"):
+        log.frames[0].lidar()
+    lidar.write_bytes(b"\x93NUMPY\x01\x00\x10\x00{'descr': '<f4'" + b"\xff" * 40)  # a broken header
+    with pytest.raises(LogFormatError, match="header does not parse"):
+        log.frames[0].lidar()
+
+
+def test_a_nul_or_control_character_in_a_file_path_is_refused(tmp_path):
+    log_dir = write_tiny_log(tmp_path / "log")
+    manifest = log_dir / "manifest.json"
+    doc = json.loads(manifest.read_text())
+    doc["frames"][0]["images"]["CAM_FRONT"] = "images/CAM_FRONT/\u0000.jpg"
+    manifest.write_text(json.dumps(doc))
+    with pytest.raises(LogFormatError, match="printable characters") as e:
+        read_log(log_dir)
+    assert "frames[0].images.CAM_FRONT" in str(e.value) and "\n" not in str(e.value)

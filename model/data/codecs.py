@@ -23,17 +23,54 @@ MANIFEST = "manifest.json"
 DEPTH_SCALE = 256.0
 
 
+#: Most bytes one file of a log may hold (an 8K RGB image uncompressed is 100 MB): a file that
+#: claims more is refused before it is read.
+MAX_FILE_BYTES = 256 * 2**20
+#: Most points one lidar sweep may hold (a 128-beam sweep has about 2.6 million).
+MAX_LIDAR_POINTS = 10_000_000
+
+
 class LogFormatError(UserError, ValueError):
     """A log that does not follow the format; the message is one line naming file and field."""
 
 
-def read_bytes(path: Path) -> bytes:
+def log_file(log_dir: Path, name: str) -> Path:
+    """The file ``name`` of the log in ``log_dir``, refused unless it resolves to a regular file
+    inside the log folder: a symlink to a FIFO (which would hang a read), a device (which would
+    never end) or a file elsewhere is an error."""
+    path = log_dir / name
     try:
-        return path.read_bytes()
+        real = path.resolve(strict=True)
+        root = log_dir.resolve(strict=True)
+    except FileNotFoundError:
+        raise LogFormatError(f"{path}: file is missing") from None
+    except (OSError, RuntimeError, ValueError) as e:
+        raise LogFormatError(f"{path}: cannot be resolved ({e})") from None
+    if root not in real.parents:
+        raise LogFormatError(f"{path}: resolves to {real}, outside the log folder")
+    if not real.is_file():
+        raise LogFormatError(f"{path}: not a regular file")
+    return path
+
+
+def read_bytes(path: Path, max_bytes: int = MAX_FILE_BYTES) -> bytes:
+    """The bytes of a regular file, at most ``max_bytes`` of them (more is an error)."""
+    try:
+        if not path.is_file():
+            raise LogFormatError(f"{path}: not a regular file" if path.exists() else f"{path}: file is missing")
+        if path.stat().st_size > max_bytes:
+            raise LogFormatError(f"{path}: larger than {max_bytes} bytes")
+        with open(path, "rb") as f:
+            data = f.read(max_bytes + 1)
     except FileNotFoundError:
         raise LogFormatError(f"{path}: file is missing") from None
     except OSError as e:
         raise LogFormatError(f"{path}: cannot be read ({e.strerror})") from None
+    except ValueError as e:  # a NUL byte in the path
+        raise LogFormatError(f"{path!r}: cannot be read ({e})") from None
+    if len(data) > max_bytes:
+        raise LogFormatError(f"{path}: larger than {max_bytes} bytes")
+    return data
 
 
 def read_jpeg(path: Path) -> np.ndarray:
@@ -67,6 +104,7 @@ def read_png16(path: Path) -> np.ndarray:
 def read_lidar(path: Path) -> np.ndarray:
     """Load lidar points ``[P, 4]`` float32 from a ``.npy`` (float16 or float32, no pickles)."""
     data = read_bytes(path)
+    _check_npy_header(path, data)
     try:
         arr = np.load(io.BytesIO(data), allow_pickle=False)
     except (ValueError, EOFError) as e:
@@ -81,6 +119,28 @@ def read_lidar(path: Path) -> np.ndarray:
     if not np.all(np.isfinite(arr)):
         raise LogFormatError(f"{path}: lidar points contain NaN or infinite values")
     return arr
+
+
+def _check_npy_header(path: Path, data: bytes) -> None:
+    """Refuse a ``.npy`` whose header is broken or declares other than float16/float32 points
+    ``[P, 3 or 4]`` with at most :data:`MAX_LIDAR_POINTS` of them that the file's bytes hold, before
+    anything is allocated for it."""
+    buf = io.BytesIO(data)
+    try:
+        version = np.lib.format.read_magic(buf)
+        read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        shape, _, dtype = read(buf)
+    except Exception as e:  # numpy raises ValueError, SyntaxError or tokenize errors for a bad header
+        reason = f"its header does not parse: {type(e).__name__}"
+        raise LogFormatError(f"{path}: not a numeric .npy array ({reason})") from None
+    if dtype.hasobject:
+        raise LogFormatError(f"{path}: not a numeric .npy array (it holds Python objects, a pickle)")
+    if len(shape) != 2 or shape[1] not in (3, 4) or dtype not in (np.float16, np.float32):
+        raise LogFormatError(f"{path}: expected float16/float32 points [P, 3 or 4], got {dtype} {shape}")
+    if shape[0] > MAX_LIDAR_POINTS:
+        raise LogFormatError(f"{path}: {shape[0]} points declared, more than {MAX_LIDAR_POINTS}")
+    if shape[0] * shape[1] * dtype.itemsize != len(data) - buf.tell():
+        raise LogFormatError(f"{path}: not a numeric .npy array (its header declares {shape} {dtype}, its data differ)")
 
 
 def check_image_size(path: Path, img: np.ndarray, cam: Camera) -> None:

@@ -70,6 +70,8 @@ class _Fields:
     def relpath(self, value: Any, where: str) -> str:
         if not isinstance(value, str) or not value:
             self.fail(where, "a file path relative to the log", value)
+        if not value.isprintable():
+            self.fail(where, "a file path of printable characters (no NUL or control characters)", value)
         p = Path(value)
         if p.is_absolute() or ".." in p.parts:
             self.fail(where, "a path inside the log folder", value)

@@ -9,7 +9,16 @@ from typing import Any
 
 import numpy as np
 
-from model.data.codecs import DEPTH_SCALE, MANIFEST, LogFormatError, check_image_size, read_jpeg, read_lidar, read_png16
+from model.data.codecs import (
+    DEPTH_SCALE,
+    MANIFEST,
+    LogFormatError,
+    check_image_size,
+    log_file,
+    read_jpeg,
+    read_lidar,
+    read_png16,
+)
 
 
 @dataclass(frozen=True)
@@ -98,8 +107,9 @@ class Frame:
 
     def image(self, camera: str) -> np.ndarray:
         """RGB image ``[H, W, 3]`` uint8 of one camera."""
-        img = read_jpeg(self.log_dir / self.image_files[camera])
-        check_image_size(self.log_dir / self.image_files[camera], img, self.rig.camera(camera))
+        path = log_file(self.log_dir, self.image_files[camera])
+        img = read_jpeg(path)
+        check_image_size(path, img, self.rig.camera(camera))
         return img
 
     def depth(self, camera: str) -> np.ndarray | None:
@@ -107,8 +117,9 @@ class Frame:
         name = self.depth_files.get(camera)
         if name is None:
             return None
-        raw = read_png16(self.log_dir / name)
-        check_image_size(self.log_dir / name, raw, self.rig.camera(camera))
+        path = log_file(self.log_dir, name)
+        raw = read_png16(path)
+        check_image_size(path, raw, self.rig.camera(camera))
         return raw.astype(np.float32) / DEPTH_SCALE
 
     def instances(self, camera: str) -> np.ndarray | None:
@@ -116,15 +127,16 @@ class Frame:
         name = self.instance_files.get(camera)
         if name is None:
             return None
-        raw = read_png16(self.log_dir / name)
-        check_image_size(self.log_dir / name, raw, self.rig.camera(camera))
+        path = log_file(self.log_dir, name)
+        raw = read_png16(path)
+        check_image_size(path, raw, self.rig.camera(camera))
         return raw.astype(np.int64)
 
     def lidar(self) -> np.ndarray | None:
         """Lidar points ``[P, 4]`` float32 (x, y, z metres in the ego frame, intensity 0..1)."""
         if self.lidar_file is None:
             return None
-        return read_lidar(self.log_dir / self.lidar_file)
+        return read_lidar(log_file(self.log_dir, self.lidar_file))
 
 
 @dataclass
