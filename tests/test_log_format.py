@@ -588,3 +588,11 @@ def test_a_nul_or_control_character_in_a_file_path_is_refused(tmp_path):
     with pytest.raises(LogFormatError, match="printable characters") as e:
         read_log(log_dir)
     assert "frames[0].images.CAM_FRONT" in str(e.value) and "\n" not in str(e.value)
+
+
+@pytest.mark.parametrize("entry", [True, "1.0", [1.0], 10**400])
+def test_a_matrix_entry_that_is_not_a_json_number_is_refused(tiny_log, entry):
+    edit_manifest(tiny_log, lambda m: m["rig"]["cameras"][0]["K"][0].__setitem__(0, entry))
+    with pytest.raises(LogFormatError, match=r"rig.cameras\[0\].K: expected a 3x3 matrix of numbers") as e:
+        read_log(tiny_log)
+    assert "\n" not in str(e.value)

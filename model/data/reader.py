@@ -21,6 +21,12 @@ _MAX_INTEGER = 2**63 - 1  # what an int64 array holds
 _MAX_NUMBER = 1e300  # larger JSON integers do not fit a float
 
 
+def _json_number_or_null(v: Any) -> bool:
+    if v is None or isinstance(v, float):
+        return True
+    return isinstance(v, int) and not isinstance(v, bool) and abs(v) <= _MAX_NUMBER
+
+
 class _Fields:
     """Typed access to manifest fields with one-line errors naming ``file: field``."""
 
@@ -49,12 +55,16 @@ class _Fields:
         return int(value)
 
     def matrix(self, value: Any, where: str, shape: tuple[int, int]) -> np.ndarray:
-        try:
-            arr = np.asarray(value, dtype=np.float64)
-        except (TypeError, ValueError):
-            arr = None
-        if arr is None or arr.shape != shape:
+        rows_ok = (
+            isinstance(value, list)
+            and len(value) == shape[0]
+            and all(isinstance(r, list) and len(r) == shape[1] for r in value)
+        )
+        # JSON numbers only (numpy would also take true, "1.0" or integers beyond float); null,
+        # NaN and infinity pass here and are refused as not finite below.
+        if not rows_ok or not all(_json_number_or_null(v) for r in value for v in r):
             self.fail(where, f"a {shape[0]}x{shape[1]} matrix of numbers", value)
+        arr = np.array([[np.nan if v is None else v for v in r] for r in value], dtype=np.float64)
         if not np.all(np.isfinite(arr)):
             self.fail(where, "finite numbers (found NaN or infinity)")
         return arr
