@@ -114,23 +114,23 @@ class Frame:
 
     def depth(self, camera: str) -> np.ndarray | None:
         """Camera z-depth ``[H, W]`` float32 metres, 0 where nothing was hit; None if not logged."""
-        name = self.depth_files.get(camera)
-        if name is None:
-            return None
-        path = log_file(self.log_dir, name)
-        raw = read_png16(path)
-        check_image_size(path, raw, self.rig.camera(camera))
-        return raw.astype(np.float32) / DEPTH_SCALE
+        raw = self._png16(self.depth_files, camera)
+        return None if raw is None else raw.astype(np.float32) / DEPTH_SCALE
 
     def instances(self, camera: str) -> np.ndarray | None:
         """Instance ids ``[H, W]`` int64 (track ids, 0 = no object); None if not logged."""
-        name = self.instance_files.get(camera)
+        raw = self._png16(self.instance_files, camera)
+        return None if raw is None else raw.astype(np.int64)
+
+    def _png16(self, files: dict[str, str], camera: str) -> np.ndarray | None:
+        """The 16-bit map ``[H, W]`` uint16 of one camera named in ``files``; None if not logged."""
+        name = files.get(camera)
         if name is None:
             return None
         path = log_file(self.log_dir, name)
         raw = read_png16(path)
         check_image_size(path, raw, self.rig.camera(camera))
-        return raw.astype(np.int64)
+        return raw
 
     def lidar(self) -> np.ndarray | None:
         """Lidar points ``[P, 4]`` float32 (x, y, z metres in the ego frame, intensity 0..1)."""

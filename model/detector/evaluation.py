@@ -129,7 +129,9 @@ def evaluate_detector(model: Detector, logs: list[Log], priors_of, progress: boo
     frames = [fr for log in logs for fr in log.frames]
     cams_of: dict[int, dict] = {}
     for frame in tqdm(frames, unit="frame", desc="eval", disable=not progress, leave=False):
-        cams = cams_of.setdefault(id(frame.rig), camera_tensors(frame.rig))
+        if id(frame.rig) not in cams_of:
+            cams_of[id(frame.rig)] = camera_tensors(frame.rig)
+        cams = cams_of[id(frame.rig)]
         outputs, trace = run_on_frame(model, frame, priors_of(frame), trace=True, cameras=cams)
         pred = postprocess(outputs[-1]["logits"], outputs[-1]["boxes"])
         seen = seen_by_a_camera(frame)

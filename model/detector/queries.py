@@ -64,21 +64,21 @@ def ray_reference_points(
     ``T_ego_cam`` [N_cam, 4, 4]."""
     device = K.device
     depths = torch.arange(1, int(max_depth / step + 1e-6) + 1, dtype=torch.float32, device=device) * step  # (s,)
-    cams, dets, centres, scores = [], [], [], []
+    cams, dets, centres, scores, areas = [], [], [], [], []
     for c, det in enumerate(detections):
         if len(det):
             cams.append(torch.full((len(det),), c, dtype=torch.long, device=device))
             dets.append(torch.arange(len(det), device=device))
             centres.append(box_centres(det.boxes.float()))
             scores.append(det.scores.float())
+            b = det.boxes.float()
+            areas.append((b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1]))
     if not cams:
         none = torch.zeros(0, dtype=torch.long)
         return torch.zeros(0, 3, device=device), _ray_origins(none, none, 0)
-    cam, det, uv, score = (torch.cat(x) for x in (cams, dets, centres, scores))
+    cam, det, uv, score, area = (torch.cat(x) for x in (cams, dets, centres, scores, areas))
     # Best score first; among equal scores (the oracle gives every box 1) the larger box first, so
     # that a cut at max_rays drops distant objects rather than whole cameras.
-    boxes = torch.cat([d.boxes.float() for d in detections if len(d)])
-    area = (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
     by_area = torch.argsort(area, descending=True, stable=True)
     keep = by_area[torch.argsort(score[by_area], descending=True, stable=True)][:max_rays]
     cam, det, uv = cam[keep], det[keep], uv[keep]

@@ -129,10 +129,13 @@ def training_step(
 def batch_inputs(frames, priors_of, lidar: bool, cameras_of: dict, device: str = "cpu") -> list[FrameInputs]:
     """What the decoder reads of each frame, on ``device``; ``cameras_of`` caches the camera
     tensors per rig. Lidar points stay on the CPU, where the ablation draws its queries."""
+    for frame in frames:
+        if id(frame.rig) not in cameras_of:
+            cameras_of[id(frame.rig)] = {k: v.to(device) for k, v in camera_tensors(frame.rig).items()}
     return [
         FrameInputs(
             priors_of(frame).to(device),
-            cameras_of.setdefault(id(frame.rig), {k: v.to(device) for k, v in camera_tensors(frame.rig).items()}),
+            cameras_of[id(frame.rig)],
             torch.from_numpy(frame.lidar()) if lidar else None,
         )
         for frame in frames
