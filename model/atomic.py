@@ -1,4 +1,10 @@
-"""Atomic writes: a reader never sees half a file, and a failed write leaves the old one in place."""
+"""Atomic writes: a reader never sees half a file, and a failed write leaves the old one in place.
+
+Everything half-written lives beside its final path under a hidden name that carries the writer's
+process id, ``.NAME.PID.*`` (:func:`scratch_file`, :func:`scratch_folder`). A writer that is
+killed (SIGKILL, power loss) cannot clean up, so the next writer of the same NAME removes the
+scratch entries whose process is no longer running (:func:`remove_stale`) before it starts.
+"""
 
 from __future__ import annotations
 
@@ -11,11 +17,68 @@ _UMASK = os.umask(0)
 os.umask(_UMASK)
 
 
+def _running(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
+
+
+def remove_stale(final: str | os.PathLike) -> list[Path]:
+    """Remove the scratch files and folders that killed writers of ``final`` left beside it
+    (``.NAME.PID.*`` whose PID no longer runs); returns what was removed."""
+    final = Path(final)
+    prefix = f".{final.name}."
+    removed = []
+    try:
+        entries = list(os.scandir(final.parent))
+    except OSError:
+        return removed
+    for entry in entries:
+        if not entry.name.startswith(prefix):
+            continue
+        pid = entry.name[len(prefix) :].split(".", 1)[0]
+        if not pid.isdigit() or _running(int(pid)):
+            continue
+        path = Path(entry.path)
+        if entry.is_dir(follow_symlinks=False):
+            shutil.rmtree(path, ignore_errors=True)
+        else:
+            path.unlink(missing_ok=True)
+        removed.append(path)
+    return removed
+
+
+def scratch_file(final: str | os.PathLike, suffix: str = "") -> Path:
+    """The path to write ``final`` into before renaming it into place: ``.NAME.PID.partial``
+    plus ``suffix`` (e.g. ``.mp4`` for writers that go by the extension). Stale scratch entries
+    of ``final`` are removed first."""
+    final = Path(final)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale(final)
+    return final.with_name(f".{final.name}.{os.getpid()}.partial{suffix}")
+
+
+def scratch_folder(final: str | os.PathLike, kind: str = "staging") -> Path:
+    """A new, empty folder beside ``final`` to build it in (``.NAME.PID.XXXXXXXX.KIND``), after
+    removing stale scratch entries of ``final``."""
+    final = Path(final)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale(final)
+    return Path(tempfile.mkdtemp(prefix=f".{final.name}.{os.getpid()}.", suffix=f".{kind}", dir=final.parent))
+
+
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     """Write ``data`` to ``path`` through a temporary file in the same folder, then rename."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    remove_stale(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp", dir=path.parent)
     try:
         os.fchmod(fd, 0o666 & ~_UMASK)  # mkstemp makes 0600 files; give the usual permissions
         with os.fdopen(fd, "wb") as f:
@@ -41,7 +104,7 @@ def replace_directory(staging: Path, final: Path) -> None:
     """
     final = Path(final)
     if final.exists():
-        aside = final.with_name(f".{final.name}.old-{os.getpid()}")
+        aside = final.with_name(f".{final.name}.{os.getpid()}.old")
         os.replace(final, aside)
         os.replace(staging, final)
         shutil.rmtree(aside, ignore_errors=True)

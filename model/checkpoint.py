@@ -18,6 +18,7 @@ import dataclasses
 import hashlib
 import json
 import typing
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +29,7 @@ from safetensors.torch import save as save_safetensors
 
 from model.atomic import atomic_write_bytes, atomic_write_text
 from model.errors import UserError
+from model.jsonio import parse_json
 
 FORMAT_NAME = "priorlens-checkpoint"
 FORMAT_VERSION = 1
@@ -51,10 +53,13 @@ def config_to_json(config: Any) -> dict:
 
 
 def config_from_json(cls: type, raw: Any, file: Path) -> Any:
-    """Rebuild dataclass ``cls`` from JSON; a missing, unknown or mistyped field is an error."""
+    """Rebuild dataclass ``cls`` from JSON; a missing, unknown or mistyped field is an error, except
+    the fields of ``cls.ADDED_FIELDS`` (added later), which take the value given there."""
     if not isinstance(raw, dict):
         raise CheckpointError(f"{file}: config: expected an object of {cls.__name__} fields")
     fields = {f.name: f for f in dataclasses.fields(cls)}
+    # A field added after older files were written takes the value those files meant.
+    raw = {**{k: v for k, v in getattr(cls, "ADDED_FIELDS", {}).items() if k not in raw}, **raw}
     unknown = sorted(set(raw) - set(fields))
     missing = sorted(set(fields) - set(raw))
     if unknown or missing:
@@ -119,10 +124,7 @@ def read_checkpoint(path: str | Path, kind: str, config_cls: type) -> tuple[Any,
     for f in (meta, weights):
         if not f.is_file():
             raise CheckpointError(f"{f}: checkpoint file is missing")
-    try:
-        doc = json.loads(meta.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise CheckpointError(f"{meta}: not valid JSON ({e})") from None
+    doc = parse_json(meta.read_bytes(), meta, CheckpointError)
     if not isinstance(doc, dict) or doc.get("format") != FORMAT_NAME:
         raise CheckpointError(f'{meta}: format: expected "{FORMAT_NAME}"')
     if doc.get("version") != FORMAT_VERSION:
@@ -140,8 +142,25 @@ def read_checkpoint(path: str | Path, kind: str, config_cls: type) -> tuple[Any,
     return config, tensors, doc
 
 
+def build_for_weights(build: Callable[[], torch.nn.Module], tensors: dict[str, torch.Tensor], file: Path):
+    """The module ``build()`` makes, with ``tensors`` loaded. It is first built on the meta device
+    (no memory) and checked against the weights, so a config that asks for a huge model is refused
+    before anything is allocated: the weights file, whose size is real, bounds the model."""
+    with torch.device("meta"):
+        probe = build()
+    _check_fit(probe, tensors, file)
+    module = build()
+    load_module_state(module, tensors, file)
+    return module
+
+
 def load_module_state(module: torch.nn.Module, tensors: dict[str, torch.Tensor], file: Path) -> None:
     """Load weights into ``module``; names or shapes that do not fit are one clear error."""
+    _check_fit(module, tensors, file)
+    module.load_state_dict(tensors)
+
+
+def _check_fit(module: torch.nn.Module, tensors: dict[str, torch.Tensor], file: Path) -> None:
     own = module.state_dict()
     missing = sorted(set(own) - set(tensors))
     unexpected = sorted(set(tensors) - set(own))
@@ -155,7 +174,6 @@ def load_module_state(module: torch.nn.Module, tensors: dict[str, torch.Tensor],
             raise CheckpointError(
                 f"{file}: weight {name}: shape {tuple(t.shape)} does not fit the model's {tuple(own[name].shape)}"
             )
-    module.load_state_dict(tensors)
 
 
 def optimizer_to_tensors(optimizer: torch.optim.Optimizer, prefix: str = "optimizer.") -> tuple[dict, dict]:

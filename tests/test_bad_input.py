@@ -4,6 +4,7 @@ valid logs and checkpoints are mutated at random."""
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import shutil
@@ -98,12 +99,72 @@ def test_a_mutated_manifest_loads_or_fails_in_one_line(pristine, tmp_path_factor
             elif action == "duplicate" and isinstance(parent, list):
                 parent.append(parent[path[-1]])
             else:
-                parent[path[-1]] = data.draw(BAD_VALUES)
+                parent[path[-1]] = copy.deepcopy(data.draw(BAD_VALUES))  # later mutations stay in doc
         except (KeyError, IndexError, TypeError):
             continue  # an earlier mutation removed this place
         paths = [p for p, _ in _paths(doc) if p]
     (log / "manifest.json").write_text(json.dumps(doc))
     _load_or_one_line(log)
+
+
+#: JSON text that json.loads parses into something hostile or refuses with more than JSONDecodeError.
+HOSTILE_JSON = st.one_of(
+    st.sampled_from(["9" * 5000, "-" + "1" * 4400, "1" * 400, "1e999", '"\\ud800"', '"a\\u0000b"', '"\\udfff x"']),
+    st.integers(20, 3000).map(lambda n: "[" * n + "]" * n),
+    st.integers(20, 3000).map(lambda n: '{"a":' * n + "0" + "}" * n),
+)
+
+
+@SETTINGS
+@given(data=st.data())
+def test_hostile_json_anywhere_in_a_manifest_fails_in_one_line(pristine, tmp_path_factory, data):
+    log = Path(shutil.copytree(pristine, tmp_path_factory.mktemp("j") / "tiny"))
+    doc = json.loads((log / "manifest.json").read_text())
+    paths = [p for p, _ in _paths(doc) if p]
+    path = data.draw(st.sampled_from(paths))
+    parent = doc
+    for key in path[:-1]:
+        parent = parent[key]
+    parent[path[-1]] = "@@HOSTILE@@"
+    (log / "manifest.json").write_text(json.dumps(doc).replace('"@@HOSTILE@@"', data.draw(HOSTILE_JSON)))
+    _load_or_one_line(log)
+
+
+def test_hostile_json_is_refused_by_name(tmp_path):
+    from model.jsonio import MAX_DEPTH, parse_json
+
+    for text, expected in [
+        ('{"K": ' + "7" * 5000 + "}", "4300 digits"),
+        ("[" * 5000 + "]" * 5000, "nested deeper"),
+        ('{"a": ' * (MAX_DEPTH + 1) + "0" + "}" * (MAX_DEPTH + 1), "a.a.a"),
+        ('{"rig": {"name": "\\ud800"}}', "rig.name: not valid Unicode text"),
+        ('{"\\udc00": 1}', "(top level): not valid Unicode text"),
+        (b"\xff\xfe{}", "not UTF-8"),
+    ]:
+        with pytest.raises(UserError) as e:
+            parse_json(text, tmp_path / "x.json")
+        assert expected in str(e.value) and str(e.value).startswith(str(tmp_path / "x.json")), str(e.value)
+        assert "\n" not in str(e.value)
+    assert parse_json('{"a": [1, {"b": "ok"}]}', "x.json") == {"a": [1, {"b": "ok"}]}
+
+
+@pytest.mark.parametrize(
+    "edit, field",
+    [
+        (lambda d: d["rig"].pop("T_ego_lidar"), "rig.T_ego_lidar"),
+        (lambda d: d.update(source="a string"), "source"),
+        (lambda d: d.update(source=None), "source"),
+        (lambda d: d.update(name={"a": 1}), "name"),
+    ],
+)
+def test_manifest_fields_of_the_wrong_kind_are_refused(pristine, tmp_path, edit, field):
+    log = Path(shutil.copytree(pristine, tmp_path / "tiny"))
+    doc = json.loads((log / "manifest.json").read_text())
+    assert any(fr.get("lidar") for fr in doc["frames"])  # the tiny log has lidar sweeps
+    edit(doc)
+    (log / "manifest.json").write_text(json.dumps(doc))
+    with pytest.raises(UserError, match=f"manifest.json: {field}: expected"):
+        read_log(log)
 
 
 @SETTINGS
@@ -165,12 +226,30 @@ def test_corrupt_or_mismatched_checkpoints_fail_in_one_line(checkpoint, tmp_path
     else:
         doc = json.loads((folder / "detector.json").read_text())
         key = data.draw(st.sampled_from(sorted(doc["config"])))
-        doc["config"][key] = data.draw(BAD_VALUES)
+        doc["config"][key] = copy.deepcopy(data.draw(BAD_VALUES))
         (folder / "detector.json").write_text(json.dumps(doc))
     try:
         load_detector(folder / "detector")
     except UserError as e:
         assert "\n" not in str(e), str(e)
+
+
+@pytest.mark.parametrize(
+    "field, value", [("embed_dim", 65536), ("ffn_dim", 65536), ("num_queries", 65536), ("num_layers", 65536)]
+)
+def test_a_config_that_asks_for_a_huge_model_is_refused_before_allocating(checkpoint, tmp_path, field, value):
+    import resource
+
+    folder = Path(shutil.copytree(checkpoint, tmp_path / "ckpt"))
+    doc = json.loads((folder / "detector.json").read_text())
+    doc["config"][field] = value
+    (folder / "detector.json").write_text(json.dumps(doc))
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    with pytest.raises(UserError) as e:
+        load_detector(folder / "detector")
+    assert "\n" not in str(e.value) and ("num_layers" in str(e.value) or "does not fit" in str(e.value))
+    # The model is built on the meta device first: a few GB would show in the peak RSS.
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 500_000  # KiB
 
 
 @pytest.mark.parametrize(

@@ -166,3 +166,49 @@ def test_asking_for_a_gpu_that_is_not_there_is_one_line(capsys):
     assert main(["train", "--priors", "none", "--logs", "sample_logs", "--out", "unused", "--device", "cuda"]) == 2
     err = capsys.readouterr().err
     assert "--device: cuda asked for, but torch sees no GPU" in err and err.count("\n") == 1
+
+
+def test_ray_coding_starts_at_the_prior_and_moves_along_the_ray_in_metres(tiny_log):
+    from model.detector.decoder import RAY_SCALES
+    from model.detector.queries import FROM_RAY
+    from model.detector.sampling import project_points
+
+    log = read_log(tiny_log)
+    priors, cams = OracleSource(stand_in_features)(log.frames[0]), camera_tensors(log.rig)
+    torch.manual_seed(0)
+    model = PriorDETR3D(small_config("feat,loc,query")).eval()
+    assert model.config.centre_coding == "ray"
+    _, _, ref_norm, origins, axes = model.initial_queries(priors, cams, None)
+    rays = origins.kind == FROM_RAY
+    assert rays.sum() > 3
+    with torch.no_grad():
+        outputs, trace = model.forward_frame(priors, cams, trace=True)
+        # Block 1 starts where the rays put the queries (the offset's output layer starts at zero).
+        assert torch.allclose(outputs[0]["code"][:, :3], trace.initial_reference, atol=1e-5)
+        model.reg_heads[0][-1].bias[:3] = torch.tensor([1.0, 0.0, 0.0])  # one unit along the ray
+        moved, _ = model.forward_frame(priors, cams)
+    ref = trace.initial_reference
+    step = moved[0]["code"][:, :3] - ref
+    assert torch.allclose(step.norm(dim=-1)[rays], torch.full((int(rays.sum()),), RAY_SCALES[0]), atol=1e-4)
+    # Moving along the axis keeps the query on its ray: it projects onto the same pixel.
+    inside = rays & (ref.abs() < 50).all(dim=-1)
+    for q in torch.nonzero(inside).flatten().tolist():
+        c = int(origins.camera[q])
+        ends = torch.stack([ref[q], ref[q] + step[q]])
+        uv, _ = project_points(ends, cams["K"][c : c + 1], cams["T_cam_ego"][c : c + 1])
+        assert torch.allclose(uv[0, 0], uv[0, 1], atol=1e-2)
+    # The three axes are orthogonal, the second horizontal, scaled to RAY_SCALES metres.
+    gram = axes[rays] @ axes[rays].transpose(1, 2)
+    assert torch.allclose(gram, torch.diag(torch.tensor(RAY_SCALES) ** 2).expand_as(gram), atol=1e-5)
+    assert axes[rays, 1, 2].abs().max() < 1e-6
+
+
+def test_a_config_written_before_centre_coding_existed_reads_as_the_sigmoid_coding(tmp_path):
+    from model.checkpoint import config_from_json, config_to_json
+
+    raw = config_to_json(small_config("feat,loc"))
+    del raw["centre_coding"]
+    config = config_from_json(DetectorConfig, raw, tmp_path / "old.json")
+    assert config.centre_coding == "sigmoid"
+    with pytest.raises(CheckpointError, match="centre_coding"):
+        config_from_json(DetectorConfig, {**raw, "centre_coding": "polar"}, tmp_path / "bad.json")

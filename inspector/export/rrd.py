@@ -29,6 +29,7 @@ from inspector.colours import CLASS_COLORS
 from inspector.export.naming import output_paths
 from inspector.frame_view import DrawOptions, bev_view, result_drawables, shown_predictions
 from inspector.scene import lidar_colors, mosaic_order
+from model.atomic import scratch_file
 from model.classes import CLASS_NAMES
 from model.data.log import Log
 from model.detector.inspection import Inspection
@@ -131,7 +132,7 @@ def export_rrd(
     Path(out).mkdir(parents=True, exist_ok=True)
     for log in logs:
         path = output_paths("rrd", [log.name], variants, Path(out))[0]
-        partial = path.with_name(f".{path.name}.partial")  # renamed into place when complete
+        partial = scratch_file(path)  # renamed into place when complete
         rec = rr.RecordingStream(APP_ID, recording_id=f"{APP_ID}-{log.name}")
         try:
             rec.save(partial, default_blueprint=blueprint(log.rig.camera_names, variants))

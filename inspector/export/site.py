@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import tempfile
 from pathlib import Path
 
 import cv2
@@ -21,7 +20,7 @@ from inspector.export.naming import output_name
 from inspector.export.video import composite
 from inspector.export.viser_recording import record_log
 from inspector.frame_view import DrawOptions
-from model.atomic import atomic_write_bytes, atomic_write_text, replace_directory
+from model.atomic import atomic_write_bytes, atomic_write_text, replace_directory, scratch_folder
 from model.data.log import Log
 from model.detector.inspection import Inspection
 from model.detector.variants import label as variant_label
@@ -46,8 +45,7 @@ def export_web(
 ) -> list[Path]:
     """Write the site into the folder ``out`` (built aside, then moved into place)."""
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    staging = scratch_folder(out)
     try:
         shutil.copyfile(WEB / "index.html", staging / "index.html")
         (staging / "viewer").mkdir()

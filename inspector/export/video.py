@@ -14,6 +14,7 @@ import numpy as np
 from inspector.colours import CAPTION_COLOR
 from inspector.export.naming import output_name
 from inspector.frame_view import DrawOptions, bev_view, camera_tiles, camera_views, result_drawables
+from model.atomic import scratch_file
 from model.data.log import Frame, Log
 from model.detector.inspection import FrameResult, Inspection
 from model.detector.variants import label as variant_label
@@ -52,7 +53,7 @@ def composite(frame: Frame, result: FrameResult | None, variant: str | None, opt
 def write_video(log: Log, inspection: Inspection | None, variant: str | None, path: Path, progress=None) -> Path:
     """``path`` (.mp4, MPEG-4 part 2) of every frame of ``log``, written atomically."""
     path = Path(path)
-    partial = path.with_name(f".{path.name}.partial.mp4")
+    partial = scratch_file(path, ".mp4")  # OpenCV picks the container by the extension
     writer = None
     try:
         for frame in log.frames:

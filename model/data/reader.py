@@ -13,6 +13,7 @@ from model.classes import CLASS_IDS, CLASS_NAMES
 from model.data.codecs import DEPTH_SCALE, FORMAT_NAME, FORMAT_VERSION, MANIFEST, LogFormatError, read_bytes
 from model.data.records import Boxes2D, Camera, Frame, Log, Rig
 from model.geometry import is_rotation
+from model.jsonio import parse_json
 
 _NOT_SHOWN = object()  # ``got`` of a failure that shows no value (JSON null is a value worth showing)
 
@@ -235,10 +236,7 @@ def read_log(path: str | Path) -> Log:
         raise LogFormatError(f"{log_dir}: not a log folder (expected a folder with {MANIFEST})")
     if not manifest.is_file():
         raise LogFormatError(f"{manifest}: manifest is missing (not a priorlens log?)")
-    try:
-        raw = json.loads(read_bytes(manifest).decode("utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise LogFormatError(f"{manifest}: not valid JSON ({e})") from None
+    raw = parse_json(read_bytes(manifest), manifest, LogFormatError)
     f = _Fields(manifest)
     if not isinstance(raw, dict):
         f.fail("(top level)", "a JSON object")
@@ -260,8 +258,15 @@ def read_log(path: str | Path) -> Log:
     indices = [fr.index for fr in frames]
     if indices != sorted(set(indices)):
         f.fail("frames[].index", "strictly increasing frame indices")
+    if rig.T_ego_lidar is None and any(fr.lidar_file is not None for fr in frames):
+        f.fail("rig.T_ego_lidar", "the lidar mount (frames have lidar sweeps)")
     name = raw.get("name", log_dir.name)
-    return Log(path=log_dir, name=str(name), rig=rig, frames=frames, source=raw.get("source", {}))
+    if not isinstance(name, str) or not name:
+        f.fail("name", "a non-empty string", name)
+    source = raw.get("source", {})
+    if not isinstance(source, dict):
+        f.fail("source", "an object (free-form provenance)", source)
+    return Log(path=log_dir, name=name, rig=rig, frames=frames, source=source)
 
 
 def find_logs(paths: list[str]) -> list[Path]:

@@ -5,13 +5,12 @@ from __future__ import annotations
 
 import json
 import shutil
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from model.atomic import atomic_write_text, replace_directory
+from model.atomic import atomic_write_text, replace_directory, scratch_folder
 from model.data.codecs import DEPTH_SCALE, FORMAT_NAME, FORMAT_VERSION, MANIFEST, encode_jpeg, encode_npy, encode_png16
 from model.data.records import Rig
 
@@ -38,7 +37,7 @@ class LogWriter:
         self.name = name
         self.source = source or {}
         self.jpeg_quality = jpeg_quality
-        self.staging = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.", suffix=".staging", dir=self.path.parent))
+        self.staging = scratch_folder(self.path)
         self.frames: list[dict] = []
 
     def _write(self, rel: str, data: bytes) -> str:

@@ -16,10 +16,13 @@ Each of the 6 blocks: self-attention, DETR3D cross-attention (project the refere
 camera and level, bilinear sampling, per camera/level sigmoid weights masked by visibility, sum,
 output projection, plus an encoding of the reference position), FFN; then a head regresses the box
 and the reference point moves to the predicted centre for the next block (iterative refinement).
+The centre offset is coded in metres in each query's own frame (along its camera ray, across it)
+by default, or as DETR3D's inverse-sigmoid offset (``DetectorConfig.centre_coding``).
 """
 
 from __future__ import annotations
 
+import typing
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,6 +33,7 @@ from torch import nn
 from model.checkpoint import check_sizes
 from model.detector.box_coding import decode_boxes
 from model.detector.queries import (
+    FROM_RAY,
     QueryOrigins,
     lidar_reference_points,
     query_prior_inputs,
@@ -64,12 +68,26 @@ class PriorConfig:
         return name_of([p.name for p in PRIORS if getattr(self, p.field)])
 
 
+#: How a block's head moves the reference point to the box centre:
+#: - ``sigmoid``: DETR3D's offset added in the inverse-sigmoid space of ``pc_range`` (one scale,
+#:   about 27-30 m per unit near the ego car, for every axis);
+#: - ``ray``: an offset in metres in each query's own frame. A ray query's axes are its camera ray
+#:   (along, ``RAY_SCALES[0]`` m a unit: the depth it has to find), the horizontal normal to it and
+#:   their normal (``RAY_SCALES[1:]``: the cameras already pin the object across the ray); other
+#:   queries use the ego axes at ``EGO_SCALE`` m a unit. The offset's output layer starts at zero,
+#:   so block 1 starts where the query's prior put it.
+CENTRE_CODINGS = ("sigmoid", "ray")
+RAY_SCALES = (2.5, 0.5, 0.5)
+EGO_SCALE = 2.0
+
+
 @dataclass(frozen=True)
 class DetectorConfig:
     """Sizes of the decoder and its priors. ``pc_range``: (x, y, z) min and max, metres, of the
     normalised reference space; ``ray_step``/``ray_max_depth``: spacing and reach (z-depth, m) of
     the location priors; ``max_rays``: most 2D detections turned into rays per frame;
-    ``lidar_queries``: reference points drawn from the lidar in the ablation."""
+    ``lidar_queries``: reference points drawn from the lidar in the ablation; ``centre_coding``:
+    one of :data:`CENTRE_CODINGS`."""
 
     priors: PriorConfig = field(default_factory=PriorConfig)
     embed_dim: int = 128
@@ -86,9 +104,16 @@ class DetectorConfig:
     ray_max_depth: float = 60.0
     max_rays: int = 40
     lidar_queries: int = 480
+    centre_coding: str = "ray"
+
+    #: Fields added after checkpoints were first written, with the value older files meant.
+    ADDED_FIELDS: typing.ClassVar[dict[str, object]] = {"centre_coding": "sigmoid"}
 
     def __post_init__(self):
-        check_sizes(self, ("embed_dim", "num_heads", "num_layers", "ffn_dim", "num_queries", "feature_channels"))
+        if self.centre_coding not in CENTRE_CODINGS:
+            raise ValueError(f"centre_coding: expected one of {', '.join(CENTRE_CODINGS)}, got {self.centre_coding!r}")
+        check_sizes(self, ("embed_dim", "num_heads", "ffn_dim", "num_queries", "feature_channels"))
+        check_sizes(self, ("num_layers",), 64)  # built one by one: a huge count would take minutes
         check_sizes(self, ("num_levels",), 3)
         check_sizes(self, ("num_classes", "max_rays", "lidar_queries"), 4096)
         if self.embed_dim % self.num_heads:
@@ -244,10 +269,14 @@ class PriorDETR3D(nn.Module):
             self.q_feat = nn.Embedding(config.num_queries, d)
             self.pos_to_ref = mlp(d, d, 3)  # ref = sigmoid(MLP(q_pos))
         self.cls_heads = nn.ModuleList(mlp(d, d, config.num_classes) for _ in range(config.num_layers))
-        # (dx, dy, dz) in the normalised reference space, log l, log w, log h, sin yaw, cos yaw
+        # centre offset (CENTRE_CODINGS), log l, log w, log h, sin yaw, cos yaw
         self.reg_heads = nn.ModuleList(mlp(d, d, 8) for _ in range(config.num_layers))
         for head in self.cls_heads:
             nn.init.constant_(head[-1].bias, -4.6)  # focal-loss prior: sigmoid 0.01
+        if config.centre_coding == "ray":
+            for head in self.reg_heads:  # block 1 starts at the prior's reference point
+                nn.init.zeros_(head[-1].weight[:3])
+                nn.init.zeros_(head[-1].bias[:3])
         self.register_buffer("range_min", torch.tensor(config.pc_range[:3]), persistent=False)
         self.register_buffer(
             "range_size", torch.tensor(config.pc_range[3:]) - torch.tensor(config.pc_range[:3]), persistent=False
@@ -271,8 +300,34 @@ class PriorDETR3D(nn.Module):
 
     # --- queries ---------------------------------------------------------------------------------
 
+    def query_axes(self, ref: torch.Tensor, origins: QueryOrigins, cameras: dict) -> torch.Tensor:
+        """``[Q, 3, 3]``: per query the three axes of its centre offset, scaled to metres a unit
+        (:data:`CENTRE_CODINGS`); ``ref`` [Q, 3] the initial reference points (metres)."""
+        axes = torch.eye(3, device=ref.device).expand(len(ref), 3, 3) * EGO_SCALE
+        rays = (origins.kind == FROM_RAY).to(ref.device)
+        if not bool(rays.any()):
+            return axes
+        centres = cameras["T_ego_cam"][origins.camera.to(ref.device)[rays], :3, 3]  # (r, 3)
+        along = F.normalize(ref[rays] - centres, dim=-1)
+        up = torch.tensor([0.0, 0.0, 1.0], device=ref.device).expand_as(along)
+        side = torch.linalg.cross(up, along)
+        # A ray straight up or down has no horizontal normal; the ego x axis stands in.
+        ego_x = torch.tensor([1.0, 0.0, 0.0], device=ref.device)
+        side = torch.where(side.norm(dim=-1, keepdim=True) > 1e-6, side, ego_x)
+        side = F.normalize(side, dim=-1)
+        normal = torch.linalg.cross(along, side)
+        scales = torch.tensor(RAY_SCALES, device=ref.device)[None, :, None]
+        axes = axes.clone()
+        axes[rays] = torch.stack([along, side, normal], dim=1) * scales
+        return axes
+
     def initial_queries(self, priors: PriorOutputs, cameras: dict, lidar: torch.Tensor | None):
-        """``(q_feat [Q, D], q_pos [Q, D], ref_norm [Q, 3], origins)`` for one frame."""
+        """``(q_feat [Q, D], q_pos [Q, D], ref_norm [Q, 3], origins, axes [Q, 3, 3])`` for one
+        frame (axes: :meth:`query_axes`)."""
+        q_feat, q_pos, ref_norm, origins = self._initial_queries(priors, cameras, lidar)
+        return q_feat, q_pos, ref_norm, origins, self.query_axes(self.denormalise(ref_norm), origins, cameras)
+
+    def _initial_queries(self, priors: PriorOutputs, cameras: dict, lidar: torch.Tensor | None):
         p, cfg = self.config.priors, self.config
         if p.location:
             ref, origins = ray_reference_points(
@@ -350,7 +405,8 @@ class PriorDETR3D(nn.Module):
         image_size = frames[0].priors.image_size
         starts = [self.initial_queries(f.priors, f.cameras, f.lidar) for f in frames]
         counts = [len(s[2]) for s in starts]
-        q, q_pos, ref_norm = (_pad_stack([s[k] for s in starts], max(counts)) for k in range(3))  # (b, q, ...)
+        # (b, q, ...) each
+        q, q_pos, ref_norm, axes = (_pad_stack([s[k] for s in starts], max(counts)) for k in (0, 1, 2, 4))
         valid = torch.arange(q.shape[1], device=q.device)[None, :] < torch.tensor(counts, device=q.device)[:, None]
         padding = None if bool(valid.all()) else ~valid
         if padding is not None:
@@ -366,8 +422,12 @@ class PriorDETR3D(nn.Module):
             q, extra = layer(q, q_pos, padding, ref_norm, ref, features, cameras, image_size, trace == "full")
             logits = cls_head(q)
             reg = reg_head(q)
-            centre_norm = torch.sigmoid(inverse_sigmoid(ref_norm) + reg[..., :3])
-            centre = self.denormalise(centre_norm)
+            if self.config.centre_coding == "ray":
+                centre = ref + torch.einsum("bqi,bqij->bqj", reg[..., :3], axes)
+                centre_norm = self.normalise(centre)
+            else:
+                centre_norm = torch.sigmoid(inverse_sigmoid(ref_norm) + reg[..., :3])
+                centre = self.denormalise(centre_norm)
             code = torch.cat([centre, reg[..., 3:]], dim=-1)
             boxes = decode_boxes(code)
             outputs.append({"logits": logits, "code": code, "boxes": boxes, "valid": valid})

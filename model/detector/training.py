@@ -22,7 +22,7 @@ import torch
 import torch.distributed as dist
 from tqdm import tqdm
 
-from model.checkpoint import checkpoint_paths, load_module_state, read_checkpoint, save_checkpoint
+from model.checkpoint import build_for_weights, checkpoint_paths, read_checkpoint, save_checkpoint
 from model.data.log import Log
 from model.detector.decoder import DetectorConfig, FrameInputs, PriorDETR3D, camera_tensors
 from model.detector.losses import SetCriterion
@@ -226,6 +226,5 @@ def train_detector(
 def load_detector(path: str | Path) -> tuple[PriorDETR3D, dict]:
     """A trained decoder in eval mode, and its checkpoint document."""
     config, tensors, doc = read_checkpoint(path, DETECTOR_KIND, DetectorConfig)
-    model = PriorDETR3D(config)
-    load_module_state(model, tensors, checkpoint_paths(path)[0])
+    model = build_for_weights(lambda: PriorDETR3D(config), tensors, checkpoint_paths(path)[0])
     return model.eval(), doc

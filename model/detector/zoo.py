@@ -16,6 +16,7 @@ from model.atomic import atomic_write_text
 from model.checkpoint import checkpoint_paths, save_half_copy
 from model.detector.variants import ALL_VARIANTS, OVERFIT, slug
 from model.errors import UserError
+from model.jsonio import parse_json
 
 SHIPPED = Path("sample_logs/checkpoints")
 
@@ -46,10 +47,10 @@ def overfit_history(folder: str | Path, priors: str) -> dict | None:
     path = overfit_history_path(folder, priors)
     if not path.is_file():
         return None
-    try:
-        return json.loads(path.read_text())["history"]
-    except (json.JSONDecodeError, KeyError, TypeError):
-        raise UserError(f"{path}: expected a JSON object with a 'history' of training losses") from None
+    doc = parse_json(path.read_bytes(), path)
+    if not isinstance(doc, dict) or not isinstance(doc.get("history"), dict):
+        raise UserError(f"{path}: expected a JSON object with a 'history' of training losses")
+    return doc["history"]
 
 
 def ship(runs: str | Path, dest: str | Path) -> list[Path]:

@@ -37,7 +37,8 @@ class BackboneConfig:
     num_classes: int = 2
 
     def __post_init__(self):
-        check_sizes(self, ("widths", "blocks", "fpn_channels", "head_channels"), 4096)
+        check_sizes(self, ("widths", "fpn_channels", "head_channels"), 4096)
+        check_sizes(self, ("blocks",), 64)  # built one by one: a huge count would take minutes
         check_sizes(self, ("num_classes",), 64)
         if len(self.widths) != 5 or len(self.blocks) != 4:
             raise ValueError(f"widths/blocks: expected 5 widths and 4 block counts, got {self.widths}, {self.blocks}")

@@ -20,7 +20,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 from tqdm import tqdm
 
-from model.checkpoint import checkpoint_paths, load_module_state, read_checkpoint, save_checkpoint
+from model.checkpoint import build_for_weights, checkpoint_paths, read_checkpoint, save_checkpoint
 from model.data.log import Log, open_logs
 from model.errors import UserError
 from model.priors.backbone import BackboneConfig, MultiTaskBackbone
@@ -203,8 +203,7 @@ def train_backbone(
 def load_backbone(path: str | Path) -> tuple[MultiTaskBackbone, dict]:
     """A trained backbone in eval mode, and its checkpoint document (config, history)."""
     config, tensors, doc = read_checkpoint(path, BACKBONE_KIND, BackboneConfig)
-    model = MultiTaskBackbone(config)
-    load_module_state(model, tensors, checkpoint_paths(path)[0])
+    model = build_for_weights(lambda: MultiTaskBackbone(config), tensors, checkpoint_paths(path)[0])
     return model.eval(), doc
 
 
