@@ -35,7 +35,7 @@ from inspector.tabs.query import QueryTab
 from inspector.tabs.view_tab import Layers, ModelPanel, Playback
 from inspector.tabs.what_ifs import WhatIfs
 from model.data.log import Log, find_logs, read_log
-from model.detector.inspection import FrameResult, Inspection, WhatIf
+from model.detector.inspection import CACHE_BYTES, FrameResult, Inspection, WhatIf
 from model.detector.variants import ALL_PRIORS
 from model.detector.zoo import SHIPPED, available
 from model.errors import UserError
@@ -317,9 +317,11 @@ def serve(
     host: str = "127.0.0.1",
     port: int = 8080,
     block: bool = True,
+    cache_bytes: int = CACHE_BYTES,
 ) -> viser.ViserServer | None:
     """Serve the inspector on the logs named by ``logs`` (see :func:`find_logs`) with the decoders
-    in ``checkpoints`` (``None``: logs only).
+    in ``checkpoints`` (``None``: logs only); ``cache_bytes`` bounds the memory of the cached
+    priors and decoder results.
 
     With ``block`` it plays frames until interrupted (Ctrl-C) and stops the server; without, it
     returns the server (with ``server.views``, the live :class:`ClientView` of each tab) for the
@@ -337,7 +339,7 @@ def serve(
         raise UserError(f"logs: none of {', '.join(logs)} could be opened")
     inspection = None
     if checkpoints is not None and available(checkpoints):
-        inspection = Inspection(backbone or Path(checkpoints) / "backbone", checkpoints)
+        inspection = Inspection(backbone or Path(checkpoints) / "backbone", checkpoints, cache_bytes=cache_bytes)
         for e in inspection.validate():  # every checkpoint is loaded before the URL is printed
             print(f"priorlens: warning: skipped a decoder: {e}", file=sys.stderr)
         if not inspection.variants:

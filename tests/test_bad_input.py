@@ -26,8 +26,9 @@ from model.errors import UserError
 from tests.conftest import small_config, write_tiny_log
 
 REPO = Path(__file__).resolve().parents[1]
+#: ``make test`` runs 500 cases of every reader (issue: hostile input).
 SETTINGS = settings(
-    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow]
+    max_examples=500, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow]
 )
 
 
@@ -272,3 +273,59 @@ def test_bad_flags_exit_2_with_one_line_and_no_traceback(args, tmp_path):
     lines = [line for line in done.stderr.splitlines() if line.strip()]
     errors = [line for line in lines if line.startswith("priorlens") and ": error:" in line]
     assert len(errors) == 1 and errors[0] == lines[-1], done.stderr  # argparse's usage may come first
+
+
+def test_damaged_images_are_refused_and_the_decoders_print_nothing(pristine, tmp_path, capfd):
+    from model.data.codecs import read_jpeg, read_png16
+
+    log = Path(shutil.copytree(pristine, tmp_path / "tiny"))
+    jpeg = sorted(log.rglob("*.jpg"))[0]
+    png = sorted(log.rglob("*.png"))[0]
+    assert read_jpeg(jpeg).ndim == 3 and read_png16(png).ndim == 2
+    raw = jpeg.read_bytes()
+    middle = len(raw) // 2
+    jpeg.write_bytes(raw[:middle] + bytes([raw[middle] ^ 0xFF, 0xFF, 0xD9]) + raw[middle + 3 :])
+    raw = png.read_bytes()
+    png.write_bytes(raw[:40] + bytes([raw[40] ^ 0xFF]) + raw[41:])
+    for path, read in ((jpeg, read_jpeg), (png, read_png16)):
+        with pytest.raises(UserError, match=f"{path.name}: (JPEG|PNG) (is damaged|does not decode)"):
+            read(path)
+    out, err = capfd.readouterr()
+    assert out == "" and err == ""  # libjpeg's, libpng's and OpenCV's warnings are caught
+    done = subprocess.run(
+        [sys.executable, "-m", "inspector.cli", "info", str(log)], cwd=REPO, capture_output=True, text=True, timeout=120
+    )
+    assert done.returncode == 2 and len(done.stderr.strip().splitlines()) == 1, done.stderr
+
+
+NPY_SHAPES = st.one_of(
+    st.tuples(st.integers(-5, 2**62), st.sampled_from([3, 4])),
+    st.lists(st.integers(-(2**40), 2**62), max_size=4).map(tuple),
+    st.just((2**31, 2**31)),
+)
+NPY_DTYPES = st.sampled_from(["<f4", "<f2", ">f4", "|O", "<c16", "<f8", "|u1", "x", "<U9", "V8", "[('a', '<f4')]"])
+
+
+@SETTINGS
+@given(shape=NPY_SHAPES, descr=NPY_DTYPES, fortran=st.booleans(), body=st.binary(max_size=256), raw=st.booleans())
+def test_hostile_npy_headers_fail_in_one_line_without_allocating(tmp_path_factory, shape, descr, fortran, body, raw):
+    import resource
+
+    from model.data.codecs import read_lidar
+
+    quoted = descr if descr.startswith("[") else repr(descr)
+    header = f"{{'descr': {quoted}, 'fortran_order': {fortran}, 'shape': {shape!r}, }}"
+    if raw:  # a header that need not even be a dict
+        header = header[: len(header) // 2]
+    text = header.encode("latin1") + b" " * (63 - (len(header) + 10) % 64) + b"\n"
+    path = tmp_path_factory.mktemp("npy") / "sweep.npy"
+    path.write_bytes(b"\x93NUMPY\x01\x00" + len(text).to_bytes(2, "little") + text + body)
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    try:
+        points = read_lidar(path)
+        assert (
+            points.ndim == 2 and points.shape[1] == 4 and points.nbytes <= 3 * len(body)
+        )  # float16 [P, 3] becomes float32 [P, 4]
+    except UserError as e:
+        assert "\n" not in str(e) and str(e).startswith(str(path)), str(e)
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 200_000  # KiB

@@ -96,6 +96,22 @@ def test_bounded_lru_keeps_the_most_recent():
     assert len(lru) == 2 and lru.get("b") is None and lru.get("a") == 1 and lru.get("c") == 3
 
 
+def test_bounded_lru_keeps_to_its_budget_of_bytes():
+    from model.detector.inspection import payload_bytes
+
+    mb = 2**20
+    shared = torch.zeros(mb // 4)  # 1 MB
+    assert payload_bytes({"a": shared, "b": [shared[:10], (np.zeros(mb, np.uint8)[5:],)]}) == 2 * mb
+    lru = BoundedLRU(100, max_bytes=3 * mb)
+    for k in range(5):
+        lru.put(k, {"t": torch.zeros(mb // 4)})
+    assert len(lru) == 3 and lru.bytes == 3 * mb and lru.get(1) is None and lru.get(4) is not None
+    lru.put("big", torch.zeros(2 * mb))  # 8 MB alone: over the budget, but the newest stays
+    assert len(lru) == 1 and lru.get("big") is not None and lru.bytes == 8 * mb
+    lru.put("big", torch.zeros(1))  # replacing an entry gives its bytes back
+    assert lru.bytes == 4
+
+
 def test_evaluating_a_log_gives_each_variant_its_ap(inspection, tiny_log):
     log = read_log(tiny_log)
     seen = []

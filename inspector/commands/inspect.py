@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from model.errors import UserError
+
 
 def add(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("inspect", help="serve the browser inspector on logs (default: the sample logs)")
@@ -17,11 +19,21 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-model", action="store_true", help="show the logs only, without the detector")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1; others print a warning)")
     p.add_argument("--port", type=int, default=8080)
+    p.add_argument(
+        "--cache-mb",
+        type=int,
+        default=None,
+        help="memory budget of the cached priors and decoder results, MB (default 1024)",
+    )
 
     p.set_defaults(func=run)
 
 
 def run(a: argparse.Namespace) -> int:
     from inspector.app import serve
+    from model.detector.inspection import CACHE_BYTES
 
-    return serve(a.logs, None if a.no_model else a.checkpoints, a.backbone, host=a.host, port=a.port)
+    if a.cache_mb is not None and a.cache_mb < 16:
+        raise UserError(f"--cache-mb: expected at least 16 (MB), got {a.cache_mb}")
+    cache = CACHE_BYTES if a.cache_mb is None else a.cache_mb << 20
+    return serve(a.logs, None if a.no_model else a.checkpoints, a.backbone, host=a.host, port=a.port, cache_bytes=cache)

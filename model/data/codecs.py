@@ -5,6 +5,10 @@ its images, depth and instance maps and lidar points. Every decoding problem is 
 from __future__ import annotations
 
 import io
+import os
+import sys
+import tempfile
+import threading
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -73,6 +77,46 @@ def read_bytes(path: Path, max_bytes: int = MAX_FILE_BYTES) -> bytes:
     return data
 
 
+#: What libjpeg and libpng print when they decode damaged data anyway (C code writes these to
+#: file descriptor 2, past Python).
+_DAMAGE_PREFIXES = ("Corrupt JPEG", "Premature end", "Bogus", "Invalid", "Unsupported marker", "libpng")
+_DECODE_LOCK = threading.Lock()
+_capture: list = []  # one scratch file, made on first use
+
+
+def _imdecode(path: Path, data: bytes, flags: int, what: str) -> np.ndarray:
+    """``cv2.imdecode`` with the C libraries' messages caught instead of printed: a decoder that
+    reports damage is an error, so a corrupt image is refused rather than shown half grey."""
+    with _DECODE_LOCK:
+        if not _capture:
+            _capture.append(tempfile.TemporaryFile())  # noqa: SIM115 (kept open for the process)
+        capture = _capture[0]
+        capture.seek(0)
+        capture.truncate()
+        sys.stderr.flush()
+        saved = os.dup(2)
+        try:
+            os.dup2(capture.fileno(), 2)
+            img = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        capture.seek(0)
+        said = capture.read().decode("utf-8", "replace")
+    lines = [line.strip() for line in said.splitlines() if line.strip()]
+    damage = [line for line in lines if line.startswith(_DAMAGE_PREFIXES)]
+    # OpenCV's own log lines ("[ WARN:0@...] global grfmt_png.cpp ...") are the decode's too.
+    others = [line for line in lines if line not in damage and not line.startswith(("[ WARN", "[ERROR", "[ INFO"))]
+    if others:  # another thread's output that fell into the window: pass it on
+        os.write(2, ("\n".join(others) + "\n").encode())
+    if damage:
+        shown = "".join(c if c.isprintable() else "?" for c in damage[0])[:100]
+        raise LogFormatError(f"{path}: {what} is damaged (the decoder says: {shown})")
+    if img is None:
+        raise LogFormatError(f"{path}: {what} does not decode")
+    return img
+
+
 def read_jpeg(path: Path) -> np.ndarray:
     """Decode a JPEG to RGB ``[H, W, 3]`` uint8; a truncated or corrupt file is an error."""
     data = read_bytes(path)
@@ -80,9 +124,7 @@ def read_jpeg(path: Path) -> np.ndarray:
         raise LogFormatError(f"{path}: not a JPEG (no start-of-image marker)")
     if data.rstrip(b"\x00")[-2:] != b"\xff\xd9":
         raise LogFormatError(f"{path}: truncated JPEG (no end-of-image marker)")
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-    if img is None:
-        raise LogFormatError(f"{path}: JPEG does not decode")
+    img = _imdecode(path, data, cv2.IMREAD_COLOR, "JPEG")
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
@@ -93,9 +135,7 @@ def read_png16(path: Path) -> np.ndarray:
         raise LogFormatError(f"{path}: not a PNG")
     if b"IEND" not in data[-12:]:
         raise LogFormatError(f"{path}: truncated PNG (no IEND chunk)")
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise LogFormatError(f"{path}: PNG does not decode")
+    img = _imdecode(path, data, cv2.IMREAD_UNCHANGED, "PNG")
     if img.ndim != 2 or img.dtype != np.uint16:
         raise LogFormatError(f"{path}: expected a single-channel 16-bit PNG, got {img.dtype} {img.shape}")
     return img

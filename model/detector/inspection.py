@@ -38,30 +38,69 @@ from model.priors.sources import BackboneSource
 PRIOR_FRAMES = 24
 #: Decoder results that stay in memory (frame x variant x what-ifs).
 TRACES = 96
+#: Bytes of tensors and arrays the two caches may hold together, by default (``--cache-mb``):
+#: a third for the backbone's priors, the rest for decoder results.
+CACHE_BYTES = 1024 * 2**20
 #: Ground truth within this range (metres) is what the matcher pairs queries with, as in training.
 TARGET_RANGE = 60.0
 
 
-class BoundedLRU:
-    """A dict that keeps its ``capacity`` most recently used entries and drops the rest."""
+def payload_bytes(value) -> int:
+    """Bytes of the tensors and arrays reachable from ``value`` (dataclasses, dicts, lists,
+    tuples), each storage counted once: what holding ``value`` keeps in memory, near enough."""
+    seen: set[int] = set()
+    total = 0
+    stack = [value]
+    while stack:
+        v = stack.pop()
+        if isinstance(v, torch.Tensor):
+            storage = v.untyped_storage()
+            if storage.data_ptr() not in seen:
+                seen.add(storage.data_ptr())
+                total += storage.nbytes()
+        elif isinstance(v, np.ndarray):
+            base = v if v.base is None else v.base
+            if isinstance(base, np.ndarray) and id(base) not in seen:
+                seen.add(id(base))
+                total += base.nbytes
+        elif dataclasses.is_dataclass(v) and not isinstance(v, type):
+            stack.extend(getattr(v, f.name) for f in dataclasses.fields(v))
+        elif isinstance(v, dict):
+            stack.extend(v.values())
+        elif isinstance(v, (list, tuple)):
+            stack.extend(v)
+    return total
 
-    def __init__(self, capacity: int):
+
+class BoundedLRU:
+    """A dict that keeps its most recently used entries, at most ``capacity`` of them and at most
+    ``max_bytes`` of their :func:`payload_bytes`, and drops the rest (the newest entry always
+    stays, even alone over the budget)."""
+
+    def __init__(self, capacity: int, max_bytes: int | None = None):
         if capacity < 1:
             raise ValueError(f"capacity: expected at least 1, got {capacity}")
         self.capacity = capacity
-        self._items: OrderedDict = OrderedDict()
+        self.max_bytes = max_bytes
+        self.bytes = 0
+        self._items: OrderedDict = OrderedDict()  # key -> (value, bytes)
 
     def get(self, key):
         if key not in self._items:
             return None
         self._items.move_to_end(key)
-        return self._items[key]
+        return self._items[key][0]
 
     def put(self, key, value) -> None:
-        self._items[key] = value
-        self._items.move_to_end(key)
-        while len(self._items) > self.capacity:
-            self._items.popitem(last=False)
+        if key in self._items:
+            self.bytes -= self._items.pop(key)[1]
+        size = payload_bytes(value) if self.max_bytes is not None else 0
+        self._items[key] = (value, size)
+        self.bytes += size
+        while len(self._items) > 1 and (
+            len(self._items) > self.capacity or (self.max_bytes is not None and self.bytes > self.max_bytes)
+        ):
+            self.bytes -= self._items.popitem(last=False)[1][1]
 
     def __len__(self) -> int:
         return len(self._items)
@@ -161,24 +200,34 @@ class FrameResult:
 
 class Inspection:
     """The decoders of every available variant over one backbone, with bounded caches of recent
-    frames' priors (:data:`PRIOR_FRAMES`) and decoder results (:data:`TRACES`). Thread-safe: one
-    frame is computed at a time."""
+    frames' priors (:data:`PRIOR_FRAMES`) and decoder results (:data:`TRACES`), both within one
+    budget of bytes. Thread-safe: one frame is computed at a time."""
+
+    @property
+    def cached_bytes(self) -> int:
+        """Bytes the two caches hold now (a result's priors may share tensors with the priors
+        cache and are then counted twice: the budget errs on the safe side)."""
+        return self._priors.bytes + self._results.bytes
 
     def __init__(
         self,
         backbone: str | Path,
         checkpoints: str | Path | dict[str, Path],
         detectors: dict[str, Detector] | None = None,
+        cache_bytes: int = CACHE_BYTES,
     ):
         """``checkpoints``: a folder of shipped decoders or variant -> checkpoint; ``detectors``:
-        further detectors by name (any :class:`Detector`), shown after the decoder variants."""
+        further detectors by name (any :class:`Detector`), shown after the decoder variants;
+        ``cache_bytes``: the memory budget of the two caches together (:data:`CACHE_BYTES`)."""
+        if cache_bytes < 1:
+            raise ValueError(f"cache_bytes: expected a positive number of bytes, got {cache_bytes}")
         self.source = BackboneSource(backbone)
         self.oracle = OracleSource(self.source.features)
         self.checkpoints = available(checkpoints) if isinstance(checkpoints, (str, Path)) else dict(checkpoints)
         self._models: dict[str, Detector] = dict(detectors or {})
         self._plugged = list(detectors or {})
-        self._priors = BoundedLRU(PRIOR_FRAMES)
-        self._results = BoundedLRU(TRACES)
+        self._priors = BoundedLRU(PRIOR_FRAMES, cache_bytes // 3)
+        self._results = BoundedLRU(TRACES, cache_bytes - cache_bytes // 3)
         self._matcher = HungarianMatcher()
         self._lock = threading.RLock()
 
