@@ -329,3 +329,66 @@ def test_hostile_npy_headers_fail_in_one_line_without_allocating(tmp_path_factor
     except UserError as e:
         assert "\n" not in str(e) and str(e).startswith(str(path)), str(e)
     assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 200_000  # KiB
+
+
+ANY_TEXT = st.text(st.characters(codec=None, exclude_categories=()), max_size=300)
+
+
+@SETTINGS
+@given(name=st.one_of(ANY_TEXT, st.sampled_from(["..", "../../x", "/etc/passwd", "a/../../b", ".hidden", "\x00"])))
+def test_any_name_from_a_file_becomes_one_safe_component_inside_out(name):
+    from inspector.export.naming import EXPORTS, MAX_STEM, output_paths, safe_name
+
+    stem = safe_name(name)
+    assert stem and len(stem) <= MAX_STEM and not stem.startswith(".") and stem.isascii() and stem.isprintable()
+    assert "/" not in stem and "\\" not in stem and stem not in (".", "..")
+    out = Path("/srv/out")
+    for fmt in EXPORTS:
+        for path in output_paths(fmt, [name], ["feat,loc,query", "none"], out):
+            assert path == out or path.parent == out, path
+
+
+SYMLINK_AIMS = st.sampled_from(
+    ["fifo", "/dev/zero", "/dev/urandom", "/dev/null", "outside", "folder", "dangling", "loop"]
+)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(aim=SYMLINK_AIMS, which=st.sampled_from(["image", "depth", "lidar"]), hops=st.integers(1, 3))
+def test_symlinks_out_of_the_log_or_to_special_files_fail_in_one_line(pristine, tmp_path_factory, aim, which, hops):
+    import os
+
+    root = tmp_path_factory.mktemp("s")
+    log = Path(shutil.copytree(pristine, root / "tiny"))
+    doc = json.loads((log / "manifest.json").read_text())
+    frame = doc["frames"][0]
+    rel = {"image": next(iter(frame["images"].values())), "depth": next(iter(frame.get("depth", {}).values()), None)}
+    rel["lidar"] = frame.get("lidar")
+    if rel[which] is None:
+        return
+    victim = log / rel[which]
+    if aim == "fifo":
+        os.mkfifo(log / "fifo")
+        target = log / "fifo"
+    elif aim == "outside":
+        target = root / victim.name
+        target.write_bytes(victim.read_bytes())
+    elif aim == "folder":
+        target = log / "images"
+    elif aim == "dangling":
+        target = log / "nothing-here"
+    elif aim == "loop":
+        target = victim.with_name("loop")
+        target.symlink_to(victim)
+    else:
+        target = Path(aim)
+    victim.unlink()
+    for k in range(hops - 1):  # a chain of links inside the log
+        hop = log / f"hop{k}"
+        hop.symlink_to(target)
+        target = hop
+    victim.symlink_to(target)
+    opened = read_log(log)
+    with pytest.raises(UserError) as e:
+        opened.validate_files()
+    assert "\n" not in str(e.value) and victim.name in str(e.value), str(e.value)
