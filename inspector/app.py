@@ -208,7 +208,9 @@ class ClientView:
         if self.shared.inspection is None or not variant:
             return None
         frame = self.log.frames[self.state.frame]
-        return self.shared.inspection.run(frame, variant, self.state.what)
+        # The sampling locations and attention weights are drawn only for a selected query.
+        full = self.state.query >= 0 and variant == self.state.variant
+        return self.shared.inspection.run(frame, variant, self.state.what, full=full)
 
     def _frame_images(self) -> tuple[list[np.ndarray], list[np.ndarray]]:
         """The camera images of the current frame and their labelled, scaled view tiles (read

@@ -59,7 +59,13 @@ def test_runs_are_cached_per_frame_variant_and_what_if(inspection, tiny_log):
     other = inspection.run(frame, "feat,loc,query", WhatIf(blank_depth=True))
     assert not other.cached
     layers = inspection.model("feat,loc,query").config.num_layers
-    assert len(first.trace.layers) == layers and first.trace.layers[0].uv is not None  # full trace
+    # The cheap trace by default; the full one (sampling locations, weights) on request, after
+    # which it also serves the cheap request.
+    assert len(first.trace.layers) == layers and first.trace.layers[0].uv is None and not first.full
+    full = inspection.run(frame, "feat,loc,query", full=True)
+    assert not full.cached and full.full and full.trace.layers[0].weights is not None
+    assert inspection.run(frame, "feat,loc,query").trace is full.trace
+    assert torch.equal(full.trace.layers[-1].boxes, first.trace.layers[-1].boxes)
     with pytest.raises(UserError, match="no checkpoint for the variant 'feat,query'"):
         inspection.run(frame, "feat,query")
 

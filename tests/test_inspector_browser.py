@@ -101,6 +101,14 @@ def test_toggle_a_prior_move_the_layer_and_step_a_frame(server, tiny_log, tmp_pa
             )  # the tiny log's images differ per frame
             assert view.nodes["refs"].points.shape[1] == 3
             page.screenshot(path=str(shots / "inspector-frame-1.png"))
+
+            # The cheap trace is drawn until a query is picked; then the full one, with its
+            # attention weights in the Query tab (vanilla: its learned queries are always there).
+            view.set_variant("none")
+            assert not view.result().full and len(view.result().trace.origins)
+            view.query_tab.number.value = 0
+            wait_until(lambda: "Attention weights" in view.query_tab.info.content)
+            assert view.result().full
         finally:
             browser.close()
 

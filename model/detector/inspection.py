@@ -176,7 +176,8 @@ def apply_what_ifs(priors: PriorOutputs, cameras: tuple[str, ...], what: WhatIf)
 class FrameResult:
     """One decoder run on one frame.
 
-    ``priors``: what the decoder saw (after the what-ifs); ``trace``: the full trace; ``predictions``:
+    ``priors``: what the decoder saw (after the what-ifs); ``trace``: its trace (full on request,
+    :meth:`Inspection.run`); ``predictions``:
     the best (query, class) pairs of the last block (:func:`postprocess`: ``boxes`` [K, 7],
     ``scores`` [K], ``classes`` [K], ``queries`` [K]); ``match_gt`` [Q]: per query the index into
     the frame's boxes that the Hungarian matcher gives it (-1: none) and ``match_cost`` [Q] its cost
@@ -191,6 +192,11 @@ class FrameResult:
     match_cost: np.ndarray
     decoder_ms: float
     cached: bool = field(default=False)
+
+    @property
+    def full(self) -> bool:
+        """Whether the trace has the sampling locations and attention weights."""
+        return bool(self.trace.layers) and self.trace.layers[0].uv is not None
 
     def outcomes(self, frame: Frame, min_score: float) -> dict[str, np.ndarray]:
         """True and false positives and misses at BEV IoU 0.1 (:func:`frame_outcomes`)."""
@@ -281,18 +287,22 @@ class Inspection:
             base = self.oracle.with_features(frame, base.features)
         return apply_what_ifs(base, frame.rig.camera_names, what)
 
-    def run(self, frame: Frame, variant: str, what: WhatIf = WhatIf(), remember: bool = True) -> FrameResult:
-        """Decoder output and full trace of ``frame`` under ``variant`` and ``what`` (cached;
-        ``remember=False`` leaves the cache as it was, for sweeps over many frames)."""
+    def run(
+        self, frame: Frame, variant: str, what: WhatIf = WhatIf(), remember: bool = True, full: bool = False
+    ) -> FrameResult:
+        """Decoder output and trace of ``frame`` under ``variant`` and ``what`` (cached;
+        ``remember=False`` leaves the cache as it was, for sweeps over many frames). ``full`` asks
+        for the full trace (sampling locations and attention weights, :class:`LayerTrace`), which
+        only a view of one query reads; a cached full result also serves the cheap request."""
         key = (str(frame.log_dir), frame.index, variant, what)
         with self._lock:
             result = self._results.get(key)
-            if result is not None:
+            if result is not None and (result.full or not full):
                 return dataclasses.replace(result, cached=True)
             detector = self.model(variant)
             priors = self.priors(frame, what)
             start = time.perf_counter()
-            outputs, trace = run_on_frame(detector, frame, priors, trace="full")
+            outputs, trace = run_on_frame(detector, frame, priors, trace="full" if full else True)
             decoder_ms = 1000 * (time.perf_counter() - start)
             last = outputs[-1]
             match_gt, match_cost = self._match(frame, last)
