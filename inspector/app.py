@@ -26,6 +26,7 @@ import viser
 from inspector import decoder_scene as ds
 from inspector.frame_view import DrawOptions, bev_view, camera_tiles, camera_views, result_drawables
 from inspector.panels import compare_summary, variant_label
+from inspector.prefetch import Prefetcher
 from inspector.scene import frame_summary
 from inspector.scene_nodes import SceneNodes, Visible
 from inspector.tabs.camera_panel import CameraPanel
@@ -67,6 +68,7 @@ class Shared:
     errors: list[str]
     inspection: Inspection | None
     lock: threading.RLock = field(default_factory=threading.RLock)
+    prefetch: Prefetcher | None = None  # prepares the frames a playing tab shows next
 
 
 def open_logs_tolerantly(paths: list[str]) -> tuple[list[Log], list[str], list[str]]:
@@ -134,9 +136,23 @@ class ClientView:
         return self.shared.logs[self.state.log]
 
     def timed(self, name: str, fn) -> None:
+        """Handle a user's action (prefetching waits meanwhile) and record how long it took."""
         start = time.perf_counter()
-        fn()
+        if self.shared.prefetch is None:
+            fn()
+        else:
+            with self.shared.prefetch.user_action():
+                fn()
         self.timings.setdefault(name, []).append(1000 * (time.perf_counter() - start))
+
+    def prefetch(self, frames: list[int]) -> None:
+        """Ask for the frames at ``frames`` (positions in the log) to be prepared in the
+        background under the current variant (and the compared one) and what-ifs."""
+        if self.shared.prefetch is None or not self.state.variant:
+            return
+        variants = [v for v in (self.state.variant, self.state.compare) if v]
+        jobs = [(self.log.frames[i], v) for i in frames for v in variants]
+        self.shared.prefetch.request(self.client.client_id, jobs, self.state.what)
 
     def set_log_by_name(self, name: str) -> None:
         """Only the logs the server was started with can be opened: a name from the browser is
@@ -346,7 +362,7 @@ def serve(
             print(f"priorlens: warning: skipped a decoder: {e}", file=sys.stderr)
         if not inspection.variants:
             inspection = None
-    shared = Shared(opened, names, errors, inspection)
+    shared = Shared(opened, names, errors, inspection, prefetch=Prefetcher(inspection) if inspection else None)
     if not is_loopback(host):
         print(
             f"priorlens: warning: serving on {host}: anyone who can reach this address can use the inspector",
@@ -371,7 +387,7 @@ def serve(
                     view.tick(time.monotonic())
                 except Exception as e:  # a closing tab must not stop playback for the others
                     print(f"priorlens: warning: playback: {e}", file=sys.stderr)
-            time.sleep(0.05)
+            time.sleep(0.02)
 
     variants = ", ".join(inspection.variants) if inspection else "none"
     print(
@@ -380,8 +396,13 @@ def serve(
     )
     if not block:
         threading.Thread(target=play_forever, daemon=True).start()
+        if shared.prefetch is not None:  # the caller's stop() ends the prefetching too
+            stop_server = server.stop
+            server.stop = lambda: (shared.prefetch.stop(), stop_server())[-1]  # type: ignore[method-assign]
         return server
     try:
         play_forever()
     finally:
+        if shared.prefetch is not None:
+            shared.prefetch.stop()
         server.stop()

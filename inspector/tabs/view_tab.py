@@ -43,7 +43,10 @@ class Playback:
             self.playing = gui.add_checkbox("Play", initial_value=False)
             self.fps = gui.add_slider("FPS", min=1, max=10, step=1, initial_value=2)
             self.info = gui.add_markdown("")
-        self._last_step = 0.0
+        self._clock: tuple[float, float] | None = None  # (start time, fps) of the current play
+        self._advanced = 0  # frames advanced since the clock started
+        self.shown = 0  # frames shown while playing
+        self.dropped = 0  # frames skipped to keep time
 
     def step(self, delta: int) -> None:
         self.frame_slider.value = (self.view.state.frame + delta) % len(self.view.log)  # calls set_frame
@@ -53,10 +56,30 @@ class Playback:
         self.frame_slider.value = 0
 
     def tick(self, now: float) -> None:
-        """Step when playing and a frame period has passed."""
-        if self.playing.value and now - self._last_step >= 1.0 / self.fps.value:
-            self._last_step = now
-            self.step(1)
+        """While playing, show the frame the wall clock is at (``fps`` from where play started):
+        when drawing cannot keep up, frames are skipped (counted in ``dropped``) rather than
+        playback falling behind; the frames ahead are prepared in the background."""
+        if not self.playing.value:
+            self._clock = None
+            return
+        fps = float(self.fps.value)
+        if self._clock is None or self._clock[1] != fps:
+            self._clock, self._advanced = (now, fps), 0
+            self.view.prefetch(self._ahead(1))
+            return
+        behind = int((now - self._clock[0]) * fps) - self._advanced
+        if behind < 1:
+            return
+        self._advanced += behind
+        self.dropped += behind - 1
+        self.shown += 1
+        self.step(behind)
+        self.view.prefetch(self._ahead(behind))
+
+    def _ahead(self, stride: int) -> list[int]:
+        """The positions of the next frames playback will show, ``stride`` apart."""
+        n = len(self.view.log)
+        return [(self.view.state.frame + k * stride) % n for k in range(1, 4)]
 
 
 class ModelPanel:

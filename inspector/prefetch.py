@@ -1,0 +1,104 @@
+"""Frames prepared ahead of playback, in the background, without ever delaying a click.
+
+While a tab plays, the frames it will show next are computed by one worker thread into the
+:class:`Inspection`'s caches (the backbone's priors, then the decoder's result), so that the step
+finds them ready. The work is bounded and yields:
+
+- at most ``depth`` jobs wait; a tab's new request replaces what it asked for before;
+- a job starts only when no tab is handling a user's action (:meth:`Prefetcher.user_action`),
+  and between the backbone and the decoder the worker checks again: a click waits at most for the
+  one half-job already running;
+- a result is prepared with the cheap trace, as the view draws it by default.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import deque
+from contextlib import contextmanager
+from dataclasses import dataclass
+
+from model.data.log import Frame
+from model.detector.inspection import Inspection, WhatIf
+
+
+@dataclass(frozen=True)
+class Job:
+    owner: int  # the tab that asked
+    frame: Frame
+    variant: str
+    what: WhatIf
+
+
+class Prefetcher:
+    """One background worker that fills ``inspection``'s caches with the frames tabs will show."""
+
+    def __init__(self, inspection: Inspection, depth: int = 4):
+        if depth < 1:
+            raise ValueError(f"depth: expected at least 1, got {depth}")
+        self.inspection = inspection
+        self.depth = depth
+        self.done = 0  # jobs completed, for tests and benchmarks
+        self._jobs: deque[Job] = deque()
+        self._busy = 0  # user actions in progress
+        self._cond = threading.Condition()
+        self._stopped = False
+        self._thread = threading.Thread(target=self._work, name="priorlens-prefetch", daemon=True)
+        self._thread.start()
+
+    @contextmanager
+    def user_action(self):
+        """Wrap the handling of a user's action: no prefetch job starts while one runs."""
+        with self._cond:
+            self._busy += 1
+        try:
+            yield
+        finally:
+            with self._cond:
+                self._busy -= 1
+                self._cond.notify_all()
+
+    def request(self, owner: int, jobs: list[tuple[Frame, str]], what: WhatIf) -> None:
+        """Prepare the (frame, variant) pairs of ``jobs`` (in order) under ``what`` for the tab
+        ``owner``, dropping what that tab asked for before; at most ``depth`` jobs wait in all."""
+        with self._cond:
+            kept = [j for j in self._jobs if j.owner != owner]
+            new = [Job(owner, f, v, what) for f, v in jobs[: self.depth]]
+            self._jobs = deque((kept + new)[-self.depth :])
+            self._cond.notify_all()
+
+    def pending(self) -> int:
+        with self._cond:
+            return len(self._jobs)
+
+    def stop(self) -> None:
+        with self._cond:
+            self._stopped = True
+            self._jobs.clear()
+            self._cond.notify_all()
+        self._thread.join(timeout=5)
+
+    def _next(self) -> Job | None:
+        """The next job once no user action runs; None when stopped."""
+        with self._cond:
+            while not self._stopped and (not self._jobs or self._busy):
+                self._cond.wait()
+            return None if self._stopped else self._jobs.popleft()
+
+    def _idle(self) -> bool:
+        """Wait until no user action runs; False when stopped."""
+        with self._cond:
+            while not self._stopped and self._busy:
+                self._cond.wait()
+            return not self._stopped
+
+    def _work(self) -> None:
+        while (job := self._next()) is not None:
+            try:
+                self.inspection.backbone_priors(job.frame)
+                if self._idle():
+                    self.inspection.run(job.frame, job.variant, job.what)
+            except Exception:  # noqa: BLE001 (the tab computes it again when shown, and reports then)
+                pass
+            with self._cond:
+                self.done += 1

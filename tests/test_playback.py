@@ -1,0 +1,126 @@
+"""Playback keeps time (frames are skipped, counted, when drawing cannot keep up) and the frames
+ahead are prepared in the background without ever running while a user's action is handled."""
+
+from __future__ import annotations
+
+import contextlib
+import time
+
+import pytest
+
+from inspector.prefetch import Prefetcher
+from inspector.tabs.view_tab import Playback
+from model.data.log import read_log
+from model.detector.inspection import Inspection, WhatIf
+from tests.conftest import write_small_zoo, write_tiny_log
+
+
+class _Handle:
+    def __init__(self, value=None):
+        self.value, self.callbacks = value, []
+
+    def on_update(self, fn):
+        self.callbacks.append(fn)
+
+    on_click = on_update
+
+
+class _Gui:
+    """The few GUI calls Playback makes, as plain values."""
+
+    def add_folder(self, _label):
+        return contextlib.nullcontext()
+
+    def add_slider(self, _label, min, max, step, initial_value):  # noqa: A002 (viser's names)
+        return _Handle(initial_value)
+
+    def add_button_group(self, _label, _options):
+        return _Handle()
+
+    def add_checkbox(self, _label, initial_value):
+        return _Handle(initial_value)
+
+    def add_markdown(self, content):
+        return _Handle(content)
+
+
+class _View:
+    """A tab whose frame changes when the slider is set."""
+
+    def __init__(self, frames: int):
+        self.log = list(range(frames))
+        self.shared = type("Shared", (), {"logs": [self.log], "names": ["log"]})()
+        self.state = type("State", (), {"frame": 0})()
+        self.asked: list[list[int]] = []
+
+    def prefetch(self, frames):
+        self.asked.append(frames)
+
+
+def _playback(view: _View) -> Playback:
+    playback = Playback(_Gui(), view)
+
+    def step(delta):  # what the slider's callback does: set the frame (and draw)
+        view.state.frame = (view.state.frame + delta) % len(view.log)
+
+    playback.step = step
+    return playback
+
+
+def test_playback_shows_the_frame_the_clock_is_at_and_counts_the_skipped_ones():
+    view = _View(frames=7)
+    playback = _playback(view)
+    playback.playing.value, playback.fps.value = True, 10
+    playback.tick(0.0)  # play starts: the clock is set, the next frames are asked for
+    assert view.state.frame == 0 and view.asked[-1] == [1, 2, 3]
+    playback.tick(0.05)  # not yet a frame period
+    assert view.state.frame == 0
+    playback.tick(0.1)  # one period: the next frame
+    assert view.state.frame == 1 and playback.dropped == 0
+    playback.tick(0.45)  # 3.5 periods later: frame 4, two skipped to keep time
+    assert view.state.frame == 4 and playback.dropped == 2 and playback.shown == 2
+    assert view.asked[-1] == [(4 + 3 * k) % 7 for k in (1, 2, 3)]  # ahead at the stride shown
+    playback.tick(0.9)  # round the end of the log: wraps, and keeps counting
+    assert view.state.frame == 9 % 7 and playback.shown == 3 and playback.dropped == 6
+    playback.fps.value = 2  # a new rate restarts the clock from where it is
+    playback.tick(1.0)
+    playback.tick(1.4)
+    assert view.state.frame == 2
+    playback.tick(1.5)
+    assert view.state.frame == 3 and playback.dropped == 6
+    playback.playing.value = False
+    playback.tick(5.0)
+    assert view.state.frame == 3
+
+
+@pytest.fixture(scope="module")
+def inspection(tmp_path_factory):
+    root = tmp_path_factory.mktemp("prefetch")
+    zoo = write_small_zoo(root / "zoo", ("none", "feat,loc"))
+    return Inspection(zoo / "backbone", zoo), read_log(write_tiny_log(root / "log", frames=3))
+
+
+def test_the_prefetcher_fills_the_cache_but_never_while_a_user_action_runs(inspection):
+    inspection, log = inspection
+    prefetch = Prefetcher(inspection, depth=2)
+    try:
+        with prefetch.user_action():
+            prefetch.request(1, [(f, "none") for f in log.frames], WhatIf())
+            assert prefetch.pending() == 2  # bounded: the third job is not kept
+            time.sleep(0.5)
+            assert prefetch.done == 0  # nothing starts while the user's action runs
+        deadline = time.monotonic() + 60
+        while prefetch.done < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert prefetch.done == 2 and prefetch.pending() == 0
+        assert inspection.run(log.frames[0], "none").cached and inspection.run(log.frames[1], "none").cached
+        assert not inspection.run(log.frames[2], "feat,loc").cached
+        # A tab's new request replaces what it asked before; another tab's stays.
+        with prefetch.user_action():
+            prefetch.request(1, [(log.frames[2], "none")], WhatIf())
+            prefetch.request(2, [(log.frames[0], "feat,loc")], WhatIf())
+            prefetch.request(1, [(log.frames[1], "feat,loc")], WhatIf())
+            assert [(j.owner, j.variant) for j in prefetch._jobs] == [(2, "feat,loc"), (1, "feat,loc")]
+    finally:
+        prefetch.stop()
+    assert not prefetch._thread.is_alive()
