@@ -83,10 +83,12 @@ def main() -> None:
     print(f"{'frames':>7} {'RSS MB':>8} {'cached MB':>10}")
     for shown, rss, cached in curve:
         print(f"{shown:>7} {rss:>8.0f} {cached:>10.0f}")
+    summary = {}
     at_200 = next((rss for shown, rss, _ in curve if shown >= 200), None)
     if at_200:
         last = curve[-1][1]
         peak = max(rss for shown, rss, _ in curve if shown >= 200)
+        summary = {"rss_mb_at_200": at_200, "rss_mb_end": last, "growth_after_200": peak / at_200 - 1}
         print(
             f"RSS at frame 200 {at_200:.0f} MB, at the end {last:.0f} MB ({last / at_200 - 1:+.0%}), "
             f"peak after 200 {peak:.0f} MB ({peak / at_200 - 1:+.0%}); target within +20 %"
@@ -97,7 +99,8 @@ def main() -> None:
     except OSError:
         pass
     if a.json:
-        Path(a.json).write_text(json.dumps([dict(zip(("frames", "rss_mb", "cached_mb"), c)) for c in curve]) + "\n")
+        points = [dict(zip(("frames", "rss_mb", "cached_mb"), c)) for c in curve]
+        Path(a.json).write_text(json.dumps({"curve": points, **summary}, indent=1) + "\n")
     if a.png:
         import numpy as np
 

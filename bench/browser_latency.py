@@ -1,0 +1,216 @@
+"""The inspector as its user feels it: from a click in Chromium to the page showing the result.
+
+Debian's Chromium, driven by Playwright, opens the inspector on a sample log with all shipped
+decoders. In the page, a capturing listener notes the time of each pointer or key press, and a
+MutationObserver the time each of the two view images (the camera mosaic and the BEV, sent in the
+same batch as the 3D scene's changes) gets a new picture. A change's latency is from the press to
+the moment both images have changed. Measured:
+
+- a prior toggle (the *Query priors* checkbox; the backbone's output is cached),
+- a layer change (the *Decoder layer* slider, one key press),
+- a frame step to a frame not seen before (*next ▶*),
+- a what-if edit (*Blank the depth map*, on and off);
+
+then playback (*Play*) at 2 and 10 FPS over 30 frames: frames shown per second in the page and
+frames dropped to keep time (the server's count); and, with ``--long-log``, the server's RSS after
+playing a 200-frame log twice at 10 FPS.
+
+usage: python bench/browser_latency.py [--log LOG] [--rounds N] [--long-log LOG] [--json OUT]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from playwright.sync_api import sync_playwright
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from inspector.app import serve  # noqa: E402
+from inspector.export.viser_recording import free_port  # noqa: E402
+
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--disable-background-networking",
+]
+BUDGETS_MS = {"prior toggle": 100.0, "layer change": 100.0, "frame step": 300.0, "what-if edit": None}
+
+#: In the page: press times, and per view image the times it got a new picture.
+PROBE = """() => {
+  window.__presses = [];
+  window.__changes = [];
+  for (const kind of ['pointerdown', 'keydown'])
+    document.addEventListener(kind, () => window.__presses.push(performance.now()), true);
+  const seen = new WeakMap();
+  const note = (img) => {
+    if (!img.src.startsWith('blob:') || img.naturalWidth === 0) return;
+    if (seen.get(img) === img.src) return;
+    seen.set(img, img.src);
+    window.__changes.push([img.width > 0 && img.width === img.height ? 'bev' : 'cameras', performance.now()]);
+  };
+  // A picture counts once it has loaded (decoded), not when its URL is set.
+  document.addEventListener('load', (e) => { if (e.target.tagName === 'IMG') note(e.target); }, true);
+}"""
+
+
+def _wait_both(page, since: float, timeout_s: float = 30.0) -> float | None:
+    """Milliseconds from the press at ``since`` until both images changed after it."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        changes = page.evaluate("() => window.__changes")
+        after = {}
+        for name, t in changes:
+            if t > since and name not in after:
+                after[name] = t
+        if len(after) == 2:
+            return max(after.values()) - since
+        time.sleep(0.01)
+    return None
+
+
+def _press(page, action) -> float | None:
+    """Do ``action`` and return its latency (ms), from the page's own press time."""
+    before = page.evaluate("() => window.__presses.length")
+    action()
+    deadline = time.monotonic() + 10
+    while page.evaluate("() => window.__presses.length") == before and time.monotonic() < deadline:
+        time.sleep(0.005)
+    since = page.evaluate(f"() => window.__presses[{before}]")
+    return _wait_both(page, since) if since is not None else None
+
+
+def _settle(page, quiet_s: float = 0.4) -> None:
+    """Wait until no image has changed for ``quiet_s``."""
+    last = -1
+    while True:
+        n = page.evaluate("() => window.__changes.length")
+        if n == last:
+            return
+        last = n
+        time.sleep(quiet_s)
+
+
+def _slider_thumb(page, label: str):
+    slider_id = page.locator("label", has_text=label).first.get_attribute("for")
+    return page.locator(f'[id="{slider_id}"] [role="slider"]')
+
+
+def rss_mb() -> float:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def _play(page, view, fps: int, frames: int) -> dict:
+    """Play at ``fps`` until ``frames`` have been shown; frames per second seen in the page."""
+    playback = view.playback
+    playback.fps.value = fps
+    shown, dropped = playback.shown, playback.dropped
+    start = page.evaluate("() => performance.now()")
+    page.get_by_label("Play").click()
+    deadline = time.monotonic() + frames / fps * 4 + 30
+    while playback.shown - shown < frames and time.monotonic() < deadline:
+        time.sleep(0.05)
+    page.get_by_label("Play").click()
+    end = page.evaluate("() => performance.now()")
+    pictures = [t for name, t in page.evaluate("() => window.__changes") if name == "cameras" and start < t <= end]
+    seconds = (end - start) / 1000
+    return {
+        "fps_asked": fps,
+        "frames_shown": playback.shown - shown,
+        "dropped": playback.dropped - dropped,
+        "shown_per_s_page": len(pictures) / seconds if seconds > 0 else float("nan"),
+        "seconds": seconds,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--log", default="sample_logs/test-000000")
+    ap.add_argument("--checkpoints", default="sample_logs/checkpoints")
+    ap.add_argument("--rounds", type=int, default=8, help="presses of each kind")
+    ap.add_argument("--long-log", default=None, help="a 200-frame log to play twice (RSS)")
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args()
+    logs = [a.log] + ([a.long_log] if a.long_log else [])
+    server = serve(logs, a.checkpoints, host="127.0.0.1", port=free_port(), block=False)
+    rows, playback, memory = {}, [], {}
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
+            page = browser.new_page(viewport={"width": 1400, "height": 900})
+            page.goto(f"http://127.0.0.1:{server.get_port()}")
+            deadline = time.monotonic() + 60
+            while not server.views and time.monotonic() < deadline:
+                time.sleep(0.1)
+            view = next(iter(server.views.values()))
+            if view.shared.inspection is None or "feat,loc" not in view.shared.inspection.variants:
+                sys.exit(f"browser_latency: error: {a.checkpoints}: expected the feat,loc and feat,loc,query decoders")
+            page.evaluate(PROBE)
+            page.get_by_text("next ▶").wait_for(timeout=60_000)
+            _settle(page, 1.0)
+            times: dict[str, list[float]] = {k: [] for k in BUDGETS_MS}
+            thumb = _slider_thumb(page, "Decoder layer")
+            for i in range(a.rounds):
+                if view.state.frame >= len(view.log) - 1:
+                    break
+                times["frame step"].append(_press(page, lambda: page.get_by_text("next ▶").click()))
+                _settle(page)
+                times["prior toggle"].append(_press(page, lambda: page.get_by_label("Query priors").click()))
+                _settle(page)
+                thumb.focus()
+                key = "ArrowLeft" if i % 2 == 0 else "ArrowRight"
+                times["layer change"].append(_press(page, lambda k=key: thumb.press(k)))
+                _settle(page)
+            page.get_by_role("tab", name="What-ifs").click()
+            for _ in range(a.rounds):
+                times["what-if edit"].append(_press(page, lambda: page.get_by_label("Blank the depth map").click()))
+                _settle(page)
+            page.get_by_role("tab", name="View").click()
+            for name, t in times.items():
+                ok = np.array([x for x in t if x is not None])
+                rows[name] = {
+                    "p50_ms": float(np.percentile(ok, 50)) if len(ok) else float("nan"),
+                    "p95_ms": float(np.percentile(ok, 95)) if len(ok) else float("nan"),
+                    "presses": len(t),
+                    "no_change": sum(x is None for x in t),
+                    "budget_ms": BUDGETS_MS[name],
+                }
+            for fps in (2, 10):
+                playback.append(_play(page, view, fps, 30))
+            if a.long_log:
+                view.playback.log_dropdown.value = view.shared.names[1]  # as choosing it in the dropdown
+                _settle(page)
+                n = len(view.log)
+                for _ in range(2):
+                    _play(page, view, 10, n)
+                memory = {"frames": n, "rss_mb_after_two_plays": rss_mb()}
+            browser.close()
+    finally:
+        server.stop()
+    print(f"inspector latency in Chromium, click to both view images changed, {a.log}")
+    print(f"{'change':<14} {'p50 ms':>8} {'p95 ms':>8} {'budget':>8} {'presses':>8}")
+    for name, r in rows.items():
+        budget = f"{r['budget_ms']:.0f}" if r["budget_ms"] else "-"
+        print(f"{name:<14} {r['p50_ms']:>8.1f} {r['p95_ms']:>8.1f} {budget:>8} {r['presses']:>8}")
+    print(f"{'play':<14} {'asked':>8} {'shown/s':>8} {'dropped':>8} {'frames':>8}")
+    for r in playback:
+        print(f"{'':<14} {r['fps_asked']:>8} {r['shown_per_s_page']:>8.2f} {r['dropped']:>8} {r['frames_shown']:>8}")
+    if memory:
+        rss = memory["rss_mb_after_two_plays"]
+        print(f"server RSS after playing a {memory['frames']}-frame log twice: {rss:.0f} MB")
+    if a.json:
+        Path(a.json).write_text(json.dumps({"latency": rows, "playback": playback, "memory": memory}, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
