@@ -9,6 +9,7 @@ pixel centres at integers.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import cv2
@@ -79,34 +80,49 @@ def bev_layers(
 
 
 def _fixed(points: np.ndarray) -> np.ndarray:
-    return np.round(points * (1 << SUBPIXEL)).astype(np.int32)
+    """cv2 fixed-point pixels, C-ordered (cv2 refuses strided polygons)."""
+    return np.ascontiguousarray(np.round(points * (1 << SUBPIXEL)).astype(np.int32))
 
 
-def draw_bev(layers: BevLayers, size: int = BEV_SIZE, query_radius: int = 3) -> np.ndarray:
-    """The BEV image ``[size, size, 3]`` uint8 RGB: range rings every 10 m (the 50 m evaluation
-    range brighter), rays, ground truth filled, predictions outlined, query circles on top with
-    the best-scored drawn last."""
+@functools.lru_cache(maxsize=4)
+def _background(size: int) -> np.ndarray:
+    """The empty BEV: range rings every 10 m (the 50 m evaluation range brighter). Drawn once per
+    size; callers copy it."""
     img = np.full((size, size, 3), BEV_BACKGROUND, np.uint8)
     centre = bev_pixels(np.zeros(2), size)
     per_metre = size / (2 * BEV_RANGE)
     for r in range(10, int(BEV_RANGE) + 1, 10):
         color = RANGE_RING_COLOR if r == MAX_RANGE else RING_COLOR
         cv2.circle(img, tuple(_fixed(centre)), int(r * per_metre * (1 << SUBPIXEL)), color, 1, cv2.LINE_AA, SUBPIXEL)
+    img.flags.writeable = False
+    return img
+
+
+def _colours(colors: np.ndarray) -> list[tuple[int, int, int]]:
+    return [tuple(c) for c in np.asarray(colors, np.uint8).reshape(-1, 3).tolist()]
+
+
+def draw_bev(layers: BevLayers, size: int = BEV_SIZE, query_radius: int = 3) -> np.ndarray:
+    """The BEV image ``[size, size, 3]`` uint8 RGB: range rings every 10 m (the 50 m evaluation
+    range brighter), rays, ground truth filled, predictions outlined, query circles on top with
+    the best-scored drawn last."""
+    img = _background(size).copy()
     if len(layers.rays):  # faint, so that dozens of rays do not hide what lies under them
         rays = img.copy()
-        for seg, color in zip(layers.rays, layers.ray_colors):
-            cv2.line(rays, *map(tuple, _fixed(seg)), tuple(int(c) for c in color), 1, cv2.LINE_AA, SUBPIXEL)
+        for (a, b), color in zip(_fixed(layers.rays).tolist(), _colours(layers.ray_colors)):
+            cv2.line(rays, a, b, color, 1, cv2.LINE_AA, SUBPIXEL)
         img = cv2.addWeighted(rays, RAY_OPACITY, img, 1 - RAY_OPACITY, 0)
     ego = bev_pixels(bev_polygons(EGO_BOX[None])[0], size)
     cv2.fillPoly(img, [_fixed(ego)], BEV_EGO_COLOR, cv2.LINE_AA, SUBPIXEL)
     if len(layers.gt):
         fill = img.copy()
-        for poly, color in zip(layers.gt, layers.gt_colors):
-            cv2.fillPoly(fill, [_fixed(poly)], tuple(int(c) for c in color), cv2.LINE_AA, SUBPIXEL)
+        for poly, color in zip(_fixed(layers.gt), _colours(layers.gt_colors)):
+            cv2.fillPoly(fill, [poly], color, cv2.LINE_AA, SUBPIXEL)
         img = cv2.addWeighted(fill, 0.55, img, 0.45, 0)
-    for poly, color in zip(layers.predictions, layers.pred_colors):
-        cv2.polylines(img, [_fixed(poly)], True, tuple(int(c) for c in color), 1, cv2.LINE_AA, SUBPIXEL)
+    for poly, color in zip(_fixed(layers.predictions), _colours(layers.pred_colors)):
+        cv2.polylines(img, [poly], True, color, 1, cv2.LINE_AA, SUBPIXEL)
     order = np.argsort(layers.query_scores, kind="stable")
-    for (x, y), color in zip(layers.query_centres[order], score_colormap(layers.query_scores[order])):
-        cv2.circle(img, (int(round(x)), int(round(y))), query_radius, tuple(int(c) for c in color), 1, cv2.LINE_AA)
+    centres = np.round(layers.query_centres[order]).astype(np.int64).reshape(-1, 2).tolist()
+    for (x, y), color in zip(centres, _colours(score_colormap(layers.query_scores[order]))):
+        cv2.circle(img, (x, y), query_radius, color, 1, cv2.LINE_AA)
     return img

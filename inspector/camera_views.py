@@ -108,14 +108,19 @@ def _bgr(color) -> tuple[int, int, int]:
     return tuple(int(c) for c in color)
 
 
-def _draw_segments(tile: np.ndarray, segments: np.ndarray, colors: np.ndarray, width: int) -> None:
-    """Fixed-point segments ``[E, 2, 2]`` drawn with one cv2 call per distinct colour."""
+def _draw_segments(
+    tile: np.ndarray, segments: np.ndarray, colors: np.ndarray, width: int, shift: int = SUBPIXEL, aa: bool = True
+) -> None:
+    """Fixed-point polylines ``[E, V, 2]`` drawn with one cv2 call per distinct colour."""
     if not len(segments):
         return
-    unique, inverse = np.unique(np.asarray(colors, np.uint8).reshape(-1, 3), axis=0, return_inverse=True)
-    inverse = inverse.reshape(-1)
-    for k, color in enumerate(unique):
-        cv2.polylines(tile, list(segments[inverse == k]), False, _bgr(color), width, cv2.LINE_AA, SUBPIXEL)
+    rgb = np.asarray(colors, np.uint8).reshape(-1, 3).astype(np.int64)
+    keys = (rgb[:, 0] << 16) | (rgb[:, 1] << 8) | rgb[:, 2]  # one integer a colour: a fast unique
+    unique, inverse = np.unique(keys, return_inverse=True)
+    segments = np.ascontiguousarray(segments, np.int32)
+    for k, key in enumerate(unique.tolist()):
+        color = (key >> 16, (key >> 8) & 255, key & 255)
+        cv2.polylines(tile, list(segments[inverse == k]), False, color, width, cv2.LINE_AA if aa else cv2.LINE_8, shift)
 
 
 def camera_tile(image: np.ndarray, label: str, tile_width: int = 320) -> np.ndarray:
@@ -133,20 +138,23 @@ def draw_overlays(tile: np.ndarray, layers: CameraLayers, scale: float) -> np.nd
     tile = tile.copy()
     _draw_segments(tile, _to_tile(layers.gt_edges, scale), layers.gt_colors, 2)
     _draw_segments(tile, _to_tile(layers.pred_edges, scale), layers.pred_colors, 1)
-    for box, color in zip(layers.prior_boxes, layers.prior_colors):
+    if len(layers.prior_boxes):
         # xyxy are the outer edges of the box's pixels (half-integers); draw on the pixels inside.
-        x0, y0 = np.round((box[:2] + 0.5) * scale).astype(int)
-        x1, y1 = np.round((box[2:] + 0.5) * scale).astype(int) - 1
-        lx, ly = max(2, (x1 - x0) // 4), max(2, (y1 - y0) // 4)
-        corners = np.array(
+        box = np.asarray(layers.prior_boxes, np.float64).reshape(-1, 4)
+        x0, y0 = np.round((box[:, :2] + 0.5) * scale).astype(int).T
+        x1, y1 = (np.round((box[:, 2:] + 0.5) * scale).astype(int) - 1).T
+        lx, ly = np.maximum(2, (x1 - x0) // 4), np.maximum(2, (y1 - y0) // 4)
+        corners = np.stack(
             [
                 [[x0 + lx, y0], [x0, y0], [x0, y0 + ly]],
                 [[x1 - lx, y0], [x1, y0], [x1, y0 + ly]],
                 [[x0 + lx, y1], [x0, y1], [x0, y1 - ly]],
                 [[x1 - lx, y1], [x1, y1], [x1, y1 - ly]],
             ]
-        )
-        cv2.polylines(tile, list(corners.astype(np.int32)), False, _bgr(color), 1)
+        )  # [4 corners, 3 points, 2, P]
+        marks = corners.transpose(3, 0, 1, 2).reshape(-1, 3, 2)  # [P * 4, 3, 2]
+        colours = np.repeat(np.asarray(layers.prior_colors, np.uint8).reshape(-1, 3), 4, axis=0)
+        _draw_segments(tile, marks, colours, 1, shift=0, aa=False)
     for (x, y), color in zip(_to_tile(layers.points, scale), np.asarray(layers.point_colors).tolist()):
         cv2.circle(tile, (int(x), int(y)), 2 << SUBPIXEL, color, -1, cv2.LINE_AA, SUBPIXEL)
     for x, y in _to_tile(layers.samples, scale):
