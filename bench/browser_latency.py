@@ -1,9 +1,9 @@
 """The inspector as its user feels it: from a click in Chromium to the page showing the result.
 
 Debian's Chromium, driven by Playwright, opens the inspector on a sample log with all shipped
-decoders. In the page, a capturing listener notes the time of each pointer or key press, and a
-MutationObserver the time each of the two view images (the camera mosaic and the BEV, sent in the
-same batch as the 3D scene's changes) gets a new picture. A change's latency is from the press to
+decoders. In the page, capturing listeners note the time of each pointer or key press and the time each of
+the two view images (the camera mosaic and the BEV, sent in the same batch as the 3D scene's
+changes) has loaded a new picture. A change's latency is from the press to
 the moment both images have changed. Measured:
 
 - a prior toggle (the *Query priors* checkbox; the backbone's output is cached),
@@ -27,20 +27,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-from playwright.sync_api import sync_playwright
+from common import inspector_tab, rss_mb
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-from inspector.app import serve  # noqa: E402
-from inspector.export.viser_recording import free_port  # noqa: E402
-
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--use-angle=swiftshader",
-    "--enable-unsafe-swiftshader",
-    "--disable-background-networking",
-]
 BUDGETS_MS = {"prior toggle": 100.0, "layer change": 100.0, "frame step": 300.0, "what-if edit": None}
 
 #: In the page: press times, and per view image the times it got a new picture.
@@ -103,13 +91,6 @@ def _slider_thumb(page, label: str):
     return page.locator(f'[id="{slider_id}"] [role="slider"]')
 
 
-def rss_mb() -> float:
-    for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024
-    return float("nan")
-
-
 def _play(page, view, fps: int, frames: int) -> dict:
     """Play at ``fps`` until ``frames`` have been shown; frames per second seen in the page."""
     playback = view.playback
@@ -142,61 +123,49 @@ def main() -> None:
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
     logs = [a.log] + ([a.long_log] if a.long_log else [])
-    server = serve(logs, a.checkpoints, host="127.0.0.1", port=free_port(), block=False)
     rows, playback, memory = {}, [], {}
-    try:
-        with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
-            page = browser.new_page(viewport={"width": 1400, "height": 900})
-            page.goto(f"http://127.0.0.1:{server.get_port()}")
-            deadline = time.monotonic() + 60
-            while not server.views and time.monotonic() < deadline:
-                time.sleep(0.1)
-            view = next(iter(server.views.values()))
-            if view.shared.inspection is None or "feat,loc" not in view.shared.inspection.variants:
-                sys.exit(f"browser_latency: error: {a.checkpoints}: expected the feat,loc and feat,loc,query decoders")
-            page.evaluate(PROBE)
-            page.get_by_text("next ▶").wait_for(timeout=60_000)
-            _settle(page, 1.0)
-            times: dict[str, list[float]] = {k: [] for k in BUDGETS_MS}
-            thumb = _slider_thumb(page, "Decoder layer")
-            for i in range(a.rounds):
-                if view.state.frame >= len(view.log) - 1:
-                    break
-                times["frame step"].append(_press(page, lambda: page.get_by_text("next ▶").click()))
-                _settle(page)
-                times["prior toggle"].append(_press(page, lambda: page.get_by_label("Query priors").click()))
-                _settle(page)
-                thumb.focus()
-                key = "ArrowLeft" if i % 2 == 0 else "ArrowRight"
-                times["layer change"].append(_press(page, lambda k=key: thumb.press(k)))
-                _settle(page)
-            page.get_by_role("tab", name="What-ifs").click()
-            for _ in range(a.rounds):
-                times["what-if edit"].append(_press(page, lambda: page.get_by_label("Blank the depth map").click()))
-                _settle(page)
-            page.get_by_role("tab", name="View").click()
-            for name, t in times.items():
-                ok = np.array([x for x in t if x is not None])
-                rows[name] = {
-                    "p50_ms": float(np.percentile(ok, 50)) if len(ok) else float("nan"),
-                    "p95_ms": float(np.percentile(ok, 95)) if len(ok) else float("nan"),
-                    "presses": len(t),
-                    "no_change": sum(x is None for x in t),
-                    "budget_ms": BUDGETS_MS[name],
-                }
-            for fps in (2, 10):
-                playback.append(_play(page, view, fps, 30))
-            if a.long_log:
-                view.playback.log_dropdown.value = view.shared.names[1]  # as choosing it in the dropdown
-                _settle(page)
-                n = len(view.log)
-                for _ in range(2):
-                    _play(page, view, 10, n)
-                memory = {"frames": n, "rss_mb_after_two_plays": rss_mb()}
-            browser.close()
-    finally:
-        server.stop()
+    with inspector_tab(logs, a.checkpoints) as (_, page, view):
+        if view.shared.inspection is None or "feat,loc" not in view.shared.inspection.variants:
+            sys.exit(f"browser_latency: error: {a.checkpoints}: expected the feat,loc and feat,loc,query decoders")
+        page.evaluate(PROBE)
+        page.get_by_text("next ▶").wait_for(timeout=60_000)
+        _settle(page, 1.0)
+        times: dict[str, list[float]] = {k: [] for k in BUDGETS_MS}
+        thumb = _slider_thumb(page, "Decoder layer")
+        for i in range(a.rounds):
+            if view.state.frame >= len(view.log) - 1:
+                break
+            times["frame step"].append(_press(page, lambda: page.get_by_text("next ▶").click()))
+            _settle(page)
+            times["prior toggle"].append(_press(page, lambda: page.get_by_label("Query priors").click()))
+            _settle(page)
+            thumb.focus()
+            key = "ArrowLeft" if i % 2 == 0 else "ArrowRight"
+            times["layer change"].append(_press(page, lambda k=key: thumb.press(k)))
+            _settle(page)
+        page.get_by_role("tab", name="What-ifs").click()
+        for _ in range(a.rounds):
+            times["what-if edit"].append(_press(page, lambda: page.get_by_label("Blank the depth map").click()))
+            _settle(page)
+        page.get_by_role("tab", name="View").click()
+        for name, t in times.items():
+            ok = np.array([x for x in t if x is not None])
+            rows[name] = {
+                "p50_ms": float(np.percentile(ok, 50)) if len(ok) else float("nan"),
+                "p95_ms": float(np.percentile(ok, 95)) if len(ok) else float("nan"),
+                "presses": len(t),
+                "no_change": sum(x is None for x in t),
+                "budget_ms": BUDGETS_MS[name],
+            }
+        for fps in (2, 10):
+            playback.append(_play(page, view, fps, 30))
+        if a.long_log:
+            view.playback.log_dropdown.value = view.shared.names[1]  # as choosing it in the dropdown
+            _settle(page)
+            n = len(view.log)
+            for _ in range(2):
+                _play(page, view, 10, n)
+            memory = {"frames": n, "rss_mb_after_two_plays": rss_mb()}
     print(f"inspector latency in Chromium, click to both view images changed, {a.log}")
     print(f"{'change':<14} {'p50 ms':>8} {'p95 ms':>8} {'budget':>8} {'presses':>8}")
     for name, r in rows.items():

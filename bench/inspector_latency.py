@@ -15,24 +15,11 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
-from playwright.sync_api import sync_playwright
+from common import inspector_tab
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-from inspector.app import serve  # noqa: E402
-from inspector.export.viser_recording import free_port  # noqa: E402
-
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--use-angle=swiftshader",
-    "--enable-unsafe-swiftshader",
-    "--disable-background-networking",
-]
 BUDGETS_MS = {"prior toggle": 100.0, "layer": 100.0, "frame": 300.0}
 
 
@@ -43,30 +30,16 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
-    server = serve([a.log], a.checkpoints, host="127.0.0.1", port=free_port(), block=False)
-    try:
-        with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
-            page = browser.new_page()
-            page.goto(f"http://127.0.0.1:{server.get_port()}")
-            deadline = time.monotonic() + 60
-            while not server.views and time.monotonic() < deadline:
-                time.sleep(0.1)
-            view = next(iter(server.views.values()))
-            if view.shared.inspection is None or "feat,loc" not in view.shared.inspection.variants:
-                sys.exit(
-                    f"inspector_latency: error: {a.checkpoints}: expected the feat,loc and feat,loc,query decoders"
-                )
-            view.timings.clear()
-            layers = int(view.model_panel.layer_slider.max)
-            for i in range(min(a.steps, len(view.log) - 1)):
-                view.playback.step(1)
-                query = view.model_panel.prior_boxes["query"]
-                query.value = not query.value
-                view.model_panel.layer_slider.value = layers - 1 - i % 2 if layers > 1 else 1
-            browser.close()
-    finally:
-        server.stop()
+    with inspector_tab([a.log], a.checkpoints, viewport=(1280, 720)) as (_, _page, view):
+        if view.shared.inspection is None or "feat,loc" not in view.shared.inspection.variants:
+            sys.exit(f"inspector_latency: error: {a.checkpoints}: expected the feat,loc and feat,loc,query decoders")
+        view.timings.clear()
+        layers = int(view.model_panel.layer_slider.max)
+        for i in range(min(a.steps, len(view.log) - 1)):
+            view.playback.step(1)
+            query = view.model_panel.prior_boxes["query"]
+            query.value = not query.value
+            view.model_panel.layer_slider.value = layers - 1 - i % 2 if layers > 1 else 1
     rows = {}
     print(f"inspector latency, server side, {a.log} ({len(view.timings.get('frame', []))} steps)")
     print(f"{'change':<14} {'p50 ms':>8} {'p95 ms':>8} {'budget':>8}")

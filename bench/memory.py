@@ -14,32 +14,10 @@ from __future__ import annotations
 import argparse
 import ctypes
 import json
-import sys
-import time
 from pathlib import Path
 
-from playwright.sync_api import sync_playwright
+from common import inspector_tab, rss_mb
 from tqdm import tqdm
-
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-from inspector.app import serve  # noqa: E402
-from inspector.export.viser_recording import free_port  # noqa: E402
-
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--use-angle=swiftshader",
-    "--enable-unsafe-swiftshader",
-    "--disable-background-networking",
-]
-
-
-def rss_mb() -> float:
-    for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024
-    return float("nan")
 
 
 def main() -> None:
@@ -52,33 +30,20 @@ def main() -> None:
     ap.add_argument("--png", default=None, help="write the curve as a PNG")
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
-    server = serve(a.logs, a.checkpoints, host="127.0.0.1", port=free_port(), block=False, cache_bytes=a.cache_mb << 20)
-    curve = [(0, rss_mb(), 0.0)]
-    try:
-        with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
-            page = browser.new_page()
-            page.goto(f"http://127.0.0.1:{server.get_port()}")
-            deadline = time.monotonic() + 60
-            while not server.views and time.monotonic() < deadline:
-                time.sleep(0.1)
-            view = next(iter(server.views.values()))
-            names = view.shared.names
-            curve = [(0, rss_mb(), 0.0)]
-            for shown in tqdm(range(1, a.frames + 1), desc="frames", unit="frame"):
-                if view.state.frame == len(view.log) - 1 and len(names) > 1:  # on to the next log
-                    dropdown = view.playback.log_dropdown
-                    dropdown.value = names[(names.index(dropdown.value) + 1) % len(names)]
-                else:
-                    view.playback.step(1)
-                query = view.model_panel.prior_boxes["query"]
-                query.value = not query.value
-                if shown % a.every == 0:
-                    cached = view.shared.inspection.cached_bytes / 2**20 if view.shared.inspection else 0.0
-                    curve.append((shown, rss_mb(), cached))
-            browser.close()
-    finally:
-        server.stop()
+    with inspector_tab(a.logs, a.checkpoints, cache_bytes=a.cache_mb << 20) as (_, _page, view):
+        names = view.shared.names
+        curve = [(0, rss_mb(), 0.0)]
+        for shown in tqdm(range(1, a.frames + 1), desc="frames", unit="frame"):
+            if view.state.frame == len(view.log) - 1 and len(names) > 1:  # on to the next log
+                dropdown = view.playback.log_dropdown
+                dropdown.value = names[(names.index(dropdown.value) + 1) % len(names)]
+            else:
+                view.playback.step(1)
+            query = view.model_panel.prior_boxes["query"]
+            query.value = not query.value
+            if shown % a.every == 0:
+                cached = view.shared.inspection.cached_bytes / 2**20 if view.shared.inspection else 0.0
+                curve.append((shown, rss_mb(), cached))
     print(f"server RSS over {a.frames} frames (cache budget {a.cache_mb} MB)")
     print(f"{'frames':>7} {'RSS MB':>8} {'cached MB':>10}")
     for shown, rss, cached in curve:
