@@ -70,6 +70,15 @@ BAD_VALUES = st.sampled_from(
 )
 
 
+def _draw_place(data, doc, paths):
+    """A place drawn among ``paths`` of ``doc``: (its parent container, its path)."""
+    path = data.draw(st.sampled_from(paths))
+    parent = doc
+    for key in path[:-1]:
+        parent = parent[key]
+    return parent, path
+
+
 def _load_or_one_line(log: Path) -> None:
     try:
         opened = read_log(log)
@@ -89,10 +98,7 @@ def test_a_mutated_manifest_loads_or_fails_in_one_line(pristine, tmp_path_factor
     doc = json.loads((log / "manifest.json").read_text())
     paths = [p for p, _ in _paths(doc) if p]
     for _ in range(data.draw(st.integers(1, 3))):
-        path = data.draw(st.sampled_from(paths))
-        parent = doc
-        for key in path[:-1]:
-            parent = parent[key]
+        parent, path = _draw_place(data, doc, paths)
         action = data.draw(st.sampled_from(["replace", "delete", "duplicate"]))
         try:
             if action == "delete":
@@ -121,11 +127,7 @@ HOSTILE_JSON = st.one_of(
 def test_hostile_json_anywhere_in_a_manifest_fails_in_one_line(pristine, tmp_path_factory, data):
     log = Path(shutil.copytree(pristine, tmp_path_factory.mktemp("j") / "tiny"))
     doc = json.loads((log / "manifest.json").read_text())
-    paths = [p for p, _ in _paths(doc) if p]
-    path = data.draw(st.sampled_from(paths))
-    parent = doc
-    for key in path[:-1]:
-        parent = parent[key]
+    parent, path = _draw_place(data, doc, [p for p, _ in _paths(doc) if p])
     parent[path[-1]] = "@@HOSTILE@@"
     (log / "manifest.json").write_text(json.dumps(doc).replace('"@@HOSTILE@@"', data.draw(HOSTILE_JSON)))
     _load_or_one_line(log)
