@@ -104,10 +104,6 @@ def _to_tile(uv: np.ndarray, scale: float) -> np.ndarray:
     return np.round(((np.asarray(uv) + 0.5) * scale - 0.5) * (1 << SUBPIXEL)).astype(np.int32)
 
 
-def _bgr(color) -> tuple[int, int, int]:
-    return tuple(int(c) for c in color)
-
-
 def _draw_segments(
     tile: np.ndarray, segments: np.ndarray, colors: np.ndarray, width: int, shift: int = SUBPIXEL, aa: bool = True
 ) -> None:

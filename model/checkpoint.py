@@ -150,7 +150,7 @@ def build_for_weights(build: Callable[[], torch.nn.Module], tensors: dict[str, t
         probe = build()
     _check_fit(probe, tensors, file)
     module = build()
-    load_module_state(module, tensors, file)
+    module.load_state_dict(tensors)  # the probe's names and shapes are the module's
     return module
 
 

@@ -4,6 +4,7 @@ its images, depth and instance maps and lidar points. Every decoding problem is 
 
 from __future__ import annotations
 
+import functools
 import io
 import os
 import sys
@@ -81,16 +82,19 @@ def read_bytes(path: Path, max_bytes: int = MAX_FILE_BYTES) -> bytes:
 #: file descriptor 2, past Python).
 _DAMAGE_PREFIXES = ("Corrupt JPEG", "Premature end", "Bogus", "Invalid", "Unsupported marker", "libpng")
 _DECODE_LOCK = threading.Lock()
-_capture: list = []  # one scratch file, made on first use
+
+
+@functools.cache
+def _capture_file():
+    """The scratch file that file descriptor 2 points at during a decode (one, kept open)."""
+    return tempfile.TemporaryFile()  # noqa: SIM115
 
 
 def _imdecode(path: Path, data: bytes, flags: int, what: str) -> np.ndarray:
     """``cv2.imdecode`` with the C libraries' messages caught instead of printed: a decoder that
     reports damage is an error, so a corrupt image is refused rather than shown half grey."""
     with _DECODE_LOCK:
-        if not _capture:
-            _capture.append(tempfile.TemporaryFile())  # noqa: SIM115 (kept open for the process)
-        capture = _capture[0]
+        capture = _capture_file()
         capture.seek(0)
         capture.truncate()
         sys.stderr.flush()

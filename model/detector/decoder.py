@@ -77,6 +77,7 @@ class PriorConfig:
 #:   queries use the ego axes at ``EGO_SCALE`` m a unit. The offset's output layer starts at zero,
 #:   so block 1 starts where the query's prior put it.
 CENTRE_CODINGS = ("sigmoid", "ray")
+# The scales are part of what a "ray" checkpoint means: other scales need another coding name.
 RAY_SCALES = (2.5, 0.5, 0.5)
 EGO_SCALE = 2.0
 
@@ -323,8 +324,10 @@ class PriorDETR3D(nn.Module):
 
     def initial_queries(self, priors: PriorOutputs, cameras: dict, lidar: torch.Tensor | None):
         """``(q_feat [Q, D], q_pos [Q, D], ref_norm [Q, 3], origins, axes [Q, 3, 3])`` for one
-        frame (axes: :meth:`query_axes`)."""
+        frame (axes: :meth:`query_axes`; None under the sigmoid coding, which has no use for them)."""
         q_feat, q_pos, ref_norm, origins = self._initial_queries(priors, cameras, lidar)
+        if self.config.centre_coding != "ray":
+            return q_feat, q_pos, ref_norm, origins, None
         return q_feat, q_pos, ref_norm, origins, self.query_axes(self.denormalise(ref_norm), origins, cameras)
 
     def _initial_queries(self, priors: PriorOutputs, cameras: dict, lidar: torch.Tensor | None):
@@ -406,7 +409,8 @@ class PriorDETR3D(nn.Module):
         starts = [self.initial_queries(f.priors, f.cameras, f.lidar) for f in frames]
         counts = [len(s[2]) for s in starts]
         # (b, q, ...) each
-        q, q_pos, ref_norm, axes = (_pad_stack([s[k] for s in starts], max(counts)) for k in (0, 1, 2, 4))
+        q, q_pos, ref_norm = (_pad_stack([s[k] for s in starts], max(counts)) for k in range(3))
+        axes = None if starts[0][4] is None else _pad_stack([s[4] for s in starts], max(counts))
         valid = torch.arange(q.shape[1], device=q.device)[None, :] < torch.tensor(counts, device=q.device)[:, None]
         padding = None if bool(valid.all()) else ~valid
         if padding is not None:
