@@ -53,6 +53,7 @@ class ViewState:
     variant: str = ""
     layer: int = -1  # -1: the last block
     min_score: float = 0.3
+    nms: bool = True  # post-processed predictions; off: the decoder's raw best pairs
     what: WhatIf = field(default_factory=WhatIf)
     compare: str = ""  # second variant, "" for none
     compare_mode: str = "overlay"
@@ -192,6 +193,10 @@ class ClientView:
         self.state.min_score = value
         self.timed("threshold", self.draw_model)
 
+    def set_nms(self, on: bool) -> None:
+        self.state.nms = on
+        self.timed("nms", self.draw_model)
+
     def set_compare(self, variant: str, mode: str) -> None:
         self.state.compare, self.state.compare_mode = variant, mode
         self.timed("compare", self.draw_model)
@@ -246,7 +251,7 @@ class ClientView:
         show = self.layers.show
         return DrawOptions(
             self.state.layer, self.state.min_score, self.state.query,
-            show["gt"].value, show["pred"].value, show["refs"].value, show["priors2d"].value,
+            show["gt"].value, show["pred"].value, show["refs"].value, show["priors2d"].value, self.state.nms,
         )  # fmt: skip
 
     def draw_frame(self) -> None:
@@ -281,10 +286,10 @@ class ClientView:
                 self.cameras.bev.image = bev
                 if drawn is None:
                     return
-                outcomes = result.outcomes(frame, self.state.min_score)
+                outcomes = result.outcomes(frame, self.state.min_score, self.state.nms)
                 self.metrics_tab.refresh(frame, outcomes, self.state.min_score)
                 if compare is not None:
-                    other = compare.outcomes(frame, self.state.min_score)
+                    other = compare.outcomes(frame, self.state.min_score, self.state.nms)
                     self.cameras.note.content = compare_summary(
                         frame, self.state.variant, outcomes, self.state.compare, other
                     )

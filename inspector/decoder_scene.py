@@ -99,9 +99,12 @@ def prediction_segments(
     return object_segments(boxes, score_shaded_colors(classes, scores))
 
 
-def layer_predictions(trace: DecoderTrace, layer: int, k: int = MAX_PREDICTIONS) -> dict[str, np.ndarray]:
-    """The ``k`` best (query, class) pairs of block ``layer``, as the last block's are chosen."""
-    return top_predictions(trace.layers[layer].scores, trace.layers[layer].boxes, k)
+def layer_predictions(
+    trace: DecoderTrace, layer: int, k: int = MAX_PREDICTIONS, nms: bool = True
+) -> dict[str, np.ndarray]:
+    """The ``k`` best (query, class) pairs of block ``layer``, as the last block's are chosen
+    (with ``nms``, after duplicate suppression)."""
+    return top_predictions(trace.layers[layer].scores, trace.layers[layer].boxes, k, nms)
 
 
 def score_colormap(scores: np.ndarray) -> np.ndarray:

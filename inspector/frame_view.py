@@ -22,8 +22,8 @@ TILE_WIDTH = 320
 
 @dataclass(frozen=True)
 class DrawOptions:
-    """Which decoder block to show, the score threshold, the selected query, and which drawings
-    are on."""
+    """Which decoder block to show, the score threshold, the selected query, which drawings are
+    on, and whether the predictions are post-processed (``nms``: duplicate suppression) or raw."""
 
     layer: int = -1
     min_score: float = 0.3
@@ -32,11 +32,12 @@ class DrawOptions:
     pred: bool = True
     refs: bool = True
     priors2d: bool = True
+    nms: bool = True
 
 
 def shown_predictions(result: FrameResult, options: DrawOptions) -> dict[str, np.ndarray]:
     """The best predictions of the shown block at or above the threshold (``layer_predictions``)."""
-    pred = ds.layer_predictions(result.trace, options.layer)
+    pred = ds.layer_predictions(result.trace, options.layer, nms=options.nms)
     keep = pred["scores"] >= options.min_score
     return {k: v[keep] for k, v in pred.items()}
 
@@ -76,7 +77,7 @@ def result_drawables(
     rays, ray_colors, _ = ds.source_rays(result.trace, T)
     other = None
     if compare is not None:
-        other = shown_predictions(compare, DrawOptions(layer=-1, min_score=options.min_score))
+        other = shown_predictions(compare, DrawOptions(layer=-1, min_score=options.min_score, nms=options.nms))
     return ResultDrawables(
         result, options.layer % len(result.trace.layers), pred,
         ds.score_shaded_colors(pred["classes"], pred["scores"]), refs, ref_colors, rays, ray_colors, other,

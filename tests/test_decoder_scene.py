@@ -159,3 +159,25 @@ def test_frame_views_compose_the_cameras_and_the_bev(run):
     assert not (
         np.abs(plain[row - 1 : row + 2, col - 1 : col + 2].reshape(-1, 3).astype(int) - COMPARE_COLOR).sum(1) < 60
     ).any()
+
+
+def test_shown_predictions_follow_the_duplicate_suppression_toggle(run):
+    import dataclasses
+
+    import torch
+
+    from inspector.frame_view import DrawOptions, shown_predictions
+
+    frame, result = run
+    last = result.trace.layers[-1]
+    # Two confident vehicles half a metre apart: one object found twice.
+    boxes, scores = last.boxes.clone(), torch.zeros_like(last.scores)
+    boxes[1, :3] = boxes[0, :3] + torch.tensor([0.5, 0.0, 0.0])
+    scores[0, 0], scores[1, 0] = 0.9, 0.8
+    layers = [*result.trace.layers[:-1], dataclasses.replace(last, boxes=boxes, scores=scores)]
+    result = dataclasses.replace(result, trace=dataclasses.replace(result.trace, layers=layers))
+    raw = shown_predictions(result, DrawOptions(min_score=0.5, nms=False))
+    kept = shown_predictions(result, DrawOptions(min_score=0.5))
+    assert raw["queries"].tolist() == [0, 1] and kept["queries"].tolist() == [0]
+    # Without suppression the frame's outcomes count every raw pair of the last block.
+    assert len(result.outcomes(frame, 0.5, nms=False)["pred_match"]) == last.scores.numel()

@@ -5,7 +5,14 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from model.detector.evaluation import coverage_distances, postprocess, smearing_count, smearing_queries
+from model.detector.evaluation import (
+    NMS_RADIUS,
+    coverage_distances,
+    postprocess,
+    smearing_count,
+    smearing_queries,
+    suppress_duplicates,
+)
 
 
 def _box(x: float, y: float, cls_size=(4.5, 1.9, 1.6)) -> list[float]:
@@ -19,6 +26,28 @@ def test_postprocess_keeps_the_best_query_class_pairs():
     assert out["queries"].tolist() == [0, 1] and out["classes"].tolist() == [1, 0]
     assert np.allclose(out["boxes"], boxes[[0, 1]].numpy())
     assert np.allclose(out["scores"], torch.sigmoid(torch.tensor([2.0, 1.0])).numpy())
+
+
+def test_suppression_drops_a_worse_duplicate_of_the_same_class_only():
+    vehicle, human = 0, 1
+    boxes = torch.tensor([_box(10.0, 0.0), _box(10.0, 1.0), _box(10.0, 3.5), _box(30.0, 0.0)])
+    # Query 0 is the best vehicle; query 1, 1 m from it, is a worse vehicle and the only human.
+    logits = torch.tensor([[3.0, -9.0], [2.0, 1.0], [1.0, -9.0], [0.0, -9.0]])
+    out = postprocess(logits, boxes, k=10)
+    kept = list(zip(out["queries"].tolist(), out["classes"].tolist()))
+    assert (1, vehicle) not in kept and (1, human) in kept
+    assert kept[:2] == [(0, vehicle), (1, human)] and {(2, vehicle), (3, vehicle)} <= set(kept)
+    raw = postprocess(logits, boxes, k=10, nms=False)
+    assert (1, vehicle) in zip(raw["queries"].tolist(), raw["classes"].tolist())
+    assert np.all(np.diff(out["scores"]) <= 0)
+
+
+def test_suppression_is_greedy_a_dropped_prediction_suppresses_nothing():
+    r = NMS_RADIUS[0]
+    centres = np.array([[0.0, 0.0], [0.75 * r, 0.0], [1.5 * r, 0.0]])
+    # 1 suppresses nothing once 0 has dropped it, so 2 (1.5 r from 0) stays.
+    assert suppress_duplicates(centres, np.zeros(3, np.int64), NMS_RADIUS).tolist() == [0, 2]
+    assert suppress_duplicates(centres[:0], np.zeros(0, np.int64), NMS_RADIUS).tolist() == []
 
 
 def test_prediction_on_a_ray_through_an_object_but_at_the_wrong_depth_smears():

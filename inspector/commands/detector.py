@@ -48,6 +48,9 @@ def add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--device", default="cpu", help="cpu (default) or cuda: train on the GPU (nccl under torchrun)")
     p.add_argument("--max-frames", type=int, default=0, help="train on at most this many frames (0 = all)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--max-rays", type=int, default=None, help="most 2D detections made rays per frame (default: the config's)"
+    )
     p.set_defaults(func=run_train)
 
 
@@ -72,7 +75,9 @@ def run_train(a: argparse.Namespace) -> int:
         import torch.distributed as dist
 
         dist.barrier()  # rank 0 filled the cache
-    config = DetectorConfig(priors=priors)
+    if a.max_rays is not None and not 1 <= a.max_rays <= 4096:
+        raise UserError(f"--max-rays: expected 1 to 4096 rays per frame, got {a.max_rays}")
+    config = DetectorConfig(priors=priors, **({} if a.max_rays is None else {"max_rays": a.max_rays}))
     source = "oracle" if a.oracle else "backbone"
     train = DetectorTrainConfig(
         epochs=a.epochs, lr=a.lr, batch_size=a.batch_size, max_frames=a.max_frames, seed=a.seed, priors_source=source

@@ -111,6 +111,12 @@ class ModelPanel:
             self.layer_slider.on_update(lambda _: view.set_layer(int(self.layer_slider.value) - 1))
             self.score_slider = gui.add_slider("Score threshold", min=0.0, max=1.0, step=0.05, initial_value=0.3)
             self.score_slider.on_update(lambda _: view.set_min_score(float(self.score_slider.value)))
+            self.nms_box = gui.add_checkbox(
+                "Suppress duplicates",
+                initial_value=view.state.nms,
+                hint="BEV non-maximum suppression of the predictions; off shows the decoder's raw best pairs",
+            )
+            self.nms_box.on_update(lambda _: view.set_nms(bool(self.nms_box.value)))
             self.compare_dropdown = gui.add_dropdown("Compare with", ["off", *labels], initial_value="off")
             self.compare_mode = gui.add_dropdown("Compare as", ["overlay", "side by side"], initial_value="overlay")
             self.compare_dropdown.on_update(lambda _: self.compare_changed())

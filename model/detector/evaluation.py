@@ -18,6 +18,16 @@ from model.geometry import bev_polygons
 
 #: Predictions kept per frame (best scores over queries and classes, as DETR3D does).
 MAX_PREDICTIONS = 100
+#: Post-processing: greedy BEV non-maximum suppression by centre distance. A (query, class) pair
+#: is dropped when a better-scoring pair of its class has its centre within this many metres
+#: (VEHICLE, HUMAN). Queries of several rays through one object (one ray per camera that sees it,
+#: several steps per ray) can all converge on it; the decoder alone leaves some of those
+#: duplicates confident. The radii are below the closest two objects of a class stand (two parked
+#: cars side by side, two people shoulder to shoulder) and were chosen on the validation preset
+#: (docs/metrics.md).
+NMS_RADIUS = (2.0, 0.7)
+#: How many of the best pairs suppression looks at before it keeps MAX_PREDICTIONS.
+NMS_CANDIDATES = 400
 #: Score above which a prediction is "confident" for the smearing measure.
 SMEAR_SCORE = 0.3
 #: A confident prediction smears when it lies within this bearing of a true object, seen from a
@@ -26,27 +36,46 @@ SMEAR_BEARING = np.deg2rad(2.0)
 SMEAR_DISTANCE = 4.0
 
 
-def postprocess(logits: torch.Tensor, boxes: torch.Tensor, k: int = MAX_PREDICTIONS) -> dict[str, np.ndarray]:
-    """The ``k`` best (query, class) pairs of the last block (``logits`` [Q, C], ``boxes`` [Q, 7]):
-    see :func:`top_predictions`."""
-    return top_predictions(torch.sigmoid(logits), boxes, k)
+def postprocess(
+    logits: torch.Tensor, boxes: torch.Tensor, k: int = MAX_PREDICTIONS, nms: bool = True
+) -> dict[str, np.ndarray]:
+    """The ``k`` best (query, class) pairs of the last block (``logits`` [Q, C], ``boxes`` [Q, 7])
+    after duplicate suppression (``nms``): see :func:`top_predictions`."""
+    return top_predictions(torch.sigmoid(logits), boxes, k, nms)
 
 
-def top_predictions(scores: torch.Tensor, boxes: torch.Tensor, k: int = MAX_PREDICTIONS) -> dict[str, np.ndarray]:
-    """The ``k`` best (query, class) pairs by sigmoid score (``scores`` [Q, C], ``boxes`` [Q, 7]):
+def top_predictions(
+    scores: torch.Tensor, boxes: torch.Tensor, k: int = MAX_PREDICTIONS, nms: bool = True
+) -> dict[str, np.ndarray]:
+    """The ``k`` best (query, class) pairs by sigmoid score (``scores`` [Q, C], ``boxes`` [Q, 7]),
+    with ``nms`` after :data:`NMS_RADIUS` suppression among the best :data:`NMS_CANDIDATES`:
     ``boxes`` [k, 7], ``scores`` [k], ``classes`` [k], ``queries`` [k] (index of the query each
-    came from)."""
+    came from), in order of decreasing score."""
     flat = scores.detach().flatten()  # (q * c,)
-    k = min(k, len(flat))
-    top, idx = flat.topk(k)
+    top, idx = flat.topk(min(max(k, NMS_CANDIDATES) if nms else k, len(flat)))
     num_classes = scores.shape[1]
-    query = idx // num_classes
-    return {
-        "boxes": boxes.detach()[query].numpy().astype(np.float64),
-        "scores": top.numpy(),
-        "classes": (idx % num_classes).numpy(),
-        "queries": query.numpy(),
-    }
+    query, classes = (idx // num_classes).numpy(), (idx % num_classes).numpy()
+    picked = boxes.detach()[query].numpy().astype(np.float64)
+    keep = suppress_duplicates(picked[:, :2], classes, NMS_RADIUS)[:k] if nms else np.arange(len(query))
+    return {"boxes": picked[keep], "scores": top.numpy()[keep], "classes": classes[keep], "queries": query[keep]}
+
+
+def suppress_duplicates(centres: np.ndarray, classes: np.ndarray, radius: tuple[float, ...]) -> np.ndarray:
+    """Indices of the predictions greedy BEV suppression keeps, in their order: ``centres`` [N, 2]
+    (x, y metres) and ``classes`` [N] sorted by decreasing score; one goes when a kept one of its
+    class lies within ``radius[class]`` metres of it."""
+    n = len(centres)
+    if n == 0:
+        return np.zeros(0, np.int64)
+    r = np.asarray(radius, np.float64)[classes]
+    diff = centres[:, None, :] - centres[None, :, :]
+    close = (np.einsum("ijk,ijk->ij", diff, diff) < (r**2)[:, None]) & (classes[:, None] == classes[None, :])
+    close &= np.triu(np.ones((n, n), bool), 1)  # i suppresses only the worse j > i
+    dropped = np.zeros(n, bool)
+    for i in range(n):
+        if not dropped[i]:
+            dropped |= close[i]
+    return np.flatnonzero(~dropped)
 
 
 def smearing_count(

@@ -22,7 +22,7 @@ import torch
 from model.checkpoint import CheckpointError
 from model.data.log import Frame, Log
 from model.detector.decoder import DecoderTrace
-from model.detector.evaluation import postprocess
+from model.detector.evaluation import postprocess, top_predictions
 from model.detector.interface import Detector, run_on_frame
 from model.detector.matcher import HungarianMatcher, assign
 from model.detector.metrics3d import frame_outcomes, paper_aps
@@ -198,9 +198,11 @@ class FrameResult:
         """Whether the trace has the sampling locations and attention weights."""
         return bool(self.trace.layers) and self.trace.layers[0].uv is not None
 
-    def outcomes(self, frame: Frame, min_score: float) -> dict[str, np.ndarray]:
-        """True and false positives and misses at BEV IoU 0.1 (:func:`frame_outcomes`)."""
-        p = self.predictions
+    def outcomes(self, frame: Frame, min_score: float, nms: bool = True) -> dict[str, np.ndarray]:
+        """True and false positives and misses at BEV IoU 0.1 (:func:`frame_outcomes`) of the
+        predictions, or without ``nms`` of the last block's raw best pairs."""
+        last = self.trace.layers[-1]
+        p = self.predictions if nms else top_predictions(last.scores, last.boxes, nms=False)
         return frame_outcomes(p["boxes"], p["scores"], p["classes"], frame.boxes, frame.classes, min_score)
 
 
