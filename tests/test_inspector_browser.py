@@ -200,3 +200,29 @@ def test_the_export_button_downloads_a_recording_of_the_log(server, tmp_path):
             assert "/world/ego/feat-loc-query/predictions" in entities  # the tab's variant
         finally:
             browser.close()
+
+
+def test_pr_curves_are_charts_that_hover_and_turn_variants_off(server):
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        try:
+            page, view = open_inspector_page(browser, server)
+            page.get_by_text("Metrics", exact=True).first.click()
+            page.get_by_role("button", name="Evaluate this log (all variants)").click()
+            chart = page.locator(".uplot", has_text="PR at BEV IoU 0.1, vehicle")
+            expect(chart).to_be_visible(timeout=TIMEOUT_MS)
+            entries = chart.locator(".u-legend .u-series")
+            expect(entries).to_have_count(1 + len(view.shared.inspection.variants))  # x, then each variant
+            vanilla = entries.filter(has_text="vanilla")
+            assert vanilla.locator(".u-value").inner_text().strip() == "--"
+            box = chart.locator(".u-over").bounding_box()
+            page.mouse.move(box["x"] + 0.1 * box["width"], box["y"] + 0.5 * box["height"])
+            # Hovering shows the recall under the cursor and each variant's precision there.
+            expect(entries.first.locator(".u-value")).to_have_text(re.compile(r"^0\.\d+$"), timeout=TIMEOUT_MS)
+            expect(vanilla.locator(".u-value")).to_have_text(re.compile(r"^\d(\.\d+)?$"), timeout=TIMEOUT_MS)
+            vanilla.click()
+            expect(vanilla).to_have_class(re.compile(r"\bu-off\b"), timeout=TIMEOUT_MS)
+            vanilla.click()
+            expect(vanilla).not_to_have_class(re.compile(r"\bu-off\b"), timeout=TIMEOUT_MS)
+        finally:
+            browser.close()

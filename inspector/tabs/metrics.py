@@ -1,15 +1,15 @@
-"""The Metrics tab: the frame's true and false positives and misses, and on request the AP
-table of every variant over the log with its precision-recall curves."""
+"""The Metrics tab: the frame's true and false positives and misses, the training curves of the
+variants, and on request the AP table of every variant over the log with its precision-recall
+curves (interactive charts: :mod:`inspector.charts`)."""
 
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-import numpy as np
 import viser
 
+from inspector.charts import RECALL_GRID, Chart, learning_curve, on_common_x, precision_envelope
 from inspector.panels import ap_table, frame_metrics_text
-from inspector.plots import line_plot
 from model.classes import CLASS_NAMES
 from model.detector.variants import label as variant_label
 
@@ -24,7 +24,16 @@ class MetricsTab:
         self.log_button = gui.add_button("Evaluate this log (all variants)", icon=viser.Icon.PLAYER_PLAY)
         self.log_button.on_click(lambda _: self.evaluate_log())
         self.log_metrics = gui.add_markdown("")
-        self.pr_images = [gui.add_image(np.zeros((2, 2, 3), np.uint8), label=c, visible=False) for c in CLASS_NAMES]
+        inspection = view.shared.inspection
+        variants = inspection.variants if inspection is not None else []
+        labels = [variant_label(v) for v in variants]
+        self.pr_charts = [
+            Chart(gui, f"PR at BEV IoU 0.1, {name}", "recall", "precision", labels, y_range=(0.0, 1.0))
+            for name in CLASS_NAMES
+        ]
+        self.loss_chart = Chart(gui, "Training loss", "epoch", "loss (log)", labels, log_y=True)
+        curves = {variant_label(v): learning_curve(inspection.history(v)) for v in variants}
+        self.loss_chart.show(*on_common_x({k: c for k, c in curves.items() if len(c[0])}))
 
     def refresh(self, frame, outcomes: dict, min_score: float) -> None:
         self.frame_metrics.content = frame_metrics_text(frame, outcomes, min_score)
@@ -45,15 +54,12 @@ class MetricsTab:
 
             results = inspection.evaluate(view.log, inspection.variants, view.state.what, progress)
             self.log_metrics.content = ap_table(results, view.shared.names[view.state.log])
-            for c, (handle, name) in enumerate(zip(self.pr_images, CLASS_NAMES)):
-                series = {
-                    variant_label(v): (r["ap_bev_iou_0.1"]["recall"][c], r["ap_bev_iou_0.1"]["precision"][c])
-                    for v, r in results.items()
-                    if len(r["ap_bev_iou_0.1"]["recall"][c])
-                }
-                if series:
-                    handle.image = line_plot(series, f"PR at BEV IoU 0.1, {name} (x recall)", log_y=False)
-                    handle.visible = True
+            for c, chart in enumerate(self.pr_charts):
+                pr = {v: r["ap_bev_iou_0.1"] for v, r in results.items()}
+                chart.show(
+                    RECALL_GRID,
+                    {variant_label(v): precision_envelope(p["recall"][c], p["precision"][c]) for v, p in pr.items()},
+                )
         finally:
             bar.remove()
             self.log_button.disabled = False

@@ -234,6 +234,7 @@ class Inspection:
         self.checkpoints = available(checkpoints) if isinstance(checkpoints, (str, Path)) else dict(checkpoints)
         self._models: dict[str, Detector] = dict(detectors or {})
         self._plugged = list(detectors or {})
+        self._histories: dict[str, dict] = {}
         self._priors = BoundedLRU(PRIOR_FRAMES, cache_bytes // 3)
         self._results = BoundedLRU(TRACES, cache_bytes - cache_bytes // 3)
         self._matcher = HungarianMatcher()
@@ -251,14 +252,21 @@ class Inspection:
         with self._lock:
             if variant not in self._models:
                 path = self.checkpoints[variant]
-                detector = load_detector(path)[0]
+                detector, doc = load_detector(path)
                 if detector.config.priors.name != variant:  # the config decides, not the file name
                     raise CheckpointError(
                         f"{path}.json: config.priors: this is a checkpoint of {detector.config.priors.name}, "
                         f"not of {variant}"
                     )
                 self._models[variant] = detector
+                self._histories[variant] = doc.get("history", {})
             return self._models[variant]
+
+    def history(self, variant: str) -> dict:
+        """The training history a variant's checkpoint holds (``loss``: ``step``, ``epoch``,
+        ``total`` per record); empty for a plugged-in detector or a checkpoint without one."""
+        self.model(variant)
+        return self._histories.get(variant, {})
 
     def validate(self) -> list[str]:
         """Load every checkpoint now; drop the ones that cannot serve and return one line each."""

@@ -1,0 +1,48 @@
+"""Data of the interactive charts: PR envelopes, curves on one x axis, learning curves of hostile
+histories."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from inspector.charts import RECALL_GRID, learning_curve, on_common_x, precision_envelope
+from model.priors.metrics2d import average_precision
+
+
+def test_the_precision_envelope_is_what_ap_integrates():
+    recall = np.array([0.1, 0.2, 0.2, 0.4, 0.5])
+    precision = np.array([1.0, 0.5, 0.67, 0.8, 0.4])
+    env = precision_envelope(recall, precision)
+    # Best precision at or beyond each recall, nothing past the last recall reached.
+    assert env[0] == 1.0 and env[10] == 1.0 and env[15] == 0.8 and env[40] == 0.8 and env[45] == 0.4
+    assert np.all(env[51:] == 0.0) and np.all(np.diff(env) <= 0)
+    # The area under the envelope on 101 points approaches the all-point AP.
+    assert abs(np.trapezoid(env, RECALL_GRID) - average_precision(recall, precision)) < 0.02
+    assert np.all(precision_envelope(np.zeros(0), np.zeros(0)) == 0.0)
+
+
+def test_curves_share_the_union_of_their_x_values_with_gaps_outside_each():
+    x, ys = on_common_x(
+        {"a": (np.array([0.0, 2.0]), np.array([1.0, 3.0])), "b": (np.array([1.0, 3.0]), np.array([5.0, 5.0]))}
+    )
+    assert x.tolist() == [0.0, 1.0, 2.0, 3.0]
+    assert ys["a"][:3].tolist() == [1.0, 2.0, 3.0] and np.isnan(ys["a"][3])
+    assert np.isnan(ys["b"][0]) and ys["b"][1:].tolist() == [5.0, 5.0, 5.0]
+    assert on_common_x({})[0].size == 0
+
+
+def test_a_learning_curve_skips_what_a_hand_edited_history_garbles():
+    history = {
+        "loss": [
+            {"epoch": 1.0, "total": 5.0},
+            {"epoch": 0.5, "total": 9.0},
+            {"epoch": "x", "total": 1.0},
+            {"epoch": 2.0, "total": float("nan")},
+            ["not", "a", "record"],
+            {"total": 3.0},
+        ]
+    }
+    epochs, losses = learning_curve(history)
+    assert epochs.tolist() == [0.5, 1.0] and losses.tolist() == [9.0, 5.0]
+    for bad in ({}, {"loss": "none"}, [], None):
+        assert learning_curve(bad)[0].size == 0
