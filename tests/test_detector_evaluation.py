@@ -86,3 +86,18 @@ def test_coverage_is_the_distance_to_the_nearest_reference_point():
     gt = np.array([_box(10.0, 3.0), _box(23.0, 9.0)])
     assert np.allclose(coverage_distances(reference, gt), [3.0, 5.0])
     assert np.isinf(coverage_distances(reference[:0], gt)).all()
+
+
+def test_suppression_matches_the_one_by_one_greedy_rule_on_random_crowds():
+    def one_by_one(centres, classes):
+        kept = []
+        for i in range(len(centres)):
+            near = [j for j in kept if classes[j] == classes[i]]
+            if all(np.hypot(*(centres[i] - centres[j])) >= NMS_RADIUS[classes[i]] for j in near):
+                kept.append(i)
+        return kept
+
+    for seed in range(8):
+        rng = np.random.default_rng(seed)
+        centres, classes = rng.uniform(-6, 6, (150, 2)), rng.integers(0, 2, 150)
+        assert suppress_duplicates(centres, classes, NMS_RADIUS).tolist() == one_by_one(centres, classes)

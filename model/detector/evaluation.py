@@ -72,7 +72,7 @@ def suppress_duplicates(centres: np.ndarray, classes: np.ndarray, radius: tuple[
     close = (np.einsum("ijk,ijk->ij", diff, diff) < (r**2)[:, None]) & (classes[:, None] == classes[None, :])
     close &= np.triu(np.ones((n, n), bool), 1)  # i suppresses only the worse j > i
     dropped = np.zeros(n, bool)
-    for i in range(n):
+    for i in np.flatnonzero(close.any(axis=1)):  # in score order; most pairs have no close neighbour
         if not dropped[i]:
             dropped |= close[i]
     return np.flatnonzero(~dropped)
