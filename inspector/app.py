@@ -233,15 +233,19 @@ class ClientView:
         full = self.state.query >= 0 and variant == self.state.variant
         return self.shared.inspection.run(frame, variant, self.state.what, full=full)
 
-    def _frame_images(self) -> tuple[list[np.ndarray], list[np.ndarray]]:
-        """The camera images of the current frame and their labelled, scaled view tiles (read
-        once per frame)."""
+    def _frame_images(self, gt: bool = False) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """The camera images of the current frame and their labelled, scaled view tiles, with
+        ``gt`` the ground truth drawn on them (each read or drawn once per frame)."""
         key = (self.state.log, self.state.frame)
         if self._images is None or self._images[0] != key:
             frame = self.log.frames[self.state.frame]
             images = [frame.image(c.name) for c in self.log.rig.cameras]
-            self._images = (key, (images, camera_tiles(frame, images)))
-        return self._images[1]
+            self._images = (key, {"images": images})
+        cached = self._images[1]
+        name = "gt tiles" if gt else "tiles"
+        if name not in cached:
+            cached[name] = camera_tiles(self.log.frames[self.state.frame], cached["images"], gt=gt)
+        return cached["images"], cached[name]
 
     def visible(self) -> Visible:
         show = self.layers.show
@@ -275,14 +279,14 @@ class ClientView:
             overlay = self.state.compare_mode == "overlay"
             options = self.options()
             drawn = result_drawables(frame, result, options, compare if overlay else None)
-            images, bases = self._frame_images()
+            images, bases = self._frame_images(gt=options.gt)
             bev = bev_view(frame, drawn, options, overlay=overlay)
             if compare is not None and not overlay:  # side by side: the compared variant's own BEV
                 right = dataclasses.replace(options, layer=-1, query=-1)
                 bev = np.concatenate([bev, bev_view(frame, result_drawables(frame, compare, right), right)], axis=1)
             with self.client.atomic():
                 self.scene.show_result(frame, drawn, options, self.visible())
-                self.cameras.mosaic.image = camera_views(frame, images, bases, drawn, options)
+                self.cameras.mosaic.image = camera_views(frame, images, bases, drawn, options, gt_on_bases=True)
                 self.cameras.bev.image = bev
                 if drawn is None:
                     return

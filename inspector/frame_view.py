@@ -84,9 +84,19 @@ def result_drawables(
     )  # fmt: skip
 
 
-def camera_tiles(frame: Frame, images: list[np.ndarray], tile_width: int = TILE_WIDTH) -> list[np.ndarray]:
-    """The labelled, scaled base tile of each camera (rig order); cache them per frame."""
-    return [camera_tile(img, c.name, tile_width) for img, c in zip(images, frame.rig.cameras)]
+def camera_tiles(
+    frame: Frame, images: list[np.ndarray], tile_width: int = TILE_WIDTH, gt: bool = False
+) -> list[np.ndarray]:
+    """The labelled, scaled base tile of each camera (rig order), with ``gt`` the frame's ground
+    truth drawn on it already (:func:`camera_views` then leaves it out); cache them per frame."""
+    tiles = [camera_tile(img, c.name, tile_width) for img, c in zip(images, frame.rig.cameras)]
+    if not gt:
+        return tiles
+    none, colours = np.zeros((0, 7)), np.zeros((0, 3), np.uint8)
+    return [
+        draw_overlays(tile, camera_layers(c, frame.boxes, frame.classes, none, colours), tile_width / img.shape[1])
+        for tile, img, c in zip(tiles, images, frame.rig.cameras)
+    ]
 
 
 def camera_views(
@@ -96,9 +106,12 @@ def camera_views(
     drawn: ResultDrawables | None,
     options: DrawOptions,
     columns: int = 3,
+    gt_on_bases: bool = False,
 ) -> np.ndarray:
     """The cameras in mosaic order (front row, back row) with ground truth, predictions, prior
-    boxes, reference points and the selected query's sampling location."""
+    boxes, reference points and the selected query's sampling location. ``gt_on_bases``: the
+    ``bases`` have the ground truth already (``camera_tiles(gt=True)``: drawn once a frame, not
+    once a redraw; it lies under everything else, so the picture is the same)."""
     empty = np.zeros((0, 7))
     tiles = []
     for i in mosaic_order(frame.rig.camera_names):
@@ -116,7 +129,7 @@ def camera_views(
             q, lt = options.query, drawn.result.trace.layers[drawn.layer]
             if 0 <= q < len(drawn.result.trace.origins) and lt.uv is not None and bool(lt.valid[i, q]):
                 samples = lt.uv[i, q].numpy()[None]
-        gt = frame.boxes if options.gt else empty
+        gt = frame.boxes if options.gt and not gt_on_bases else empty
         layers = camera_layers(
             cam, gt, frame.classes, boxes, colors, prior_boxes, prior_classes, refs, ref_colors, samples
         )

@@ -181,3 +181,18 @@ def test_shown_predictions_follow_the_duplicate_suppression_toggle(run):
     assert raw["queries"].tolist() == [0, 1] and kept["queries"].tolist() == [0]
     # Without suppression the frame's outcomes count every raw pair of the last block.
     assert len(result.outcomes(frame, 0.5, nms=False)["pred_match"]) == last.scores.numel()
+
+
+def test_ground_truth_drawn_once_on_the_tiles_gives_the_same_views(run):
+    from inspector.frame_view import DrawOptions, camera_tiles, camera_views, result_drawables
+
+    frame, result = run
+    images = [frame.image(c.name) for c in frame.rig.cameras]
+    options = DrawOptions(min_score=0.0)
+    drawn = result_drawables(frame, result, options)
+    per_redraw = camera_views(frame, images, camera_tiles(frame, images, 128), drawn, options)
+    once = camera_views(frame, images, camera_tiles(frame, images, 128, gt=True), drawn, options, gt_on_bases=True)
+    assert np.array_equal(per_redraw, once)
+    assert not np.array_equal(
+        once, camera_views(frame, images, camera_tiles(frame, images, 128), drawn, options, gt_on_bases=True)
+    )
