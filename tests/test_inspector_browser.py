@@ -209,13 +209,18 @@ def test_pr_curves_are_charts_that_hover_and_turn_variants_off(server):
             page, view = open_inspector_page(browser, server)
             page.get_by_text("Metrics", exact=True).first.click()
             page.get_by_role("button", name="Evaluate this log (all variants)").click()
+            wait_until(lambda: not view.metrics_tab.log_button.disabled)  # both charts have their data
+            expect(page.get_by_text(re.compile(r"AP within 50 m"))).to_be_visible(timeout=TIMEOUT_MS)
             chart = page.locator(".uplot", has_text="PR at BEV IoU 0.1, vehicle")
             expect(chart).to_be_visible(timeout=TIMEOUT_MS)
             entries = chart.locator(".u-legend .u-series")
             expect(entries).to_have_count(1 + len(view.shared.inspection.variants))  # x, then each variant
             vanilla = entries.filter(has_text="vanilla")
             assert vanilla.locator(".u-value").inner_text().strip() == "--"
-            box = chart.locator(".u-over").bounding_box()
+            over = chart.locator(".u-over")
+            expect(over).to_be_visible(timeout=TIMEOUT_MS)
+            over.scroll_into_view_if_needed(timeout=TIMEOUT_MS)
+            box = over.bounding_box()
             page.mouse.move(box["x"] + 0.1 * box["width"], box["y"] + 0.5 * box["height"])
             # Hovering shows the recall under the cursor and each variant's precision there.
             expect(entries.first.locator(".u-value")).to_have_text(re.compile(r"^0\.\d+$"), timeout=TIMEOUT_MS)
