@@ -3,7 +3,8 @@
 # the 2D backbone, the feature cache, the seven decoder runs (five variants and two overfitting
 # runs), then ships the checkpoints into sample_logs/checkpoints and rewrites docs/results.md.
 # Every stage resumes: finished logs are kept, training runs continue from runs/*/last.
-# On 2 cores: data about 25 min, backbone about 70 min, cache 5 min, decoders about 110 min.
+# On 2 cores: data about 25 min, backbone about 70 min, cache 5 min, decoders about 3 h 50 min
+# (eight epochs a variant, 60 rays; docs/detector.md).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/bootstrap.sh

@@ -103,7 +103,7 @@ class DetectorConfig:
     pc_range: tuple[float, ...] = (-60.0, -60.0, -3.0, 60.0, 60.0, 5.0)
     ray_step: float = 5.0
     ray_max_depth: float = 60.0
-    max_rays: int = 40
+    max_rays: int = 60
     lidar_queries: int = 480
     centre_coding: str = "ray"
 

@@ -56,7 +56,7 @@ def ray_reference_points(
     T_ego_cam: torch.Tensor,
     step: float = 5.0,
     max_depth: float = 60.0,
-    max_rays: int = 40,
+    max_rays: int = 60,
 ) -> tuple[torch.Tensor, QueryOrigins]:
     """Reference points ``[R * S, 3]`` (ego frame, metres) along the rays through the centroids of
     the ``max_rays`` best-scoring 2D detections (all cameras; ties go to the larger box), at
