@@ -101,7 +101,7 @@ CHROMIUM_ARGS = [
     "--enable-unsafe-swiftshader",
     "--disable-background-networking",
 ]
-START_TIMEOUT_S = 20.0  # generous for a loaded CI machine; not a performance bound
+START_TIMEOUT_S = 60.0  # generous for a loaded CI machine; not a performance bound
 
 
 def free_port() -> int:
