@@ -101,3 +101,8 @@ def test_suppression_matches_the_one_by_one_greedy_rule_on_random_crowds():
         rng = np.random.default_rng(seed)
         centres, classes = rng.uniform(-6, 6, (150, 2)), rng.integers(0, 2, 150)
         assert suppress_duplicates(centres, classes, NMS_RADIUS).tolist() == one_by_one(centres, classes)
+
+
+def test_suppression_keeps_every_prediction_of_a_class_without_a_radius():
+    centres = np.zeros((3, 2))
+    assert suppress_duplicates(centres, np.array([2, 2, 0]), NMS_RADIUS).tolist() == [0, 1, 2]

@@ -63,18 +63,20 @@ def top_predictions(
 def suppress_duplicates(centres: np.ndarray, classes: np.ndarray, radius: tuple[float, ...]) -> np.ndarray:
     """Indices of the predictions greedy BEV suppression keeps, in their order: ``centres`` [N, 2]
     (x, y metres) and ``classes`` [N] sorted by decreasing score; one goes when a kept one of its
-    class lies within ``radius[class]`` metres of it."""
-    n = len(centres)
-    if n == 0:
-        return np.zeros(0, np.int64)
-    r = np.asarray(radius, np.float64)[classes]
-    diff = centres[:, None, :] - centres[None, :, :]
-    close = (np.einsum("ijk,ijk->ij", diff, diff) < (r**2)[:, None]) & (classes[:, None] == classes[None, :])
-    close &= np.triu(np.ones((n, n), bool), 1)  # i suppresses only the worse j > i
-    dropped = np.zeros(n, bool)
-    for i in np.flatnonzero(close.any(axis=1)):  # in score order; most pairs have no close neighbour
-        if not dropped[i]:
-            dropped |= close[i]
+    class lies within ``radius[class]`` metres of it (classes beyond ``radius`` are all kept)."""
+    centres, classes = np.asarray(centres, np.float64).reshape(-1, 2), np.asarray(classes).reshape(-1)
+    dropped = np.zeros(len(centres), bool)
+    for c in np.unique(classes):
+        idx = np.flatnonzero(classes == c)  # still in score order
+        p = centres[idx]
+        d2 = np.square(p[:, None, 0] - p[None, :, 0]) + np.square(p[:, None, 1] - p[None, :, 1])
+        r = radius[int(c)] if 0 <= int(c) < len(radius) else 0.0  # a class without a radius: kept
+        close = np.triu(d2 < r**2, 1)  # i suppresses only the worse j > i
+        gone = np.zeros(len(idx), bool)
+        for i in np.flatnonzero(close.any(axis=1)):  # most have no close neighbour
+            if not gone[i]:
+                gone |= close[i]
+        dropped[idx] = gone
     return np.flatnonzero(~dropped)
 
 
