@@ -56,11 +56,13 @@ def add_train(sub: argparse._SubParsersAction) -> None:
 
 def run_train(a: argparse.Namespace) -> int:
     from model.data.log import open_logs
-    from model.detector.decoder import DetectorConfig, PriorConfig
+    from model.detector.decoder import detector_config
     from model.detector.training import DetectorTrainConfig, distributed_context, train_detector, training_device
 
+    if a.max_rays is not None and not 1 <= a.max_rays <= 4096:
+        raise UserError(f"--max-rays: expected 1 to 4096 rays per frame, got {a.max_rays}")
     try:
-        priors = PriorConfig.parse(a.priors)
+        config = detector_config(a.priors, **({} if a.max_rays is None else {"max_rays": a.max_rays}))
     except ValueError as e:
         raise UserError(str(e)) from None
     if a.epochs < 1 or a.lr <= 0:
@@ -75,9 +77,6 @@ def run_train(a: argparse.Namespace) -> int:
         import torch.distributed as dist
 
         dist.barrier()  # rank 0 filled the cache
-    if a.max_rays is not None and not 1 <= a.max_rays <= 4096:
-        raise UserError(f"--max-rays: expected 1 to 4096 rays per frame, got {a.max_rays}")
-    config = DetectorConfig(priors=priors, **({} if a.max_rays is None else {"max_rays": a.max_rays}))
     source = "oracle" if a.oracle else "backbone"
     train = DetectorTrainConfig(
         epochs=a.epochs, lr=a.lr, batch_size=a.batch_size, max_frames=a.max_frames, seed=a.seed, priors_source=source

@@ -131,6 +131,12 @@ class DetectorConfig:
             )
 
 
+def detector_config(variant: str, **fields) -> DetectorConfig:
+    """The config of a variant (``none`` or a comma list of prior names), the defaults but for
+    ``fields``; a ValueError says which name or field is wrong."""
+    return DetectorConfig(priors=PriorConfig.parse(variant), **fields)
+
+
 def inverse_sigmoid(x: torch.Tensor, eps: float = 1e-5) -> torch.Tensor:
     x = x.clamp(eps, 1 - eps)
     return torch.log(x / (1 - x))
