@@ -1,10 +1,10 @@
 """Interactive charts in the browser: viser's uPlot elements. Hovering shows the values under the
 cursor in the legend; a click on a legend entry turns that series off and on.
 
-The data preparation (:func:`precision_envelope`, :func:`on_common_x`) is pure and shared with
-the tests; :class:`Chart` hands its result to viser. uPlot draws every series over one x array,
-so curves with x values of their own are put on the union of them, with gaps (NaN, which the
-client turns into nulls) where a curve has no value.
+The data preparation (:func:`precision_envelope`, :func:`on_shared_range`) is pure and shared
+with the tests; :class:`Chart` hands its result to viser. uPlot draws every series over one x
+array, so curves with x values of their own are resampled onto one grid where all of them are
+defined.
 """
 
 from __future__ import annotations
@@ -28,20 +28,22 @@ def precision_envelope(recall: np.ndarray, precision: np.ndarray, grid: np.ndarr
     return np.where(k < len(recall), best_beyond[np.minimum(k, len(recall) - 1)], 0.0)
 
 
-def on_common_x(curves: dict[str, tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """The sorted union of the curves' x values, and each curve's y there (linear between its own
-    points, NaN outside them)."""
+def on_shared_range(
+    curves: dict[str, tuple[np.ndarray, np.ndarray]], points: int = 101
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """``points`` x values spread over the range every curve covers (from the latest first x to
+    the earliest last x) and each curve's y there, linear between its own points. Every value is
+    defined: viser's uPlot draws a NaN as a drop to the axis, not as a gap."""
+    curves = {k: (np.asarray(x, np.float64), np.asarray(y, np.float64)) for k, (x, y) in curves.items() if len(x)}
     if not curves:
         return np.zeros(0), {}
-    x = np.unique(np.concatenate([np.asarray(cx, np.float64) for cx, _ in curves.values()]))
-    out = {}
-    for name, (cx, cy) in curves.items():
-        cx, cy = np.asarray(cx, np.float64), np.asarray(cy, np.float64)
-        order = np.argsort(cx, kind="stable")
-        cx, cy = cx[order], cy[order]
-        y = np.interp(x, cx, cy) if len(cx) else np.full(len(x), np.nan)
-        out[name] = np.where((x >= cx[0]) & (x <= cx[-1]), y, np.nan) if len(cx) else y
-    return x, out
+    orders = {k: np.argsort(x, kind="stable") for k, (x, _) in curves.items()}
+    lo = max(float(x[o[0]]) for (x, _), o in zip(curves.values(), orders.values()))
+    hi = min(float(x[o[-1]]) for (x, _), o in zip(curves.values(), orders.values()))
+    if hi < lo:
+        return np.zeros(0), {}
+    grid = np.linspace(lo, hi, points) if hi > lo else np.array([lo])
+    return grid, {k: np.interp(grid, x[orders[k]], y[orders[k]]) for k, (x, y) in curves.items()}
 
 
 def learning_curve(history: dict) -> tuple[np.ndarray, np.ndarray]:

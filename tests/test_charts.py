@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from inspector.charts import RECALL_GRID, learning_curve, on_common_x, precision_envelope
+from inspector.charts import RECALL_GRID, learning_curve, on_shared_range, precision_envelope
 from model.priors.metrics2d import average_precision
 
 
@@ -21,14 +21,15 @@ def test_the_precision_envelope_is_what_ap_integrates():
     assert np.all(precision_envelope(np.zeros(0), np.zeros(0)) == 0.0)
 
 
-def test_curves_share_the_union_of_their_x_values_with_gaps_outside_each():
-    x, ys = on_common_x(
-        {"a": (np.array([0.0, 2.0]), np.array([1.0, 3.0])), "b": (np.array([1.0, 3.0]), np.array([5.0, 5.0]))}
-    )
-    assert x.tolist() == [0.0, 1.0, 2.0, 3.0]
-    assert ys["a"][:3].tolist() == [1.0, 2.0, 3.0] and np.isnan(ys["a"][3])
-    assert np.isnan(ys["b"][0]) and ys["b"][1:].tolist() == [5.0, 5.0, 5.0]
-    assert on_common_x({})[0].size == 0
+def test_curves_are_resampled_where_all_of_them_are_defined():
+    a = (np.array([0.0, 2.0]), np.array([1.0, 3.0]))
+    b = (np.array([3.0, 1.0]), np.array([5.0, 7.0]))  # unsorted x
+    x, ys = on_shared_range({"a": a, "b": b}, points=3)
+    assert x.tolist() == [1.0, 1.5, 2.0]
+    assert ys["a"].tolist() == [2.0, 2.5, 3.0] and ys["b"].tolist() == [7.0, 6.5, 6.0]
+    assert all(np.isfinite(y).all() for y in ys.values())
+    assert on_shared_range({"a": a, "c": (np.array([5.0, 6.0]), np.array([1.0, 1.0]))})[0].size == 0  # no overlap
+    assert on_shared_range({})[0].size == 0 and on_shared_range({"e": (np.zeros(0), np.zeros(0))})[0].size == 0
 
 
 def test_a_learning_curve_skips_what_a_hand_edited_history_garbles():

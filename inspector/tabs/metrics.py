@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 
 import viser
 
-from inspector.charts import RECALL_GRID, Chart, learning_curve, on_common_x, precision_envelope
+from inspector.charts import RECALL_GRID, Chart, learning_curve, on_shared_range, precision_envelope
 from inspector.panels import ap_table, frame_metrics_text
 from model.classes import CLASS_NAMES
 from model.detector.variants import label as variant_label
@@ -31,9 +31,16 @@ class MetricsTab:
             Chart(gui, f"PR at BEV IoU 0.1, {name}", "recall", "precision", labels, y_range=(0.0, 1.0))
             for name in CLASS_NAMES
         ]
-        self.loss_chart = Chart(gui, "Training loss", "epoch", "loss (log)", labels, log_y=True)
-        curves = {variant_label(v): learning_curve(inspection.history(v)) for v in variants}
-        self.loss_chart.show(*on_common_x({k: c for k, c in curves.items() if len(c[0])}))
+        # Runs of different lengths share one axis: the fraction of each run's epochs (its cosine
+        # schedule ends at 1); the legend says how many epochs each run had.
+        curves = {v: learning_curve(inspection.history(v)) for v in variants}
+        epochs = {v: float(c[0][-1]) for v, c in curves.items() if len(c[0]) and c[0][-1] > 0}
+        named = {v: f"{variant_label(v)} ({epochs[v]:g} epochs)" if v in epochs else variant_label(v) for v in variants}
+        self.loss_chart = Chart(
+            gui, "Training loss", "fraction of the run", "loss (log)", [named[v] for v in variants], log_y=True
+        )
+        fractions = {named[v]: (c[0] / epochs[v], c[1]) for v, c in curves.items() if v in epochs}
+        self.loss_chart.show(*on_shared_range(fractions))
 
     def refresh(self, frame, outcomes: dict, min_score: float) -> None:
         self.frame_metrics.content = frame_metrics_text(frame, outcomes, min_score)
