@@ -66,7 +66,8 @@ def hex_colour(rgb) -> str:
 
 class Chart:
     """One uPlot chart in the GUI with a fixed set of named lines whose values can be replaced;
-    hidden until it has values."""
+    hidden until it has values. Without names there is nothing to draw and no element (uPlot
+    needs at least one line)."""
 
     def __init__(
         self,
@@ -81,6 +82,9 @@ class Chart:
         aspect: float = 1.5,
     ):
         self.names = list(names)
+        self.handle = None
+        if not self.names:
+            return
         colours = colours or {}
         series = [{"label": x_label}]
         for k, name in enumerate(self.names):
@@ -105,15 +109,19 @@ class Chart:
         )
 
     def _data(self, x: np.ndarray, lines: dict[str, np.ndarray]) -> tuple[np.ndarray, ...]:
+        """x, then each name's line; a name without one is NaN (uPlot draws it along the axis, so
+        the callers give every name a line where they can)."""
         x = np.asarray(x, np.float64)
         return (x, *(np.asarray(lines.get(n, np.full(len(x), np.nan)), np.float64) for n in self.names))
 
     def show(self, x: np.ndarray, lines: dict[str, np.ndarray]) -> None:
-        """Draw ``lines`` (name -> y [N], a subset of the names; the others are left empty) over
-        ``x`` [N]; no values hide the chart."""
+        """Draw ``lines`` (name -> y [N], a subset of the names) over ``x`` [N]; no values hide
+        the chart."""
         unknown = set(lines) - set(self.names)
         if unknown:
             raise ValueError(f"chart lines: expected some of {self.names}, got {sorted(unknown)}")
+        if self.handle is None:
+            return
         if not len(x) or not lines:
             self.handle.visible = False
             return

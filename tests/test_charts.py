@@ -47,3 +47,17 @@ def test_a_learning_curve_skips_what_a_hand_edited_history_garbles():
     assert epochs.tolist() == [0.5, 1.0] and losses.tolist() == [9.0, 5.0]
     for bad in ({}, {"loss": "none"}, [], None):
         assert learning_curve(bad)[0].size == 0
+
+
+def test_a_chart_without_lines_adds_no_element_and_ignores_values():
+    from inspector.charts import Chart
+
+    class Gui:
+        calls = 0
+
+        def add_uplot(self, *args, **kwargs):
+            Gui.calls += 1
+
+    chart = Chart(Gui(), "empty", "x", "y", [])
+    chart.show(np.array([0.0, 1.0]), {})
+    assert Gui.calls == 0 and chart.handle is None

@@ -35,11 +35,11 @@ class MetricsTab:
         # schedule ends at 1); the legend says how many epochs each run had.
         curves = {v: learning_curve(inspection.history(v)) for v in variants}
         epochs = {v: float(c[0][-1]) for v, c in curves.items() if len(c[0]) and c[0][-1] > 0}
-        named = {v: f"{variant_label(v)} ({epochs[v]:g} epochs)" if v in epochs else variant_label(v) for v in variants}
-        self.loss_chart = Chart(
-            gui, "Training loss", "fraction of the run", "loss (log)", [named[v] for v in variants], log_y=True
-        )
-        fractions = {named[v]: (c[0] / epochs[v], c[1]) for v, c in curves.items() if v in epochs}
+        # Only the runs with a history get a line: a line without values would be drawn as zeros.
+        named = {v: f"{variant_label(v)} ({e:g} epochs)" for v, e in epochs.items()}
+        names = list(named.values())
+        self.loss_chart = Chart(gui, "Training loss", "fraction of the run", "loss (log)", names, log_y=True)
+        fractions = {named[v]: (curves[v][0] / e, curves[v][1]) for v, e in epochs.items()}
         self.loss_chart.show(*on_shared_range(fractions))
 
     def refresh(self, frame, outcomes: dict, min_score: float) -> None:
@@ -61,8 +61,8 @@ class MetricsTab:
 
             results = inspection.evaluate(view.log, inspection.variants, view.state.what, progress)
             self.log_metrics.content = ap_table(results, view.shared.names[view.state.log])
+            pr = {v: r["ap_bev_iou_0.1"] for v, r in results.items()}
             for c, chart in enumerate(self.pr_charts):
-                pr = {v: r["ap_bev_iou_0.1"] for v, r in results.items()}
                 chart.show(
                     RECALL_GRID,
                     {variant_label(v): precision_envelope(p["recall"][c], p["precision"][c]) for v, p in pr.items()},
