@@ -30,6 +30,13 @@ import numpy as np
 from common import inspector_tab, rss_mb
 
 BUDGETS_MS = {"prior toggle": 100.0, "layer change": 100.0, "frame step": 300.0, "what-if edit": None}
+#: The server's own record (ClientView.timings) of each change: its handling, drawing included.
+SERVER_TIMING = {
+    "prior toggle": "prior toggle",
+    "layer change": "layer",
+    "frame step": "frame",
+    "what-if edit": "what-if",
+}
 
 #: In the page: press times, and per view image the times it got a new picture.
 PROBE = """() => {
@@ -150,7 +157,9 @@ def main() -> None:
         page.get_by_role("tab", name="View").click()
         for name, t in times.items():
             ok = np.array([x for x in t if x is not None])
+            server_ms = view.timings.get(SERVER_TIMING[name], [])
             rows[name] = {
+                "server_p50_ms": float(np.percentile(server_ms, 50)) if server_ms else float("nan"),
                 "p50_ms": float(np.percentile(ok, 50)) if len(ok) else float("nan"),
                 "p95_ms": float(np.percentile(ok, 95)) if len(ok) else float("nan"),
                 "presses": len(t),
@@ -167,10 +176,11 @@ def main() -> None:
                 _play(page, view, 10, n)
             memory = {"frames": n, "rss_mb_after_two_plays": rss_mb()}
     print(f"inspector latency in Chromium, click to both view images changed, {a.log}")
-    print(f"{'change':<14} {'p50 ms':>8} {'p95 ms':>8} {'budget':>8} {'presses':>8}")
+    print(f"{'change':<14} {'p50 ms':>8} {'p95 ms':>8} {'budget':>8} {'presses':>8} {'server p50':>11}")
     for name, r in rows.items():
         budget = f"{r['budget_ms']:.0f}" if r["budget_ms"] else "-"
-        print(f"{name:<14} {r['p50_ms']:>8.1f} {r['p95_ms']:>8.1f} {budget:>8} {r['presses']:>8}")
+        server = f"{r['server_p50_ms']:>11.1f}"
+        print(f"{name:<14} {r['p50_ms']:>8.1f} {r['p95_ms']:>8.1f} {budget:>8} {r['presses']:>8} {server}")
     print(f"{'play':<14} {'asked':>8} {'shown/s':>8} {'dropped':>8} {'frames':>8}")
     for r in playback:
         print(f"{'':<14} {r['fps_asked']:>8} {r['shown_per_s_page']:>8.2f} {r['dropped']:>8} {r['frames_shown']:>8}")

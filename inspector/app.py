@@ -37,7 +37,7 @@ from inspector.tabs.view_tab import Layers, ModelPanel, Playback
 from inspector.tabs.what_ifs import WhatIfs
 from model.data.log import Log, find_logs, read_log
 from model.detector.inspection import CACHE_BYTES, FrameResult, Inspection, WhatIf
-from model.detector.variants import ALL_PRIORS
+from model.detector.variants import ALL_PRIORS, one_toggle_away
 from model.detector.zoo import SHIPPED, available
 from model.errors import UserError
 
@@ -145,6 +145,21 @@ class ClientView:
             with self.shared.prefetch.user_action():
                 fn()
         self.timings.setdefault(name, []).append(1000 * (time.perf_counter() - start))
+        if not self.playback.playing.value:  # playback asks for the frames it will show itself
+            self.prefetch_likely()
+
+    def prefetch_likely(self) -> None:
+        """While the user looks, prepare what the next click most likely shows: this frame under
+        each variant one prior's checkbox away (a decoder run each), then the next frame under
+        the shown and the compared variant (the backbone and a decoder run)."""
+        if self.shared.prefetch is None or not self.state.variant:
+            return
+        frame = self.log.frames[self.state.frame]
+        ahead = self.log.frames[(self.state.frame + 1) % len(self.log)]
+        variants = [v for v in (self.state.variant, self.state.compare) if v]
+        near = one_toggle_away(self.state.variant, self.shared.inspection.variants)
+        jobs = [(frame, v) for v in near] + [(ahead, v) for v in variants]
+        self.shared.prefetch.request(self.client.client_id, jobs, self.state.what)
 
     def prefetch(self, frames: list[int]) -> None:
         """Ask for the frames at ``frames`` (positions in the log) to be prepared in the

@@ -8,11 +8,16 @@ finds them ready. The work is bounded and yields:
 - a job starts only when no tab is handling a user's action (:meth:`Prefetcher.user_action`),
   and between the backbone and the decoder the worker checks again: a click waits at most for the
   one half-job already running;
-- a result is prepared with the cheap trace, as the view draws it by default.
+- a result is prepared with the cheap trace, as the view draws it by default;
+- the worker runs at a lower CPU priority (nice +10, where the system allows it), so that a
+  click's own computation and the browser's drawing get the cores first; a click that needs the
+  very frame the worker is computing waits for it, any other computes beside it.
 """
 
 from __future__ import annotations
 
+import contextlib
+import os
 import threading
 from collections import deque
 from contextlib import contextmanager
@@ -20,6 +25,9 @@ from dataclasses import dataclass
 
 from model.data.log import Frame
 from model.detector.inspection import Inspection, WhatIf
+
+#: How much lower the worker's CPU priority is than the tabs' (a nice increment).
+WORKER_NICE = 10
 
 
 @dataclass(frozen=True)
@@ -33,7 +41,7 @@ class Job:
 class Prefetcher:
     """One background worker that fills ``inspection``'s caches with the frames tabs will show."""
 
-    def __init__(self, inspection: Inspection, depth: int = 4):
+    def __init__(self, inspection: Inspection, depth: int = 6):
         if depth < 1:
             raise ValueError(f"depth: expected at least 1, got {depth}")
         self.inspection = inspection
@@ -93,6 +101,10 @@ class Prefetcher:
             return not self._stopped
 
     def _work(self) -> None:
+        # This thread only (Linux threads have their own nice value); its torch threads inherit
+        # it. Where the system refuses, the worker still yields between jobs.
+        with contextlib.suppress(AttributeError, OSError):
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), WORKER_NICE)
         while (job := self._next()) is not None:
             try:
                 self.inspection.backbone_priors(job.frame)

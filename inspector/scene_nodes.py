@@ -43,6 +43,11 @@ class SceneNodes:
     def __init__(self, scene: viser.SceneApi, rig: Rig):
         self.scene = scene
         scene.set_up_direction("+z")
+        # Lines and points only: shadow maps (three cascades) and the image-based lighting of the
+        # default environment map change nothing they show, and cost a software-rendering
+        # browser about a third of each frame's time.
+        scene.configure_default_lights(enabled=True, cast_shadow=False)
+        scene.configure_environment_map(hdri=None)
         scene.add_grid("/ego/grid", width=120.0, height=120.0, cell_size=1.0, section_size=10.0)
         scene.add_frame("/ego/axes", axes_length=1.0, axes_radius=0.03)
         ego, ego_colors = ego_segments()

@@ -231,3 +231,29 @@ def test_pr_curves_are_charts_that_hover_and_turn_variants_off(server):
             expect(vanilla).not_to_have_class(re.compile(r"\bu-off\b"), timeout=TIMEOUT_MS)
         finally:
             browser.close()
+
+
+def test_after_a_click_the_likely_next_views_are_prepared_in_the_background(server):
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        try:
+            page, view = open_inspector_page(browser, server)
+            expect(page.get_by_text(re.compile(r"\+feat \+loc \+query, layer 3"))).to_be_visible(timeout=TIMEOUT_MS)
+            prefetch = view.shared.prefetch
+            done = prefetch.done
+            thumb = _slider_thumb(page, "Decoder layer")
+            thumb.focus()
+            thumb.press("ArrowLeft")  # a click: the worker then prepares what the next one may show
+            wait_until(lambda: view.state.layer == 1 and prefetch.done >= done + 2 and not prefetch.pending())
+            inspection, frames = view.shared.inspection, view.log.frames
+            # The one variant the checkboxes reach from all priors (query off), and the next frame.
+            assert inspection.run(frames[0], "feat,loc").cached
+            assert inspection.run(frames[1], "feat,loc,query").cached
+            assert not inspection.run(frames[1], "none").cached  # nothing it was not asked for
+            page.get_by_label("Query priors").click()
+            # Served from what the worker prepared: the note of the toggled variant says so.
+            expect(page.get_by_text(re.compile(r"\+feat \+loc, layer \d.* ms decoder \(cached\)"))).to_be_visible(
+                timeout=TIMEOUT_MS
+            )
+        finally:
+            browser.close()

@@ -4,11 +4,13 @@ ahead are prepared in the background without ever running while a user's action 
 from __future__ import annotations
 
 import contextlib
+import os
+import threading
 import time
 
 import pytest
 
-from inspector.prefetch import Prefetcher
+from inspector.prefetch import WORKER_NICE, Prefetcher
 from inspector.tabs.view_tab import Playback
 from model.data.log import read_log
 from model.detector.inspection import Inspection, WhatIf
@@ -97,11 +99,11 @@ def test_playback_shows_the_frame_the_clock_is_at_and_counts_the_skipped_ones():
 def inspection(tmp_path_factory):
     root = tmp_path_factory.mktemp("prefetch")
     zoo = write_small_zoo(root / "zoo", ("none", "feat,loc"))
-    return Inspection(zoo / "backbone", zoo), read_log(write_tiny_log(root / "log", frames=3))
+    return Inspection(zoo / "backbone", zoo), read_log(write_tiny_log(root / "log", frames=3)), zoo
 
 
 def test_the_prefetcher_fills_the_cache_but_never_while_a_user_action_runs(inspection):
-    inspection, log = inspection
+    inspection, log, _ = inspection
     prefetch = Prefetcher(inspection, depth=2)
     try:
         with prefetch.user_action():
@@ -124,3 +126,51 @@ def test_the_prefetcher_fills_the_cache_but_never_while_a_user_action_runs(inspe
     finally:
         prefetch.stop()
     assert not prefetch._thread.is_alive()
+
+
+def test_the_worker_runs_at_a_lower_cpu_priority_than_the_tabs(inspection):
+    inspection, _, _ = inspection
+    prefetch = Prefetcher(inspection)
+    try:
+        deadline = time.monotonic() + 5
+        while prefetch._thread.native_id is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.1)  # the worker lowers its priority first thing
+        worker = os.getpriority(os.PRIO_PROCESS, prefetch._thread.native_id)
+        assert worker == os.getpriority(os.PRIO_PROCESS, 0) + WORKER_NICE or worker == 19
+    finally:
+        prefetch.stop()
+
+
+def test_a_frame_asked_for_by_two_threads_is_computed_once_and_other_frames_beside_it(inspection):
+    _, log, zoo = inspection
+    fresh = Inspection(zoo / "backbone", zoo)
+    calls, inside, most = [], [0], [0]
+    source = fresh.source
+    guard = threading.Lock()
+
+    def slow(frame):
+        with guard:
+            calls.append(frame.index)
+            inside[0] += 1
+            most[0] = max(most[0], inside[0])
+        time.sleep(0.3)
+        try:
+            return source(frame)
+        finally:
+            with guard:
+                inside[0] -= 1
+
+    fresh.source = slow
+    frames = [log.frames[0], log.frames[0], log.frames[1]]
+    got = [None] * 3
+    threads = [
+        threading.Thread(target=lambda i=i: got.__setitem__(i, fresh.backbone_priors(frames[i]))) for i in range(3)
+    ]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=60)
+    assert sorted(calls) == [0, 1]  # frame 0 once, although two threads asked for it
+    assert got[0] is got[1] and got[2] is not got[0]
+    assert most[0] == 2  # frames 0 and 1 were computed at the same time

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from model.detector.decoder import PriorConfig
-from model.detector.variants import ALL_VARIANTS, PRIORS, TABLE, label, name_of, prior_names, slug
+from model.detector.variants import ALL_VARIANTS, PRIORS, TABLE, label, name_of, one_toggle_away, prior_names, slug
 
 
 def test_every_variant_round_trips_through_its_priors_and_the_decoder_config():
@@ -32,3 +32,11 @@ def test_impossible_combinations_are_named(text, message):
         prior_names(text)
     with pytest.raises(ValueError, match=message):
         PriorConfig.parse(text)
+
+
+def test_one_toggle_away_lists_the_variants_a_single_checkbox_reaches():
+    shipped = list(ALL_VARIANTS)
+    assert one_toggle_away("feat,loc,query", shipped) == ["feat,loc"]  # feat or loc off would leave query alone
+    assert one_toggle_away("feat", shipped) == ["none", "feat,loc", "feat,lidar"]
+    assert one_toggle_away("feat,loc", shipped) == ["feat", "feat,loc,query"]
+    assert one_toggle_away("feat", ["feat", "none"]) == ["none"]  # only what has a checkpoint

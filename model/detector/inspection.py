@@ -13,6 +13,7 @@ import dataclasses
 import threading
 import time
 from collections import OrderedDict
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -206,10 +207,20 @@ class FrameResult:
         return frame_outcomes(p["boxes"], p["scores"], p["classes"], frame.boxes, frame.classes, min_score)
 
 
+@dataclass
+class _Found:
+    value: object = None
+    owner: threading.Event | None = None  # set when this thread computes the value
+
+
 class Inspection:
     """The decoders of every available variant over one backbone, with bounded caches of recent
     frames' priors (:data:`PRIOR_FRAMES`) and decoder results (:data:`TRACES`), both within one
-    budget of bytes. Thread-safe: one frame is computed at a time."""
+    budget of bytes.
+
+    Thread-safe, and computed once: a thread that asks for what another is computing waits for
+    it, and different frames or variants compute side by side (a tab's click need not wait for
+    the background worker preparing another frame)."""
 
     @property
     def cached_bytes(self) -> int:
@@ -238,7 +249,8 @@ class Inspection:
         self._priors = BoundedLRU(PRIOR_FRAMES, cache_bytes // 3)
         self._results = BoundedLRU(TRACES, cache_bytes - cache_bytes // 3)
         self._matcher = HungarianMatcher()
-        self._lock = threading.RLock()
+        self._lock = threading.RLock()  # the caches, the models and the oracle's knobs
+        self._computing: dict = {}  # key -> threading.Event, set when that computation ends
 
     @property
     def variants(self) -> list[str]:
@@ -281,20 +293,45 @@ class Inspection:
 
     def backbone_priors(self, frame: Frame) -> PriorOutputs:
         """The backbone's priors of ``frame``, computed once while it stays in the LRU."""
-        key = (str(frame.log_dir), frame.index)
-        with self._lock:
-            priors = self._priors.get(key)
-            if priors is None:
-                priors = self.source(frame)
-                self._priors.put(key, priors)
-            return priors
+        key = ("priors", str(frame.log_dir), frame.index)
+        with self._claim(key, lambda: self._priors.get(key[1:])) as found:
+            if found.value is None:
+                found.value = self.source(frame)
+                with self._lock:
+                    self._priors.put(key[1:], found.value)
+            return found.value
+
+    @contextmanager
+    def _claim(self, key, cached):
+        """``found.value`` is ``cached()`` (under the lock) when that is not None; otherwise this
+        thread computes ``key``, while any other thread asking for it waits, then looks again."""
+        found = _Found()
+        while True:
+            with self._lock:
+                found.value = cached()
+                if found.value is not None:
+                    break
+                busy = self._computing.get(key)
+                if busy is None:
+                    busy = self._computing[key] = threading.Event()
+                    found.owner = busy
+                    break
+            busy.wait()
+        try:
+            yield found
+        finally:
+            if found.owner is not None:
+                with self._lock:
+                    del self._computing[key]
+                found.owner.set()
 
     def priors(self, frame: Frame, what: WhatIf = WhatIf()) -> PriorOutputs:
         """The priors the decoder sees for ``frame`` under ``what``."""
         base = self.backbone_priors(frame)
         if what.oracle is not None:
-            self.oracle.knobs = what.oracle
-            base = self.oracle.with_features(frame, base.features)
+            with self._lock:  # the knobs are the oracle's state
+                self.oracle.knobs = what.oracle
+                base = self.oracle.with_features(frame, base.features)
         return apply_what_ifs(base, frame.rig.camera_names, what)
 
     def run(
@@ -305,10 +342,14 @@ class Inspection:
         for the full trace (sampling locations and attention weights, :class:`LayerTrace`), which
         only a view of one query reads; a cached full result also serves the cheap request."""
         key = (str(frame.log_dir), frame.index, variant, what)
-        with self._lock:
+
+        def cached():
             result = self._results.get(key)
-            if result is not None and (result.full or not full):
-                return dataclasses.replace(result, cached=True)
+            return result if result is not None and (result.full or not full) else None
+
+        with self._claim(("result",) + key, cached) as found:
+            if found.value is not None:
+                return dataclasses.replace(found.value, cached=True)
             detector = self.model(variant)
             priors = self.priors(frame, what)
             start = time.perf_counter()
@@ -320,7 +361,8 @@ class Inspection:
                 variant, priors, trace, postprocess(last["logits"], last["boxes"]), match_gt, match_cost, decoder_ms
             )
             if remember:
-                self._results.put(key, result)
+                with self._lock:
+                    self._results.put(key, result)
             return result
 
     def evaluate(self, log: Log, variants: list[str], what: WhatIf = WhatIf(), progress=None) -> dict[str, dict]:

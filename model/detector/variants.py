@@ -94,3 +94,19 @@ def prior_names(text: str) -> frozenset[str]:
         raise ValueError(f"--priors: expected {VANILLA} or a comma list of {', '.join(known)}; got {text!r}")
     check_combination(parts)
     return frozenset(parts)
+
+
+def one_toggle_away(variant: str, available) -> list[str]:
+    """The variants among ``available`` that one prior's checkbox reaches from ``variant`` (in
+    the order of :data:`PRIORS`); a flip to a combination that cannot be is skipped."""
+    shown = prior_names(variant)
+    found = []
+    for prior in PRIORS:
+        parts = shown - {prior.name} if prior.name in shown else shown | {prior.name}
+        try:
+            name = name_of(prior_names(name_of(parts)))
+        except ValueError:
+            continue
+        if name in available and name != variant and name not in found:
+            found.append(name)
+    return found
