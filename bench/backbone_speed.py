@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from model.data.log import read_log
-from model.priors.backbone import MultiTaskBackbone
+from model.priors.backbone import MultiTaskBackbone, for_inference
 from model.priors.sources import backbone_priors
 from model.priors.training import frame_images, load_backbone
 
@@ -40,6 +40,7 @@ def main() -> None:
         what = a.checkpoint
     else:
         model, what = MultiTaskBackbone().eval(), "untrained network, default configuration"
+    model = for_inference(model)  # as the inspector, the exports and the feature cache run it
     log = read_log(a.log)
     frames = [log.frames[i % len(log)] for i in range(a.frames)]
     cams = log.rig.camera_names

@@ -11,7 +11,7 @@ import torch
 from inspector.cli import main
 from model.checkpoint import CheckpointError, checkpoint_paths, save_checkpoint
 from model.data.log import open_logs
-from model.priors.backbone import MultiTaskBackbone
+from model.priors.backbone import MultiTaskBackbone, for_inference
 from model.priors.interface import FEATURE_STRIDES, MAP_STRIDE
 from model.priors.losses import backbone_loss
 from model.priors.sources import backbone_priors
@@ -29,6 +29,26 @@ def test_backbone_outputs_have_the_documented_shapes():
     priors = backbone_priors(model, torch.randint(0, 255, (2, 3, 64, 96), dtype=torch.uint8))
     assert torch.allclose(priors.semantic.sum(1), torch.ones(2, h, w), atol=1e-5)
     assert priors.depth.min() >= 0 and priors.depth.max() <= 1 and len(priors.detections) == 2
+
+
+def test_the_inference_copy_folds_the_batch_norms_and_answers_as_the_trained_model():
+    torch.manual_seed(0)
+    model = MultiTaskBackbone(SMALL)
+    for m in model.modules():  # statistics other than the initial ones, so that folding matters
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.uniform_(-0.5, 0.5)
+            m.running_var.uniform_(0.5, 2.0)
+            m.weight.data.uniform_(0.5, 1.5)
+    model.eval()
+    fast = for_inference(model)
+    assert sum(isinstance(m, torch.nn.BatchNorm2d) for m in model.modules()) > 0
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fast.modules())
+    assert any(isinstance(m, torch.nn.BatchNorm2d) for m in model.modules())  # the original is untouched
+    images = torch.randint(0, 255, (2, 3, 64, 96), dtype=torch.uint8)
+    a, b = backbone_priors(model, images), backbone_priors(fast, images)
+    for x, y in zip(a.features + [a.semantic, a.depth], b.features + [b.semantic, b.depth]):
+        assert y.is_contiguous() and torch.allclose(x, y, atol=1e-4)
+    assert [len(d) for d in a.detections] == [len(d) for d in b.detections]
 
 
 def test_checkpoint_saved_and_loaded_gives_identical_outputs(tmp_path):

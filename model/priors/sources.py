@@ -6,7 +6,7 @@ from pathlib import Path
 
 import torch
 
-from model.priors.backbone import MultiTaskBackbone
+from model.priors.backbone import MultiTaskBackbone, for_inference
 from model.priors.heatmap import decode_detections
 from model.priors.interface import PriorOutputs
 from model.priors.training import frame_images, load_backbone
@@ -29,6 +29,8 @@ def backbone_priors(
         images = images.float() / 255.0
     with torch.no_grad():
         out = model(images)
+    # A model from for_inference answers in channels-last order; the priors are stored and sliced.
+    out = {k: [f.contiguous() for f in v] if isinstance(v, list) else v.contiguous() for k, v in out.items()}
     size = torch.exp(out["size"])  # the head predicts log width and height in pixels
     h, w = images.shape[-2:]
     detections = decode_detections(
@@ -47,7 +49,8 @@ class BackboneSource:
     """Prior source backed by a trained backbone checkpoint."""
 
     def __init__(self, checkpoint: str | Path, threads: int | None = None):
-        self.model, self.document = load_backbone(checkpoint)
+        trained, self.document = load_backbone(checkpoint)
+        self.model = for_inference(trained)
         self.checkpoint = Path(checkpoint)
         if threads:
             torch.set_num_threads(threads)
@@ -60,4 +63,4 @@ class BackboneSource:
         if images.dtype == torch.uint8:
             images = images.float() / 255.0
         with torch.no_grad():
-            return self.model.features(images)
+            return [f.contiguous() for f in self.model.features(images)]
