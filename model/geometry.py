@@ -140,6 +140,15 @@ def quaternion_xyzw(R: np.ndarray) -> np.ndarray:
     return np.roll(_rotation_to_quaternion(R), -1)
 
 
+def yaw_quaternions_xyzw(yaws: np.ndarray) -> np.ndarray:
+    """Quaternions ``[N, 4]`` in Rerun's order ``(x, y, z, w)``, w >= 0, of rotations about +z by
+    ``yaws`` ``[N]`` radians: :func:`quaternion_xyzw` of :func:`rotation_z`, for many at once."""
+    half = 0.5 * np.asarray(yaws, dtype=np.float64).reshape(-1)
+    q = np.zeros((len(half), 4))
+    q[:, 2], q[:, 3] = np.sin(half), np.cos(half)
+    return np.where(q[:, 3:] < 0.0, -q, q)
+
+
 def rotation_from_wxyz(q: np.ndarray) -> np.ndarray:
     """Rotation ``[3, 3]`` of a quaternion ``(w, x, y, z)`` (normalised first)."""
     w, x, y, z = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)

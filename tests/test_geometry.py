@@ -28,6 +28,7 @@ from model.geometry import (
     unproject,
     wrap_yaw,
     yaw_of_rotation,
+    yaw_quaternions_xyzw,
 )
 
 #: (yaw, pitch, roll) radians and mount position (metres, ego frame) of a few test cameras.
@@ -311,3 +312,13 @@ def test_quaternion_of_a_quarter_turn_about_z():
     np.testing.assert_allclose(quaternion_xyzw(rotation_z(np.pi / 2)), [0.0, 0.0, s, s], atol=1e-12)
     # a half turn about z is (0, 0, 0, 1) in wxyz, up to sign
     np.testing.assert_allclose(np.abs(quaternion_wxyz(rotation_z(np.pi))), [0.0, 0.0, 0.0, 1.0], atol=1e-12)
+
+
+def test_yaw_quaternions_match_the_quaternion_of_each_rotation_about_z():
+    yaws = np.concatenate([np.random.default_rng(0).uniform(-3 * np.pi, 3 * np.pi, 200), [0.0, np.pi, -np.pi]])
+    many = yaw_quaternions_xyzw(yaws)
+    one_by_one = np.array([quaternion_xyzw(rotation_z(y)) for y in yaws])
+    assert many.shape == (len(yaws), 4) and (many[:, 3] >= 0).all()
+    # Equal, or (at a half turn, where w is 0) the same rotation with the opposite sign.
+    same = np.isclose(many, one_by_one, atol=1e-9).all(axis=1) | np.isclose(many, -one_by_one, atol=1e-9).all(axis=1)
+    assert same.all()

@@ -174,3 +174,25 @@ def test_a_frame_asked_for_by_two_threads_is_computed_once_and_other_frames_besi
     assert sorted(calls) == [0, 1]  # frame 0 once, although two threads asked for it
     assert got[0] is got[1] and got[2] is not got[0]
     assert most[0] == 2  # frames 0 and 1 were computed at the same time
+
+
+def test_exports_compute_the_next_frames_backbone_beside_the_current_frame(inspection):
+    _, log, zoo = inspection
+    fresh = Inspection(zoo / "backbone", zoo)
+    source, threads = fresh.source, []
+
+    def counted(frame):
+        threads.append((frame.index, threading.current_thread().name))
+        return source(frame)
+
+    fresh.source = counted
+    seen = []
+    for frame in fresh.ahead(log.frames):
+        seen.append(frame.index)
+        fresh.run(frame, "none", remember=False)
+    assert seen == [f.index for f in log.frames]
+    assert sorted(i for i, _ in threads) == seen  # each frame's backbone ran once
+    # The first frame is the caller's; the later ones are the background thread's (unless the
+    # caller got to one first, on a loaded machine: then it was still computed only once).
+    assert threads[0] == (log.frames[0].index, threading.current_thread().name)
+    assert any(name.startswith("priorlens-backbone") for _, name in threads[1:])

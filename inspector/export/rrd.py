@@ -34,7 +34,7 @@ from model.classes import CLASS_NAMES
 from model.data.log import Log
 from model.detector.inspection import Inspection
 from model.detector.variants import slug
-from model.geometry import quaternion_xyzw, rotation_z
+from model.geometry import quaternion_xyzw, yaw_quaternions_xyzw
 
 APP_ID = "priorlens"
 
@@ -54,7 +54,7 @@ def blueprint(camera_names: tuple[str, ...], variants: list[str]) -> rrb.Bluepri
 
 def _boxes(boxes: np.ndarray, classes: np.ndarray, labels: list[str] | None = None, colors=None) -> rr.Boxes3D:
     boxes = np.asarray(boxes, np.float64).reshape(-1, 7)
-    quats = [quaternion_xyzw(rotation_z(y)) for y in boxes[:, 6]]
+    quats = yaw_quaternions_xyzw(boxes[:, 6])
     return rr.Boxes3D(
         centers=boxes[:, :3], half_sizes=boxes[:, 3:6] / 2, quaternions=quats, class_ids=np.asarray(classes),
         labels=labels, colors=colors,
@@ -137,7 +137,7 @@ def export_rrd(
         try:
             rec.save(partial, default_blueprint=blueprint(log.rig.camera_names, variants))
             log_static(rec, log)
-            for i in range(len(log)):
+            for i, _ in enumerate(inspection.ahead(log.frames) if inspection else log.frames):
                 log_frame(rec, log, i, inspection, variants)
                 if progress:
                     progress()

@@ -56,7 +56,7 @@ def write_video(log: Log, inspection: Inspection | None, variant: str | None, pa
     partial = scratch_file(path, ".mp4")  # OpenCV picks the container by the extension
     writer = None
     try:
-        for frame in log.frames:
+        for frame in inspection.ahead(log.frames) if inspection else log.frames:
             result = inspection.run(frame, variant, remember=False) if inspection and variant else None
             image = composite(frame, result, variant, DrawOptions())
             if writer is None:

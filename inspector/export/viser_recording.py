@@ -38,7 +38,7 @@ def record_log(log: Log, inspection: Inspection | None, variant: str | None, pro
         nodes = SceneNodes(server.scene, log.rig)
         serializer = server.get_scene_serializer()
         visible, options = Visible(), DrawOptions()
-        for i, frame in enumerate(log.frames):
+        for i, frame in enumerate(inspection.ahead(log.frames) if inspection else log.frames):
             images = [frame.image(c.name) for c in log.rig.cameras]
             result = inspection.run(frame, variant, remember=False) if inspection and variant else None
             with server.atomic():

@@ -13,6 +13,7 @@ import dataclasses
 import threading
 import time
 from collections import OrderedDict
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -324,6 +325,19 @@ class Inspection:
                 with self._lock:
                     del self._computing[key]
                 found.owner.set()
+
+    def ahead(self, frames: list[Frame], depth: int = 1):
+        """Yield ``frames`` in order while one background thread computes the backbone's priors
+        of the next ``depth`` of them, so that an export's CNN for frame i + 1 runs beside the
+        decoder and the drawing of frame i (torch leaves Python's lock while it computes)."""
+        with ThreadPoolExecutor(1, thread_name_prefix="priorlens-backbone") as pool:
+            started: set[int] = set()
+            for i, frame in enumerate(frames):
+                for j in range(i + 1, min(i + 1 + depth, len(frames))):
+                    if j not in started:
+                        started.add(j)
+                        pool.submit(self.backbone_priors, frames[j])  # an error surfaces when used
+                yield frame
 
     def priors(self, frame: Frame, what: WhatIf = WhatIf()) -> PriorOutputs:
         """The priors the decoder sees for ``frame`` under ``what``."""
