@@ -194,5 +194,6 @@ def test_exports_compute_the_next_frames_backbone_beside_the_current_frame(inspe
     assert sorted(i for i, _ in threads) == seen  # each frame's backbone ran once
     # The first frame is the caller's; the later ones are the background thread's (unless the
     # caller got to one first, on a loaded machine: then it was still computed only once).
-    assert threads[0] == (log.frames[0].index, threading.current_thread().name)
-    assert any(name.startswith("priorlens-backbone") for _, name in threads[1:])
+    by_frame = dict(threads)
+    assert by_frame[log.frames[0].index] == threading.current_thread().name
+    assert any(by_frame[f.index].startswith("priorlens-backbone") for f in log.frames[1:])
