@@ -6,7 +6,7 @@ import numpy as np
 import torch
 
 from model.detector.queries import FROM_RAY, query_prior_inputs, ray_reference_points
-from model.detector.sampling import normalise_pixels, project_points, sample_features, visible
+from model.detector.sampling import normalise_pixels, project_points, visible, weighted_samples
 from model.geometry import camera_rotation, intrinsics_from_fov, make_transform
 from model.priors.interface import Detections2D
 
@@ -35,24 +35,25 @@ def _bilinear(feat: np.ndarray, x: float, y: float) -> np.ndarray:
     return out
 
 
-def test_feature_sampling_agrees_with_a_brute_force_loop():
+def test_weighted_feature_sampling_agrees_with_a_brute_force_loop():
     torch.manual_seed(0)
     K, T_ego_cam, T_cam_ego, size = _rig()
     features = [torch.randn(2, 5, size[0] // s, size[1] // s) for s in (8, 16)]
     points = torch.randn(40, 3) * torch.tensor([8.0, 8.0, 1.0]) + torch.tensor([0.0, 0.0, 1.0])
     uv, depth = project_points(points, K, T_cam_ego)
     mask = visible(uv, depth, size)
-    out = sample_features(features, uv, mask, size)  # (q, n, l, c)
-    assert mask.any() and (~mask).any()
+    weights = torch.rand(40, 2, 2) * mask.T[..., None]  # (q, n, l), zero where not visible
+    out = weighted_samples([f[None] for f in features], uv[None], weights[None], size)[0]  # (q, c)
+    assert mask.any() and (~mask).any() and out.shape == (40, 5)
     for q in range(len(points)):
+        expected = np.zeros(5)
         for n in range(2):
             for level, (feat, s) in enumerate(zip(features, (8, 16))):
                 u, v = uv[n, q].tolist()
                 # Pixel u lies at cell coordinate (u - (s - 1) / 2) / s: cell j is centred at s*j + (s-1)/2.
-                expected = _bilinear(feat[n].numpy(), (u - (s - 1) / 2) / s, (v - (s - 1) / 2) / s)
-                if not mask[n, q]:
-                    expected = np.zeros_like(expected)
-                assert np.allclose(out[q, n, level].numpy(), expected, atol=1e-5)
+                sample = _bilinear(feat[n].numpy(), (u - (s - 1) / 2) / s, (v - (s - 1) / 2) / s)
+                expected += float(weights[q, n, level]) * sample
+        assert np.allclose(out[q].numpy(), expected, atol=1e-5)
 
 
 def test_projection_agrees_with_model_geometry():

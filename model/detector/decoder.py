@@ -39,7 +39,7 @@ from model.detector.queries import (
     query_prior_inputs,
     ray_reference_points,
 )
-from model.detector.sampling import project_points, sample_features, visible
+from model.detector.sampling import project_points, visible, weighted_samples
 from model.detector.variants import PRIORS, check_combination, name_of, prior_names
 from model.priors.interface import NUM_SEMANTIC, PriorOutputs
 
@@ -206,10 +206,9 @@ class CrossAttention(nn.Module):
         n_cam = features[0].shape[1]
         uv, depth = project_points(ref, cameras["K"], cameras["T_cam_ego"])  # (b, n, q, 2), (b, n, q)
         mask = visible(uv, depth, image_size)  # (b, n, q)
-        sampled = sample_features(features, uv, mask, image_size)  # (b, q, n, l, c)
         w = torch.sigmoid(self.weights(query)).unflatten(-1, (self.num_cams, self.num_levels))[:, :, :n_cam]
         w = w * mask.transpose(1, 2)[..., None].float()  # (b, q, n, l)
-        out = torch.einsum("bqnlc,bqnl->bqc", sampled, w)  # (b, q, c)
+        out = weighted_samples(features, uv, w, image_size)  # (b, q, c)
         out = self.dropout(self.output(out)) + self.position(inverse_sigmoid(ref_norm))
         extra = {"uv": uv, "valid": mask, "weights": w} if trace else {}
         return out, extra

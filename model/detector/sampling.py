@@ -46,21 +46,26 @@ def normalise_pixels(uv: torch.Tensor, image_size: tuple[int, int]) -> torch.Ten
     return (2.0 * uv + 1.0) * scale / 2.0 - 1.0
 
 
-def sample_features(
-    features: list[torch.Tensor], uv: torch.Tensor, mask: torch.Tensor, image_size: tuple[int, int]
+def weighted_samples(
+    features: list[torch.Tensor], uv: torch.Tensor, weights: torch.Tensor, image_size: tuple[int, int]
 ) -> torch.Tensor:
-    """Bilinear samples of every level at every projection, for one frame or a batch.
+    """The sum over cameras and levels of each projection's bilinear sample times its weight:
+    what the cross-attention reads of the images. The samples are summed level by level in
+    ``grid_sample``'s own layout: gathering all ``[B, Q, N_cam, L, C]`` of them first cost two
+    copies of that size, 5 % of a training step.
 
-    ``features``: per level ``[..., N_cam, C, h_l, w_l]``; ``uv`` [..., N_cam, Q, 2] pixels;
-    ``mask`` [..., N_cam, Q] (samples outside it are zeroed). Returns ``[..., Q, N_cam, L, C]``.
+    ``features``: per level ``[B, N_cam, C, h_l, w_l]``; ``uv`` [B, N_cam, Q, 2] pixels;
+    ``weights`` [B, Q, N_cam, L], zero where a projection must not count (samples outside the
+    image come back as zeros, but a point behind the camera may project into it). Returns
+    ``[B, Q, C]``.
     """
-    lead, (n, q) = uv.shape[:-3], uv.shape[-3:-1]
-    grid = normalise_pixels(uv, image_size).reshape(lead.numel() * n, q, 1, 2)  # (b * n, q, 1, 2)
-    levels = []
-    for feat in features:
-        c = feat.shape[-3]
-        flat = feat.reshape(lead.numel() * n, *feat.shape[-3:])  # (b * n, c, h, w)
-        s = F.grid_sample(flat, grid, mode="bilinear", padding_mode="zeros", align_corners=False)  # (b * n, c, q, 1)
-        levels.append(s.reshape(*lead, n, c, q).movedim(-1, -3))  # (..., q, n, c)
-    out = torch.stack(levels, dim=-2)  # (..., q, n, l, c)
-    return out * mask.transpose(-1, -2)[..., None, None]
+    b, n, q = uv.shape[:3]
+    grid = normalise_pixels(uv, image_size).reshape(b * n, q, 1, 2)  # (b * n, q, 1, 2)
+    total = None
+    for level, feat in enumerate(features):
+        flat = feat.reshape(b * n, *feat.shape[-3:])  # (b * n, c, h, w)
+        s = F.grid_sample(flat, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+        s = s.reshape(b, n, feat.shape[-3], q)  # (b, n, c, q)
+        part = (s * weights[..., level].transpose(1, 2)[:, :, None, :]).sum(1)  # (b, c, q)
+        total = part if total is None else total + part
+    return total.transpose(1, 2)
