@@ -152,6 +152,8 @@ def main() -> None:
         for name, fps in fig.items():
             print(f"  {name:<72} {fps:6.2f} frames/s  {fps / base:5.2f}x")
         figures[variant] = {"frames_per_s": fig, "speedup_chosen": fig[CHOSEN.name] / base}
+        if a.ddp:  # how make retrain uses the two cores
+            figures[variant]["speedup_ddp"] = fig[f"{CHOSEN.name}, 2 DDP processes x 1 thread"] / base
     if a.json:
         Path(a.json).write_text(json.dumps(figures, indent=1) + "\n")
 
