@@ -52,24 +52,27 @@ class LogWriter:
         timestamp: float,
         T_world_ego: np.ndarray,
         boxes: list[dict],
-        images: dict[str, np.ndarray],
+        images: dict[str, np.ndarray] | None,
         lidar: np.ndarray | None = None,
         depth: dict[str, np.ndarray] | None = None,
         instances: dict[str, np.ndarray] | None = None,
         boxes_2d: dict[str, list[dict]] | None = None,
+        jpegs: dict[str, bytes] | None = None,
     ) -> None:
         """Add one frame. ``boxes`` are dicts as in the manifest (track_id, class, center, size,
-        yaw, ...); ``images`` RGB uint8 per camera; ``lidar`` [P, 3|4] ego frame; ``depth`` z-depth
-        metres per camera; ``instances`` track ids per camera; ``boxes_2d`` manifest dicts."""
+        yaw, ...); ``images`` RGB uint8 per camera, encoded here, or ``jpegs`` the JPEG files
+        themselves (copied as they are); ``lidar`` [P, 3|4] ego frame; ``depth`` z-depth metres per
+        camera; ``instances`` track ids per camera; ``boxes_2d`` manifest dicts."""
         stem = f"{index:06d}"
+
+        def jpeg(cam: str) -> bytes:
+            return jpegs[cam] if jpegs is not None else encode_jpeg(images[cam], self.jpeg_quality)
+
         rec: dict[str, Any] = {
             "index": int(index),
             "timestamp": _num(timestamp),
             "T_world_ego": _mat(T_world_ego),
-            "images": {
-                cam: self._write(f"images/{cam}/{stem}.jpg", encode_jpeg(images[cam], self.jpeg_quality))
-                for cam in self.rig.camera_names
-            },
+            "images": {cam: self._write(f"images/{cam}/{stem}.jpg", jpeg(cam)) for cam in self.rig.camera_names},
         }
         if lidar is not None:
             buf = encode_npy(np.asarray(lidar))

@@ -1,0 +1,167 @@
+"""``priorlens import nuscenes`` on a hand-made dataset in the devkit's layout: the rig, the poses,
+the boxes in the ego frame, the lidar, the projected 2D boxes, and one-line errors."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from inspector.cli import main
+from model.data.log import read_log
+from model.data.nuscenes import TABLES
+from model.geometry import make_transform, quaternion_wxyz, rotation_z
+
+R_FRONT = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # camera axes in the ego frame
+R_BACK = np.array([[0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+K_FRONT = [[40.0, 0.0, 31.5], [0.0, 40.0, 23.5], [0.0, 0.0, 1.0]]
+K_BACK = [[50.0, 0.0, 39.5], [0.0, 50.0, 19.5], [0.0, 0.0, 1.0]]
+EGO = [(100.0, 50.0), (100.0, 55.0)]  # global x, y of the ego at each sample; heading +y (yaw 90 deg)
+
+
+def _rot(R) -> list:
+    return [float(v) for v in quaternion_wxyz(np.asarray(R))]
+
+
+def _global(x, y, z, yaw, sample):
+    """A pose given in the ego frame of ``sample`` as nuScenes' global translation, rotation."""
+    T = make_transform(rotation_z(np.pi / 2), np.array([*EGO[sample], 0.0])) @ make_transform(
+        rotation_z(yaw), np.array([x, y, z])
+    )
+    return [float(v) for v in T[:3, 3]], _rot(T[:3, :3])
+
+
+def write_mini_nuscenes(root, version="v1.0-test") -> dict:
+    """One scene of two samples: CAM_FRONT (64x48), CAM_BACK (80x40), LIDAR_TOP; a car ahead, a
+    pedestrian behind and a barrier (not one of our classes). Returns the image bytes by file."""
+    t: dict[str, list] = {name: [] for name in TABLES}
+    t["sensor"] = [
+        {"token": "s-f", "channel": "CAM_FRONT", "modality": "camera"},
+        {"token": "s-b", "channel": "CAM_BACK", "modality": "camera"},
+        {"token": "s-l", "channel": "LIDAR_TOP", "modality": "lidar"},
+    ]
+    t["calibrated_sensor"] = [
+        {"token": "c-f", "sensor_token": "s-f", "translation": [1.5, 0.0, 1.6], "rotation": _rot(R_FRONT),
+         "camera_intrinsic": K_FRONT},
+        {"token": "c-b", "sensor_token": "s-b", "translation": [-1.0, 0.0, 1.6], "rotation": _rot(R_BACK),
+         "camera_intrinsic": K_BACK},
+        {"token": "c-l", "sensor_token": "s-l", "translation": [0.9, 0.0, 1.8],
+         "rotation": _rot(rotation_z(-np.pi / 2)), "camera_intrinsic": []},
+    ]  # fmt: skip
+    t["category"] = [
+        {"token": "k-car", "name": "vehicle.car"},
+        {"token": "k-ped", "name": "human.pedestrian.adult"},
+        {"token": "k-bar", "name": "movable_object.barrier"},
+    ]
+    t["instance"] = [
+        {"token": "i-car", "category_token": "k-car", "nbr_annotations": 2},
+        {"token": "i-ped", "category_token": "k-ped", "nbr_annotations": 1},
+        {"token": "i-bar", "category_token": "k-bar", "nbr_annotations": 1},
+    ]
+    t["visibility"] = [
+        {"token": str(i), "level": lv} for i, lv in enumerate(["v0-40", "v40-60", "v60-80", "v80-100"], 1)
+    ]
+    t["log"] = [{"token": "log", "location": "test", "logfile": "", "vehicle": "", "date_captured": ""}]
+    t["map"] = [{"token": "map", "log_tokens": ["log"], "category": "semantic_prior", "filename": "maps/m.png"}]
+    t["scene"] = [{"token": "scene", "name": "scene-0001", "log_token": "log", "nbr_samples": 2,
+                   "first_sample_token": "sa-0", "last_sample_token": "sa-1", "description": ""}]  # fmt: skip
+    files = {}
+    for k in range(2):
+        t["sample"].append({"token": f"sa-{k}", "timestamp": 1_000_000 + 500_000 * k, "scene_token": "scene",
+                            "prev": f"sa-{k - 1}" if k else "", "next": "sa-1" if k == 0 else ""})  # fmt: skip
+        for sensor, size in (("f", (64, 48)), ("b", (80, 40)), ("l", (0, 0))):
+            token = f"sd-{sensor}-{k}"
+            # The cameras' own ego poses are 0.3 m off: the frame takes the lidar sweep's.
+            offset = 0.0 if sensor == "l" else 0.3
+            t["ego_pose"].append({"token": f"ep-{sensor}-{k}", "translation": [EGO[k][0] + offset, EGO[k][1], 0.0],
+                                  "rotation": _rot(rotation_z(np.pi / 2)), "timestamp": 0})  # fmt: skip
+            if sensor == "l":
+                name = f"samples/LIDAR_TOP/{k}.pcd.bin"
+                points = np.array([[0.0, 10.0, 0.0, 255.0, 0.0], [1.0, 0.0, -1.0, 51.0, 1.0]], np.float32)
+                data = points.tobytes()
+            else:
+                name = f"samples/CAM_{'FRONT' if sensor == 'f' else 'BACK'}/{k}.jpg"
+                data = cv2.imencode(".jpg", np.full((size[1], size[0], 3), 40 * k, np.uint8))[1].tobytes()
+            path = root / name
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(data)
+            files[name] = data
+            record = {"token": token, "sample_token": f"sa-{k}", "ego_pose_token": f"ep-{sensor}-{k}",
+                      "calibrated_sensor_token": f"c-{sensor}", "filename": name, "width": size[0],
+                      "height": size[1], "timestamp": 0, "is_key_frame": True, "prev": "", "next": ""}  # fmt: skip
+            t["sample_data"].append(record)
+    boxes = [("a-car-0", 0, "i-car", (10.0, 0.0, 0.8), [1.8, 4.5, 1.5], "4"),
+             ("a-car-1", 1, "i-car", (7.0, 0.0, 0.8), [1.8, 4.5, 1.5], "4"),
+             ("a-ped-0", 0, "i-ped", (-6.0, 1.0, 0.9), [0.6, 0.6, 1.7], "2"),
+             ("a-bar-0", 0, "i-bar", (5.0, 3.0, 0.5), [0.5, 2.0, 1.0], "4")]  # fmt: skip
+    for token, k, instance, xyz, size, vis in boxes:
+        translation, rotation = _global(*xyz, 0.3, k)
+        t["sample_annotation"].append({"token": token, "sample_token": f"sa-{k}", "instance_token": instance,
+                                       "translation": translation, "size": size, "rotation": rotation,
+                                       "num_lidar_pts": 12, "num_radar_pts": 0, "visibility_token": vis,
+                                       "attribute_tokens": [], "prev": "", "next": ""})  # fmt: skip
+    (root / version).mkdir(parents=True)
+    for name, rows in t.items():
+        (root / version / f"{name}.json").write_text(json.dumps(rows))
+    return files
+
+
+def test_a_nuscenes_scene_becomes_a_log_in_the_ego_frame(tmp_path):
+    files = write_mini_nuscenes(tmp_path / "nus")
+    assert main(["import", "nuscenes", str(tmp_path / "nus"), "--version", "v1.0-test", "--out", str(tmp_path)]) == 0
+    log = read_log(tmp_path / "scene-0001")
+    assert log.rig.camera_names == ("CAM_FRONT", "CAM_BACK")
+    front, back = log.rig.cameras
+    assert (front.width, front.height, back.width, back.height) == (64, 48, 80, 40)
+    assert np.allclose(front.K, K_FRONT) and np.allclose(front.T_ego_cam[:3, :3], R_FRONT, atol=1e-6)
+    assert np.allclose(back.T_ego_cam[:3, 3], [-1.0, 0.0, 1.6])
+    assert len(log) == 2 and [f.timestamp for f in log.frames] == [0.0, 0.5]
+    first, second = log.frames
+    assert np.allclose(first.T_world_ego[:3, 3], [100.0, 50.0, 0.0])  # the lidar sweep's pose
+    # The car and the pedestrian, in the ego frame; the barrier is not one of the classes.
+    assert len(first.boxes) == 2 and len(second.boxes) == 1
+    car = first.boxes[first.classes == 0][0]
+    assert np.allclose(car, [10.0, 0.0, 0.8, 4.5, 1.8, 1.5, 0.3], atol=1e-4)
+    ped = first.boxes[first.classes == 1][0]
+    assert np.allclose(ped[:3], [-6.0, 1.0, 0.9], atol=1e-4)
+    assert np.allclose(second.boxes[0][:3], [7.0, 0.0, 0.8], atol=1e-4)
+    assert second.track_ids[0] == first.track_ids[first.classes == 0][0]  # one instance, one track
+    assert sorted(first.visibility.tolist()) == [0.5, 0.9] and (first.lidar_points == 12).all()
+    # The lidar in the ego frame (LIDAR_TOP is turned -90 degrees about z), intensity / 255.
+    assert np.allclose(first.lidar(), [[10.9, 0.0, 1.8, 1.0], [0.9, -1.0, 0.8, 0.2]], atol=1e-5)
+    # The car is seen by the front camera only, the pedestrian by the back camera only.
+    seen = {cam: set(first.boxes_2d[cam].track_ids.tolist()) for cam in log.rig.camera_names}
+    car_id, ped_id = first.track_ids[first.classes == 0][0], first.track_ids[first.classes == 1][0]
+    assert seen == {"CAM_FRONT": {car_id}, "CAM_BACK": {ped_id}}
+    x0, y0, x1, y1 = first.boxes_2d["CAM_FRONT"].xyxy[0]
+    assert -0.5 <= x0 < 31.5 < x1 <= 63.5 and y0 < 23.5 + 40 * 0.8 / 8.5 < y1  # around the centre's image
+    # The images are the dataset's files, byte for byte.
+    assert (tmp_path / "scene-0001" / first.image_files["CAM_BACK"]).read_bytes() == files["samples/CAM_BACK/0.jpg"]
+
+
+@pytest.mark.parametrize(
+    "change, expected",
+    [
+        (lambda root: (root / "v1.0-test" / "sample.json").unlink(), "sample.json: missing"),
+        (lambda root: (root / "v1.0-test" / "scene.json").write_text("{not json"), "scene.json: expected a JSON"),
+        (lambda root: (root / "samples" / "CAM_FRONT" / "1.jpg").unlink(), "1.jpg: cannot read"),
+    ],
+)
+def test_a_broken_dataset_fails_in_one_line_and_writes_no_log(tmp_path, capsys, change, expected):
+    write_mini_nuscenes(tmp_path / "nus")
+    change(tmp_path / "nus")
+    rc = main(["import", "nuscenes", str(tmp_path / "nus"), "--version", "v1.0-test", "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    errors = [line for line in err.replace("\r", "\n").splitlines() if "error" in line]  # not the progress bar
+    assert rc == 2 and len(errors) == 1 and expected in errors[0] and "Traceback" not in err
+    assert not (tmp_path / "out" / "scene-0001").exists()
+
+
+def test_an_unknown_scene_is_named_with_the_scenes_there_are(tmp_path, capsys):
+    write_mini_nuscenes(tmp_path / "nus")
+    argv = ["import", "nuscenes", str(tmp_path / "nus"), "--version", "v1.0-test", "--scenes", "scene-9999"]
+    assert main([*argv, "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "--scenes: no scene scene-9999" in err and "scene-0001" in err
