@@ -40,6 +40,7 @@ from model.detector.inspection import CACHE_BYTES, FrameResult, Inspection, What
 from model.detector.variants import ALL_PRIORS, one_toggle_away
 from model.detector.zoo import SHIPPED, available
 from model.errors import UserError
+from model.priors.training import check_one_image_size
 
 PICK_DISTANCE = 2.0  # metres: a click selects the nearest reference point within this of the click ray
 
@@ -386,6 +387,9 @@ def serve(
             print(f"priorlens: warning: skipped a decoder: {e}", file=sys.stderr)
         if not inspection.variants:
             inspection = None
+    if inspection is not None:
+        for log in opened:
+            check_one_image_size(log.rig, log.path)
     shared = Shared(opened, names, errors, inspection, prefetch=Prefetcher(inspection) if inspection else None)
     if not is_loopback(host):
         print(

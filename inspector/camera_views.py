@@ -164,8 +164,14 @@ def draw_camera(image: np.ndarray, label: str, layers: CameraLayers, tile_width:
 
 
 def tile_grid(tiles: list[np.ndarray], columns: int = 3) -> np.ndarray:
-    """Tiles of one size in rows of ``columns`` (blank tiles fill the last row)."""
-    blank = np.zeros_like(tiles[0])
-    tiles = tiles + [blank] * (-len(tiles) % columns)
-    rows = [np.concatenate(tiles[i : i + columns], axis=1) for i in range(0, len(tiles), columns)]
+    """Tiles in rows of ``columns``, each in a cell of the largest tile's size, top left (cameras
+    of other aspect ratios leave black below or beside them; blank cells fill the last row)."""
+    h = max(t.shape[0] for t in tiles)
+    w = max(t.shape[1] for t in tiles)
+    cells = []
+    for tile in tiles + [tiles[0][:0, :0]] * (-len(tiles) % columns):
+        cell = np.zeros((h, w, 3), np.uint8)
+        cell[: tile.shape[0], : tile.shape[1]] = tile
+        cells.append(cell)
+    rows = [np.concatenate(cells[i : i + columns], axis=1) for i in range(0, len(cells), columns)]
     return np.concatenate(rows, axis=0)

@@ -165,3 +165,12 @@ def test_an_unknown_scene_is_named_with_the_scenes_there_are(tmp_path, capsys):
     assert main([*argv, "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
     assert "--scenes: no scene scene-9999" in err and "scene-0001" in err
+
+
+def test_the_inspector_names_a_rig_of_mixed_image_sizes_before_serving_a_model(tmp_path, capsys):
+    write_mini_nuscenes(tmp_path / "nus")
+    assert main(["import", "nuscenes", str(tmp_path / "nus"), "--version", "v1.0-test", "--out", str(tmp_path)]) == 0
+    capsys.readouterr()
+    assert main(["inspect", str(tmp_path / "scene-0001"), "--host", "127.0.0.1", "--port", "0"]) == 2
+    err = capsys.readouterr().err
+    assert "CAM_FRONT 64x48, CAM_BACK 80x40" in err and "--no-model" in err and "Traceback" not in err

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from inspector.camera_views import tile_grid
 from inspector.colours import CLASS_COLORS, UNKNOWN_COLOR
 from inspector.scene import (
     box_heading_segments,
@@ -152,7 +153,7 @@ def test_frame_summary_names_frame_time_and_objects_per_class():
 
 
 def test_camera_views_lay_out_the_rig_and_mark_prior_boxes_in_class_colours():
-    from inspector.camera_views import CameraLayers, draw_camera, tile_grid
+    from inspector.camera_views import CameraLayers, draw_camera
     from inspector.scene import MOSAIC_ORDER, mosaic_order
 
     names = ("CAM_FRONT", "CAM_FRONT_LEFT", "CAM_FRONT_RIGHT", "CAM_BACK", "CAM_BACK_LEFT", "CAM_BACK_RIGHT")
@@ -172,3 +173,15 @@ def test_camera_views_lay_out_the_rig_and_mark_prior_boxes_in_class_colours():
     assert (out[20:24, 10] == colour).all() and (out[36:40, 29] == colour).all()
     assert (out[21:39, 11:29] == 0).all()
     assert (out[:, 200:][50:] == 0).all()
+
+
+def test_cameras_of_other_sizes_share_the_mosaic_each_in_a_cell_of_the_largest():
+    tiles = [
+        np.full((240, 320, 3), 1, np.uint8),
+        np.full((160, 320, 3), 2, np.uint8),
+        np.full((100, 200, 3), 3, np.uint8),
+    ]
+    grid = tile_grid(tiles, columns=2)
+    assert grid.shape == (480, 640, 3)
+    assert (grid[:240, :320] == 1).all() and (grid[:160, 320:] == 2).all() and (grid[160:240, 320:] == 0).all()
+    assert (grid[240:340, :200] == 3).all() and (grid[340:, :] == 0).all() and (grid[240:, 320:] == 0).all()

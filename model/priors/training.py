@@ -61,8 +61,21 @@ class TrainConfig:
     )
 
 
+def check_one_image_size(rig, where) -> None:
+    """A one-line error unless every camera of ``rig`` has the same image size: the backbone runs
+    on one batch of the rig's cameras."""
+    sizes = {(c.width, c.height) for c in rig.cameras}
+    if len(sizes) > 1:
+        each = ", ".join(f"{c.name} {c.width}x{c.height}" for c in rig.cameras)
+        raise UserError(
+            f"{where}: the backbone needs cameras of one image size, this rig has {each} "
+            "(without a model, --no-model, the log opens)"
+        )
+
+
 def frame_images(frame, cameras: tuple[str, ...]) -> torch.Tensor:
-    """The frame's camera images ``[N_cam, 3, H, W]`` uint8."""
+    """The frame's camera images ``[N_cam, 3, H, W]`` uint8 (:func:`check_one_image_size`)."""
+    check_one_image_size(frame.rig, frame.log_dir)
     return torch.from_numpy(np.stack([frame.image(c) for c in cameras])).permute(0, 3, 1, 2).contiguous()
 
 
