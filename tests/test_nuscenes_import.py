@@ -174,3 +174,31 @@ def test_the_inspector_names_a_rig_of_mixed_image_sizes_before_serving_a_model(t
     assert main(["inspect", str(tmp_path / "scene-0001"), "--host", "127.0.0.1", "--port", "0"]) == 2
     err = capsys.readouterr().err
     assert "CAM_FRONT 64x48, CAM_BACK 80x40" in err and "--no-model" in err and "Traceback" not in err
+
+
+def test_an_export_to_nuscenes_imports_back_to_the_same_frames(tiny_log, tmp_path):
+    assert main(["export", str(tiny_log), "--format", "nuscenes", "--out", str(tmp_path / "root")]) == 0
+    root = tmp_path / "root"
+    for name in TABLES:
+        assert isinstance(json.loads((root / "v1.0-priorlens" / f"{name}.json").read_text()), list), name
+    assert json.loads((root / "v1.0-priorlens" / "splits.json").read_text())["priorlens"] == [read_log(tiny_log).name]
+    argv = ["import", "nuscenes", str(root), "--version", "v1.0-priorlens", "--out", str(tmp_path / "back")]
+    assert main(argv) == 0
+    before, after = read_log(tiny_log), read_log(tmp_path / "back" / read_log(tiny_log).name)
+    assert after.rig.camera_names == before.rig.camera_names and len(after) == len(before)
+    for cam_a, cam_b in zip(before.rig.cameras, after.rig.cameras):
+        assert np.allclose(cam_a.K, cam_b.K) and np.allclose(cam_a.T_ego_cam, cam_b.T_ego_cam, atol=1e-5)
+    for a, b in zip(before.frames, after.frames):
+        assert abs(a.timestamp - b.timestamp + before.frames[0].timestamp) < 1e-5
+        assert np.allclose(a.T_world_ego, b.T_world_ego, atol=1e-5)
+        order_a, order_b = np.lexsort(a.boxes[:, :2].T), np.lexsort(b.boxes[:, :2].T)
+        boxes_a, boxes_b = a.boxes[order_a], b.boxes[order_b]
+        yaw = np.angle(np.exp(1j * (boxes_a[:, 6] - boxes_b[:, 6])))
+        assert (
+            len(boxes_a) and np.allclose(boxes_a[:, :6], boxes_b[:, :6], atol=1e-5) and np.allclose(yaw, 0, atol=1e-5)
+        )
+        assert (a.classes[order_a] == b.classes[order_b]).all()
+        for cam in before.rig.camera_names:
+            assert (tiny_log / a.image_files[cam]).read_bytes() == (after.path / b.image_files[cam]).read_bytes()
+        if a.lidar_file:
+            assert np.allclose(a.lidar(), b.lidar(), atol=1e-4)

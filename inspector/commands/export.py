@@ -41,6 +41,8 @@ def run_export(a: argparse.Namespace) -> int:
     from model.detector.zoo import available
 
     logs = open_logs(a.logs)
+    if a.format == "nuscenes":
+        return _export_nuscenes(logs, Path(a.out), a.force)
     found = list(available(a.checkpoints)) if Path(a.checkpoints).is_dir() else []
     variants = _variants(a.variants, found)
     inspection = Inspection(a.backbone or Path(a.checkpoints) / "backbone", a.checkpoints) if variants else None
@@ -59,10 +61,28 @@ def run_export(a: argparse.Namespace) -> int:
     return 0
 
 
+def _export_nuscenes(logs, out: Path, force: bool) -> int:
+    """The logs alone (no variants) as one nuScenes dataroot."""
+    from tqdm import tqdm
+
+    from model.data.nuscenes import EXPORT_VERSION, export_logs
+
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out: {out} exists and is not a folder")
+    if out.exists() and any(out.iterdir()) and not force:
+        raise UserError(f"--out: {out} is not empty; pass --force to replace it")
+    with tqdm(total=sum(len(log) for log in logs), unit="frame", desc="export nuscenes") as bar:
+        export_logs(logs, out, progress=lambda: bar.update(1))
+    print(f"wrote {out} ({EXPORT_VERSION}, {len(logs)} scenes)")
+    return 0
+
+
 def add(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("export", help="write .rrd or .viser recordings, .mp4 video or the static web site")
+    p = sub.add_parser(
+        "export", help="write .rrd or .viser recordings, .mp4 video, the static web site or a nuScenes dataroot"
+    )
     p.add_argument("logs", nargs="+", help="log folders, or folders that contain logs")
-    p.add_argument("--format", choices=sorted(EXPORTS), required=True)
+    p.add_argument("--format", choices=[*sorted(EXPORTS), "nuscenes"], required=True)
     p.add_argument("--out", required=True, help="output folder (one file per log and variant; the site for web)")
     p.add_argument(
         "--variants", default="all", help="'all' (default), '' for the logs alone, or a ';' list like 'none;feat,loc'"
