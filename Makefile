@@ -5,7 +5,7 @@ LOGS ?= sample_logs
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test bootstrap bench sample-logs retrain
+.PHONY: demo test bootstrap bench sample-logs retrain check check-nuscenes
 
 bootstrap:
 	@bash scripts/bootstrap.sh
@@ -30,3 +30,14 @@ sample-logs: bootstrap
 # and rewrites docs/results.md: about 5.5 hours on 2 cores, resumable. See scripts/retrain.sh.
 retrain:
 	bash scripts/retrain.sh
+
+# The nuScenes devkit opens an export of the sample logs, its boxes per camera match ours and its
+# detection evaluation of the ground truth gives AP 1 (scripts/nuscenes_devkit_check.py; docs/nuscenes.md).
+check-nuscenes: bootstrap
+	@bash scripts/nuscenes_env.sh
+	@rm -rf build/nuscenes-check
+	$(BIN)/priorlens export sample_logs/test-000000 sample_logs/test-000001 --format nuscenes --out build/nuscenes-check
+	.venv-nuscenes/bin/python scripts/nuscenes_devkit_check.py build/nuscenes-check sample_logs/test-000000 sample_logs/test-000001
+
+# Checks beyond the test suite, too slow or too networked for CI (a second environment).
+check: check-nuscenes
