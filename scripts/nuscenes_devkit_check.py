@@ -136,7 +136,8 @@ def main() -> int:
         metrics, _ = evaluation.evaluate()
     aps = {name: float(ap) for name, ap in metrics.mean_dist_aps.items()}
     ours = {n: ap for n, ap in aps.items() if n in present and not np.isnan(ap)}
-    print("detection AP of the ground truth as results: " + ", ".join(f"{n} {ap:.4f}" for n, ap in sorted(ours.items())))
+    listed = ", ".join(f"{n} {ap:.4f}" for n, ap in sorted(ours.items()))
+    print(f"detection AP of the ground truth as results: {listed}")
     print(f"devkit check: {time.perf_counter() - start:.1f} s")
     ok = bad == 0 and ours and all(ap > 0.9999 for ap in ours.values())
     print("devkit check: " + ("passed" if ok else "FAILED"))
