@@ -11,7 +11,7 @@ import pytest
 
 from inspector.cli import main
 from model.data.log import read_log
-from model.data.nuscenes import TABLES
+from model.data.nuscenes import TABLES, sample_tokens
 from model.geometry import make_transform, quaternion_wxyz, rotation_z
 
 R_FRONT = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # camera axes in the ego frame
@@ -118,6 +118,7 @@ def test_a_nuscenes_scene_becomes_a_log_in_the_ego_frame(tmp_path):
     assert np.allclose(front.K, K_FRONT) and np.allclose(front.T_ego_cam[:3, :3], R_FRONT, atol=1e-6)
     assert np.allclose(back.T_ego_cam[:3, 3], [-1.0, 0.0, 1.6])
     assert len(log) == 2 and [f.timestamp for f in log.frames] == [0.0, 0.5]
+    assert sample_tokens(log) == ["sa-0", "sa-1"]  # results files name the frames by them
     first, second = log.frames
     assert np.allclose(first.T_world_ego[:3, 3], [100.0, 50.0, 0.0])  # the lidar sweep's pose
     # The car and the pedestrian, in the ego frame; the barrier is not one of the classes.

@@ -88,8 +88,11 @@ def run_train(a: argparse.Namespace) -> int:
 
 
 def add_eval(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("eval", help="3D AP, smearing and reference coverage of a trained decoder")
-    p.add_argument("--checkpoint", required=True, help="detector checkpoint")
+    p = sub.add_parser(
+        "eval", help="3D AP, smearing and reference coverage of a trained decoder, or AP of a results file"
+    )
+    p.add_argument("--checkpoint", default=None, help="detector checkpoint")
+    p.add_argument("--results", default=None, help="a nuScenes results JSON instead of a checkpoint (docs/nuscenes.md)")
     p.add_argument("--logs", nargs="+", required=True, help="logs to evaluate")
     p.add_argument("--backbone", default="sample_logs/checkpoints/backbone", help="backbone checkpoint")
     p.add_argument("--cache", default="data/cache", help="feature cache folder")
@@ -106,8 +109,12 @@ def run_eval(a: argparse.Namespace) -> int:
     from model.detector.evaluation import evaluate_detector
     from model.detector.training import load_detector
 
-    model, doc = load_detector(a.checkpoint)
+    if (a.checkpoint is None) == (a.results is None):
+        raise UserError("eval: expected --checkpoint or --results (one of them)")
     logs = open_logs(a.logs)
+    if a.results:
+        return _eval_results(a, logs)
+    model, doc = load_detector(a.checkpoint)
     figures = evaluate_detector(model, logs, _priors_source(a, logs), progress=True)
     dumps = figures.pop("predictions")
     print("AP within 50 m at BEV IoU 0.1 and at 4 m centre distance (V vehicle, H human); smear: smeared")
@@ -120,6 +127,38 @@ def run_eval(a: argparse.Namespace) -> int:
     if a.dump_predictions:
         atomic_write_text(a.dump_predictions, json.dumps({"frames": dumps}) + "\n")
         print(f"wrote {a.dump_predictions}")
+    return 0
+
+
+def _eval_results(a: argparse.Namespace, logs) -> int:
+    """The paper's two APs of a results file's boxes on the frames of ``logs``."""
+    import numpy as np
+
+    from model.atomic import atomic_write_text
+    from model.classes import CLASS_NAMES
+    from model.data.nuscenes import read_results
+    from model.detector.metrics3d import paper_aps
+    from model.detector.training import seen_by_a_camera
+
+    found = read_results(a.results, logs)
+    empty = (np.zeros((0, 7)), np.zeros(0), np.zeros(0, np.int64))
+    predictions, truths = [], []
+    for log in logs:
+        for frame in log.frames:
+            seen = seen_by_a_camera(frame)
+            predictions.append(found.get((str(log.path), frame.index), empty))
+            truths.append((frame.boxes[seen], frame.classes[seen]))
+    aps = paper_aps(predictions, truths)
+    per_class = {k: {c: float(v["ap"][i]) for i, c in enumerate(CLASS_NAMES)} for k, v in aps.items()}
+    figures = {"frames": len(truths), "frames_with_results": len(found), **per_class}
+    ap1, ap4 = per_class["ap_bev_iou_0.1"], per_class["ap_centre_4m"]
+    print(f"AP within 50 m of {a.results} on {len(truths)} frames ({len(found)} with results)")
+    print(f"{'':<16} {'IoU0.1 V':>8} {'IoU0.1 H':>8}  {'4m V':>8} {'4m H':>8}")
+    name = Path(a.results).stem
+    print(f"{name:<16} {ap1['vehicle']:>8.3f} {ap1['human']:>8.3f}  {ap4['vehicle']:>8.3f} {ap4['human']:>8.3f}")
+    if a.json:
+        atomic_write_text(a.json, json.dumps(figures, indent=1) + "\n")
+        print(f"wrote {a.json}")
     return 0
 
 

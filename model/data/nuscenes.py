@@ -204,7 +204,10 @@ def import_scene(ds: Dataset, scene: dict, out: Path, index: Index | None = None
     rig = _rig(ds, index, samples[0])
     track_ids: dict[str, int] = {}
     path = Path(out) / scene["name"]
-    source = {"kind": "nuscenes", "version": ds.version, "scene": scene["name"], "scene_token": scene["token"]}
+    source = {
+        "kind": "nuscenes", "version": ds.version, "scene": scene["name"], "scene_token": scene["token"],
+        "sample_tokens": [sample["token"] for sample in samples],  # results files name frames by them
+    }  # fmt: skip
     with LogWriter(path, rig, name=scene["name"], source=source) as writer:
         for i, sample in enumerate(samples):
             data = index.keyframes.get(sample["token"], {})
@@ -449,3 +452,89 @@ def _lidar_counts(frame) -> np.ndarray:
         local = (points - [x, y, z]) @ rotation_z(yaw)  # rows: points in the box's axes
         counts[j] = int((np.abs(local) <= [l / 2, w / 2, h / 2]).all(1).sum())
     return counts
+
+
+# --- results files ------------------------------------------------------------------------------
+
+#: The detection benchmark's class names and the class each becomes (the others are left out).
+RESULT_CLASSES = {
+    "car": "vehicle", "truck": "vehicle", "bus": "vehicle", "trailer": "vehicle", "construction_vehicle": "vehicle",
+    "pedestrian": "human",
+    "motorcycle": None, "bicycle": None, "traffic_cone": None, "barrier": None,
+}  # fmt: skip
+#: The benchmark's limit of boxes per sample.
+MAX_RESULT_BOXES = 500
+
+
+def sample_tokens(log) -> list[str]:
+    """The nuScenes sample token of each frame of ``log``: the imported sample's, or for our own
+    logs the token :func:`export_logs` gives it."""
+    tokens = log.source.get("sample_tokens") if isinstance(log.source, dict) else None
+    if isinstance(tokens, list) and len(tokens) == len(log.frames):
+        return [str(t) for t in tokens]
+    return [_token(log.name, "sample", f.index) for f in log.frames]
+
+
+def read_results(path: str | Path, logs: list) -> dict[tuple[str, int], tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """A nuScenes results file's boxes for the frames of ``logs``, in each frame's ego frame:
+    ``(log folder, frame index) -> (boxes [N, 7], scores [N], class ids [N])``; frames the file
+    has no entry for get none. One-line errors name the file and the field."""
+    from model.classes import CLASS_IDS
+
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text())
+    except OSError as e:
+        raise UserError(f"{path}: cannot read ({e.strerror})") from None
+    except ValueError as e:
+        raise UserError(f"{path}: not JSON ({e})") from None
+    results = doc.get("results") if isinstance(doc, dict) else None
+    if not isinstance(results, dict):
+        raise UserError(f"{path}: results: expected an object of sample token -> list of boxes")
+    frames = {}
+    for log in logs:
+        for frame, token in zip(log.frames, sample_tokens(log)):
+            frames[token] = (log, frame)
+    unknown = [t for t in results if t not in frames]
+    if unknown:
+        raise UserError(f"{path}: results.{unknown[0]}: a sample token of none of the logs ({len(unknown)} such)")
+    out = {}
+    for token, boxes in results.items():
+        log, frame = frames[token]
+        where = f"{path}: results.{token}"
+        if not isinstance(boxes, list):
+            raise UserError(f"{where}: expected a list of boxes")
+        if len(boxes) > MAX_RESULT_BOXES:
+            raise UserError(f"{where}: {len(boxes)} boxes, the benchmark allows at most {MAX_RESULT_BOXES}")
+        T_ego_world = invert_transform(frame.T_world_ego)
+        rows, scores, classes = [], [], []
+        for i, box in enumerate(boxes):
+            name = box.get("detection_name") if isinstance(box, dict) else None
+            if name not in RESULT_CLASSES:
+                raise UserError(
+                    f"{where}[{i}].detection_name: expected one of {', '.join(RESULT_CLASSES)}, got {name!r}"
+                )
+            try:
+                t = np.asarray(box["translation"], float).reshape(3)
+                w, l, h = np.asarray(box["size"], float).reshape(3)
+                q = np.asarray(box["rotation"], float).reshape(4)
+                score = float(box["detection_score"])
+            except (KeyError, TypeError, ValueError):
+                raise UserError(
+                    f"{where}[{i}]: expected translation [3], size [3], rotation [4], detection_score"
+                ) from None
+            values = np.concatenate([t, [w, l, h], q, [score]])
+            if not np.isfinite(values).all() or min(w, l, h) <= 0 or not np.linalg.norm(q) > 0:
+                raise UserError(f"{where}[{i}]: expected finite numbers, positive sizes and a non-zero rotation")
+            if RESULT_CLASSES[name] is None:
+                continue
+            T = T_ego_world @ make_transform(rotation_from_wxyz(q), t)
+            rows.append([*T[:3, 3], l, w, h, float(yaw_of_rotation(T[:3, :3]))])
+            scores.append(score)
+            classes.append(CLASS_IDS[RESULT_CLASSES[name]])
+        out[(str(log.path), frame.index)] = (
+            np.asarray(rows, float).reshape(-1, 7),
+            np.asarray(scores, float),
+            np.asarray(classes, np.int64),
+        )
+    return out

@@ -1,0 +1,97 @@
+"""nuScenes results files: ``priorlens eval --results`` scores any detector's boxes with the paper's
+two APs, on the frames the file's sample tokens name; broken files fail in one line."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from inspector.cli import main
+from model.data.log import read_log
+from model.data.nuscenes import sample_tokens
+from model.detector.training import seen_by_a_camera
+from model.geometry import make_transform, quaternion_wxyz, rotation_z
+
+
+def _results(log, seen_only=True) -> dict:
+    """The log's ground truth as a results file (global frame, size w, l, h), score 1."""
+    out = {}
+    for frame, token in zip(log.frames, sample_tokens(log)):
+        keep = seen_by_a_camera(frame) if seen_only else np.ones(len(frame.boxes), bool)
+        boxes = []
+        for b, c in zip(frame.boxes[keep], frame.classes[keep]):
+            T = frame.T_world_ego @ make_transform(rotation_z(b[6]), b[:3])
+            boxes.append({
+                "sample_token": token, "translation": T[:3, 3].tolist(), "size": [b[4], b[3], b[5]],
+                "rotation": quaternion_wxyz(T[:3, :3]).tolist(), "velocity": [0.0, 0.0],
+                "detection_name": "truck" if c == 0 else "pedestrian", "detection_score": 1.0, "attribute_name": "",
+            })  # fmt: skip
+        out[token] = boxes
+    return {"meta": {"use_camera": True}, "results": out}
+
+
+def test_the_ground_truth_as_results_scores_ap_one(tiny_log, tmp_path, capsys):
+    log = read_log(tiny_log)
+    doc = _results(log)
+    doc["results"][sample_tokens(log)[0]].append(
+        {**doc["results"][sample_tokens(log)[0]][0], "detection_name": "barrier"}
+    )
+    (tmp_path / "gt.json").write_text(json.dumps(doc))  # a barrier is no class of ours: left out
+    out = tmp_path / "figures.json"
+    assert main(["eval", "--results", str(tmp_path / "gt.json"), "--logs", str(tiny_log), "--json", str(out)]) == 0
+    figures = json.loads(out.read_text())
+    assert figures["frames"] == figures["frames_with_results"] == len(log)
+    for key in ("ap_bev_iou_0.1", "ap_centre_4m"):
+        assert figures[key]["vehicle"] == pytest.approx(1.0) and figures[key]["human"] == pytest.approx(1.0)
+    # Moved 1 m, a person's box (0.6 m) overlaps nothing, and is still within 4 m of its own.
+    for boxes in doc["results"].values():
+        for box in boxes:
+            box["translation"][0] += 1.0
+    (tmp_path / "moved.json").write_text(json.dumps(doc))
+    assert main(["eval", "--results", str(tmp_path / "moved.json"), "--logs", str(tiny_log), "--json", str(out)]) == 0
+    moved = json.loads(out.read_text())
+    assert moved["ap_bev_iou_0.1"]["human"] < 0.1 and moved["ap_centre_4m"]["human"] == pytest.approx(1.0)
+
+
+def _broken(log, kind):
+    doc = _results(log)
+    first = sample_tokens(log)[0]
+    box = doc["results"][first][0]
+    if kind == "unknown sample":
+        doc["results"]["no-such-token"] = []
+    elif kind == "too many":
+        doc["results"][first] = [box] * 501
+    elif kind == "nan size":
+        box["size"] = [float("nan"), 1.0, 1.0]
+    elif kind == "class":
+        box["detection_name"] = "spaceship"
+    elif kind == "not json":
+        return "{"
+    return json.dumps(doc)
+
+
+@pytest.mark.parametrize(
+    "kind, expected",
+    [
+        ("unknown sample", "results.no-such-token: a sample token of none of the logs"),
+        ("too many", "501 boxes, the benchmark allows at most 500"),
+        ("nan size", "[0]: expected finite numbers"),
+        ("class", "[0].detection_name: expected one of car"),
+        ("not json", "not JSON"),
+    ],
+)
+def test_a_broken_results_file_fails_in_one_line_naming_the_field(tiny_log, tmp_path, capsys, kind, expected):
+    path = tmp_path / "results.json"
+    path.write_text(_broken(read_log(tiny_log), kind))
+    out = tmp_path / "figures.json"
+    assert main(["eval", "--results", str(path), "--logs", str(tiny_log), "--json", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and str(path) in err and expected in err and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_eval_needs_a_checkpoint_or_a_results_file(tiny_log, capsys):
+    assert main(["eval", "--logs", str(tiny_log)]) == 2
+    assert "expected --checkpoint or --results" in capsys.readouterr().err
