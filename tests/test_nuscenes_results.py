@@ -4,6 +4,7 @@ two APs, on the frames the file's sample tokens name; broken files fail in one l
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ from inspector.cli import main
 from model.data.log import read_log
 from model.data.nuscenes import sample_tokens
 from model.detector.training import seen_by_a_camera
+from model.detector.zoo import detector_path
 from model.geometry import make_transform, quaternion_wxyz, rotation_z
 
 
@@ -95,3 +97,21 @@ def test_a_broken_results_file_fails_in_one_line_naming_the_field(tiny_log, tmp_
 def test_eval_needs_a_checkpoint_or_a_results_file(tiny_log, capsys):
     assert main(["eval", "--logs", str(tiny_log)]) == 2
     assert "expected --checkpoint or --results" in capsys.readouterr().err
+
+
+def test_our_predictions_written_as_results_score_the_same_from_the_file(tmp_path):
+    """The shipped +feat +loc decoder on a sample log: its figures, and those of the results file
+    it writes, agree (the file keeps every prediction the metric scores)."""
+    log, shipped = "sample_logs/test-000001", Path("sample_logs/checkpoints")
+    ours, theirs, results = tmp_path / "ours.json", tmp_path / "theirs.json", tmp_path / "results.json"
+    common = ["--logs", log, "--backbone", str(shipped / "backbone"), "--cache", str(tmp_path / "cache")]
+    checkpoint = ["--checkpoint", str(detector_path(shipped, "feat,loc"))]
+    assert main(["eval", *checkpoint, *common, "--json", str(ours), "--results-out", str(results)]) == 0
+    doc = json.loads(results.read_text())
+    assert set(doc["results"]) == set(sample_tokens(read_log(log)))
+    assert main(["eval", "--results", str(results), "--logs", log, "--json", str(theirs)]) == 0
+    a, b = json.loads(ours.read_text()), json.loads(theirs.read_text())
+    assert a["ap_centre_4m"]["vehicle"] > 0.3 and a["ap_centre_4m"]["human"] > 0.1  # a real detector's figures
+    for key in ("ap_bev_iou_0.1", "ap_centre_4m"):
+        for cls in ("vehicle", "human"):
+            assert a[key][cls] == pytest.approx(b[key][cls], abs=1e-6), (key, cls)

@@ -98,6 +98,7 @@ def add_eval(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--cache", default="data/cache", help="feature cache folder")
     p.add_argument("--json", default=None, help="write the figures as JSON to this file")
     p.add_argument("--dump-predictions", default=None, help="write every frame's predictions and ground truth")
+    p.add_argument("--results-out", default=None, help="write the predictions as a nuScenes results JSON")
     p.add_argument("--oracle", action="store_true", help="ground-truth 2D priors instead of the backbone's")
 
     p.set_defaults(func=run_eval)
@@ -127,6 +128,18 @@ def run_eval(a: argparse.Namespace) -> int:
     if a.dump_predictions:
         atomic_write_text(a.dump_predictions, json.dumps({"frames": dumps}) + "\n")
         print(f"wrote {a.dump_predictions}")
+    if a.results_out:
+        from model.data.nuscenes import results_document
+
+        by_folder = {Path(log.path).name: log for log in logs}  # the dumps name the log folder
+        found = {
+            (str(by_folder[d["log"]].path), d["frame"]): tuple(
+                d["predictions"][k] for k in ("boxes", "scores", "classes")
+            )
+            for d in dumps
+        }
+        atomic_write_text(a.results_out, json.dumps(results_document(logs, found)) + "\n")
+        print(f"wrote {a.results_out}")
     return 0
 
 

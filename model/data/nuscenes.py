@@ -538,3 +538,30 @@ def read_results(path: str | Path, logs: list) -> dict[tuple[str, int], tuple[np
             np.asarray(classes, np.int64),
         )
     return out
+
+
+#: The detection benchmark's name our classes are written as.
+RESULT_NAME = {"vehicle": "car", "human": "pedestrian"}
+
+
+def results_document(logs: list, predictions: dict) -> dict:
+    """A nuScenes results file of ``predictions``: ``(log folder, frame index) -> (boxes [N, 7],
+    scores [N], class ids [N])`` in each frame's ego frame, moved into the global frame, sizes
+    w, l, h; every frame of ``logs`` has an entry (empty without predictions)."""
+    results = {}
+    for log in logs:
+        for frame, token in zip(log.frames, sample_tokens(log)):
+            boxes, scores, classes = predictions.get((str(log.path), frame.index), (np.zeros((0, 7)), [], []))
+            out = []
+            for b, score, cls in list(zip(boxes, scores, classes))[:MAX_RESULT_BOXES]:
+                T = frame.T_world_ego @ make_transform(rotation_z(float(b[6])), np.asarray(b[:3], float))
+                out.append({
+                    "sample_token": token, "translation": [float(v) for v in T[:3, 3]],
+                    "size": [float(b[4]), float(b[3]), float(b[5])],
+                    "rotation": [float(v) for v in quaternion_wxyz(T[:3, :3])], "velocity": [0.0, 0.0],
+                    "detection_name": RESULT_NAME[CLASS_NAMES[int(cls)]], "detection_score": float(score),
+                    "attribute_name": "",
+                })  # fmt: skip
+            results[token] = out
+    meta = {"use_camera": True, "use_lidar": False, "use_radar": False, "use_map": False, "use_external": False}
+    return {"meta": meta, "results": results}
