@@ -361,10 +361,12 @@ def serve(
     port: int = 8080,
     block: bool = True,
     cache_bytes: int = CACHE_BYTES,
+    results: dict[str, str] | None = None,
 ) -> viser.ViserServer | None:
     """Serve the inspector on the logs named by ``logs`` (see :func:`find_logs`) with the decoders
     in ``checkpoints`` (``None``: logs only); ``cache_bytes`` bounds the memory of the cached
-    priors and decoder results.
+    priors and decoder results; ``results``: name -> nuScenes results file, each shown as one
+    more detector (it needs the backbone of ``checkpoints`` for the priors the views draw).
 
     With ``block`` it plays frames until interrupted (Ctrl-C) and stops the server; without, it
     returns the server (with ``server.views``, the live :class:`ClientView` of each tab) for the
@@ -381,8 +383,18 @@ def serve(
     if not opened:
         raise UserError(f"logs: none of {', '.join(logs)} could be opened")
     inspection = None
-    if checkpoints is not None and available(checkpoints):
-        inspection = Inspection(backbone or Path(checkpoints) / "backbone", checkpoints, cache_bytes=cache_bytes)
+    plugged = {}
+    if results:
+        if checkpoints is None:
+            raise UserError("--results: the views need the backbone of --checkpoints; drop --no-model")
+        from model.data.nuscenes import read_results
+        from model.detector.results import ResultsDetector
+
+        plugged = {name: ResultsDetector(read_results(path, opened)) for name, path in results.items()}
+    if checkpoints is not None and (available(checkpoints) or plugged):
+        inspection = Inspection(
+            backbone or Path(checkpoints) / "backbone", checkpoints, detectors=plugged, cache_bytes=cache_bytes
+        )
         for e in inspection.validate():  # every checkpoint is loaded before the URL is printed
             print(f"priorlens: warning: skipped a decoder: {e}", file=sys.stderr)
         if not inspection.variants:

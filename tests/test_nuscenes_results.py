@@ -115,3 +115,40 @@ def test_our_predictions_written_as_results_score_the_same_from_the_file(tmp_pat
     for key in ("ap_bev_iou_0.1", "ap_centre_4m"):
         for cls in ("vehicle", "human"):
             assert a[key][cls] == pytest.approx(b[key][cls], abs=1e-6), (key, cls)
+
+
+def test_a_results_file_is_one_more_detector_of_the_inspection(tiny_log, tmp_path):
+    from model.data.nuscenes import read_results
+    from model.detector.inspection import Inspection
+    from model.detector.results import ResultsDetector
+    from tests.conftest import write_small_zoo
+
+    log = read_log(tiny_log)
+    path = tmp_path / "gt.json"
+    path.write_text(json.dumps(_results(log)))
+    zoo = write_small_zoo(tmp_path / "zoo", ("none",))
+    inspection = Inspection(zoo / "backbone", zoo, detectors={"gt": ResultsDetector(read_results(path, [log]))})
+    assert inspection.variants == ["none", "gt"]
+    for frame in log.frames:
+        result = inspection.run(frame, "gt")
+        seen = seen_by_a_camera(frame)
+        # Each box is one query; its other class's pair scores about 1e-4 and is not shown.
+        p = {k: v[result.predictions["scores"] > 0.5] for k, v in result.predictions.items() if k != "queries"}
+        order, truth = np.lexsort(p["boxes"][:, :2].T), np.lexsort(frame.boxes[seen][:, :2].T)
+        assert np.allclose(p["boxes"][order], frame.boxes[seen][truth], atol=1e-4)
+        assert (p["classes"][order] == frame.classes[seen][truth]).all() and np.allclose(p["scores"], 1.0, atol=1e-5)
+        assert len(result.trace.layers) == 1 and len(result.trace.origins) == len(p["boxes"])
+
+
+@pytest.mark.parametrize(
+    "extra, expected",
+    [
+        (["--results", "no-equals-sign"], "--results: expected NAME=FILE.json"),
+        (["--results", "feat,loc=x.json"], "the name 'feat,loc' is taken"),
+        (["--results", "mine=x.json", "--no-model"], "drop --no-model"),
+    ],
+)
+def test_inspect_results_flags_fail_in_one_line(tiny_log, capsys, extra, expected):
+    assert main(["inspect", str(tiny_log), "--host", "127.0.0.1", "--port", "0", *extra]) == 2
+    err = capsys.readouterr().err.strip()
+    assert expected in err and len(err.splitlines()) == 1

@@ -133,7 +133,7 @@ def run_eval(a: argparse.Namespace) -> int:
 
         by_folder = {Path(log.path).name: log for log in logs}  # the dumps name the log folder
         found = {
-            (str(by_folder[d["log"]].path), d["frame"]): tuple(
+            (str(by_folder[d["log"]].frames[0].log_dir), d["frame"]): tuple(
                 d["predictions"][k] for k in ("boxes", "scores", "classes")
             )
             for d in dumps
@@ -159,7 +159,7 @@ def _eval_results(a: argparse.Namespace, logs) -> int:
     for log in logs:
         for frame in log.frames:
             seen = seen_by_a_camera(frame)
-            predictions.append(found.get((str(log.path), frame.index), empty))
+            predictions.append(found.get((str(frame.log_dir), frame.index), empty))
             truths.append((frame.boxes[seen], frame.classes[seen]))
     aps = paper_aps(predictions, truths)
     per_class = {k: {c: float(v["ap"][i]) for i, c in enumerate(CLASS_NAMES)} for k, v in aps.items()}

@@ -17,6 +17,10 @@ def add(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--backbone", default=None, help="backbone checkpoint (default: CHECKPOINTS/backbone)")
     p.add_argument("--no-model", action="store_true", help="show the logs only, without the detector")
+    p.add_argument(
+        "--results", nargs="+", default=[], metavar="NAME=FILE.json",
+        help="nuScenes results files of any detector, each shown as one more variant (docs/nuscenes.md)",
+    )  # fmt: skip
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1; others print a warning)")
     p.add_argument("--port", type=int, default=8080)
     p.add_argument(
@@ -32,8 +36,18 @@ def add(sub: argparse._SubParsersAction) -> None:
 def run(a: argparse.Namespace) -> int:
     from inspector.app import serve
     from model.detector.inspection import CACHE_BYTES
+    from model.detector.variants import ALL_VARIANTS
 
     if a.cache_mb is not None and a.cache_mb < 16:
         raise UserError(f"--cache-mb: expected at least 16 (MB), got {a.cache_mb}")
     cache = CACHE_BYTES if a.cache_mb is None else a.cache_mb << 20
-    return serve(a.logs, None if a.no_model else a.checkpoints, a.backbone, host=a.host, port=a.port, cache_bytes=cache)
+    results = {}
+    for item in a.results:
+        name, sep, path = item.partition("=")
+        if not sep or not name or not path:
+            raise UserError(f"--results: expected NAME=FILE.json, got {item!r}")
+        if name in results or name in ALL_VARIANTS:
+            raise UserError(f"--results: the name {name!r} is taken; give each run its own name")
+        results[name] = path
+    checkpoints = None if a.no_model else a.checkpoints
+    return serve(a.logs, checkpoints, a.backbone, host=a.host, port=a.port, cache_bytes=cache, results=results)

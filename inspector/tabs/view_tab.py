@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from model.detector.variants import PRIORS, Prior, name_of, prior_names
+from model.detector.variants import PRIORS, Prior, name_of, prior_names, shown_priors
 from model.detector.variants import label as variant_label
 
 if TYPE_CHECKING:
@@ -99,7 +99,7 @@ class ModelPanel:
             self.variant_dropdown.on_update(
                 lambda _: view.set_variant(self.variant_of_label[self.variant_dropdown.value])
             )
-            shown = prior_names(view.state.variant)
+            shown = shown_priors(view.state.variant)
             self.prior_boxes = {}
             for prior in PRIORS:
                 box = gui.add_checkbox(prior.label, initial_value=prior.name in shown)
@@ -126,7 +126,7 @@ class ModelPanel:
         """One prior's checkbox flips that prior of the shown variant: switch to the variant it
         names, or say there is no checkpoint for it."""
         view = self.view
-        shown = prior_names(view.state.variant)
+        shown = shown_priors(view.state.variant)
         on = self.prior_boxes[prior.name].value
         if on == (prior.name in shown):
             return  # the box already says what is shown
@@ -144,7 +144,7 @@ class ModelPanel:
 
     def show_variant(self, variant: str) -> None:
         """The widgets follow the state; their callbacks see nothing to change and return."""
-        shown = prior_names(variant)
+        shown = shown_priors(variant)
         for prior in PRIORS:
             self.prior_boxes[prior.name].value = prior.name in shown
         if self.variant_dropdown.value != variant_label(variant):

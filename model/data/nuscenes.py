@@ -477,7 +477,7 @@ def sample_tokens(log) -> list[str]:
 
 def read_results(path: str | Path, logs: list) -> dict[tuple[str, int], tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """A nuScenes results file's boxes for the frames of ``logs``, in each frame's ego frame:
-    ``(log folder, frame index) -> (boxes [N, 7], scores [N], class ids [N])``; frames the file
+    ``(str(frame.log_dir), frame index) -> (boxes [N, 7], scores [N], class ids [N])``; frames the file
     has no entry for get none. One-line errors name the file and the field."""
     from model.classes import CLASS_IDS
 
@@ -532,7 +532,7 @@ def read_results(path: str | Path, logs: list) -> dict[tuple[str, int], tuple[np
             rows.append([*T[:3, 3], l, w, h, float(yaw_of_rotation(T[:3, :3]))])
             scores.append(score)
             classes.append(CLASS_IDS[RESULT_CLASSES[name]])
-        out[(str(log.path), frame.index)] = (
+        out[(str(frame.log_dir), frame.index)] = (
             np.asarray(rows, float).reshape(-1, 7),
             np.asarray(scores, float),
             np.asarray(classes, np.int64),
@@ -551,7 +551,7 @@ def results_document(logs: list, predictions: dict) -> dict:
     results = {}
     for log in logs:
         for frame, token in zip(log.frames, sample_tokens(log)):
-            boxes, scores, classes = predictions.get((str(log.path), frame.index), (np.zeros((0, 7)), [], []))
+            boxes, scores, classes = predictions.get((str(frame.log_dir), frame.index), (np.zeros((0, 7)), [], []))
             out = []
             for b, score, cls in list(zip(boxes, scores, classes))[:MAX_RESULT_BOXES]:
                 T = frame.T_world_ego @ make_transform(rotation_z(float(b[6])), np.asarray(b[:3], float))

@@ -51,4 +51,6 @@ def run_on_frame(
             raise UserError(f"{frame.log_dir}: this detector reads lidar points, and the log has none")
         lidar = torch.from_numpy(points)
     with torch.no_grad():
+        if getattr(detector, "reads_frame", False):  # predictions read per frame from a file
+            return detector.forward_frame(priors, cameras, lidar, trace, frame=frame)
         return detector.forward_frame(priors, cameras, lidar, trace)

@@ -96,10 +96,17 @@ def prior_names(text: str) -> frozenset[str]:
     return frozenset(parts)
 
 
+def shown_priors(variant: str) -> frozenset[str]:
+    """The priors the checkboxes show for ``variant``: its own, or none for a detector outside
+    the table (a results file, a plugged-in detector)."""
+    return prior_names(variant) if variant in _BY_NAME else frozenset()
+
+
 def one_toggle_away(variant: str, available) -> list[str]:
     """The variants among ``available`` that one prior's checkbox reaches from ``variant`` (in
-    the order of :data:`PRIORS`); a flip to a combination that cannot be is skipped."""
-    shown = prior_names(variant)
+    the order of :data:`PRIORS`); a flip to a combination that cannot be is skipped. From a
+    detector outside the table, the checkboxes reach the table's variants of one prior."""
+    shown = shown_priors(variant)
     found = []
     for prior in PRIORS:
         parts = shown - {prior.name} if prior.name in shown else shown | {prior.name}
