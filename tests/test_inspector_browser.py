@@ -3,6 +3,7 @@ state, checked both on the page and in the server's scene."""
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import time
@@ -257,3 +258,30 @@ def test_after_a_click_the_likely_next_views_are_prepared_in_the_background(serv
             )
         finally:
             browser.close()
+
+
+def test_a_results_file_is_a_variant_whose_one_block_the_layer_slider_follows(tiny_log, tmp_path):
+    from tests.test_nuscenes_results import _results
+
+    path = tmp_path / "gt.json"
+    path.write_text(json.dumps(_results(read_log(tiny_log))))
+    zoo = write_small_zoo(tmp_path / "zoo", ("none", "feat,loc"))
+    srv = serve([str(tiny_log)], zoo, host="127.0.0.1", port=free_port(), block=False, results={"gt": str(path)})
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+            try:
+                page, view = open_inspector_page(browser, srv)
+                assert view.shared.inspection.variants == ["none", "feat,loc", "gt"]
+                view.set_variant("gt")
+                expect(page.get_by_text(re.compile(r"^gt, layer 1:"))).to_be_visible(timeout=TIMEOUT_MS)
+                slider = view.model_panel.layer_slider
+                assert (slider.max, slider.value) == (1, 1)
+                assert [b.value for b in view.model_panel.prior_boxes.values()] == [False] * 4
+                view.set_variant("feat,loc")  # back to the last of three blocks
+                wait_until(lambda: view.model_panel.layer_slider.max == 3)
+                assert slider.value == 3 and view.state.layer in (-1, 2)  # the last block either way
+            finally:
+                browser.close()
+    finally:
+        srv.stop()

@@ -150,6 +150,13 @@ class ModelPanel:
         if self.variant_dropdown.value != variant_label(variant):
             self.variant_dropdown.value = variant_label(variant)
         self.prior_note.content = f"Showing **{variant_label(variant)}**."
+        layers = self.view.shared.inspection.model(variant).num_layers
+        if self.layer_slider.max != layers:  # a detector of another depth (a results file has one block)
+            at_last = self.layer_slider.value >= self.layer_slider.max
+            self.layer_slider.max = layers
+            if at_last or self.layer_slider.value > layers:  # the last block stays the last block
+                self.view.state.layer = -1
+                self.layer_slider.value = layers
 
     def compare_changed(self) -> None:
         label = self.compare_dropdown.value
