@@ -45,7 +45,7 @@ def test_the_ground_truth_as_results_scores_ap_one(tiny_log, tmp_path, capsys):
     assert main(["eval", "--results", str(tmp_path / "gt.json"), "--logs", str(tiny_log), "--json", str(out)]) == 0
     figures = json.loads(out.read_text())
     assert figures["frames"] == figures["frames_with_results"] == len(log)
-    for key in ("ap_bev_iou_0.1", "ap_centre_4m"):
+    for key in ("ap_bev_iou_0.1", "ap_centre_4m", "ap_nuscenes"):
         assert figures[key]["vehicle"] == pytest.approx(1.0) and figures[key]["human"] == pytest.approx(1.0)
     # Moved 1 m, a person's box (0.6 m) overlaps nothing, and is still within 4 m of its own.
     for boxes in doc["results"].values():
@@ -152,3 +152,17 @@ def test_inspect_results_flags_fail_in_one_line(tiny_log, capsys, extra, expecte
     assert main(["inspect", str(tiny_log), "--host", "127.0.0.1", "--port", "0", *extra]) == 2
     err = capsys.readouterr().err.strip()
     assert expected in err and len(err.splitlines()) == 1
+
+
+def test_the_nuscenes_ap_of_a_curve_is_the_devkits():
+    from model.detector.metrics3d import nuscenes_ap_of_curve
+
+    rng = np.random.default_rng(0)
+    tp = rng.random(50) < 0.6
+    tp_cum, fp_cum = np.cumsum(tp), np.cumsum(~tp)
+    recall, precision = tp_cum / 40, tp_cum / (tp_cum + fp_cum)
+    # The devkit's calc_ap(md, 0.1, 0.1) on these arrays, interpolated as its accumulate does
+    # (nuscenes-devkit 1.2.0, run in .venv-nuscenes).
+    assert nuscenes_ap_of_curve(recall, precision) == pytest.approx(0.25442515136399796, abs=1e-12)
+    assert nuscenes_ap_of_curve(np.array([0.5, 1.0]), np.array([1.0, 1.0])) == pytest.approx(1.0)
+    assert nuscenes_ap_of_curve(np.array([0.05]), np.array([1.0])) == 0.0  # below 10 % recall counts nothing

@@ -150,7 +150,7 @@ def _eval_results(a: argparse.Namespace, logs) -> int:
     from model.atomic import atomic_write_text
     from model.classes import CLASS_NAMES
     from model.data.nuscenes import read_results
-    from model.detector.metrics3d import paper_aps
+    from model.detector.metrics3d import nuscenes_aps, paper_aps
     from model.detector.training import seen_by_a_camera
 
     found = read_results(a.results, logs)
@@ -162,13 +162,18 @@ def _eval_results(a: argparse.Namespace, logs) -> int:
             predictions.append(found.get((str(frame.log_dir), frame.index), empty))
             truths.append((frame.boxes[seen], frame.classes[seen]))
     aps = paper_aps(predictions, truths)
+    aps["ap_nuscenes"] = nuscenes_aps(predictions, truths)
     per_class = {k: {c: float(v["ap"][i]) for i, c in enumerate(CLASS_NAMES)} for k, v in aps.items()}
     figures = {"frames": len(truths), "frames_with_results": len(found), **per_class}
     ap1, ap4 = per_class["ap_bev_iou_0.1"], per_class["ap_centre_4m"]
     print(f"AP within 50 m of {a.results} on {len(truths)} frames ({len(found)} with results)")
-    print(f"{'':<16} {'IoU0.1 V':>8} {'IoU0.1 H':>8}  {'4m V':>8} {'4m H':>8}")
-    name = Path(a.results).stem
-    print(f"{name:<16} {ap1['vehicle']:>8.3f} {ap1['human']:>8.3f}  {ap4['vehicle']:>8.3f} {ap4['human']:>8.3f}")
+    print(f"{'':<16} {'IoU0.1 V':>8} {'IoU0.1 H':>8}  {'4m V':>8} {'4m H':>8}  {'nuSc V':>8} {'nuSc H':>8}")
+    name, nus = Path(a.results).stem, per_class["ap_nuscenes"]
+    print(
+        f"{name:<16} {ap1['vehicle']:>8.3f} {ap1['human']:>8.3f}  {ap4['vehicle']:>8.3f} {ap4['human']:>8.3f}"
+        f"  {nus['vehicle']:>8.3f} {nus['human']:>8.3f}"
+    )
+    print("nuSc: nuScenes' AP (mean over 0.5, 1, 2, 4 m centre distance, 101 recall points, above 10 %)")
     if a.json:
         atomic_write_text(a.json, json.dumps(figures, indent=1) + "\n")
         print(f"wrote {a.json}")

@@ -217,6 +217,43 @@ def ap_centre_distance(
     return ap_3d(predictions, ground_truth, "distance", threshold, classes, max_range)
 
 
+#: nuScenes' centre-distance thresholds (metres), and the recall and precision below which its AP
+#: counts nothing.
+NUSCENES_DISTANCES = (0.5, 1.0, 2.0, 4.0)
+NUSCENES_MIN_RECALL = NUSCENES_MIN_PRECISION = 0.1
+
+
+def nuscenes_ap_of_curve(recall: np.ndarray, precision: np.ndarray) -> float:
+    """nuScenes' AP of one PR curve (in score order): the precision on 101 recall points (0 past
+    the last recall), the points above 10 % recall, less 10 % precision, clipped at 0, their mean
+    over 0.9 (the devkit's ``accumulate`` and ``calc_ap``)."""
+    if not len(recall):
+        return 0.0
+    points = np.interp(np.linspace(0, 1, 101), recall, precision, right=0)
+    kept = points[round(100 * NUSCENES_MIN_RECALL) + 1 :] - NUSCENES_MIN_PRECISION
+    return float(np.clip(kept, 0, None).mean() / (1 - NUSCENES_MIN_PRECISION))
+
+
+def nuscenes_aps(
+    predictions: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]],
+    ground_truth: Sequence[tuple[np.ndarray, ...]],
+    classes: Sequence[int] = (VEHICLE, HUMAN),
+    max_range: float = MAX_RANGE,
+) -> dict:
+    """nuScenes' detection AP per class: the mean over :data:`NUSCENES_DISTANCES` of
+    :func:`nuscenes_ap_of_curve` on our centre-distance matching within ``max_range`` (the devkit
+    ranges by class, 40 m for pedestrians); ``ap`` [C] (NaN without ground truth) and ``by_distance``
+    {metres: [C]}."""
+    by_distance = {}
+    for d in NUSCENES_DISTANCES:
+        r = ap_centre_distance(predictions, ground_truth, d, classes, max_range)
+        by_distance[d] = np.array([
+            nuscenes_ap_of_curve(r["recall"][c], r["precision"][c]) if r["num_gt"][c] else np.nan
+            for c in range(len(r["ap"]))
+        ])  # fmt: skip
+    return {"ap": np.mean(list(by_distance.values()), axis=0), "by_distance": by_distance}
+
+
 def paper_aps(
     predictions: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]], ground_truth: Sequence[tuple[np.ndarray, ...]]
 ) -> dict[str, dict]:
