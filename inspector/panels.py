@@ -96,14 +96,16 @@ def compare_summary(frame: Frame, a: str, found_a: dict, b: str, found_b: dict) 
 
 
 def ap_table(results: dict[str, dict], log_name: str) -> str:
-    """Markdown table of AP at IoU 0.1 and at 4 m per variant (``Inspection.evaluate``'s output)."""
+    """Markdown table of AP at IoU 0.1, at 4 m and nuScenes' AP per variant
+    (``Inspection.evaluate``'s output)."""
     lines = [
-        f"**{log_name}**: AP within 50 m",
+        f"**{log_name}**: AP within 50 m (nuSc: nuScenes' AP, mean over 0.5 to 4 m)",
         "",
-        "| variant | IoU 0.1 V | IoU 0.1 H | 4 m V | 4 m H |",
-        "|---|---:|---:|---:|---:|",
+        "| variant | IoU 0.1 V | IoU 0.1 H | 4 m V | 4 m H | nuSc V | nuSc H |",
+        "|---|---:|---:|---:|---:|---:|---:|",
     ]
     for v, r in results.items():
-        a, b = r["ap_bev_iou_0.1"]["ap"], r["ap_centre_4m"]["ap"]
-        lines.append(f"| {variant_label(v)} | {a[0]:.3f} | {a[1]:.3f} | {b[0]:.3f} | {b[1]:.3f} |")
+        a, b, n = r["ap_bev_iou_0.1"]["ap"], r["ap_centre_4m"]["ap"], r["ap_nuscenes"]["ap"]
+        row = f"| {variant_label(v)} | {a[0]:.3f} | {a[1]:.3f} | {b[0]:.3f} | {b[1]:.3f} | {n[0]:.3f} | {n[1]:.3f} |"
+        lines.append(row)
     return "\n".join(lines)

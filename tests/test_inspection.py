@@ -127,6 +127,7 @@ def test_evaluating_a_log_gives_each_variant_its_ap(inspection, tiny_log):
         ap = r["ap_bev_iou_0.1"]["ap"]
         assert len(ap) == 2 and all(0.0 <= a <= 1.0 for a in ap)  # both classes have ground truth
         assert r["ap_centre_4m"]["num_gt"].tolist() == [3, 3]  # the car and the person in 3 frames
+        assert len(r["ap_nuscenes"]["ap"]) == 2 and all(0.0 <= a <= 1.0 for a in r["ap_nuscenes"]["ap"])
     assert len(inspection._results) == 0  # a sweep leaves the cache as it was
 
 

@@ -27,7 +27,7 @@ from model.detector.decoder import DecoderTrace
 from model.detector.evaluation import postprocess, top_predictions
 from model.detector.interface import Detector, run_on_frame
 from model.detector.matcher import HungarianMatcher, assign
-from model.detector.metrics3d import frame_outcomes, paper_aps
+from model.detector.metrics3d import frame_outcomes, nuscenes_aps, paper_aps
 from model.detector.training import frame_targets, load_detector, seen_by_a_camera, target_rows
 from model.detector.variants import ALL_VARIANTS
 from model.detector.zoo import available
@@ -381,7 +381,8 @@ class Inspection:
 
     def evaluate(self, log: Log, variants: list[str], what: WhatIf = WhatIf(), progress=None) -> dict[str, dict]:
         """AP at BEV IoU 0.1 and at 4 m of each variant over every frame of ``log`` under ``what``
-        (:func:`ap_bev_iou`, :func:`ap_centre_distance`: ``ap`` [C], PR curves). ``progress(done,
+        (:func:`ap_bev_iou`, :func:`ap_centre_distance`: ``ap`` [C], PR curves), and nuScenes' AP
+        (``ap_nuscenes``, :func:`nuscenes_aps`). ``progress(done,
         total)`` is called after each frame."""
         found = {v: ([], []) for v in variants}
         for i, frame in enumerate(log.frames):
@@ -392,7 +393,7 @@ class Inspection:
                 found[v][1].append((frame.boxes[seen], frame.classes[seen]))
             if progress:
                 progress(i + 1, len(log))
-        return {v: paper_aps(pred, gt) for v, (pred, gt) in found.items()}
+        return {v: paper_aps(pred, gt) | {"ap_nuscenes": nuscenes_aps(pred, gt)} for v, (pred, gt) in found.items()}
 
     def _match(self, frame: Frame, last: dict) -> tuple[np.ndarray, np.ndarray]:
         """Per query: the frame box the training matcher pairs it with (-1: none) and the cost."""
