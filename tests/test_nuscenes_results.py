@@ -112,7 +112,7 @@ def test_our_predictions_written_as_results_score_the_same_from_the_file(tmp_pat
     assert main(["eval", "--results", str(results), "--logs", log, "--json", str(theirs)]) == 0
     a, b = json.loads(ours.read_text()), json.loads(theirs.read_text())
     assert a["ap_centre_4m"]["vehicle"] > 0.3 and a["ap_centre_4m"]["human"] > 0.1  # a real detector's figures
-    for key in ("ap_bev_iou_0.1", "ap_centre_4m"):
+    for key in ("ap_bev_iou_0.1", "ap_centre_4m", "ap_nuscenes"):
         for cls in ("vehicle", "human"):
             assert a[key][cls] == pytest.approx(b[key][cls], abs=1e-6), (key, cls)
 

@@ -12,7 +12,7 @@ from model.classes import CLASS_NAMES
 from model.data.log import Log
 from model.detector.decoder import camera_tensors
 from model.detector.interface import Detector, run_on_frame
-from model.detector.metrics3d import MAX_RANGE, paper_aps
+from model.detector.metrics3d import MAX_RANGE, nuscenes_aps, paper_aps
 from model.detector.training import seen_by_a_camera
 from model.geometry import bev_polygons
 
@@ -193,6 +193,7 @@ def evaluate_detector(model: Detector, logs: list[Log], priors_of, progress: boo
         "frames": len(frames),
         "ap_bev_iou_0.1": {n: float(ap_iou["ap"][c]) for c, n in enumerate(CLASS_NAMES)},
         "ap_centre_4m": {n: float(ap_dist["ap"][c]) for c, n in enumerate(CLASS_NAMES)},
+        "ap_nuscenes": {n: float(v) for n, v in zip(CLASS_NAMES, nuscenes_aps(predictions, truths)["ap"])},
         "pr_bev_iou_0.1": {
             n: {"recall": ap_iou["recall"][c].tolist(), "precision": ap_iou["precision"][c].tolist()}
             for c, n in enumerate(CLASS_NAMES)
