@@ -510,7 +510,7 @@ def read_results(path: str | Path, logs: list) -> dict[tuple[str, int], tuple[np
         rows, scores, classes = [], [], []
         for i, box in enumerate(boxes):
             name = box.get("detection_name") if isinstance(box, dict) else None
-            if name not in RESULT_CLASSES:
+            if not isinstance(name, str) or name not in RESULT_CLASSES:
                 raise UserError(
                     f"{where}[{i}].detection_name: expected one of {', '.join(RESULT_CLASSES)}, got {name!r}"
                 )
@@ -524,8 +524,11 @@ def read_results(path: str | Path, logs: list) -> dict[tuple[str, int], tuple[np
                     f"{where}[{i}]: expected translation [3], size [3], rotation [4], detection_score"
                 ) from None
             values = np.concatenate([t, [w, l, h], q, [score]])
-            if not np.isfinite(values).all() or min(w, l, h) <= 0 or not np.linalg.norm(q) > 0:
-                raise UserError(f"{where}[{i}]: expected finite numbers, positive sizes and a non-zero rotation")
+            if not np.isfinite(values).all() or min(w, l, h) <= 0 or not 0 < np.abs(q).max() < 1e6:
+                raise UserError(
+                    f"{where}[{i}]: expected finite numbers, positive sizes and a rotation quaternion of non-zero, "
+                    "moderate norm"
+                )
             if RESULT_CLASSES[name] is None:
                 continue
             T = T_ego_world @ make_transform(rotation_from_wxyz(q), t)

@@ -1,0 +1,56 @@
+"""Hostile nuScenes results files: any mutation of a valid one is read or refused in one line that
+names the file, never a traceback (property-based, like the log reader's tests)."""
+
+from __future__ import annotations
+
+import copy
+import json
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from model.data.log import read_log
+from model.data.nuscenes import read_results
+from model.errors import UserError
+from tests.test_bad_input import BAD_VALUES, SETTINGS, _draw_place, _paths
+from tests.test_nuscenes_results import _results
+
+
+@pytest.fixture(scope="module")
+def valid(tiny_log_module):
+    log = read_log(tiny_log_module)
+    return log, _results(log)
+
+
+@pytest.fixture(scope="module")
+def tiny_log_module(tmp_path_factory):
+    from tests.conftest import write_tiny_log
+
+    return write_tiny_log(tmp_path_factory.mktemp("results") / "tiny", frames=2)
+
+
+@SETTINGS
+@given(data=st.data())
+def test_a_mutated_results_file_is_read_or_fails_in_one_line(valid, tmp_path_factory, data):
+    log, pristine = valid
+    doc = copy.deepcopy(pristine)
+    for _ in range(data.draw(st.integers(1, 3))):
+        paths = [p for p, _ in _paths(doc) if p]
+        if not paths:
+            break
+        parent, path = _draw_place(data, doc, paths)
+        try:
+            if data.draw(st.booleans()):
+                del parent[path[-1]]
+            else:
+                parent[path[-1]] = copy.deepcopy(data.draw(BAD_VALUES))
+        except (KeyError, IndexError, TypeError):
+            continue
+    path = tmp_path_factory.mktemp("r") / "results.json"
+    path.write_text(json.dumps(doc))
+    try:
+        read_results(path, [log])
+    except UserError as e:
+        message = str(e)
+        assert message.startswith(str(path)) and "\n" not in message, message
