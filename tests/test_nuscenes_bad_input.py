@@ -3,7 +3,9 @@ names the file, never a traceback (property-based, like the log reader's tests).
 
 from __future__ import annotations
 
+import contextlib
 import copy
+import io
 import json
 
 import pytest
@@ -54,3 +56,40 @@ def test_a_mutated_results_file_is_read_or_fails_in_one_line(valid, tmp_path_fac
     except UserError as e:
         message = str(e)
         assert message.startswith(str(path)) and "\n" not in message, message
+
+
+@SETTINGS
+@given(data=st.data())
+def test_a_mutated_nuscenes_table_imports_or_fails_in_one_line(tmp_path_factory, data):
+    from inspector.cli import main
+    from model.data.nuscenes import READ
+    from tests.test_nuscenes_import import write_mini_nuscenes
+
+    root = tmp_path_factory.mktemp("nus")
+    write_mini_nuscenes(root)
+    table = root / "v1.0-test" / f"{data.draw(st.sampled_from(READ))}.json"
+    doc = json.loads(table.read_text())
+    for _ in range(data.draw(st.integers(1, 2))):
+        paths = [p for p, _ in _paths(doc) if p]
+        if not paths:
+            break
+        parent, path = _draw_place(data, doc, paths)
+        try:
+            if data.draw(st.booleans()):
+                del parent[path[-1]]
+            else:
+                parent[path[-1]] = copy.deepcopy(data.draw(BAD_VALUES))
+        except (KeyError, IndexError, TypeError):
+            continue
+    table.write_text(json.dumps(doc))
+    out = root / "out"
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        rc = main(["import", "nuscenes", str(root), "--version", "v1.0-test", "--out", str(out)])
+    lines = [line for line in err.getvalue().replace("\r", "\n").splitlines() if "error" in line]
+    assert rc == 0 or (rc == 2 and len(lines) == 1 and "Traceback" not in err.getvalue()), err.getvalue()
+    if rc == 0:
+        for log in out.iterdir():
+            read_log(log).validate_files()  # what the import writes is a valid log
+    else:
+        assert not out.exists() or not any(p.is_dir() and not p.name.startswith(".") for p in out.iterdir())

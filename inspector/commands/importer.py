@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 from tqdm import tqdm
@@ -22,6 +23,18 @@ def add(sub: argparse._SubParsersAction) -> None:
     n.set_defaults(func=run_nuscenes)
 
 
+@contextmanager
+def _as_one_line(folder: Path, what: str):
+    """A table record without a field the import reads, or with one of the wrong kind, as one
+    line naming the version folder, the scene and the field (the log is not written)."""
+    try:
+        yield
+    except KeyError as e:
+        raise UserError(f"{folder}: {what}: a record has no field {e}") from None
+    except (TypeError, ValueError, AttributeError, IndexError, OverflowError) as e:
+        raise UserError(f"{folder}: {what}: a record has a field of the wrong kind ({e})") from None
+
+
 def run_nuscenes(a: argparse.Namespace) -> int:
     from model.data.nuscenes import Dataset, Index, import_scene
 
@@ -29,13 +42,16 @@ def run_nuscenes(a: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise UserError(f"--out: {out} exists and is not a folder")
     ds = Dataset.open(a.dataroot, a.version)
-    scenes = ds.scenes(a.scenes)
-    index = Index(ds)
-    total = sum(len(ds.samples(s)) for s in scenes)
+    folder = Path(a.dataroot) / a.version
+    with _as_one_line(folder, "the tables"):
+        scenes = ds.scenes(a.scenes)
+        index = Index(ds)
+        total = sum(len(ds.samples(s)) for s in scenes)
     start = time.perf_counter()
     with tqdm(total=total, unit="frame", desc=f"import {a.version}") as bar:
         for scene in scenes:
-            path = import_scene(ds, scene, out, index, progress=bar.update)
+            with _as_one_line(folder, f"scene {scene.get('name')!r}"):
+                path = import_scene(ds, scene, out, index, progress=bar.update)
             bar.write(f"wrote {path}")
     seconds = time.perf_counter() - start
     print(

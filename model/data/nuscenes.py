@@ -89,8 +89,13 @@ def class_of(category: str) -> str | None:
 
 
 def pose(record: dict) -> np.ndarray:
-    """The 4x4 transform of a ``translation`` and a ``rotation`` (w, x, y, z)."""
-    return make_transform(rotation_from_wxyz(np.asarray(record["rotation"], float)), np.asarray(record["translation"]))
+    """The 4x4 transform of a ``translation`` and a ``rotation`` (w, x, y, z); a one-line error
+    (naming the record's token) unless both are finite and the quaternion's norm is moderate."""
+    t = np.asarray(record["translation"], float).reshape(3)
+    q = np.asarray(record["rotation"], float).reshape(4)
+    if not (np.isfinite(t).all() and np.isfinite(q).all() and np.abs(t).max() < 1e7 and 1e-6 < np.abs(q).max() < 1e6):
+        raise UserError(f"record {record.get('token')!r}: translation, rotation: expected finite, moderate numbers")
+    return make_transform(rotation_from_wxyz(q), t)
 
 
 @dataclass
@@ -120,7 +125,12 @@ class Dataset:
         return cls(root, version, tables)
 
     def scenes(self, names: list[str] | None = None) -> list[dict]:
-        scenes = sorted(self.tables["scene"].values(), key=lambda s: s["name"])
+        scenes = sorted(self.tables["scene"].values(), key=lambda s: str(s["name"]))
+        if not scenes:
+            raise UserError(f"{self.root / self.version}/scene.json: no scenes")
+        bad = [s["name"] for s in scenes if not isinstance(s["name"], str) or not s["name"] or "/" in s["name"]]
+        if bad:
+            raise UserError(f"{self.root / self.version}/scene.json: name: expected a folder name, got {bad[0]!r}")
         if not names:
             return scenes
         by_name = {s["name"]: s for s in scenes}
@@ -147,7 +157,11 @@ class Index:
         self.channel = {}
         for cs in t["calibrated_sensor"].values():
             sensor = t["sensor"][cs["sensor_token"]]
-            self.channel[cs["token"]] = (sensor["channel"], sensor["modality"])
+            channel = sensor["channel"]
+            if not isinstance(channel, str) or not channel or "/" in channel or channel.startswith("."):
+                raise UserError(f"{ds.root / ds.version}/sensor.json: {sensor.get('token')!r}: channel: "
+                                f"expected a name such as CAM_FRONT, got {channel!r}")  # fmt: skip
+            self.channel[cs["token"]] = (channel, sensor["modality"])
         self.keyframes: dict[str, dict[str, dict]] = {}
         for sd in t["sample_data"].values():
             if sd.get("is_key_frame", True):
@@ -165,8 +179,14 @@ def _rig(ds: Dataset, index: Index, first: dict) -> Rig:
         if index.channel[sd["calibrated_sensor_token"]][1] != "camera":
             continue
         cs = ds.tables["calibrated_sensor"][sd["calibrated_sensor_token"]]
-        K = np.asarray(cs["camera_intrinsic"], float)
-        cameras.append(Camera(channel, K, int(sd["width"]), int(sd["height"]), pose(cs)))
+        K = np.asarray(cs["camera_intrinsic"], float).reshape(3, 3)
+        width, height = int(sd["width"]), int(sd["height"])
+        if not (np.isfinite(K).all() and K[0, 0] > 0 and K[1, 1] > 0 and 0 < width < 1e5 and 0 < height < 1e5):
+            raise UserError(
+                f"{ds.root / ds.version}: {channel}: camera_intrinsic, width, height: expected a 3x3 matrix of "
+                "positive focal lengths and an image size"
+            )
+        cameras.append(Camera(channel, K, width, height, pose(cs)))
     if not cameras:
         raise UserError(f"{ds.root / ds.version}: sample {first['token']} has no camera keyframes")
     rank = {name: i for i, name in enumerate(CAMERA_ORDER)}
@@ -216,7 +236,7 @@ def import_scene(ds: Dataset, scene: dict, out: Path, index: Index | None = None
                 raise UserError(f"{scene['name']}: sample {sample['token']} has no keyframe of {', '.join(missing)}")
             anchor = data.get(LIDAR) or data[rig.camera_names[0]]
             T_world_ego = pose(ds.tables["ego_pose"][anchor["ego_pose_token"]])
-            images = {c: _read(ds.root / data[c]["filename"]) for c in rig.camera_names}
+            images = {c: _camera_image(ds.root / data[c]["filename"], rig.camera(c)) for c in rig.camera_names}
             lidar = None
             if rig.T_ego_lidar is not None and LIDAR in data:
                 raw = np.frombuffer(_read(ds.root / data[LIDAR]["filename"]), np.float32)
@@ -248,6 +268,19 @@ def import_scene(ds: Dataset, scene: dict, out: Path, index: Index | None = None
     return path
 
 
+def _camera_image(path: Path, camera: Camera) -> bytes:
+    """The JPEG file of ``camera``, checked: it decodes, at the size ``sample_data`` gives."""
+    from model.data.codecs import read_jpeg
+
+    data = _read(path)
+    shape = read_jpeg(path).shape[:2]
+    if shape != (camera.height, camera.width):
+        raise UserError(
+            f"{path}: image is {shape[1]}x{shape[0]}, sample_data says {camera.width}x{camera.height} for {camera.name}"
+        )
+    return data
+
+
 def _read(path: Path) -> bytes:
     try:
         return path.read_bytes()
@@ -268,6 +301,8 @@ def _boxes(ds: Dataset, annotations: list[dict], T_world_ego: np.ndarray, track_
         track = track_ids.setdefault(ann["instance_token"], len(track_ids) + 1)
         T = T_ego_world @ pose(ann)
         w, l, h = (float(v) for v in ann["size"])
+        if not all(0 < v < 1e4 for v in (w, l, h)):
+            raise UserError(f"sample_annotation {ann.get('token')!r}: size: expected three positive lengths (w, l, h)")
         center, yaw = T[:3, 3], float(yaw_of_rotation(T[:3, :3]))
         box = {
             "track_id": track,

@@ -119,9 +119,14 @@ class LogWriter:
         }
 
     def close(self) -> Path:
-        """Write the manifest and move the finished log to ``path`` (replacing an old one)."""
+        """Write the manifest, check it as :func:`read_log` does (a writer fed bad values, such as
+        an import of a broken dataset, fails here in the reader's one line and leaves the old log
+        in place) and move the finished log to ``path`` (replacing an old one)."""
+        from model.data.reader import read_log
+
         try:
             atomic_write_text(self.staging / MANIFEST, json.dumps(self.manifest(), separators=(",", ":")) + "\n")
+            read_log(self.staging)
             replace_directory(self.staging, self.path)
         except BaseException:
             self.abort()
