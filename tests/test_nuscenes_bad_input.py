@@ -32,15 +32,12 @@ def tiny_log_module(tmp_path_factory):
     return write_tiny_log(tmp_path_factory.mktemp("results") / "tiny", frames=2)
 
 
-@SETTINGS
-@given(data=st.data())
-def test_a_mutated_results_file_is_read_or_fails_in_one_line(valid, tmp_path_factory, data):
-    log, pristine = valid
-    doc = copy.deepcopy(pristine)
-    for _ in range(data.draw(st.integers(1, 3))):
+def _mutate(doc, data, most: int) -> None:
+    """Delete or replace (with a hostile value) one to ``most`` places of the JSON ``doc``."""
+    for _ in range(data.draw(st.integers(1, most))):
         paths = [p for p, _ in _paths(doc) if p]
         if not paths:
-            break
+            return
         parent, path = _draw_place(data, doc, paths)
         try:
             if data.draw(st.booleans()):
@@ -48,7 +45,15 @@ def test_a_mutated_results_file_is_read_or_fails_in_one_line(valid, tmp_path_fac
             else:
                 parent[path[-1]] = copy.deepcopy(data.draw(BAD_VALUES))
         except (KeyError, IndexError, TypeError):
-            continue
+            continue  # an earlier mutation removed this place
+
+
+@SETTINGS
+@given(data=st.data())
+def test_a_mutated_results_file_is_read_or_fails_in_one_line(valid, tmp_path_factory, data):
+    log, pristine = valid
+    doc = copy.deepcopy(pristine)
+    _mutate(doc, data, 3)
     path = tmp_path_factory.mktemp("r") / "results.json"
     path.write_text(json.dumps(doc))
     try:
@@ -69,18 +74,7 @@ def test_a_mutated_nuscenes_table_imports_or_fails_in_one_line(tmp_path_factory,
     write_mini_nuscenes(root)
     table = root / "v1.0-test" / f"{data.draw(st.sampled_from(READ))}.json"
     doc = json.loads(table.read_text())
-    for _ in range(data.draw(st.integers(1, 2))):
-        paths = [p for p, _ in _paths(doc) if p]
-        if not paths:
-            break
-        parent, path = _draw_place(data, doc, paths)
-        try:
-            if data.draw(st.booleans()):
-                del parent[path[-1]]
-            else:
-                parent[path[-1]] = copy.deepcopy(data.draw(BAD_VALUES))
-        except (KeyError, IndexError, TypeError):
-            continue
+    _mutate(doc, data, 2)
     table.write_text(json.dumps(doc))
     out = root / "out"
     err = io.StringIO()
