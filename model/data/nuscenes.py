@@ -410,7 +410,7 @@ def _export_tables(logs: list, root: Path, progress) -> dict[str, list]:
             t["calibrated_sensor"].append(
                 {"token": calibrated[channel], "sensor_token": sensor_token, **_pose_record(T), "camera_intrinsic": K}
             )
-        samples = [_token(log.name, "sample", f.index) for f in log.frames]
+        samples = sample_tokens(log)  # the results files' names of the frames
         scene_token = _token(log.name, "scene")
         t["scene"].append({"token": scene_token, "name": log.name, "description": "", "log_token": log_token,
                            "nbr_samples": len(samples), "first_sample_token": samples[0],
@@ -448,7 +448,7 @@ def _export_tables(logs: list, root: Path, progress) -> dict[str, list]:
                     "fileformat": "jpg" if modality == "camera" else "pcd", "is_key_frame": True,
                     "height": size[1], "width": size[0], "filename": name, "prev": "", "next": "",
                 })  # fmt: skip
-            inside = _lidar_counts(frame)
+            inside = _lidar_counts(frame) if (frame.lidar_points < 0).any() else None  # only where unknown
             for j in range(len(frame.boxes)):
                 cls = CLASS_NAMES[int(frame.classes[j])]
                 track = int(frame.track_ids[j])
