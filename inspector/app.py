@@ -362,11 +362,13 @@ def serve(
     block: bool = True,
     cache_bytes: int = CACHE_BYTES,
     results: dict[str, str] | None = None,
+    traces: dict[str, str] | None = None,
 ) -> viser.ViserServer | None:
     """Serve the inspector on the logs named by ``logs`` (see :func:`find_logs`) with the decoders
     in ``checkpoints`` (``None``: logs only); ``cache_bytes`` bounds the memory of the cached
     priors and decoder results; ``results``: name -> nuScenes results file, each shown as one
-    more detector (it needs the backbone of ``checkpoints`` for the priors the views draw).
+    more detector (it needs the backbone of ``checkpoints`` for the priors the views draw);
+    ``traces``: name -> decoder trace file (docs/trace-format.md), each one more detector too.
 
     With ``block`` it plays frames until interrupted (Ctrl-C) and stops the server; without, it
     returns the server (with ``server.views``, the live :class:`ClientView` of each tab) for the
@@ -384,13 +386,16 @@ def serve(
         raise UserError(f"logs: none of {', '.join(logs)} could be opened")
     inspection = None
     plugged = {}
-    if results:
+    if results or traces:
         if checkpoints is None:
-            raise UserError("--results: the views need the backbone of --checkpoints; drop --no-model")
+            flag = "--results" if results else "--traces"
+            raise UserError(f"{flag}: the views need the backbone of --checkpoints; drop --no-model")
         from model.data.nuscenes import read_results
-        from model.detector.results import ResultsDetector
+        from model.detector.results import ResultsDetector, TraceDetector
+        from model.detector.trace_file import read_trace_file
 
-        plugged = {name: ResultsDetector(read_results(path, opened)) for name, path in results.items()}
+        plugged = {name: ResultsDetector(read_results(path, opened)) for name, path in (results or {}).items()}
+        plugged |= {name: TraceDetector(read_trace_file(path), opened) for name, path in (traces or {}).items()}
     if checkpoints is not None and (available(checkpoints) or plugged):
         inspection = Inspection(
             backbone or Path(checkpoints) / "backbone", checkpoints, detectors=plugged, cache_bytes=cache_bytes

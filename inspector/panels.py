@@ -23,6 +23,10 @@ def query_origin(result: FrameResult, q: int, cameras: tuple[str, ...], ray_step
     """Where query ``q`` came from, in words."""
     o = result.trace.origins
     kind = int(o.kind[q])
+    if kind == FROM_RAY and not result.trace.rays_from_priors:  # a trace file's own 2D sources
+        cam, det, step = int(o.camera[q]), int(o.detection[q]), int(o.step[q])
+        name = cameras[cam] if 0 <= cam < len(cameras) else "an unnamed camera"
+        return f"ray of {name} 2D source {det} (as the trace file numbers them), step {step}"
     if kind == FROM_RAY:
         cam, det, step = int(o.camera[q]), int(o.detection[q]), int(o.step[q])
         d = result.priors.detections[cam]
@@ -61,7 +65,12 @@ def query_text(result: FrameResult, frame: Frame, q: int, layer: int, ray_step: 
         lines.append("Not matched to a ground-truth box (the Hungarian matcher of training, last layer).")
     weights = trace.layers[layer].weights
     if weights is not None:
-        levels = [f"stride {s}" for s in FEATURE_STRIDES[: weights.shape[2]]]
+        n = weights.shape[2]  # a trace file's decoder may have other levels than ours
+        levels = (
+            [f"stride {s}" for s in FEATURE_STRIDES]
+            if n == len(FEATURE_STRIDES)
+            else [f"level {k + 1}" for k in range(n)]
+        )
         lines += ["", f"Attention weights at layer {layer + 1} (0 where the point is not in view):", ""]
         lines += ["| camera | " + " | ".join(levels) + " |", "|---|" + "---:|" * len(levels)]
         for c, name in enumerate(cameras):

@@ -99,6 +99,9 @@ def add_eval(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", default=None, help="write the figures as JSON to this file")
     p.add_argument("--dump-predictions", default=None, help="write every frame's predictions and ground truth")
     p.add_argument("--results-out", default=None, help="write the predictions as a nuScenes results JSON")
+    p.add_argument(
+        "--dump-traces", default=None, help="write every frame's decoder trace as a trace file (docs/trace-format.md)"
+    )
     p.add_argument("--oracle", action="store_true", help="ground-truth 2D priors instead of the backbone's")
 
     p.set_defaults(func=run_eval)
@@ -115,8 +118,12 @@ def run_eval(a: argparse.Namespace) -> int:
     logs = open_logs(a.logs)
     if a.results:
         return _eval_results(a, logs)
+    if a.dump_traces and len({tuple(log.rig.camera_names) for log in logs}) > 1:
+        raise UserError("--dump-traces: the logs have different camera sets; a trace file holds one (one run each)")
     model, doc = load_detector(a.checkpoint)
-    figures = evaluate_detector(model, logs, _priors_source(a, logs), progress=True)
+    traces = []
+    on_trace = (lambda frame, trace: traces.append((frame, trace))) if a.dump_traces else None
+    figures = evaluate_detector(model, logs, _priors_source(a, logs), progress=True, on_trace=on_trace)
     dumps = figures.pop("predictions")
     print("AP within 50 m at BEV IoU 0.1 and at 4 m centre distance (V vehicle, H human); smear: smeared")
     print("confident predictions per true object; cov: median distance (m) from objects to reference points")
@@ -128,6 +135,9 @@ def run_eval(a: argparse.Namespace) -> int:
     if a.dump_predictions:
         atomic_write_text(a.dump_predictions, json.dumps({"frames": dumps}) + "\n")
         print(f"wrote {a.dump_predictions}")
+    if a.dump_traces:
+        write_decoder_traces(a.dump_traces, logs, traces, f"priorlens {model.config.priors.name}")
+        print(f"wrote {a.dump_traces} ({len(traces)} frames)")
     if a.results_out:
         from model.data.nuscenes import results_document
 
@@ -141,6 +151,26 @@ def run_eval(a: argparse.Namespace) -> int:
         atomic_write_text(a.results_out, json.dumps(results_document(logs, found)) + "\n")
         print(f"wrote {a.results_out}")
     return 0
+
+
+def write_decoder_traces(path: str, logs, traces: list, detector: str) -> None:
+    """Our decoder's full traces ``[(frame, DecoderTrace)]`` as a trace file, frames named by
+    sample token and by log and index."""
+    from model.classes import CLASS_NAMES
+    from model.data.nuscenes import sample_tokens
+    from model.detector.trace_file import TraceHeader, frame_trace_of, write_traces
+
+    tokens = {}
+    for log in logs:
+        for frame, token in zip(log.frames, sample_tokens(log)):
+            tokens[(str(frame.log_dir), frame.index)] = (log.name, token)
+    ids = []
+    for frame, _ in traces:
+        name, token = tokens[(str(frame.log_dir), frame.index)]
+        ids.append({"sample_token": token, "log": name, "frame": frame.index})
+    cameras = list(logs[0].rig.camera_names) if logs else []
+    header = TraceHeader(classes=list(CLASS_NAMES), cameras=cameras, frames=ids, detector=detector)
+    write_traces(path, header, [frame_trace_of(t) for _, t in traces])
 
 
 def _eval_results(a: argparse.Namespace, logs) -> int:

@@ -21,6 +21,10 @@ def add(sub: argparse._SubParsersAction) -> None:
         "--results", nargs="+", default=[], metavar="NAME=FILE.json",
         help="nuScenes results files of any detector, each shown as one more variant (docs/nuscenes.md)",
     )  # fmt: skip
+    p.add_argument(
+        "--traces", nargs="+", default=[], metavar="NAME=FILE.safetensors",
+        help="decoder trace files of any DETR3D-family detector, each one more variant (docs/trace-format.md)",
+    )  # fmt: skip
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1; others print a warning)")
     p.add_argument("--port", type=int, default=8080)
     p.add_argument(
@@ -41,13 +45,18 @@ def run(a: argparse.Namespace) -> int:
     if a.cache_mb is not None and a.cache_mb < 16:
         raise UserError(f"--cache-mb: expected at least 16 (MB), got {a.cache_mb}")
     cache = CACHE_BYTES if a.cache_mb is None else a.cache_mb << 20
-    results = {}
-    for item in a.results:
-        name, sep, path = item.partition("=")
-        if not sep or not name or not path:
-            raise UserError(f"--results: expected NAME=FILE.json, got {item!r}")
-        if name in results or name in ALL_VARIANTS:
-            raise UserError(f"--results: the name {name!r} is taken; give each run its own name")
-        results[name] = path
+    named = {}
+    for flag, items, suffix in (("--results", a.results, "json"), ("--traces", a.traces, "safetensors")):
+        for item in items:
+            name, sep, path = item.partition("=")
+            if not sep or not name or not path:
+                raise UserError(f"{flag}: expected NAME=FILE.{suffix}, got {item!r}")
+            if name in named or name in ALL_VARIANTS:
+                raise UserError(f"{flag}: the name {name!r} is taken; give each run its own name")
+            named[name] = (flag, path)
+    results = {n: p for n, (flag, p) in named.items() if flag == "--results"}
+    traces = {n: p for n, (flag, p) in named.items() if flag == "--traces"}
     checkpoints = None if a.no_model else a.checkpoints
-    return serve(a.logs, checkpoints, a.backbone, host=a.host, port=a.port, cache_bytes=cache, results=results)
+    return serve(
+        a.logs, checkpoints, a.backbone, host=a.host, port=a.port, cache_bytes=cache, results=results, traces=traces
+    )

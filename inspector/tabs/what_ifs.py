@@ -94,6 +94,11 @@ class WhatIfs:
         if result is None or not 0 <= q < len(result.trace.origins) or int(result.trace.origins.camera[q]) < 0:
             self.edit_note.content = "Select a query that came from a camera ray first (Query tab or a click)."
             return
+        if not result.trace.rays_from_priors:
+            self.edit_note.content = (
+                "This query's ray comes from a trace file, not from the 2D priors the edits change."
+            )
+            return
         cam = view.log.rig.camera_names[int(result.trace.origins.camera[q])]
         index = source_index(view.state.what.deleted, cam, int(result.trace.origins.detection[q]))
         self.edit_note.content = f"Deleted box {index} of {cam}."

@@ -169,11 +169,14 @@ class LayerTrace:
 @dataclass
 class DecoderTrace:
     """Everything the inspector shows about one forward pass: per layer a :class:`LayerTrace`,
-    and where each query came from."""
+    and where each query came from. ``rays_from_priors``: a ray query's ``origins.detection``
+    indexes the 2D priors' detections of its camera (our decoder); false for a trace read from a
+    file, whose rays number their own 2D sources."""
 
     layers: list[LayerTrace]
     origins: QueryOrigins
     initial_reference: torch.Tensor  # [Q, 3] metres, before the first block
+    rays_from_priors: bool = True
 
 
 class CrossAttention(nn.Module):

@@ -151,8 +151,10 @@ def coverage_distances(reference: np.ndarray, gt_boxes: np.ndarray) -> np.ndarra
     return d.min(axis=1)
 
 
-def evaluate_detector(model: Detector, logs: list[Log], priors_of, progress: bool = False) -> dict:
-    """Figures of a decoder on every frame of ``logs``; ``priors_of(frame)`` gives its priors."""
+def evaluate_detector(model: Detector, logs: list[Log], priors_of, progress: bool = False, on_trace=None) -> dict:
+    """Figures of a decoder on every frame of ``logs``; ``priors_of(frame)`` gives its priors.
+    ``on_trace(frame, trace)``, when given, receives each frame's full :class:`DecoderTrace`
+    (sampling locations and weights too)."""
     predictions, truths, dumps = [], [], []
     smeared = confident = 0
     smeared_queries = queries = 0
@@ -163,7 +165,9 @@ def evaluate_detector(model: Detector, logs: list[Log], priors_of, progress: boo
         if id(frame.rig) not in cams_of:
             cams_of[id(frame.rig)] = camera_tensors(frame.rig)
         cams = cams_of[id(frame.rig)]
-        outputs, trace = run_on_frame(model, frame, priors_of(frame), trace=True, cameras=cams)
+        outputs, trace = run_on_frame(model, frame, priors_of(frame), trace="full" if on_trace else True, cameras=cams)
+        if on_trace:
+            on_trace(frame, trace)
         pred = postprocess(outputs[-1]["logits"], outputs[-1]["boxes"])
         seen = seen_by_a_camera(frame)
         gt_boxes, gt_classes = frame.boxes[seen], frame.classes[seen]
