@@ -285,3 +285,56 @@ def test_a_results_file_is_a_variant_whose_one_block_the_layer_slider_follows(ti
                 browser.close()
     finally:
         srv.stop()
+
+
+def test_a_trace_file_is_a_variant_with_its_layers_rays_and_clickable_queries(tiny_log, tmp_path):
+    """A two-layer trace file with one ray of four queries in CAM_FRONT: the slider runs over its
+    two layers, its ray is drawn, a click on a reference point selects that query and the Query
+    tab says where it came from."""
+    from model.detector.trace_file import FrameTrace, TraceHeader, write_traces
+
+    log = read_log(tiny_log)
+    cam = log.rig.cameras[0]
+    centre = cam.T_ego_cam[:3, 3]
+    ahead = cam.T_ego_cam[:3, 2]  # the camera's optical axis in the ego frame
+    traces = []
+    for _ in log.frames:
+        ref = np.stack([centre + d * ahead for d in (5.0, 10.0, 15.0, 20.0)])  # (4, 3)
+        boxes = np.concatenate([ref, np.tile([4.0, 2.0, 1.5, 0.0], (4, 1))], axis=1)
+        scores = np.array([[0.1, 0.0], [0.9, 0.0], [0.2, 0.0], [0.05, 0.0]])
+        traces.append(
+            FrameTrace(
+                np.stack([ref, ref + [0.5, 0, 0]]), np.stack([boxes, boxes]), np.stack([scores, scores]),
+                origin_kind=np.ones(4, np.int64), origin_camera=np.zeros(4, np.int64),
+                origin_source=np.zeros(4, np.int64), origin_step=np.arange(4),
+            )
+        )  # fmt: skip
+    ids = [{"log": log.name, "frame": f.index} for f in log.frames]
+    path = write_traces(tmp_path / "t.safetensors", TraceHeader(["vehicle", "human"], [cam.name], ids), traces)
+    zoo = write_small_zoo(tmp_path / "zoo", ("none", "feat,loc"))
+    srv = serve([str(tiny_log)], zoo, host="127.0.0.1", port=free_port(), block=False, traces={"mine": str(path)})
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+            try:
+                page, view = open_inspector_page(browser, srv)
+                assert view.shared.inspection.variants == ["none", "feat,loc", "mine"]
+                view.set_variant("mine")
+                expect(page.get_by_text(re.compile(r"^mine, layer 2:"))).to_be_visible(timeout=TIMEOUT_MS)
+                assert (view.model_panel.layer_slider.max, view.model_panel.layer_slider.value) == (2, 2)
+                wait_until(lambda: view.nodes["rays"].visible and len(view.nodes["rays"].points) == 1)
+                np.testing.assert_allclose(view.nodes["rays"].points[0], [centre, traces[0].reference[0, 3]], atol=1e-5)
+                np.testing.assert_allclose(view.nodes["refs"].points, traces[0].reference[1], atol=1e-6)
+                # A click whose ray passes through the third reference point of the shown layer.
+                eye = traces[0].reference[1, 2] + [0.0, 0.0, 30.0]
+                view.pick_query(eye, np.array([0.0, 0.0, -1.0]))
+                wait_until(lambda: view.state.query == 2)
+                wait_until(
+                    lambda: "2D source 0 (as the trace file numbers them), step 2" in view.query_tab.info.content
+                )
+                page.get_by_role("tab", name="Query").click()  # and the page shows it
+                expect(page.get_by_text(re.compile("as the trace file numbers them"))).to_be_visible(timeout=TIMEOUT_MS)
+            finally:
+                browser.close()
+    finally:
+        srv.stop()
