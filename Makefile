@@ -37,7 +37,12 @@ check-nuscenes: bootstrap
 	@bash scripts/nuscenes_env.sh
 	@rm -rf build/nuscenes-check
 	$(BIN)/priorlens export sample_logs/test-000000 sample_logs/test-000001 --format nuscenes --out build/nuscenes-check
-	.venv-nuscenes/bin/python scripts/nuscenes_devkit_check.py build/nuscenes-check sample_logs/test-000000 sample_logs/test-000001
+	$(BIN)/priorlens eval --checkpoint sample_logs/checkpoints/detector-feat-loc-query \
+		--logs sample_logs/test-000000 sample_logs/test-000001 --cache build/nuscenes-check-cache \
+		--json build/nuscenes-check-ours.json --results-out build/nuscenes-check-results.json
+	.venv-nuscenes/bin/python scripts/nuscenes_devkit_check.py build/nuscenes-check \
+		sample_logs/test-000000 sample_logs/test-000001 \
+		--results build/nuscenes-check-results.json --ours build/nuscenes-check-ours.json
 
 # Checks beyond the test suite, too slow or too networked for CI (a second environment).
 check: check-nuscenes

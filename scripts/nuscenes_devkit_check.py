@@ -10,10 +10,14 @@ from the logs' manifest.json as plain JSON.
    front inside the image), at the same camera-frame centres (within 1e-4 m).
 3. `DetectionEval` on a results file made from the ground truth (score 1) gives AP 1 for every
    detection class the ground truth has.
+4. With `--results FILE --ours FIGURES`: the devkit's AP of a detector's results file (written by
+   `priorlens eval --results-out`, whose `--json` FIGURES holds our `ap_nuscenes`) agrees with ours
+   within 0.01 per class. Our one vehicle class is written as `car`, so the devkit scores it
+   against every vehicle-like class folded into `car`, as our evaluation does.
 
 usage: .venv-nuscenes/bin/python scripts/nuscenes_devkit_check.py DATAROOT LOG [LOG ...]
-       [--version v1.0-priorlens] [--split priorlens]
-Exit status 0 when all three hold.
+       [--version v1.0-priorlens] [--split priorlens] [--results FILE --ours FIGURES]
+Exit status 0 when all hold.
 """
 
 from __future__ import annotations
@@ -110,13 +114,54 @@ def ground_truth_results(nusc: NuScenes) -> dict:
     return {"meta": meta, "results": results}
 
 
+#: The benchmark's vehicle-like classes: our one vehicle class stands for all of them.
+VEHICLES = ("car", "truck", "bus", "trailer", "construction_vehicle")
+#: How far the devkit's AP of our results may be from ours (the issue's bound).
+AGREEMENT = 0.01
+
+
+def devkit_aps(nusc: NuScenes, results: Path, split: str, fold_vehicles: bool) -> dict[str, float]:
+    """The devkit's mean-distance AP per class of a results file, with the vehicle-like ground
+    truth folded into `car` when ``fold_vehicles`` (after the devkit's own filtering, which ranges
+    all of them at 50 m, so the folding changes no range)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        evaluation = DetectionEval(
+            nusc, config_factory("detection_cvpr_2019"), str(results), split, str(Path(tmp) / "eval"), verbose=False
+        )
+        if fold_vehicles:
+            for box in evaluation.gt_boxes.all:
+                if box.detection_name in VEHICLES:
+                    box.detection_name = "car"
+        metrics, _ = evaluation.evaluate()
+    return {name: float(ap) for name, ap in metrics.mean_dist_aps.items()}
+
+
+def check_results(nusc: NuScenes, results: Path, ours_file: Path, split: str) -> bool:
+    """The devkit's AP of our results file against ours (`ap_nuscenes` of `priorlens eval --json`)."""
+    ours = json.loads(ours_file.read_text())["ap_nuscenes"]
+    theirs = devkit_aps(nusc, results, split, fold_vehicles=True)
+    ok = True
+    for cls, name in (("vehicle", "car"), ("human", "pedestrian")):
+        diff = abs(theirs[name] - ours[cls])
+        ok &= diff <= AGREEMENT
+        line = f"devkit {theirs[name]:.4f}, priorlens {ours[cls]:.4f} (diff {diff:.4f})"
+        print(f"nuScenes AP of {results.name}, {cls}: {line}")
+    return ok
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("dataroot")
     ap.add_argument("logs", nargs="+", help="the logs that were exported")
     ap.add_argument("--version", default="v1.0-priorlens")
     ap.add_argument("--split", default="priorlens", help="the split of splits.json to evaluate")
+    ap.add_argument(
+        "--results", type=Path, help="a detector's results file on the export (priorlens eval --results-out)"
+    )
+    ap.add_argument("--ours", type=Path, help="priorlens eval --json of the same run: our ap_nuscenes")
     a = ap.parse_args()
+    if (a.results is None) != (a.ours is None):
+        ap.error("--results and --ours go together")
     start = time.perf_counter()
     nusc = NuScenes(version=a.version, dataroot=a.dataroot, verbose=False)
     print(f"the devkit opened {a.dataroot}: {len(nusc.scene)} scenes, {len(nusc.sample)} samples")
@@ -130,16 +175,14 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         results = Path(tmp) / "results.json"
         results.write_text(json.dumps(gt))
-        evaluation = DetectionEval(
-            nusc, config_factory("detection_cvpr_2019"), str(results), a.split, str(Path(tmp) / "eval"), verbose=False
-        )
-        metrics, _ = evaluation.evaluate()
-    aps = {name: float(ap) for name, ap in metrics.mean_dist_aps.items()}
+        aps = devkit_aps(nusc, results, a.split, fold_vehicles=False)
     ours = {n: ap for n, ap in aps.items() if n in present and not np.isnan(ap)}
     listed = ", ".join(f"{n} {ap:.4f}" for n, ap in sorted(ours.items()))
     print(f"detection AP of the ground truth as results: {listed}")
-    print(f"devkit check: {time.perf_counter() - start:.1f} s")
     ok = bad == 0 and ours and all(ap > 0.9999 for ap in ours.values())
+    if a.results is not None:
+        ok &= check_results(nusc, a.results, a.ours, a.split)
+    print(f"devkit check: {time.perf_counter() - start:.1f} s")
     print("devkit check: " + ("passed" if ok else "FAILED"))
     return 0 if ok else 1
 

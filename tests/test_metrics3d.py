@@ -240,3 +240,29 @@ def test_ap_accepts_frames_without_boxes():
     assert r["ap"][VEHICLE] == 0.0 and r["num_gt"].tolist() == [1, 0] and r["mean_ap"] == 0.0
     r = ap_bev_iou([empty_pred], [empty_gt])
     assert np.isnan(r["ap"]).all() and math.isnan(r["mean_ap"])
+
+
+def test_nuscenes_ap_ranges_people_at_40_m_and_vehicles_at_50_m():
+    from model.detector.metrics3d import nuscenes_aps, paper_aps
+
+    gt = np.array([[45.0, 0.0, 0.0, 0.6, 0.6, 1.7, 0.0], [45.0, 5.0, 0.0, 4.5, 1.9, 1.6, 0.0]])
+    classes = np.array([HUMAN, VEHICLE])
+    wrong = np.array([[45.0, 0.0, 0.0, 0.6, 0.6, 1.7, 0.0], [45.0, -5.0, 0.0, 4.5, 1.9, 1.6, 0.0]])
+    predictions = [(wrong, np.array([0.9, 0.9]), classes)]
+    nus = nuscenes_aps(predictions, [(gt, classes)])["ap"]
+    assert np.isnan(nus[HUMAN])  # beyond 40 m: no person to find, as in the devkit
+    assert nus[VEHICLE] == 0.0  # within 50 m: the vehicle 10 m off is missed
+    assert paper_aps(predictions, [(gt, classes)])["ap_centre_4m"]["ap"][HUMAN] == 1.0  # the paper's 50 m
+
+
+def test_nuscenes_truth_keeps_the_boxes_with_lidar_returns(tiny_log):
+    from model.data.log import read_log
+    from model.detector.evaluation import nuscenes_truth
+
+    frame = read_log(tiny_log).frames[0]
+    assert len(frame.boxes) == 2
+    # (lidar returns, camera visibility) of the two boxes -> which the benchmark evaluates
+    for points, visibility, kept in (([-1, 5], [0.0, 0.0], [1]), ([0, -1], [0.9, 0.4], [1]), ([3, 0], [0, 0], [0])):
+        frame.lidar_points, frame.visibility = np.array(points), np.array(visibility)  # -1: not counted
+        boxes, classes = nuscenes_truth(frame)
+        assert np.array_equal(boxes, frame.boxes[kept]) and np.array_equal(classes, frame.classes[kept])

@@ -151,11 +151,19 @@ def coverage_distances(reference: np.ndarray, gt_boxes: np.ndarray) -> np.ndarra
     return d.min(axis=1)
 
 
+def nuscenes_truth(frame) -> tuple[np.ndarray, np.ndarray]:
+    """``(boxes [M, 7], classes [M])``: the frame's boxes nuScenes' detection benchmark evaluates,
+    those with lidar returns inside (the devkit's ``filter_eval_boxes``; we have no radar). A
+    frame whose boxes lack the count keeps the boxes a camera sees."""
+    keep = np.where(frame.lidar_points >= 0, frame.lidar_points > 0, seen_by_a_camera(frame))
+    return frame.boxes[keep], frame.classes[keep]
+
+
 def evaluate_detector(model: Detector, logs: list[Log], priors_of, progress: bool = False, on_trace=None) -> dict:
     """Figures of a decoder on every frame of ``logs``; ``priors_of(frame)`` gives its priors.
     ``on_trace(frame, trace)``, when given, receives each frame's full :class:`DecoderTrace`
     (sampling locations and weights too)."""
-    predictions, truths, dumps = [], [], []
+    predictions, truths, benchmark_truths, dumps = [], [], [], []
     smeared = confident = 0
     smeared_queries = queries = 0
     coverage = {name: [] for name in CLASS_NAMES}
@@ -173,6 +181,7 @@ def evaluate_detector(model: Detector, logs: list[Log], priors_of, progress: boo
         gt_boxes, gt_classes = frame.boxes[seen], frame.classes[seen]
         predictions.append((pred["boxes"], pred["scores"], pred["classes"]))
         truths.append((gt_boxes, gt_classes))
+        benchmark_truths.append(nuscenes_truth(frame))
         centres = cams["T_ego_cam"][:, :3, 3].numpy()
         s, c = smearing_count(pred, gt_boxes, gt_classes, centres)
         smeared, confident = smeared + s, confident + c
@@ -197,7 +206,7 @@ def evaluate_detector(model: Detector, logs: list[Log], priors_of, progress: boo
         "frames": len(frames),
         "ap_bev_iou_0.1": {n: float(ap_iou["ap"][c]) for c, n in enumerate(CLASS_NAMES)},
         "ap_centre_4m": {n: float(ap_dist["ap"][c]) for c, n in enumerate(CLASS_NAMES)},
-        "ap_nuscenes": {n: float(v) for n, v in zip(CLASS_NAMES, nuscenes_aps(predictions, truths)["ap"])},
+        "ap_nuscenes": {n: float(v) for n, v in zip(CLASS_NAMES, nuscenes_aps(predictions, benchmark_truths)["ap"])},
         "pr_bev_iou_0.1": {
             n: {"recall": ap_iou["recall"][c].tolist(), "precision": ap_iou["precision"][c].tolist()}
             for c, n in enumerate(CLASS_NAMES)

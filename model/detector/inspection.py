@@ -24,7 +24,7 @@ import torch
 from model.checkpoint import CheckpointError
 from model.data.log import Frame, Log
 from model.detector.decoder import DecoderTrace
-from model.detector.evaluation import postprocess, top_predictions
+from model.detector.evaluation import nuscenes_truth, postprocess, top_predictions
 from model.detector.interface import Detector, run_on_frame
 from model.detector.matcher import HungarianMatcher, assign
 from model.detector.metrics3d import frame_outcomes, nuscenes_aps, paper_aps
@@ -384,16 +384,21 @@ class Inspection:
         (:func:`ap_bev_iou`, :func:`ap_centre_distance`: ``ap`` [C], PR curves), and nuScenes' AP
         (``ap_nuscenes``, :func:`nuscenes_aps`). ``progress(done,
         total)`` is called after each frame."""
-        found = {v: ([], []) for v in variants}
+        found = {v: [] for v in variants}
+        truths, benchmark_truths = [], []  # the paper's (seen by a camera) and nuScenes' (lidar returns)
         for i, frame in enumerate(log.frames):
             seen = seen_by_a_camera(frame)
+            truths.append((frame.boxes[seen], frame.classes[seen]))
+            benchmark_truths.append(nuscenes_truth(frame))
             for v in variants:
                 p = self.run(frame, v, what, remember=False).predictions
-                found[v][0].append((p["boxes"], p["scores"], p["classes"]))
-                found[v][1].append((frame.boxes[seen], frame.classes[seen]))
+                found[v].append((p["boxes"], p["scores"], p["classes"]))
             if progress:
                 progress(i + 1, len(log))
-        return {v: paper_aps(pred, gt) | {"ap_nuscenes": nuscenes_aps(pred, gt)} for v, (pred, gt) in found.items()}
+        return {
+            v: paper_aps(pred, truths) | {"ap_nuscenes": nuscenes_aps(pred, benchmark_truths)}
+            for v, pred in found.items()
+        }
 
     def _match(self, frame: Frame, last: dict) -> tuple[np.ndarray, np.ndarray]:
         """Per query: the frame box the training matcher pairs it with (-1: none) and the cost."""

@@ -221,6 +221,10 @@ def ap_centre_distance(
 #: counts nothing.
 NUSCENES_DISTANCES = (0.5, 1.0, 2.0, 4.0)
 NUSCENES_MIN_RECALL = NUSCENES_MIN_PRECISION = 0.1
+#: nuScenes' evaluation range per class (``detection_cvpr_2019``: 50 m for car, truck, bus,
+#: trailer and construction vehicle, 40 m for pedestrian): ground truth and predictions beyond it
+#: are left out.
+NUSCENES_RANGES = {VEHICLE: 50.0, HUMAN: 40.0}
 
 
 def nuscenes_ap_of_curve(recall: np.ndarray, precision: np.ndarray) -> float:
@@ -238,19 +242,19 @@ def nuscenes_aps(
     predictions: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]],
     ground_truth: Sequence[tuple[np.ndarray, ...]],
     classes: Sequence[int] = (VEHICLE, HUMAN),
-    max_range: float = MAX_RANGE,
 ) -> dict:
     """nuScenes' detection AP per class: the mean over :data:`NUSCENES_DISTANCES` of
-    :func:`nuscenes_ap_of_curve` on our centre-distance matching within ``max_range`` (the devkit
-    ranges by class, 40 m for pedestrians); ``ap`` [C] (NaN without ground truth) and ``by_distance``
-    {metres: [C]}."""
+    :func:`nuscenes_ap_of_curve` on centre-distance matching within the class's
+    :data:`NUSCENES_RANGES`; ``ground_truth`` the boxes the benchmark evaluates
+    (:func:`model.detector.evaluation.nuscenes_truth`). ``ap`` [C] (NaN without ground truth) and
+    ``by_distance`` {metres: [C]}."""
     by_distance = {}
     for d in NUSCENES_DISTANCES:
-        r = ap_centre_distance(predictions, ground_truth, d, classes, max_range)
-        by_distance[d] = np.array([
-            nuscenes_ap_of_curve(r["recall"][c], r["precision"][c]) if r["num_gt"][c] else np.nan
-            for c in range(len(r["ap"]))
-        ])  # fmt: skip
+        row = []
+        for c in classes:
+            r = ap_centre_distance(predictions, ground_truth, d, (c,), NUSCENES_RANGES.get(int(c), MAX_RANGE))
+            row.append(nuscenes_ap_of_curve(r["recall"][0], r["precision"][0]) if r["num_gt"][0] else np.nan)
+        by_distance[d] = np.array(row)
     return {"ap": np.mean(list(by_distance.values()), axis=0), "by_distance": by_distance}
 
 
