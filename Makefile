@@ -5,7 +5,7 @@ LOGS ?= sample_logs
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test bootstrap bench sample-logs retrain check check-nuscenes
+.PHONY: demo test bootstrap bench sample-logs retrain check check-nuscenes bench-nuscenes
 
 bootstrap:
 	@bash scripts/bootstrap.sh
@@ -44,5 +44,10 @@ check-nuscenes: bootstrap
 		sample_logs/test-000000 sample_logs/test-000001 \
 		--results build/nuscenes-check-results.json --ours build/nuscenes-check-ours.json
 
+# The devkit's render_sample against our six cameras and BEV on one exported frame (>= 20x).
+bench-nuscenes: bootstrap
+	@bash scripts/nuscenes_env.sh
+	$(BIN)/python bench/nuscenes_render.py --rounds 5
+
 # Checks beyond the test suite, too slow or too networked for CI (a second environment).
-check: check-nuscenes
+check: check-nuscenes bench-nuscenes
