@@ -82,6 +82,7 @@ def test_a_mutated_nuscenes_table_imports_or_fails_in_one_line(tmp_path_factory,
         rc = main(["import", "nuscenes", str(root), "--version", "v1.0-test", "--out", str(out)])
     lines = [line for line in err.getvalue().replace("\r", "\n").splitlines() if "error" in line]
     assert rc == 0 or (rc == 2 and len(lines) == 1 and "Traceback" not in err.getvalue()), err.getvalue()
+    assert ".staging" not in err.getvalue()  # the line names the dataset's table, not our half-written log
     if rc == 0:
         for log in out.iterdir():
             read_log(log).validate_files()  # what the import writes is a valid log

@@ -181,10 +181,14 @@ def _rig(ds: Dataset, index: Index, first: dict) -> Rig:
         cs = ds.tables["calibrated_sensor"][sd["calibrated_sensor_token"]]
         K = np.asarray(cs["camera_intrinsic"], float).reshape(3, 3)
         width, height = int(sd["width"]), int(sd["height"])
-        if not (np.isfinite(K).all() and K[0, 0] > 0 and K[1, 1] > 0 and 0 < width < 1e5 and 0 < height < 1e5):
+        if not (
+            np.isfinite(K).all() and K[0, 0] > 0 and K[1, 1] > 0 and np.allclose(K[2], [0, 0, 1])
+            and 0 < width < 1e5 and 0 < height < 1e5
+        ):  # fmt: skip
             raise UserError(
-                f"{ds.root / ds.version}: {channel}: camera_intrinsic, width, height: expected a 3x3 matrix of "
-                "positive focal lengths and an image size"
+                f"{ds.root / ds.version}/calibrated_sensor.json: {cs['token']} ({channel}): camera_intrinsic, and "
+                "the sample_data width, height: expected a 3x3 matrix of positive focal lengths, last row 0 0 1, "
+                "and an image size"
             )
         cameras.append(Camera(channel, K, width, height, pose(cs)))
     if not cameras:
@@ -228,6 +232,12 @@ def import_scene(ds: Dataset, scene: dict, out: Path, index: Index | None = None
         "kind": "nuscenes", "version": ds.version, "scene": scene["name"], "scene_token": scene["token"],
         "sample_tokens": [sample["token"] for sample in samples],  # results files name frames by them
     }  # fmt: skip
+    for sample in samples:
+        t = sample["timestamp"]
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or not np.isfinite(t):
+            raise UserError(
+                f"{ds.root / ds.version}/sample.json: {sample['token']}: timestamp: expected microseconds, got {t!r}"
+            )
     with LogWriter(path, rig, name=scene["name"], source=source) as writer:
         for i, sample in enumerate(samples):
             data = index.keyframes.get(sample["token"], {})
