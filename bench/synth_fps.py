@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from model.data.log import DEPTH_SCALE, encode_jpeg, encode_png16
-from model.data.synth.generate import SynthOptions, generate_log, preset_seed
+from model.data.synth.generate import SynthOptions, generate_log, generate_log_quiet, preset_seed
 from model.data.synth.render import Renderer
 from model.data.synth.rig import DEFAULT_HEIGHT, DEFAULT_WIDTH, make_rig
 from model.data.synth.world import draw_world
@@ -80,6 +80,14 @@ def main() -> None:
         total = a.workers * a.frames
         print(f"  {a.workers} workers (one log each): {total / wall:6.2f} frames/s, world drawing included")
         figures[f"synth_fps_{a.workers}_workers"] = total / wall
+        with tempfile.TemporaryDirectory() as tmp:
+            jobs = [("test", i, Path(tmp), SynthOptions(frames=a.frames)) for i in range(a.workers)]
+            t = time.perf_counter()
+            with ProcessPoolExecutor(a.workers) as pool:
+                list(pool.map(generate_log_quiet, jobs))
+            wall = time.perf_counter() - t
+        print(f"  priorlens synth --workers {a.workers}: {total / wall:6.2f} frames/s (the command: files written too)")
+        figures[f"synth_cli_fps_{a.workers}_workers"] = total / wall
     if a.json:
         Path(a.json).write_text(json.dumps(figures, indent=1) + "\n")
 

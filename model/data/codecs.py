@@ -200,8 +200,13 @@ def encode_jpeg(rgb: np.ndarray, quality: int = 90) -> bytes:
     return buf.tobytes()
 
 
+#: zlib level of the 16-bit maps: 3 encodes a frame's twelve maps in 25 ms where 6 took 46, for
+#: files 29 % larger (97 KB a frame instead of 75; bench/synth_fps.py's encode step).
+PNG_LEVEL = 3
+
+
 def encode_png16(img: np.ndarray) -> bytes:
-    ok, buf = cv2.imencode(".png", img.astype(np.uint16), [cv2.IMWRITE_PNG_COMPRESSION, 6])
+    ok, buf = cv2.imencode(".png", img.astype(np.uint16), [cv2.IMWRITE_PNG_COMPRESSION, PNG_LEVEL])
     assert ok
     return buf.tobytes()
 

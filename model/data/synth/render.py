@@ -292,7 +292,6 @@ class Renderer:
 
     def render(self, index: int) -> RenderedFrame:
         world = self.world
-        lighting = world.lighting
         t = world.time(index)
         T_world_ego = world.T_world_ego(t)
         T_ego_world = invert_transform(T_world_ego)
@@ -305,17 +304,51 @@ class Renderer:
         hits = scene.cast_rays(o3d.core.Tensor(self.all_rays))
         t_mesh = hits["t_hit"].numpy()
         on_mesh = t_mesh < self.t_ground  # misses are +inf
-        mi = np.flatnonzero(on_mesh)  # rays whose first hit is a mesh
-        gi = self.ground_rays[~on_mesh[self.ground_rays]]  # rays whose first hit is the ground
-        depth = np.zeros(len(t_mesh), f32)
-        depth[mi] = t_mesh[mi]
-        depth[gi] = self.t_ground[gi]
+        depth = np.where(on_mesh, t_mesh, self.t_ground)
+        depth[~np.isfinite(depth)] = 0.0
+        depth = depth.astype(f32)
+        prim_all = hits["primitive_ids"].numpy()
+        normals_all = hits["primitive_normals"].numpy()
+        linear = self.sky.copy()
+        # Shaded one camera at a time: the same arithmetic per ray, on arrays a sixth of the
+        # size, which stay in the cache (memory traffic, not arithmetic, bounds this loop, and two
+        # renderers side by side share the memory bus).
+        for sl in self.cam_slices:
+            mi = sl.start + np.flatnonzero(on_mesh[sl])  # rays whose first hit is a mesh
+            ground = self.ground_rays[(self.ground_rays >= sl.start) & (self.ground_rays < sl.stop)]
+            gi = ground[~on_mesh[ground]]  # rays whose first hit is the ground
+            linear[mi], linear[gi] = self._shade(scene, mesh, mi, gi, t_mesh, prim_all, normals_all, T_world_ego)
+        mi = np.flatnonzero(on_mesh)
+        prim = prim_all[mi].astype(np.int64)
+
+        inst_all = np.zeros(len(depth), np.uint16)
+        inst_all[mi] = mesh.instance[prim]
+        agents_by_id = {a.track_id: a for a in near}
+        triangles_by_track = _triangles_by_instance(mesh)
+        cameras = {}
+        for cam, sl, vignette in zip(self.rig.cameras, self.cam_slices, self.vignettes):
+            shape = (cam.height, cam.width)
+            rgb = self._expose(linear[sl].reshape(shape + (3,)), vignette, rng)
+            inst = inst_all[sl].reshape(shape)
+            boxes_2d = self._boxes_2d(cam, inst, mesh, triangles_by_track, agents_by_id)
+            cameras[cam.name] = RenderedCamera(rgb, depth[sl].reshape(shape), inst, boxes_2d)
+        lidar = (
+            self._lidar(scene, mesh, T_world_ego, rng) if self.lidar_rays is not None else np.zeros((0, 4), np.float32)
+        )
+        boxes = self._boxes_3d(near, t, T_ego_world, cameras, lidar)
+        return RenderedFrame(index, t, T_world_ego, cameras, lidar, boxes)
+
+    def _shade(self, scene, mesh: Mesh, mi, gi, t_mesh, prim_all, normals_all, T_world_ego):
+        """Linear colours ``([M, 3], [G, 3])`` of the mesh hits ``mi`` and ground hits ``gi`` (ray
+        indices): albedo, sun with shadows, sky ambient, street lamps, glass, distance haze."""
+        lighting = self.world.lighting
+        f32 = np.float32
 
         # Mesh hits: position and normal (turned towards the camera) in the ego frame, albedo.
         d_m = self.dirs[mi]
         p_m = self.origins[mi] + t_mesh[mi, None] * d_m
-        prim = hits["primitive_ids"].numpy()[mi].astype(np.int64)
-        n_m = hits["primitive_normals"].numpy()[mi]
+        prim = prim_all[mi].astype(np.int64)
+        n_m = normals_all[mi]
         n_m *= np.where(np.einsum("ij,ij->i", n_m, d_m) > 0, f32(-1), f32(1))[:, None]
         albedo_m, emission_m, material = self.surface_albedo(mesh, prim, p_m, n_m, T_world_ego)
         # Ground hits: fixed points of the ego frame, normal +z, albedo by world position.
@@ -352,28 +385,9 @@ class Renderer:
             colour_m[glass] += fresnel[:, None] * self.sky_horizon * f32(1.5 if lighting.name == "day" else 0.6)
 
         # Distance haze towards the horizon colour; the sky is the same for every frame.
-        haze_m = f32(0.8) * (1 - np.exp(-depth[mi] * self.ray_norm[mi] / f32(450.0)))[:, None]
+        haze_m = f32(0.8) * (1 - np.exp(-t_mesh[mi] * self.ray_norm[mi] / f32(450.0)))[:, None]
         haze_g = self.ground_haze[gi]
-        linear = self.sky.copy()
-        linear[mi] = colour_m + (self.sky_horizon - colour_m) * haze_m
-        linear[gi] = colour_g + (self.sky_horizon - colour_g) * haze_g
-
-        inst_all = np.zeros(len(depth), np.uint16)
-        inst_all[mi] = mesh.instance[prim]
-        agents_by_id = {a.track_id: a for a in near}
-        triangles_by_track = _triangles_by_instance(mesh)
-        cameras = {}
-        for cam, sl, vignette in zip(self.rig.cameras, self.cam_slices, self.vignettes):
-            shape = (cam.height, cam.width)
-            rgb = self._expose(linear[sl].reshape(shape + (3,)), vignette, rng)
-            inst = inst_all[sl].reshape(shape)
-            boxes_2d = self._boxes_2d(cam, inst, mesh, triangles_by_track, agents_by_id)
-            cameras[cam.name] = RenderedCamera(rgb, depth[sl].reshape(shape), inst, boxes_2d)
-        lidar = (
-            self._lidar(scene, mesh, T_world_ego, rng) if self.lidar_rays is not None else np.zeros((0, 4), np.float32)
-        )
-        boxes = self._boxes_3d(near, t, T_ego_world, cameras, lidar)
-        return RenderedFrame(index, t, T_world_ego, cameras, lidar, boxes)
+        return colour_m + (self.sky_horizon - colour_m) * haze_m, colour_g + (self.sky_horizon - colour_g) * haze_g
 
     def _expose(self, linear: np.ndarray, vignette: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Camera response: exposure and vignetting, gamma (a lookup table), sensor noise; uint8."""
