@@ -147,3 +147,55 @@ def test_rays_among_equal_scores_go_to_the_larger_boxes_of_every_camera():
     _, origins = ray_reference_points([dets([4.0, 5.0, 6.0]), dets([30.0, 40.0])], K, T, 5.0, 10.0, max_rays=3)
     kept = sorted(set(zip(origins.camera.tolist(), origins.detection.tolist())))
     assert kept == [(0, 2), (1, 0), (1, 1)]  # not the first three boxes of camera 0
+
+
+def test_depth_guided_points_sit_on_the_same_rays_at_the_depth_priors_depth():
+    from model.detector.queries import MIN_SPREAD, depth_offsets, depth_reference_points
+    from model.priors.interface import MAX_DEPTH
+
+    K, T_ego_cam, T_cam_ego, size = _rig()
+    boxes = [torch.tensor([[10.0, 4.0, 30.0, 20.0], [40.0, 10.0, 50.0, 30.0]]), torch.tensor([[5.0, 5.0, 15.0, 25.0]])]
+    dets = [Detections2D(b, torch.zeros(len(b), dtype=torch.long), torch.tensor([0.9, 0.5][: len(b)])) for b in boxes]
+    # A depth map (stride 4) at 12 m under camera 0's first box, 30 m elsewhere, with a border of
+    # background (the box's outer quarter) that the central half must not see.
+    depth = torch.full((2, 1, size[0] // 4, size[1] // 4), 30.0 / MAX_DEPTH)
+    depth[0, 0, 1:6, 2:8] = 50.0 / MAX_DEPTH  # the cells of box [10, 4, 30, 20] (centres 10 to 30 px, 6 to 18 px)
+    depth[0, 0, 2:5, 3:7] = 12.0 / MAX_DEPTH  # those of its central half (15 to 25 px, 8 to 16 px)
+    points, origins = depth_reference_points(dets, depth, size, K, T_ego_cam, points=4)
+    rays, ray_origins = ray_reference_points(dets, K, T_ego_cam)
+    assert len(points) == 3 * 4 and (origins.kind == FROM_RAY).all()
+    # The same rays in the same order: each depth-guided point projects onto its box centroid.
+    steps = len(rays) // 3
+    assert torch.equal(origins.camera[::4], ray_origins.camera[::steps])
+    assert torch.equal(origins.detection[::4], ray_origins.detection[::steps])
+    uv, z = project_points(points, K, T_cam_ego)
+    for q in range(len(points)):
+        c, k = int(origins.camera[q]), int(origins.detection[q])
+        centre = (boxes[c][k, :2] + boxes[c][k, 2:]) / 2
+        assert torch.allclose(uv[c, q], centre, atol=1e-3)
+    first = z[0, :4]  # camera 0's first box: 12 m, the least spread (0.08 * 12 m ~ 0.96 m)
+    spread = max(MIN_SPREAD * 12.0, 0.5)
+    assert torch.allclose(first, 12.0 + spread * depth_offsets(4), atol=1e-3)
+
+
+def test_the_decoder_with_depth_guided_rays_makes_depth_points_queries_a_ray():
+    from model.detector.decoder import PriorDETR3D
+    from tests.conftest import small_config
+
+    config = small_config("feat,loc,depth,query")
+    model = PriorDETR3D(config).eval()
+    assert config.priors.name == "feat,loc,depth,query" and config.depth_points == 4
+    K, T_ego_cam, _, size = _rig()
+    boxes = torch.tensor([[10.0, 4.0, 30.0, 20.0]])
+    dets = [Detections2D(boxes, torch.zeros(1, dtype=torch.long), torch.ones(1)), Detections2D.empty()]
+    from model.priors.interface import PriorOutputs
+
+    h, w = size
+    priors = PriorOutputs(
+        features=[torch.randn(2, 16, h // s, w // s) for s in (8, 16, 32)], detections=dets,
+        semantic=torch.rand(2, 3, h // 4, w // 4), depth=torch.full((2, 1, h // 4, w // 4), 0.3), image_size=size,
+    )  # fmt: skip
+    cameras = {"K": K, "T_ego_cam": T_ego_cam, "T_cam_ego": torch.linalg.inv(T_ego_cam)}
+    with torch.no_grad():
+        outputs, trace = model.forward_frame(priors, cameras, trace=True)
+    assert len(trace.origins) == 4 and outputs[-1]["boxes"].shape == (4, 7)

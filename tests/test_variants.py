@@ -20,12 +20,17 @@ def test_labels_and_slugs_are_unique_and_unknown_names_keep_their_own():
     assert len({v.label for v in TABLE}) == len({v.slug for v in TABLE}) == len(TABLE)
     assert label("none") == "vanilla" and label("feat,loc") == "+feat +loc" and label("other") == "other"
     assert slug("feat,loc,query") == "feat-loc-query"
-    assert [p.name for p in PRIORS] == ["feat", "loc", "query", "lidar"]
+    assert [p.name for p in PRIORS] == ["feat", "loc", "depth", "query", "lidar"]
 
 
 @pytest.mark.parametrize(
     "text, message",
-    [("feat,query", "query priors need loc"), ("loc,lidar", "pick one"), ("feat,depth", "expected none or a comma")],
+    [
+        ("feat,query", "query priors need loc"),
+        ("loc,lidar", "pick one"),
+        ("feat,depth", "depth places the location priors' points; it needs loc"),
+        ("feat,dpeth", "expected none or a comma"),
+    ],
 )
 def test_impossible_combinations_are_named(text, message):
     with pytest.raises(ValueError, match=message):

@@ -7,7 +7,8 @@ when they come from 2D detections or lidar.
 - Feature-map priors: the semantic map (3 channels) and the depth map (1 channel), resized to each
   level, are concatenated to the image features that cross-attention samples.
 - Location priors: reference points along the rays through 2D box centroids; ``q_pos = MLP(ref)``
-  (the reverse of vanilla).
+  (the reverse of vanilla). Depth-guided (beyond the paper): a few points per ray where the depth
+  prior puts the object, instead of every 5 m.
 - Query priors: ``q_feat = MLP(pooled object features) + q_pos`` (queries of one ray differ by
   their position).
 - Lidar ablation: sub-sampled lidar points as reference points, ``q_pos = MLP(ref)``.
@@ -33,8 +34,10 @@ from torch import nn
 from model.checkpoint import check_sizes
 from model.detector.box_coding import decode_boxes
 from model.detector.queries import (
+    MAX_DEPTH_POINTS,
     FROM_RAY,
     QueryOrigins,
+    depth_reference_points,
     lidar_reference_points,
     query_prior_inputs,
     ray_reference_points,
@@ -47,12 +50,17 @@ from model.priors.interface import NUM_SEMANTIC, PriorOutputs
 @dataclass(frozen=True)
 class PriorConfig:
     """Which priors the detector uses (the paper's variants are none, feat, feat+loc,
-    feat+loc+query; lidar replaces loc in the ablation)."""
+    feat+loc+query; lidar replaces loc in the ablation; depth moves loc's points to where the
+    depth prior puts the object)."""
 
     feature: bool = False
     location: bool = False
+    depth_location: bool = False  # the location priors' points where the depth prior puts the object
     query: bool = False
     lidar: bool = False
+
+    #: Fields added after checkpoints were first written, with the value older files meant.
+    ADDED_FIELDS: typing.ClassVar[dict[str, object]] = {"depth_location": False}
 
     def __post_init__(self):
         check_combination([p.name for p in PRIORS if getattr(self, p.field)])
@@ -88,7 +96,8 @@ class DetectorConfig:
     normalised reference space; ``ray_step``/``ray_max_depth``: spacing and reach (z-depth, m) of
     the location priors; ``max_rays``: most 2D detections turned into rays per frame;
     ``lidar_queries``: reference points drawn from the lidar in the ablation; ``centre_coding``:
-    one of :data:`CENTRE_CODINGS`."""
+    one of :data:`CENTRE_CODINGS`; ``depth_points``: points per ray of the depth-guided location
+    priors (1 to 12, ``queries.depth_offsets``)."""
 
     priors: PriorConfig = field(default_factory=PriorConfig)
     embed_dim: int = 128
@@ -106,9 +115,10 @@ class DetectorConfig:
     max_rays: int = 60
     lidar_queries: int = 480
     centre_coding: str = "ray"
+    depth_points: int = 4
 
     #: Fields added after checkpoints were first written, with the value older files meant.
-    ADDED_FIELDS: typing.ClassVar[dict[str, object]] = {"centre_coding": "sigmoid"}
+    ADDED_FIELDS: typing.ClassVar[dict[str, object]] = {"centre_coding": "sigmoid", "depth_points": 4}
 
     def __post_init__(self):
         if self.centre_coding not in CENTRE_CODINGS:
@@ -116,6 +126,7 @@ class DetectorConfig:
         check_sizes(self, ("embed_dim", "num_heads", "ffn_dim", "num_queries", "feature_channels"))
         check_sizes(self, ("num_layers",), 64)  # built one by one: a huge count would take minutes
         check_sizes(self, ("num_levels",), 3)
+        check_sizes(self, ("depth_points",), MAX_DEPTH_POINTS)
         check_sizes(self, ("num_classes", "max_rays", "lidar_queries"), 4096)
         if self.embed_dim % self.num_heads:
             raise ValueError(f"embed_dim: expected a multiple of num_heads ({self.num_heads}), got {self.embed_dim}")
@@ -340,7 +351,12 @@ class PriorDETR3D(nn.Module):
 
     def _initial_queries(self, priors: PriorOutputs, cameras: dict, lidar: torch.Tensor | None):
         p, cfg = self.config.priors, self.config
-        if p.location:
+        if p.depth_location:
+            ref, origins = depth_reference_points(
+                priors.detections, priors.depth, priors.image_size, cameras["K"], cameras["T_ego_cam"],
+                cfg.depth_points, cfg.ray_max_depth, cfg.max_rays,
+            )  # fmt: skip
+        elif p.location:
             ref, origins = ray_reference_points(
                 priors.detections, cameras["K"], cameras["T_ego_cam"], cfg.ray_step, cfg.ray_max_depth, cfg.max_rays
             )

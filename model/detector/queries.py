@@ -3,6 +3,9 @@ object-level query priors (paper, Sec. III-B and III-C).
 
 - Location priors: for every 2D detection, reference points along the camera ray through its box
   centroid, every ``step`` metres of z-depth up to ``max_depth``.
+- Depth-guided location priors (beyond the paper, its future work): the same rays, with a few
+  points placed where the depth prior puts the object (the depth map under the 2D box) and spread
+  by how much that depth varies there, instead of every ``step`` metres.
 - Lidar ablation: lidar returns sub-sampled uniformly over the ground plane as reference points.
 - Query priors: the semantic, depth and feature maps cropped by the 2D box, weighted by the box
   class's semantic channel and pooled, with the class, objectness and box parameters appended.
@@ -16,7 +19,7 @@ import torch
 import torch.nn.functional as F
 
 from model.classes import semantic_channel
-from model.priors.interface import Detections2D
+from model.priors.interface import MAX_DEPTH, Detections2D
 
 #: Where a query came from (``QueryOrigins.kind``).
 FROM_LEARNED, FROM_RAY, FROM_LIDAR = 0, 1, 2
@@ -64,6 +67,20 @@ def ray_reference_points(
     ``T_ego_cam`` [N_cam, 4, 4]."""
     device = K.device
     depths = torch.arange(1, int(max_depth / step + 1e-6) + 1, dtype=torch.float32, device=device) * step  # (s,)
+    cam, det, uv = best_detections(detections, max_rays, device)
+    if not len(cam):
+        none = torch.zeros(0, dtype=torch.long)
+        return torch.zeros(0, 3, device=device), _ray_origins(none, none, 0)
+    rays_ego, origins = _rays(uv, cam, K, T_ego_cam)
+    points = origins[:, None, :] + depths[None, :, None] * rays_ego[:, None, :]  # (r, s, 3)
+    return points.reshape(-1, 3), _ray_origins(cam.cpu(), det.cpu(), len(depths))
+
+
+def best_detections(
+    detections: list[Detections2D], max_rays: int, device
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The ``max_rays`` best-scoring detections of all cameras (ties go to the larger box):
+    their cameras ``[R]``, indices within the camera ``[R]`` and box centroids ``[R, 2]`` pixels."""
     cams, dets, centres, scores, areas = [], [], [], [], []
     for c, det in enumerate(detections):
         if len(det):
@@ -74,20 +91,96 @@ def ray_reference_points(
             b = det.boxes.float()
             areas.append((b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1]))
     if not cams:
-        none = torch.zeros(0, dtype=torch.long)
-        return torch.zeros(0, 3, device=device), _ray_origins(none, none, 0)
+        none = torch.zeros(0, dtype=torch.long, device=device)
+        return none, none.clone(), torch.zeros(0, 2, device=device)
     cam, det, uv, score, area = (torch.cat(x) for x in (cams, dets, centres, scores, areas))
     # Best score first; among equal scores (the oracle gives every box 1) the larger box first, so
     # that a cut at max_rays drops distant objects rather than whole cameras.
     by_area = torch.argsort(area, descending=True, stable=True)
     keep = by_area[torch.argsort(score[by_area], descending=True, stable=True)][:max_rays]
-    cam, det, uv = cam[keep], det[keep], uv[keep]
-    pix = torch.cat([uv, torch.ones(len(uv), 1, device=device)], dim=1)  # (r, 3)
+    return cam[keep], det[keep], uv[keep]
+
+
+def _rays(uv: torch.Tensor, cam: torch.Tensor, K: torch.Tensor, T_ego_cam: torch.Tensor):
+    """Per pixel ``uv`` [R, 2] of camera ``cam`` [R]: the ray direction in the ego frame scaled to
+    unit z-depth ``[R, 3]``, and the camera centre ``[R, 3]``."""
+    pix = torch.cat([uv, torch.ones(len(uv), 1, device=uv.device)], dim=1)  # (r, 3)
     rays_cam = torch.einsum("rij,rj->ri", torch.linalg.inv(K[cam]), pix)  # z component 1
-    rays_ego = torch.einsum("rij,rj->ri", T_ego_cam[cam, :3, :3], rays_cam)  # (r, 3)
-    origins = T_ego_cam[cam, :3, 3]  # (r, 3)
-    points = origins[:, None, :] + depths[None, :, None] * rays_ego[:, None, :]  # (r, s, 3)
-    return points.reshape(-1, 3), _ray_origins(cam.cpu(), det.cpu(), len(depths))
+    return torch.einsum("rij,rj->ri", T_ego_cam[cam, :3, :3], rays_cam), T_ego_cam[cam, :3, 3]
+
+
+#: The most depth-guided points a ray may have: as many as the 5 m sampling's twelve.
+MAX_DEPTH_POINTS = 12
+
+
+def depth_offsets(points: int) -> torch.Tensor:
+    """Where a ray's ``points`` depth-guided points sit, in multiples of the prior's spread about
+    its depth: one spread apart, centred (4 points: -1.5, -0.5, 0.5, 1.5)."""
+    return torch.arange(points, dtype=torch.float32) - (points - 1) / 2
+#: The least spread (fraction of the depth, and metres) a ray's points are placed with: a depth
+#: map that is flat under a box is not certain to a centimetre.
+MIN_SPREAD, MIN_SPREAD_M = 0.08, 0.5
+
+
+def box_depths(
+    det: Detections2D, depth: torch.Tensor, image_size: tuple[int, int]
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The depth prior under each box of one camera: the median z-depth (metres) of the depth
+    map's cells in the central half of the box (the box's edges hold background), and its spread,
+    1.4826 times the median absolute deviation (a standard deviation for normal noise), at least
+    :data:`MIN_SPREAD` of the depth and :data:`MIN_SPREAD_M`. ``depth`` [1, h, w] in [0, 1] (z-depth
+    / MAX_DEPTH). Returns ``[M]`` and ``[M]``."""
+    H, W = image_size
+    h, w = depth.shape[-2:]
+    flat = depth.reshape(h, w) * MAX_DEPTH
+    medians, spreads = [], []
+    for x0, y0, x1, y1 in det.boxes.float().tolist():
+        cx, cy, hw, hh = (x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) / 4, (y1 - y0) / 4
+        # map cells whose centres lie in the central half, at least the centroid's cell
+        j0, j1 = (int(round((cx - hw) * w / W - 0.5)), int(round((cx + hw) * w / W - 0.5)))
+        i0, i1 = (int(round((cy - hh) * h / H - 0.5)), int(round((cy + hh) * h / H - 0.5)))
+        j0, j1 = sorted((min(max(j0, 0), w - 1), min(max(j1, 0), w - 1)))
+        i0, i1 = sorted((min(max(i0, 0), h - 1), min(max(i1, 0), h - 1)))
+        cells = flat[i0 : i1 + 1, j0 : j1 + 1].reshape(-1)
+        d = cells.median()
+        medians.append(d)
+        spreads.append(1.4826 * (cells - d).abs().median())
+    if not medians:
+        return torch.zeros(0), torch.zeros(0)
+    d, s = torch.stack(medians), torch.stack(spreads)
+    return d, torch.maximum(s, torch.clamp(MIN_SPREAD * d, min=MIN_SPREAD_M))
+
+
+def depth_reference_points(
+    detections: list[Detections2D],
+    depth: torch.Tensor,
+    image_size: tuple[int, int],
+    K: torch.Tensor,
+    T_ego_cam: torch.Tensor,
+    points: int = 4,
+    max_depth: float = 60.0,
+    max_rays: int = 60,
+) -> tuple[torch.Tensor, QueryOrigins]:
+    """Reference points ``[R * points, 3]`` (ego frame, metres) on the rays of
+    :func:`ray_reference_points` (the same detections, in the same order), ``points`` of them per
+    ray at the z-depths the depth prior gives (:func:`box_depths`): its depth plus
+    :func:`depth_offsets` times its spread, clipped to 1 m .. ``max_depth``. ``depth`` [N_cam, 1,
+    h, w] in [0, 1]; ``image_size`` (H, W) pixels."""
+    if not 1 <= points <= MAX_DEPTH_POINTS:
+        raise ValueError(f"depth_points: expected 1 to {MAX_DEPTH_POINTS} points a ray, got {points}")
+    device = K.device
+    cam, det, uv = best_detections(detections, max_rays, device)
+    if not len(cam):
+        none = torch.zeros(0, dtype=torch.long)
+        return torch.zeros(0, 3, device=device), _ray_origins(none, none, 0)
+    per_camera = [box_depths(d, depth[c], image_size) if len(d) else None for c, d in enumerate(detections)]
+    d = torch.stack([per_camera[c][0][k] for c, k in zip(cam.tolist(), det.tolist())]).to(device)  # (r,)
+    spread = torch.stack([per_camera[c][1][k] for c, k in zip(cam.tolist(), det.tolist())]).to(device)
+    offsets = depth_offsets(points).to(device)
+    depths = (d[:, None] + spread[:, None] * offsets[None, :]).clamp(1.0, max_depth)  # (r, points)
+    rays_ego, origins = _rays(uv, cam, K, T_ego_cam)
+    pts = origins[:, None, :] + depths[:, :, None] * rays_ego[:, None, :]  # (r, points, 3)
+    return pts.reshape(-1, 3), _ray_origins(cam.cpu(), det.cpu(), points)
 
 
 def _ray_origins(cam: torch.Tensor, det: torch.Tensor, steps: int) -> QueryOrigins:

@@ -23,6 +23,7 @@ class Prior:
 PRIORS: tuple[Prior, ...] = (
     Prior("feat", "feature", "Feature-map priors"),
     Prior("loc", "location", "Location priors"),
+    Prior("depth", "depth_location", "Depth-guided rays"),  # beyond the paper: loc along the depth prior
     Prior("query", "query", "Query priors"),
     Prior("lidar", "lidar", "Lidar reference points"),
 )
@@ -79,6 +80,8 @@ def name_of(parts) -> str:
 
 def check_combination(parts) -> None:
     """Raise ValueError (naming ``--priors``) unless the priors ``parts`` can be combined."""
+    if "depth" in parts and "loc" not in parts:
+        raise ValueError("--priors: depth places the location priors' points; it needs loc")
     if "query" in parts and "loc" not in parts:
         raise ValueError("--priors: query priors need loc (they initialise the ray queries)")
     if "loc" in parts and "lidar" in parts:
