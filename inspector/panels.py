@@ -9,7 +9,7 @@ import numpy as np
 from model.classes import CLASS_NAMES
 from model.data.log import Frame
 from model.detector.inspection import FrameResult
-from model.detector.queries import FROM_LIDAR, FROM_RAY
+from model.detector.queries import FROM_LIDAR, FROM_PIXEL, FROM_RAY
 from model.detector.variants import label as variant_label
 from model.priors.interface import FEATURE_STRIDES
 
@@ -38,6 +38,10 @@ def query_origin(result: FrameResult, q: int, cameras: tuple[str, ...], ray_step
         )
     if kind == FROM_LIDAR:
         return f"lidar point {int(o.lidar_index[q])}"
+    if kind == FROM_PIXEL and o.pixel is not None:
+        u, v = o.pixel[q].tolist()
+        cam = int(o.camera[q])
+        return f"pixel ({u:.0f}, {v:.0f}) of {cameras[cam] if 0 <= cam < len(cameras) else 'an unnamed camera'}"
     return f"learned slot {q}"
 
 

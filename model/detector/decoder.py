@@ -34,8 +34,8 @@ from torch import nn
 from model.checkpoint import check_sizes
 from model.detector.box_coding import decode_boxes
 from model.detector.queries import (
-    MAX_DEPTH_POINTS,
     FROM_RAY,
+    MAX_DEPTH_POINTS,
     QueryOrigins,
     depth_reference_points,
     lidar_reference_points,

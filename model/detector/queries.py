@@ -21,21 +21,24 @@ import torch.nn.functional as F
 from model.classes import semantic_channel
 from model.priors.interface import MAX_DEPTH, Detections2D
 
-#: Where a query came from (``QueryOrigins.kind``).
-FROM_LEARNED, FROM_RAY, FROM_LIDAR = 0, 1, 2
+#: Where a query came from (``QueryOrigins.kind``); a single-camera detector's box comes from an
+#: image pixel.
+FROM_LEARNED, FROM_RAY, FROM_LIDAR, FROM_PIXEL = 0, 1, 2, 3
 
 
 @dataclass
 class QueryOrigins:
     """Provenance of each query ``[Q]``: ``kind`` (FROM_*), and for ray queries the ``camera``, the
     ``detection`` index within that camera and the ``step`` along the ray; for lidar queries the
-    ``lidar_index``; -1 where it does not apply."""
+    ``lidar_index``; for pixel queries the ``camera`` and the ``pixel`` [Q, 2] (u, v) they came
+    from (None when no query has one); -1 where it does not apply."""
 
     kind: torch.Tensor
     camera: torch.Tensor
     detection: torch.Tensor
     step: torch.Tensor
     lidar_index: torch.Tensor
+    pixel: torch.Tensor | None = None
 
     @staticmethod
     def learned(n: int) -> QueryOrigins:
@@ -117,6 +120,8 @@ def depth_offsets(points: int) -> torch.Tensor:
     """Where a ray's ``points`` depth-guided points sit, in multiples of the prior's spread about
     its depth: one spread apart, centred (4 points: -1.5, -0.5, 0.5, 1.5)."""
     return torch.arange(points, dtype=torch.float32) - (points - 1) / 2
+
+
 #: The least spread (fraction of the depth, and metres) a ray's points are placed with: a depth
 #: map that is flat under a box is not certain to a centimetre.
 MIN_SPREAD, MIN_SPREAD_M = 0.08, 0.5
