@@ -102,3 +102,23 @@ def test_the_head_fits_one_frame():
         optimizer.step()
         first = first if first is not None else float(terms["total"].detach())
     assert float(terms["total"].detach()) < 0.2 * first
+
+
+def test_train_and_eval_a_single_camera_baseline_from_the_command_line(tmp_path, tiny_log):
+    import json
+
+    from inspector.cli import main
+    from model.detector.training import load_detector
+    from tests.conftest import write_small_zoo
+
+    zoo = write_small_zoo(tmp_path / "zoo", ())
+    common = ["--logs", str(tiny_log), "--backbone", str(zoo / "backbone"), "--cache", str(tmp_path / "cache")]
+    out = tmp_path / "run"
+    assert main(["train", "--model", "single-camera", *common, "--out", str(out), "--epochs", "2", "--batch-size", "2"]) == 0
+    model, doc = load_detector(out / "detector")
+    assert isinstance(model, SingleCameraDetector) and model.variant == "single-camera"
+    assert model.config.feature_channels == 16 and doc["history"]["loss"]  # the small backbone's width
+    figures = tmp_path / "figures.json"
+    assert main(["eval", "--checkpoint", str(out / "detector"), *common, "--json", str(figures)]) == 0
+    assert set(json.loads(figures.read_text())["ap_bev_iou_0.1"]) == {"vehicle", "human"}
+    assert main(["train", "--model", "single-camera", "--priors", "feat", *common, "--out", str(out)]) == 2

@@ -35,8 +35,14 @@ def _priors_source(a: argparse.Namespace, logs, device: str = "cpu"):
 
 
 def add_train(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("train", help="train the DETR3D decoder with 2D priors (torchrun-ready)")
-    p.add_argument("--priors", required=True, help="none, feat, feat,loc, feat,loc,query or feat,lidar")
+    p = sub.add_parser("train", help="train the DETR3D decoder with 2D priors, or the single-camera baseline")
+    p.add_argument(
+        "--model", choices=("decoder", "single-camera"), default="decoder",
+        help="decoder (default): the DETR3D decoder with --priors; single-camera: the paper's Table 3 baseline",
+    )  # fmt: skip
+    p.add_argument(
+        "--priors", default=None, help="none, feat, feat,loc, feat,loc,query or feat,lidar (--model decoder)"
+    )
     p.add_argument("--logs", nargs="+", required=True, help="training logs (log folders or folders of logs)")
     p.add_argument("--out", required=True, help="run folder (resumed when it holds an unfinished run)")
     p.add_argument("--backbone", default="sample_logs/checkpoints/backbone", help="frozen backbone checkpoint")
@@ -61,8 +67,15 @@ def run_train(a: argparse.Namespace) -> int:
 
     if a.max_rays is not None and not 1 <= a.max_rays <= 4096:
         raise UserError(f"--max-rays: expected 1 to 4096 rays per frame, got {a.max_rays}")
+    if (a.model == "decoder") != (a.priors is not None):
+        raise UserError("--priors: expected with --model decoder (the default), and only with it")
     try:
-        config = detector_config(a.priors, **({} if a.max_rays is None else {"max_rays": a.max_rays}))
+        if a.model == "decoder":
+            config = detector_config(a.priors, **({} if a.max_rays is None else {"max_rays": a.max_rays}))
+        else:
+            from model.detector.single_camera import SingleCameraConfig
+
+            config = SingleCameraConfig()
     except ValueError as e:
         raise UserError(str(e)) from None
     if a.epochs < 1 or a.lr <= 0:
@@ -72,6 +85,13 @@ def run_train(a: argparse.Namespace) -> int:
     device = training_device(a.device)
     logs = open_logs(a.logs)
     priors_of = _priors_source(a, logs, device)
+    if a.model == "single-camera":  # the head reads the backbone's levels at their width
+        import dataclasses
+
+        from model.priors.training import load_backbone
+
+        width = load_backbone(a.backbone)[0].config.fpn_channels
+        config = dataclasses.replace(config, feature_channels=width)
     rank, world = distributed_context(device)
     if world > 1:
         import torch.distributed as dist
@@ -81,7 +101,12 @@ def run_train(a: argparse.Namespace) -> int:
     train = DetectorTrainConfig(
         epochs=a.epochs, lr=a.lr, batch_size=a.batch_size, max_frames=a.max_frames, seed=a.seed, priors_source=source
     )
-    path, _ = train_detector(logs, priors_of, Path(a.out), config, train, device=device)
+    if a.model == "decoder":
+        path, _ = train_detector(logs, priors_of, Path(a.out), config, train, device=device)
+    else:
+        from model.detector.single_camera import train_single_camera
+
+        path, _ = train_single_camera(logs, priors_of, Path(a.out), config, train, device=device)
     if rank == 0:
         print(f"wrote {path}")
     return 0
@@ -128,7 +153,7 @@ def run_eval(a: argparse.Namespace) -> int:
     print("AP within 50 m at BEV IoU 0.1 and at 4 m centre distance (V vehicle, H human); smear: smeared")
     print("confident predictions per true object; cov: median distance (m) from objects to reference points")
     print(DETECTOR_HEADER)
-    print(format_detector_figures(model.config.priors.name, figures))
+    print(format_detector_figures(model.variant, figures))
     if a.json:
         atomic_write_text(a.json, json.dumps(figures, indent=1) + "\n")
         print(f"wrote {a.json}")
@@ -136,7 +161,7 @@ def run_eval(a: argparse.Namespace) -> int:
         atomic_write_text(a.dump_predictions, json.dumps({"frames": dumps}) + "\n")
         print(f"wrote {a.dump_predictions}")
     if a.dump_traces:
-        write_decoder_traces(a.dump_traces, logs, traces, f"priorlens {model.config.priors.name}")
+        write_decoder_traces(a.dump_traces, logs, traces, f"priorlens {model.variant}")
         print(f"wrote {a.dump_traces} ({len(traces)} frames)")
     if a.results_out:
         from model.data.nuscenes import results_document

@@ -310,6 +310,11 @@ class PriorDETR3D(nn.Module):
     def needs_lidar(self) -> bool:
         return self.config.priors.lidar
 
+    @property
+    def variant(self) -> str:
+        """The variant this decoder is: its priors (``feat,loc,query``)."""
+        return self.config.priors.name
+
     # --- reference space -------------------------------------------------------------------------
 
     def normalise(self, points: torch.Tensor) -> torch.Tensor:

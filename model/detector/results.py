@@ -154,7 +154,8 @@ def _origins(t, order: np.ndarray) -> QueryOrigins:
     def given(a):
         return torch.full((q,), -1, dtype=torch.long) if a is None else torch.from_numpy(a.astype(np.int64))
 
+    pixel = None if t.origin_pixel is None else torch.from_numpy(t.origin_pixel.astype(np.float32))
     return QueryOrigins(
         given(t.origin_kind), torch.from_numpy(camera), given(t.origin_source), given(t.origin_step),
-        given(t.origin_lidar_index),
+        given(t.origin_lidar_index), pixel,
     )  # fmt: skip

@@ -40,7 +40,7 @@ NUSCENES_CLASSES = {
     "motorcycle": None, "bicycle": None, "traffic_cone": None, "barrier": None,
 }  # fmt: skip
 #: Query provenance codes (``origin_kind``), as model/detector/queries.py numbers them.
-ORIGIN_KINDS = {0: "learned or unknown", 1: "camera ray", 2: "lidar point"}
+ORIGIN_KINDS = {0: "learned or unknown", 1: "camera ray", 2: "lidar point", 3: "image pixel"}
 #: The most layers, queries, cameras and levels a file may hold per frame.
 LIMITS = {"layers": 64, "queries": 20000, "cameras": 32, "levels": 16, "frames": 100000}
 
@@ -71,6 +71,7 @@ class FrameTrace:
     origin_source: np.ndarray | None = None  # the 2D source (box) of a ray, numbered within its camera
     origin_step: np.ndarray | None = None
     origin_lidar_index: np.ndarray | None = None
+    origin_pixel: np.ndarray | None = None  # [Q, 2] u, v of a pixel query (a single-camera detector)
     T_ego_trace: np.ndarray | None = None
 
 
@@ -88,9 +89,10 @@ SHAPES: dict[str, tuple[tuple, str]] = {
     "origin_source": (("Q",), "int"),
     "origin_step": (("Q",), "int"),
     "origin_lidar_index": (("Q",), "int"),
+    "origin_pixel": (("Q", 2), "float"),
     "T_ego_trace": ((4, 4), "float"),
 }
-ORIGIN_FIELDS = ("origin_kind", "origin_camera", "origin_source", "origin_step", "origin_lidar_index")
+ORIGIN_FIELDS = ("origin_kind", "origin_camera", "origin_source", "origin_step", "origin_lidar_index", "origin_pixel")
 
 
 @dataclass
@@ -406,4 +408,5 @@ def frame_trace_of(trace) -> FrameTrace:
         initial_reference=trace.initial_reference.numpy(), uv=stacked("uv"), valid=stacked("valid"),
         weights=stacked("weights"), origin_kind=o.kind.numpy(), origin_camera=o.camera.numpy(),
         origin_source=o.detection.numpy(), origin_step=o.step.numpy(), origin_lidar_index=o.lidar_index.numpy(),
+        origin_pixel=None if o.pixel is None else o.pixel.numpy(),
     )  # fmt: skip

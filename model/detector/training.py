@@ -157,13 +157,41 @@ def train_detector(
     Returns the finished checkpoint's weights path and the trained model (on every rank, on the
     CPU).
     """
+    torch.manual_seed(train.seed)
+    model = PriorDETR3D(config).to(device)
+    criterion = SetCriterion(num_classes=config.num_classes).to(device)
+    cameras_of: dict[int, dict] = {}
+
+    def step_fn(ddp, optimizer, frames) -> float:
+        inputs = batch_inputs(frames, priors_of, config.priors.lidar, cameras_of, device)
+        targets = [frame_targets(frame, train.target_range) for frame in frames]
+        return training_step(ddp, criterion, optimizer, inputs, targets)["total"].item()
+
+    # Frames without detections leave the query-prior layers unused: tell DDP not to wait for them.
+    return fit(model, DETECTOR_KIND, config, train, logs, out, step_fn, f"train {config.priors.name}", progress, device)
+
+
+def fit(
+    model: torch.nn.Module,
+    kind: str,
+    config,
+    train: DetectorTrainConfig,
+    logs: list[Log],
+    out: Path,
+    step_fn,
+    desc: str,
+    progress: bool = True,
+    device: str = "cpu",
+    find_unused: bool = True,
+) -> tuple[Path, torch.nn.Module]:
+    """The training loop a detector's recipe runs in: AdamW with warm-up and cosine decay over
+    ``train.epochs``, the frames of ``logs`` in a seeded order per epoch (each process its share),
+    ``step_fn(model, optimizer, frames) -> loss`` for one optimizer step, the resumable state in
+    ``OUT/last`` and the finished checkpoint ``OUT/detector`` of ``kind``."""
     rank, world = distributed_context(device)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    torch.manual_seed(train.seed)
-    model = PriorDETR3D(config).to(device)
     optimizer = torch.optim.AdamW(model.parameters(), lr=train.lr, weight_decay=train.weight_decay)
-    criterion = SetCriterion(num_classes=config.num_classes).to(device)
     items = training_frames(logs, train)
     per_rank = len(items) // world
     if per_rank == 0:
@@ -174,16 +202,15 @@ def train_detector(
     total = per_epoch * train.epochs
     history: dict = {"loss": [], "epochs": [], "train_frames": len(items), "world_size": world}
     step = 0
-    resumed = resume_training_state(out / "last", STATE_KIND, config, model, optimizer, asdict(train), HISTORY_KEYS)
+    state_kind = STATE_KIND if kind == DETECTOR_KIND else f"{kind}-training-state"
+    resumed = resume_training_state(out / "last", state_kind, config, model, optimizer, asdict(train), HISTORY_KEYS)
     if resumed is not None:
         step, history = resumed
-    # Frames without detections leave the query-prior layers unused: tell DDP not to wait for them.
     ddp = model
     if world > 1:
         ids = [torch.cuda.current_device()] if device == "cuda" else None
-        ddp = torch.nn.parallel.DistributedDataParallel(model, device_ids=ids, find_unused_parameters=True)
-    cameras_of: dict[int, dict] = {}
-    bar = tqdm(total=total, initial=step, unit="step", desc=f"train {config.priors.name}", disable=not progress or rank)
+        ddp = torch.nn.parallel.DistributedDataParallel(model, device_ids=ids, find_unused_parameters=find_unused)
+    bar = tqdm(total=total, initial=step, unit="step", desc=desc, disable=not progress or rank)
     running, count = 0.0, 0
     model.train()
     while step < total:
@@ -194,13 +221,10 @@ def train_detector(
         batches = [mine[i : i + train.batch_size] for i in range(0, per_rank, train.batch_size)]
         for batch in batches[step - epoch * per_epoch :]:
             frames = [items[k][0].frames[items[k][1]] for k in batch]
-            inputs = batch_inputs(frames, priors_of, config.priors.lidar, cameras_of, device)
             for group in optimizer.param_groups:
                 group["lr"] = lr_at(step, total, train)
-            targets = [frame_targets(frame, train.target_range) for frame in frames]
-            losses = training_step(ddp, criterion, optimizer, inputs, targets)
+            running += step_fn(ddp, optimizer, frames)
             step += 1
-            running += losses["total"].item()
             count += 1
             bar.update(1)
             if count == 25 or (count and step % per_epoch == 0):  # every 25 steps and at each epoch's end
@@ -210,21 +234,42 @@ def train_detector(
             if rank == 0 and (step % train.checkpoint_every == 0 or step % per_epoch == 0):
                 if step % per_epoch == 0:
                     history["epochs"].append({"epoch": step // per_epoch, "step": step})
-                save_training_state(out / "last", STATE_KIND, config, model, optimizer, step, asdict(train), history)
+                save_training_state(out / "last", state_kind, config, model, optimizer, step, asdict(train), history)
             if step >= total:
                 break
     bar.close()
     final = out / "detector"
     if rank == 0:
         history["train_config"] = asdict(train)
-        save_checkpoint(final, DETECTOR_KIND, config, model.state_dict(), history)
+        save_checkpoint(final, kind, config, model.state_dict(), history)
     if world > 1:
         dist.barrier()
     return checkpoint_paths(final)[0], model.cpu()
 
 
-def load_detector(path: str | Path) -> tuple[PriorDETR3D, dict]:
-    """A trained decoder in eval mode, and its checkpoint document."""
+def load_detector(path: str | Path):
+    """A trained detector in eval mode (our decoder, or the single-camera baseline, by the
+    checkpoint's kind), and its checkpoint document."""
+    from model.detector.single_camera import SINGLE_CAMERA_KIND, SingleCameraConfig, SingleCameraDetector
+
+    meta = checkpoint_paths(path)[1]
+    kind = _peek_kind(meta)
+    if kind == SINGLE_CAMERA_KIND:
+        config, tensors, doc = read_checkpoint(path, SINGLE_CAMERA_KIND, SingleCameraConfig)
+        model = build_for_weights(lambda: SingleCameraDetector(config), tensors, checkpoint_paths(path)[0])
+        return model.eval(), doc
     config, tensors, doc = read_checkpoint(path, DETECTOR_KIND, DetectorConfig)
     model = build_for_weights(lambda: PriorDETR3D(config), tensors, checkpoint_paths(path)[0])
     return model.eval(), doc
+
+
+def _peek_kind(meta: Path) -> str | None:
+    """The ``kind`` a checkpoint's JSON names, or None when it cannot tell (read_checkpoint then
+    says what is wrong)."""
+    from model.jsonio import parse_json
+
+    try:
+        doc = parse_json(meta.read_bytes(), meta)
+    except (OSError, UserError):
+        return None
+    return doc.get("kind") if isinstance(doc, dict) else None
