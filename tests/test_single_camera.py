@@ -114,7 +114,10 @@ def test_train_and_eval_a_single_camera_baseline_from_the_command_line(tmp_path,
     zoo = write_small_zoo(tmp_path / "zoo", ())
     common = ["--logs", str(tiny_log), "--backbone", str(zoo / "backbone"), "--cache", str(tmp_path / "cache")]
     out = tmp_path / "run"
-    assert main(["train", "--model", "single-camera", *common, "--out", str(out), "--epochs", "2", "--batch-size", "2"]) == 0
+    assert (
+        main(["train", "--model", "single-camera", *common, "--out", str(out), "--epochs", "2", "--batch-size", "2"])
+        == 0
+    )
     model, doc = load_detector(out / "detector")
     assert isinstance(model, SingleCameraDetector) and model.variant == "single-camera"
     assert model.config.feature_channels == 16 and doc["history"]["loss"]  # the small backbone's width
@@ -122,3 +125,32 @@ def test_train_and_eval_a_single_camera_baseline_from_the_command_line(tmp_path,
     assert main(["eval", "--checkpoint", str(out / "detector"), *common, "--json", str(figures)]) == 0
     assert set(json.loads(figures.read_text())["ap_bev_iou_0.1"]) == {"vehicle", "human"}
     assert main(["train", "--model", "single-camera", "--priors", "feat", *common, "--out", str(out)]) == 2
+
+
+def test_the_inspector_shows_the_baseline_as_one_more_variant_with_each_boxs_pixel(tmp_path, tiny_log):
+    from inspector.panels import query_text
+    from model.checkpoint import save_checkpoint
+    from model.data.log import read_log
+    from model.detector.inspection import Inspection
+    from model.detector.single_camera import SINGLE_CAMERA_KIND
+    from model.detector.variants import label
+    from model.detector.zoo import detector_path
+    from tests.conftest import write_small_zoo
+
+    zoo = write_small_zoo(tmp_path / "zoo", ("none",))
+    config = SingleCameraConfig(feature_channels=16, head_channels=16, per_camera=10)
+    save_checkpoint(
+        detector_path(zoo, "single-camera"), SINGLE_CAMERA_KIND, config, SingleCameraDetector(config).state_dict()
+    )
+    inspection = Inspection(zoo / "backbone", zoo)
+    assert inspection.variants == ["none", "single-camera"] and label("single-camera") == "single-camera baseline"
+    frame = read_log(tiny_log).frames[0]
+    result = inspection.run(frame, "single-camera", full=True)
+    assert len(result.trace.origins) > 0 and (result.trace.origins.kind == FROM_PIXEL).all()
+    q = 0
+    cam = int(result.trace.origins.camera[q])
+    layer = result.trace.layers[0]
+    assert bool(layer.valid[cam, q]) and int(layer.valid[:, q].sum()) == 1  # marked in its own camera only
+    text = query_text(result, frame, q, 0)
+    u, v = result.trace.origins.pixel[q].tolist()
+    assert f"pixel ({u:.0f}, {v:.0f}) of {frame.rig.camera_names[cam]}" in text

@@ -40,7 +40,7 @@ def add(sub: argparse._SubParsersAction) -> None:
 def run(a: argparse.Namespace) -> int:
     from inspector.app import serve
     from model.detector.inspection import CACHE_BYTES
-    from model.detector.variants import ALL_VARIANTS
+    from model.detector.variants import SHOWN_VARIANTS
 
     if a.cache_mb is not None and a.cache_mb < 16:
         raise UserError(f"--cache-mb: expected at least 16 (MB), got {a.cache_mb}")
@@ -51,7 +51,7 @@ def run(a: argparse.Namespace) -> int:
             name, sep, path = item.partition("=")
             if not sep or not name or not path:
                 raise UserError(f"{flag}: expected NAME=FILE.{suffix}, got {item!r}")
-            if name in named or name in ALL_VARIANTS:
+            if name in named or name in SHOWN_VARIANTS:
                 raise UserError(f"{flag}: the name {name!r} is taken; give each run its own name")
             named[name] = (flag, path)
     results = {n: p for n, (flag, p) in named.items() if flag == "--results"}

@@ -29,7 +29,7 @@ from model.detector.interface import Detector, run_on_frame
 from model.detector.matcher import HungarianMatcher, assign
 from model.detector.metrics3d import frame_outcomes, nuscenes_aps, paper_aps
 from model.detector.training import frame_targets, load_detector, seen_by_a_camera, target_rows
-from model.detector.variants import ALL_VARIANTS
+from model.detector.variants import SHOWN_VARIANTS
 from model.detector.zoo import available
 from model.errors import UserError
 from model.priors.interface import Detections2D, PriorOutputs
@@ -256,7 +256,7 @@ class Inspection:
     @property
     def variants(self) -> list[str]:
         """The variants with a checkpoint, in the paper's order, then the plugged-in detectors."""
-        return [v for v in ALL_VARIANTS if v in self.checkpoints] + self._plugged
+        return [v for v in SHOWN_VARIANTS if v in self.checkpoints] + self._plugged
 
     def model(self, variant: str) -> Detector:
         if variant not in self.checkpoints and variant not in self._models:
@@ -266,10 +266,9 @@ class Inspection:
             if variant not in self._models:
                 path = self.checkpoints[variant]
                 detector, doc = load_detector(path)
-                if detector.config.priors.name != variant:  # the config decides, not the file name
+                if detector.variant != variant:  # the config decides, not the file name
                     raise CheckpointError(
-                        f"{path}.json: config.priors: this is a checkpoint of {detector.config.priors.name}, "
-                        f"not of {variant}"
+                        f"{path}.json: config: this is a checkpoint of {detector.variant}, not of {variant}"
                     )
                 self._models[variant] = detector
                 self._histories[variant] = doc.get("history", {})

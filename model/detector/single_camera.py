@@ -121,7 +121,14 @@ class SingleCameraDetector(nn.Module):
             torch.full((n,), FROM_PIXEL, dtype=torch.long), found["cameras"][keep], none, none.clone(), none.clone(),
             pixel=found["pixels"][keep],
         )  # fmt: skip
-        layer = LayerTrace(boxes[:, :3].clone(), boxes, scores)
+        extra = {}
+        if trace == "full":  # each box's source pixel, as the sampling location of its own camera
+            n_cam = len(cameras["K"])
+            uv, valid = torch.zeros(n_cam, n, 2), torch.zeros(n_cam, n, dtype=torch.bool)
+            uv[origins.camera, torch.arange(n)] = origins.pixel
+            valid[origins.camera, torch.arange(n)] = True
+            extra = {"uv": uv, "valid": valid}
+        layer = LayerTrace(boxes[:, :3].clone(), boxes, scores, **extra)
         return out, DecoderTrace([layer], origins, boxes[:, :3].clone(), rays_from_priors=False)
 
 

@@ -56,10 +56,16 @@ TABLE: tuple[Variant, ...] = (
 )
 PAPER_VARIANTS: tuple[str, ...] = tuple(v.name for v in TABLE if not v.ablation)
 ALL_VARIANTS: tuple[str, ...] = tuple(v.name for v in TABLE)
+#: Detectors beside the decoder: the paper's single-camera baseline (Table 3). Shown and shipped
+#: when their checkpoint is there; they have no priors to toggle.
+BASELINES: tuple[Variant, ...] = (Variant("single-camera", "single-camera baseline"),)
+#: Everything a shipped folder may hold, in the order the inspector lists it.
+SHOWN_VARIANTS: tuple[str, ...] = ALL_VARIANTS + tuple(v.name for v in BASELINES)
 #: The overfitting runs of the paper's Sec. IV-D (Fig. 5): vanilla and all priors.
 OVERFIT: tuple[str, ...] = (VANILLA, ALL_PRIORS)
 
 _BY_NAME = {v.name: v for v in TABLE}
+_LABELS = {v.name: v.label for v in (*TABLE, *BASELINES)}
 
 
 def slug(name: str) -> str:
@@ -69,7 +75,7 @@ def slug(name: str) -> str:
 
 def label(name: str) -> str:
     """The label of a variant (``none`` is vanilla); a name outside the table is its own label."""
-    return _BY_NAME[name].label if name in _BY_NAME else name
+    return _LABELS.get(name, name)
 
 
 def name_of(parts) -> str:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from model.atomic import atomic_write_text
 from model.checkpoint import checkpoint_paths, save_half_copy
-from model.detector.variants import ALL_VARIANTS, OVERFIT, slug
+from model.detector.variants import ALL_VARIANTS, BASELINES, OVERFIT, SHOWN_VARIANTS, slug
 from model.errors import UserError
 from model.jsonio import parse_json
 
@@ -38,7 +38,7 @@ def overfit_history_path(folder: str | Path, priors: str) -> Path:
 def available(folder: str | Path) -> dict[str, Path]:
     """Variant name -> checkpoint NAME for every variant whose checkpoint is in ``folder``."""
     return {
-        p: detector_path(folder, p) for p in ALL_VARIANTS if checkpoint_paths(detector_path(folder, p))[1].is_file()
+        p: detector_path(folder, p) for p in SHOWN_VARIANTS if checkpoint_paths(detector_path(folder, p))[1].is_file()
     }
 
 
@@ -61,6 +61,10 @@ def ship(runs: str | Path, dest: str | Path) -> list[Path]:
         if not checkpoint_paths(source)[1].is_file():
             raise UserError(f"{source}.json: expected the finished run of --priors {priors}")
         written.append(save_half_copy(source, detector_path(dest, priors)))
+    for baseline in BASELINES:  # shipped when trained
+        source = run_folder(runs, baseline.name) / "detector"
+        if checkpoint_paths(source)[1].is_file():
+            written.append(save_half_copy(source, detector_path(dest, baseline.name)))
     for priors in OVERFIT:
         meta = checkpoint_paths(run_folder(runs, priors, overfit=True) / "detector")[1]
         if not meta.is_file():
