@@ -8,6 +8,7 @@ import re
 import socket
 import subprocess
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -135,6 +136,26 @@ def wait_until(condition, timeout_s: float = 20.0):
             return value
         time.sleep(0.05)
     pytest.fail("the server did not reach the expected state")
+
+
+@contextmanager
+def inspector_in_chromium(logs: list[str], checkpoints, **serve_args):
+    """``(page, view)``: the inspector served in this process on a free port, Debian's Chromium
+    open on it; everything is closed afterwards."""
+    from playwright.sync_api import sync_playwright
+
+    from inspector.app import serve
+
+    srv = serve(logs, checkpoints, host="127.0.0.1", port=free_port(), block=False, **serve_args)
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+            try:
+                yield open_inspector_page(browser, srv)
+            finally:
+                browser.close()
+    finally:
+        srv.stop()
 
 
 def open_inspector_page(opener, srv, last: int = 2, timeout_ms: int = TIMEOUT_MS, size=(1600, 1000)):

@@ -21,6 +21,7 @@ from tests.conftest import (
     CHROMIUM_ARGS,
     TIMEOUT_MS,
     free_port,
+    inspector_in_chromium,
     open_inspector_page,
     wait_until,
     write_small_zoo,
@@ -266,25 +267,16 @@ def test_a_results_file_is_a_variant_whose_one_block_the_layer_slider_follows(ti
     path = tmp_path / "gt.json"
     path.write_text(json.dumps(_results(read_log(tiny_log))))
     zoo = write_small_zoo(tmp_path / "zoo", ("none", "feat,loc"))
-    srv = serve([str(tiny_log)], zoo, host="127.0.0.1", port=free_port(), block=False, results={"gt": str(path)})
-    try:
-        with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
-            try:
-                page, view = open_inspector_page(browser, srv)
-                assert view.shared.inspection.variants == ["none", "feat,loc", "gt"]
-                view.set_variant("gt")
-                expect(page.get_by_text(re.compile(r"^gt, layer 1:"))).to_be_visible(timeout=TIMEOUT_MS)
-                slider = view.model_panel.layer_slider
-                assert (slider.max, slider.value) == (1, 1)
-                assert [b.value for b in view.model_panel.prior_boxes.values()] == [False] * 4
-                view.set_variant("feat,loc")  # back to the last of three blocks
-                wait_until(lambda: view.model_panel.layer_slider.max == 3)
-                assert slider.value == 3 and view.state.layer in (-1, 2)  # the last block either way
-            finally:
-                browser.close()
-    finally:
-        srv.stop()
+    with inspector_in_chromium([str(tiny_log)], zoo, results={"gt": str(path)}) as (page, view):
+        assert view.shared.inspection.variants == ["none", "feat,loc", "gt"]
+        view.set_variant("gt")
+        expect(page.get_by_text(re.compile(r"^gt, layer 1:"))).to_be_visible(timeout=TIMEOUT_MS)
+        slider = view.model_panel.layer_slider
+        assert (slider.max, slider.value) == (1, 1)
+        assert not any(b.value for b in view.model_panel.prior_boxes.values())
+        view.set_variant("feat,loc")  # back to the last of three blocks
+        wait_until(lambda: view.model_panel.layer_slider.max == 3)
+        assert slider.value == 3 and view.state.layer in (-1, 2)  # the last block either way
 
 
 def test_a_trace_file_is_a_variant_with_its_layers_rays_and_clickable_queries(tiny_log, tmp_path):
@@ -312,29 +304,18 @@ def test_a_trace_file_is_a_variant_with_its_layers_rays_and_clickable_queries(ti
     ids = [{"log": log.name, "frame": f.index} for f in log.frames]
     path = write_traces(tmp_path / "t.safetensors", TraceHeader(["vehicle", "human"], [cam.name], ids), traces)
     zoo = write_small_zoo(tmp_path / "zoo", ("none", "feat,loc"))
-    srv = serve([str(tiny_log)], zoo, host="127.0.0.1", port=free_port(), block=False, traces={"mine": str(path)})
-    try:
-        with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
-            try:
-                page, view = open_inspector_page(browser, srv)
-                assert view.shared.inspection.variants == ["none", "feat,loc", "mine"]
-                view.set_variant("mine")
-                expect(page.get_by_text(re.compile(r"^mine, layer 2:"))).to_be_visible(timeout=TIMEOUT_MS)
-                assert (view.model_panel.layer_slider.max, view.model_panel.layer_slider.value) == (2, 2)
-                wait_until(lambda: view.nodes["rays"].visible and len(view.nodes["rays"].points) == 1)
-                np.testing.assert_allclose(view.nodes["rays"].points[0], [centre, traces[0].reference[0, 3]], atol=1e-5)
-                np.testing.assert_allclose(view.nodes["refs"].points, traces[0].reference[1], atol=1e-6)
-                # A click whose ray passes through the third reference point of the shown layer.
-                eye = traces[0].reference[1, 2] + [0.0, 0.0, 30.0]
-                view.pick_query(eye, np.array([0.0, 0.0, -1.0]))
-                wait_until(lambda: view.state.query == 2)
-                wait_until(
-                    lambda: "2D source 0 (as the trace file numbers them), step 2" in view.query_tab.info.content
-                )
-                page.get_by_role("tab", name="Query").click()  # and the page shows it
-                expect(page.get_by_text(re.compile("as the trace file numbers them"))).to_be_visible(timeout=TIMEOUT_MS)
-            finally:
-                browser.close()
-    finally:
-        srv.stop()
+    with inspector_in_chromium([str(tiny_log)], zoo, traces={"mine": str(path)}) as (page, view):
+        assert view.shared.inspection.variants == ["none", "feat,loc", "mine"]
+        view.set_variant("mine")
+        expect(page.get_by_text(re.compile(r"^mine, layer 2:"))).to_be_visible(timeout=TIMEOUT_MS)
+        assert (view.model_panel.layer_slider.max, view.model_panel.layer_slider.value) == (2, 2)
+        wait_until(lambda: view.nodes["rays"].visible and len(view.nodes["rays"].points) == 1)
+        np.testing.assert_allclose(view.nodes["rays"].points[0], [centre, traces[0].reference[0, 3]], atol=1e-5)
+        np.testing.assert_allclose(view.nodes["refs"].points, traces[0].reference[1], atol=1e-6)
+        # A click whose ray passes through the third reference point of the shown layer.
+        eye = traces[0].reference[1, 2] + [0.0, 0.0, 30.0]
+        view.pick_query(eye, np.array([0.0, 0.0, -1.0]))
+        wait_until(lambda: view.state.query == 2)
+        wait_until(lambda: "2D source 0 (as the trace file numbers them), step 2" in view.query_tab.info.content)
+        page.get_by_role("tab", name="Query").click()  # and the page shows it
+        expect(page.get_by_text(re.compile("as the trace file numbers them"))).to_be_visible(timeout=TIMEOUT_MS)
