@@ -234,9 +234,11 @@ def import_scene(ds: Dataset, scene: dict, out: Path, index: Index | None = None
     }  # fmt: skip
     for sample in samples:
         t = sample["timestamp"]
-        if isinstance(t, bool) or not isinstance(t, (int, float)) or not np.isfinite(t):
+        # Microseconds since 1970; 1e17 is past the year 5000.
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or not 0 <= t < 1e17:
             raise UserError(
-                f"{ds.root / ds.version}/sample.json: {sample['token']}: timestamp: expected microseconds, got {t!r}"
+                f"{ds.root / ds.version}/sample.json: {sample['token']}: timestamp: expected microseconds "
+                f"since 1970, got {t!r}"
             )
     with LogWriter(path, rig, name=scene["name"], source=source) as writer:
         for i, sample in enumerate(samples):
