@@ -20,7 +20,16 @@ from model.detector.decoder import camera_tensors
 from model.detector.evaluation import evaluate_detector
 from model.detector.interface import run_on_frame
 from model.detector.training import load_detector
-from model.detector.variants import ABLATION, ALL_PRIORS, ALL_VARIANTS, OVERFIT, PAPER_VARIANTS, VANILLA, label
+from model.detector.variants import (
+    ABLATION,
+    ALL_PRIORS,
+    ALL_VARIANTS,
+    BASELINES,
+    OVERFIT,
+    PAPER_VARIANTS,
+    VANILLA,
+    label,
+)
 from model.detector.zoo import available, overfit_history
 from model.priors.cache import FeatureCache
 
@@ -81,15 +90,19 @@ def build_report(folder: Path, logs: list, cache: FeatureCache, out: Path) -> st
             f"| {steps} | {final} |"
         )
     lines.append("")
+    baselines = {b.name for b in BASELINES}
     for title, key in (
         ("Table 1: AP at BEV IoU 0.1", "ap_bev_iou_0.1"),
         ("Table 2: AP at 4 m centre distance", "ap_centre_4m"),
     ):
         lines += [f"## {title}", "", "| variant | VEHICLE | HUMAN |", "|---|---:|---:|"]
         for priors, f in figures.items():
+            if priors in baselines:
+                continue
             name = f"{priors} (lidar ablation)" if priors == ABLATION else priors
             lines.append(f"| {name} | {f[key]['vehicle']:.3f} | {f[key]['human']:.3f} |")
         lines.append("")
+    lines += _table_3(figures)
     histories = {p: h for p in OVERFIT if (h := overfit_history(folder, p)) is not None}
     lines += _paper_checks(figures, histories)
     lines += [
@@ -143,6 +156,31 @@ def build_report(folder: Path, logs: list, cache: FeatureCache, out: Path) -> st
     text = "\n".join(lines) + "\n"
     atomic_write_text(out, text)
     return text
+
+
+#: The paper's Table 3 (its 20x larger training set), AP at BEV IoU 0.1 in points: vehicle, human.
+PAPER_TABLE_3 = {"single-camera": (77.78, 12.86), ALL_PRIORS: (83.48, 16.60)}
+
+
+def _table_3(figures: dict) -> list[str]:
+    """Table 3: the single-camera baseline against all priors, both APs, beside the paper's."""
+    rows = [v for v in ("single-camera", ALL_PRIORS) if v in figures]
+    if "single-camera" not in figures:
+        return ["## Table 3: single-camera baseline", "", "Not found: no single-camera checkpoint was shipped.", ""]
+    lines = [
+        "## Table 3: the single-camera baseline against all priors",
+        "",
+        "| detector | IoU 0.1 VEHICLE | IoU 0.1 HUMAN | 4 m VEHICLE | 4 m HUMAN | paper IoU 0.1 V / H |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for v in rows:
+        f, (pv, ph) = figures[v], PAPER_TABLE_3[v]
+        lines.append(
+            f"| {label(v)} | {f['ap_bev_iou_0.1']['vehicle']:.3f} | {f['ap_bev_iou_0.1']['human']:.3f} "
+            f"| {f['ap_centre_4m']['vehicle']:.3f} | {f['ap_centre_4m']['human']:.3f} "
+            f"| {pv / 100:.3f} / {ph / 100:.3f} |"
+        )
+    return lines + [""]
 
 
 def _paper_checks(figures: dict, histories: dict) -> list[str]:

@@ -8,6 +8,7 @@ from inspector.report import build_report
 from model.checkpoint import save_checkpoint
 from model.data.log import read_log
 from model.detector.decoder import DetectorConfig, PriorConfig
+from model.detector.single_camera import SingleCameraConfig, train_single_camera
 from model.detector.training import DetectorTrainConfig, train_detector
 from model.detector.zoo import run_folder, ship
 from model.priors.backbone import MultiTaskBackbone
@@ -35,21 +36,26 @@ def test_report_writes_the_tables_the_checks_and_the_figures(tiny_log, tmp_path)
     for priors in ("none", "feat,loc,query"):
         out = run_folder(runs, priors, overfit=True)
         train_detector([log], cache, out, _config(priors), DetectorTrainConfig(epochs=9), False)
+    config = SingleCameraConfig(feature_channels=SMALL.fpn_channels, head_channels=16)
+    train_single_camera([log], cache, run_folder(runs, "single-camera"), config, DetectorTrainConfig(epochs=1), False)
     shipped = tmp_path / "shipped"
     written = ship(runs, shipped)
     assert sorted(p.name for p in shipped.iterdir()) == sorted(
         [
             f"detector-{v}.{ext}"
-            for v in ("none", "feat", "feat-loc", "feat-loc-query", "feat-lidar")
+            for v in ("none", "feat", "feat-loc", "feat-loc-query", "feat-lidar", "single-camera")
             for ext in ("json", "safetensors")
         ]
         + ["overfit-none.json", "overfit-feat-loc-query.json"]
     )
-    assert len(written) == 7
+    assert len(written) == 8
     (shipped / "detector-feat-lidar.json").unlink()  # a missing variant is reported, not skipped silently
     text = build_report(shipped, [log], cache, tmp_path / "docs" / "results.md")
     assert "## Table 1: AP at BEV IoU 0.1" in text and "## Table 2: AP at 4 m centre distance" in text
     assert "| feat,loc,query |" in text and "Variants not found: feat,lidar." in text
     assert "rises in the paper's order:" in text and "overfitting: all priors reach" in text
+    table_3 = text.split("## Table 3")[1].split("##")[0]
+    assert "| single-camera baseline |" in table_3 and "| +feat +loc +query |" in table_3
+    assert "single-camera" not in text.split("## Table 1")[1].split("## Table 3")[0]  # not a decoder variant
     for png in ("results-pr-vehicle.png", "results-pr-human.png", "results-learning-curves.png"):
         assert (tmp_path / "docs" / png).read_bytes()[:4] == b"\x89PNG"
