@@ -53,7 +53,7 @@ class SingleCameraConfig:
 
     feature_channels: int = 64
     num_levels: int = 3
-    head_channels: int = 96
+    head_channels: int = 64
     num_classes: int = 2
     stride: int = 8
     per_camera: int = 60
@@ -88,7 +88,12 @@ class SingleCameraDetector(nn.Module):
         super().__init__()
         self.config = config
         c, hc = config.feature_channels * config.num_levels, config.head_channels
-        self.trunk = nn.Sequential(_conv(c, hc), nn.ReLU(inplace=True), _conv(hc, hc), nn.ReLU(inplace=True))
+        # A 1x1 mix of the levels, then two 3x3 convolutions: a third of the multiply-adds of two
+        # 3x3 convolutions on the concatenated levels, which took 1.7 s a step beside two trainings.
+        self.trunk = nn.Sequential(
+            _conv(c, hc, 1), nn.ReLU(inplace=True), _conv(hc, hc), nn.ReLU(inplace=True), _conv(hc, hc),
+            nn.ReLU(inplace=True),
+        )  # fmt: skip
         self.heatmap = _conv(hc, config.num_classes, 1)
         self.regression = _conv(hc, len(REGRESSION), 1)
         nn.init.constant_(self.heatmap.bias, -2.19)  # CenterNet's prior: sigmoid 0.1
