@@ -107,7 +107,7 @@ class TraceCapture:
                 self._references.clear()
                 self._weights.clear()
                 self._head = None
-            self._references[i] = self.hooks.reference(args, kwargs).detach().float().cpu()
+            self._references[i] = self.hooks.reference(args, kwargs).detach().float().cpu().clone()
 
         return hook
 
@@ -145,9 +145,13 @@ class TraceCapture:
             trace = FrameTrace(
                 reference=ref, boxes=boxes[:, b, keep].numpy(), scores=scores[:, b, keep].numpy(), uv=uv, valid=valid
             )
-            if self._weights:
+            if self.hooks.weights is not None:
+                if len(self._weights) != n_layers:
+                    raise RuntimeError(f"TraceCapture: weights of {len(self._weights)} of {n_layers} layers seen")
                 w = torch.stack([self._weights[i][b, keep] for i in range(n_layers)]).numpy()  # (l, q, n, k)
-                w = w[:, :, : uv.shape[1]]
+                if w.shape[2] < uv.shape[1]:
+                    raise ValueError(f"TraceCapture: weights of {w.shape[2]} cameras for {uv.shape[1]} cameras")
+                w = w[:, :, : uv.shape[1]]  # a decoder built for more cameras than the frame has
                 if self.hooks.mask_weights:
                     w = w * valid.transpose(0, 2, 1)[..., None]
                 trace.weights = w

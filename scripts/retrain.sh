@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Retrains everything we ship from scratch (`make retrain`): the synthetic train/val/test logs,
-# the 2D backbone, the feature cache, the seven decoder runs (five variants and two overfitting
-# runs), then ships the checkpoints into sample_logs/checkpoints and rewrites docs/results.md.
+# the 2D backbone, the feature cache, the decoder runs (five variants and two overfitting runs) and
+# the single-camera baseline, then ships the checkpoints into sample_logs/checkpoints and rewrites
+# docs/results.md.
 # Every stage resumes: finished logs are kept, training runs continue from runs/*/last.
 # On 2 cores: data about 25 min, backbone about 70 min, cache 5 min, decoders about 3 h 50 min
 # (eight epochs a variant, 60 rays; docs/detector.md).

@@ -112,3 +112,23 @@ def test_a_file_that_is_not_safetensors_fails_in_one_line(tmp_path):
         with pytest.raises(UserError) as e:
             read_trace_file(path)
         assert str(e.value).startswith(str(path)) and "\n" not in str(e.value)
+
+
+def test_a_bfloat16_tensor_or_a_float64_beyond_float32_fails_in_one_line(valid, tmp_path):
+    import torch
+    from safetensors.torch import save as save_torch
+
+    log, header, tensors = valid
+    meta = {HEADER_KEY: json.dumps(header)}
+    as_torch = {k: torch.from_numpy(v.copy()) for k, v in tensors.items()}
+    cases = {
+        "bf16": ({**as_torch, "0.scores": as_torch["0.scores"].bfloat16()}, "tensor dtype"),
+        "huge": ({**as_torch, "0.reference": torch.full_like(as_torch["0.reference"], 1e300, dtype=torch.float64)},
+                 "0.reference: expected finite float32"),
+    }  # fmt: skip
+    for name, (content, expected) in cases.items():
+        path = tmp_path / f"{name}.safetensors"
+        path.write_bytes(save_torch(content, metadata=meta))
+        with pytest.raises(UserError) as e:
+            read_trace_file(path)
+        assert str(e.value).startswith(str(path)) and expected in str(e.value) and "\n" not in str(e.value)

@@ -197,7 +197,10 @@ def test_a_sensor_frame_trace_with_nuscenes_classes_and_w_l_order_reads_into_the
     [
         (lambda t, h: setattr(t[1], "boxes", t[1].boxes[:1]), "1.boxes: 1 layers where the frame's other fields"),
         (lambda t, h: setattr(t[0], "scores", t[0].scores[..., :1]), "0.scores: 1 classes where the header lists 2"),
-        (lambda t, h: t[2].boxes.__setitem__((0, 0, 4), np.nan), "2.boxes: expected finite numbers"),
+        (lambda t, h: t[2].boxes.__setitem__((0, 0, 4), np.nan), "2.boxes: expected finite float32"),
+        (lambda t, h: t[1].boxes.__setitem__((0, 0, 3), 5e3), "1.boxes: expected sizes of 0 to 1000 m"),
+        (lambda t, h: setattr(t[0], "origin_kind", np.ones(3, np.int64)), "0.origin_camera: every ray query"),
+        (lambda t, h: setattr(t[0], "T_ego_trace", np.eye(4)), "0.T_ego_trace: given, but conventions.frame is ego"),
         (lambda t, h: setattr(h, "classes", ["car", "dragon"]), "classes: expected a list of class names"),
         (lambda t, h: setattr(h, "frame", "lidar"), "conventions.frame: expected one of ego, sensor"),
         (lambda t, h: setattr(h, "frame", "sensor"), "0.T_ego_trace: missing"),

@@ -78,6 +78,8 @@ class TraceDetector:
             if found is None:
                 raise UserError(f"{file.path}: frames[{i}]: {_ident(ident)} is a frame of none of the logs")
             log, frame = found
+            if (str(frame.log_dir), frame.index) in self._frames:
+                raise UserError(f"{file.path}: frames[{i}]: {_ident(ident)} names a frame an earlier id names")
             if str(log.path) not in self._cameras:
                 where = f"{file.path}: metadata.priorlens_trace"
                 self._cameras[str(log.path)] = camera_order(file.header, log.rig.camera_names, where)
@@ -86,7 +88,7 @@ class TraceDetector:
     def forward_frame(self, priors, cameras, lidar=None, trace=False, frame=None):
         i = self._frames.get((str(frame.log_dir), frame.index)) if frame is not None else None
         if i is None:
-            return self._empty(trace, 0 if frame is None else len(frame.rig.cameras))
+            return self._empty(trace)
         t, header = self.file.traces[i], self.file.header
         reference, boxes, initial = (None if a is None else torch.from_numpy(a).float() for a in ego_boxes(t, header))
         scores = torch.from_numpy(our_scores(t.scores, header.classes))
@@ -104,7 +106,7 @@ class TraceDetector:
         start = reference[0].clone() if initial is None else initial
         return out, DecoderTrace(layers, _origins(t, order), start, rays_from_priors=False)
 
-    def _empty(self, trace, n_cam: int):
+    def _empty(self, trace):
         boxes, logits = torch.zeros(0, 7), torch.zeros(0, len(CLASS_NAMES))
         out = [_outputs(boxes, logits) for _ in range(self.num_layers)]
         if not trace:

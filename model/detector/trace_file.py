@@ -13,6 +13,7 @@ that names the file and the field, and what was expected.
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
@@ -41,6 +42,8 @@ NUSCENES_CLASSES = {
 }  # fmt: skip
 #: Query provenance codes (``origin_kind``), as model/detector/queries.py numbers them.
 ORIGIN_KINDS = {0: "learned or unknown", 1: "camera ray", 2: "lidar point", 3: "image pixel"}
+#: Ray sources a camera may number (``origin_source``): the inspector keys a ray by camera and source.
+MAX_SOURCES = 100000
 #: The most layers, queries, cameras and levels a file may hold per frame.
 LIMITS = {"layers": 64, "queries": 20000, "cameras": 32, "levels": 16, "frames": 100000}
 
@@ -177,6 +180,8 @@ def read_trace_file(path: str | Path) -> TraceFile:
     meta = _metadata(data, path)
     try:
         tensors = load(data)
+    except KeyError as e:  # a dtype numpy has not, such as bfloat16
+        raise UserError(f"{path}: tensor dtype {e}: expected F16, F32, F64, integers or BOOL") from None
     except (SafetensorError, ValueError) as e:
         raise UserError(f"{path}: not a safetensors file ({str(e).splitlines()[0][:80]})") from None
     raw = meta.get(HEADER_KEY) if isinstance(meta, dict) else None
@@ -184,8 +189,8 @@ def read_trace_file(path: str | Path) -> TraceFile:
         raise UserError(f"{path}: metadata.{HEADER_KEY}: expected the JSON header of a trace (docs/trace-format.md)")
     try:
         doc = json.loads(raw)
-    except ValueError as e:
-        raise UserError(f"{path}: metadata.{HEADER_KEY}: not JSON ({e})") from None
+    except (ValueError, RecursionError) as e:
+        raise UserError(f"{path}: metadata.{HEADER_KEY}: not JSON ({str(e)[:80]})") from None
     header, traces = _check_all(path, doc, tensors)
     return TraceFile(path, header, traces)
 
@@ -199,7 +204,7 @@ def _metadata(data: bytes, path: Path) -> dict | None:
         raise UserError(f"{path}: not a safetensors file (header length {n} past the end)")
     try:
         head = json.loads(data[8 : 8 + n])
-    except ValueError:
+    except (ValueError, RecursionError):
         raise UserError(f"{path}: not a safetensors file (its header is not JSON)") from None
     return head.get("__metadata__") if isinstance(head, dict) else None
 
@@ -209,7 +214,7 @@ def _check_all(path: Path, doc, tensors: dict[str, np.ndarray]) -> tuple[TraceHe
     per_frame: list[dict[str, np.ndarray]] = [{} for _ in header.frames]
     for name, value in tensors.items():
         index, _, key = name.partition(".")
-        if not index.isdigit() or key not in SHAPES:
+        if not re.fullmatch(r"0|[1-9][0-9]{0,8}", index) or key not in SHAPES:
             raise UserError(f"{path}: tensor {name!r}: expected FRAME.FIELD with FIELD one of {', '.join(SHAPES)}")
         if int(index) >= len(header.frames):
             raise UserError(f"{path}: tensor {name!r}: frame {index} is past the {len(header.frames)} frames listed")
@@ -310,17 +315,20 @@ def _check_shape(path: Path, where: str, value: np.ndarray, spec: tuple[tuple, s
     if kind == "float":
         if value.dtype.kind != "f":
             raise UserError(f"{path}: {where}: expected floats, got {value.dtype}")
+        value = value.astype(np.float32)  # checked after the cast: 1e300 in float64 is inf in float32
         if not np.isfinite(value).all():
-            raise UserError(f"{path}: {where}: expected finite numbers (found NaN or infinity)")
-        return value.astype(np.float32)
+            raise UserError(f"{path}: {where}: expected finite float32 numbers (found NaN or infinity)")
+        return value
     if value.dtype.kind not in "iub":
         raise UserError(f"{path}: {where}: expected integers, got {value.dtype}")
     return value.astype(bool) if kind == "bool" else value.astype(np.int64)
 
 
 def _check_values(path: Path, i: int, t: FrameTrace, header: TraceHeader) -> None:
-    if (t.boxes[..., 3:6] <= 0).any():
-        raise UserError(f"{path}: {i}.boxes: expected positive sizes (columns 3 to 5)")
+    if (t.boxes[..., 3:6] <= 0).any() or (t.boxes[..., 3:6] > 1000).any():
+        raise UserError(f"{path}: {i}.boxes: expected sizes of 0 to 1000 m (columns 3 to 5)")
+    if (np.abs(t.boxes[..., 6]) > 100).any():
+        raise UserError(f"{path}: {i}.boxes: expected yaws in radians (column 6, |yaw| <= 100)")
     if (t.scores < 0).any() or (t.scores > 1).any():
         raise UserError(f"{path}: {i}.scores: expected class probabilities in [0, 1]")
     if t.weights is not None and (t.weights < 0).any():
@@ -329,8 +337,10 @@ def _check_values(path: Path, i: int, t: FrameTrace, header: TraceHeader) -> Non
         value = getattr(t, key)
         if value is not None and np.abs(value[..., :3]).max(initial=0) > 1e5:
             raise UserError(f"{path}: {i}.{key}: positions beyond 100 km")
-    if t.uv is not None and np.abs(t.uv).max(initial=0) > 1e7:
-        raise UserError(f"{path}: {i}.uv: pixels beyond 1e7")
+    for key in ("uv", "origin_pixel"):
+        value = getattr(t, key)
+        if value is not None and np.abs(value).max(initial=0) > 1e7:
+            raise UserError(f"{path}: {i}.{key}: pixels beyond 1e7")
     if t.origin_kind is not None:
         if not np.isin(t.origin_kind, list(ORIGIN_KINDS)).all():
             raise UserError(f"{path}: {i}.origin_kind: expected codes {', '.join(map(str, ORIGIN_KINDS))}")
@@ -341,10 +351,20 @@ def _check_values(path: Path, i: int, t: FrameTrace, header: TraceHeader) -> Non
                 raise UserError(f"{path}: {i}.{key}: expected -1 or an index" + (f" below {top}" if top else " >= 0"))
         if t.origin_lidar_index is not None and (t.origin_lidar_index < -1).any():
             raise UserError(f"{path}: {i}.origin_lidar_index: expected -1 or an index >= 0")
+        rays = t.origin_kind == 1
+        if rays.any():  # a ray is its (camera, source) pair: both must name it
+            for key, top in (("origin_camera", len(header.cameras)), ("origin_source", MAX_SOURCES)):
+                value = getattr(t, key)
+                if value is None or (value[rays] < 0).any() or (value[rays] >= top).any():
+                    raise UserError(f"{path}: {i}.{key}: every ray query (origin_kind 1) needs one, 0 to {top - 1}")
     if t.T_ego_trace is not None:
+        if header.frame == "ego":
+            raise UserError(f"{path}: {i}.T_ego_trace: given, but conventions.frame is ego (say sensor)")
         T = t.T_ego_trace.astype(np.float64)
         if not is_rotation(T[:3, :3], 1e-3) or not np.allclose(T[3], [0, 0, 0, 1]) or np.abs(T[:3, 3]).max() > 1e5:
             raise UserError(f"{path}: {i}.T_ego_trace: expected a rigid transform (rotation, translation, 0 0 0 1)")
+        if T[2, 2] < np.cos(np.radians(5)):  # boxes turn about z: the trace frame's z must point up
+            raise UserError(f"{path}: {i}.T_ego_trace: expected a frame whose z axis points up (within 5 degrees)")
 
 
 # --- into the ego frame and our classes ---------------------------------------------------------
@@ -365,7 +385,8 @@ def ego_boxes(t: FrameTrace, header: TraceHeader) -> tuple[np.ndarray, np.ndarra
         heading = np.stack([np.cos(boxes[..., 6]), np.sin(boxes[..., 6]), np.zeros(boxes.shape[:-1])], -1)
         heading = heading @ T[:3, :3].T
         boxes[..., :3] = transform_points(T, boxes[..., :3])
-        boxes[..., 6] = wrap_yaw(np.arctan2(heading[..., 1], heading[..., 0]))
+        boxes[..., 6] = np.arctan2(heading[..., 1], heading[..., 0])
+    boxes[..., 6] = wrap_yaw(boxes[..., 6])
     return reference, boxes, initial
 
 
