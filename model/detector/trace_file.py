@@ -315,7 +315,8 @@ def _check_shape(path: Path, where: str, value: np.ndarray, spec: tuple[tuple, s
     if kind == "float":
         if value.dtype.kind != "f":
             raise UserError(f"{path}: {where}: expected floats, got {value.dtype}")
-        value = value.astype(np.float32)  # checked after the cast: 1e300 in float64 is inf in float32
+        with np.errstate(over="ignore"):  # checked after the cast: 1e300 in float64 is inf in float32
+            value = value.astype(np.float32)
         if not np.isfinite(value).all():
             raise UserError(f"{path}: {where}: expected finite float32 numbers (found NaN or infinity)")
         return value
