@@ -4,8 +4,8 @@
 # the single-camera baseline, then ships the checkpoints into sample_logs/checkpoints and rewrites
 # docs/results.md.
 # Every stage resumes: finished logs are kept, training runs continue from runs/*/last.
-# On 2 cores: data about 25 min, backbone about 70 min, cache 5 min, decoders about 3 h 50 min
-# (eight epochs a variant, 60 rays; docs/detector.md).
+# On 2 cores: data about 25 min, backbone about 70 min, cache 5 min, decoders and the baseline
+# about 3 h 40 min (eight epochs a variant, 60 rays; docs/detector.md): about 5 h 20 min in all.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/bootstrap.sh
