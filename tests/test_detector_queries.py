@@ -199,3 +199,15 @@ def test_the_decoder_with_depth_guided_rays_makes_depth_points_queries_a_ray():
     with torch.no_grad():
         outputs, trace = model.forward_frame(priors, cameras, trace=True)
     assert len(trace.origins) == 4 and outputs[-1]["boxes"].shape == (4, 7)
+
+
+def test_train_depth_points_flag_is_checked_in_one_line(capsys):
+    from inspector.cli import main
+
+    for priors, points, expected in (
+        ("feat,loc", "6", "--depth-points: only for --priors with depth"),
+        ("feat,loc,depth,query", "20", "depth_points: expected whole numbers from 1 to 12, got 20"),
+    ):
+        assert main(["train", "--priors", priors, "--depth-points", points, "--logs", "x", "--out", "y"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert expected in err and len(err.splitlines()) == 1

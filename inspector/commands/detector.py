@@ -57,6 +57,9 @@ def add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--max-rays", type=int, default=None, help="most 2D detections made rays per frame (default: the config's)"
     )
+    p.add_argument(
+        "--depth-points", type=int, default=None, help="points per ray of the depth prior (--priors with depth; 1-12)"
+    )
     p.set_defaults(func=run_train)
 
 
@@ -71,7 +74,12 @@ def run_train(a: argparse.Namespace) -> int:
         raise UserError("--priors: expected with --model decoder (the default), and only with it")
     try:
         if a.model == "decoder":
-            config = detector_config(a.priors, **({} if a.max_rays is None else {"max_rays": a.max_rays}))
+            fields = {} if a.max_rays is None else {"max_rays": a.max_rays}
+            if a.depth_points is not None:
+                if "depth" not in a.priors.split(","):
+                    raise UserError("--depth-points: only for --priors with depth (the depth-guided rays)")
+                fields["depth_points"] = a.depth_points
+            config = detector_config(a.priors, **fields)
         else:
             from model.detector.single_camera import SingleCameraConfig
 
