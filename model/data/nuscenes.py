@@ -522,6 +522,11 @@ def sample_tokens(log) -> list[str]:
     return [_token(log.name, "sample", f.index) for f in log.frames]
 
 
+def frames_by_token(logs: list) -> dict:
+    """Sample token -> ``(log, frame)`` for every frame of ``logs`` (:func:`sample_tokens`)."""
+    return {token: (log, frame) for log in logs for frame, token in zip(log.frames, sample_tokens(log))}
+
+
 def read_results(path: str | Path, logs: list) -> dict[tuple[str, int], tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """A nuScenes results file's boxes for the frames of ``logs``, in each frame's ego frame:
     ``(str(frame.log_dir), frame index) -> (boxes [N, 7], scores [N], class ids [N])``; frames the file
@@ -538,10 +543,7 @@ def read_results(path: str | Path, logs: list) -> dict[tuple[str, int], tuple[np
     results = doc.get("results") if isinstance(doc, dict) else None
     if not isinstance(results, dict):
         raise UserError(f"{path}: results: expected an object of sample token -> list of boxes")
-    frames = {}
-    for log in logs:
-        for frame, token in zip(log.frames, sample_tokens(log)):
-            frames[token] = (log, frame)
+    frames = frames_by_token(logs)
     unknown = [t for t in results if t not in frames]
     if unknown:
         raise UserError(f"{path}: results.{unknown[0]}: a sample token of none of the logs ({len(unknown)} such)")

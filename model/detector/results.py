@@ -9,18 +9,15 @@ import torch
 
 from model.classes import CLASS_NAMES
 from model.detector.box_coding import encode_boxes
-from model.detector.decoder import DecoderTrace, LayerTrace
+from model.detector.decoder import DecoderTrace, LayerTrace, inverse_sigmoid
 from model.detector.queries import QueryOrigins
 from model.detector.trace_file import TraceFile, camera_order, ego_boxes, our_scores
 from model.errors import UserError
 
 #: The logit a box's score becomes for the classes it is not (a sigmoid of about 1e-4).
 ABSENT_LOGIT = -9.0
-
-
-def _logits(scores: torch.Tensor) -> torch.Tensor:
-    p = scores.clamp(1e-6, 1 - 1e-6)
-    return torch.log(p / (1 - p))
+#: A file's scores of 0 or 1 become finite logits (inverse_sigmoid clamps them to this).
+SCORE_EPS = 1e-6
 
 
 def _outputs(boxes: torch.Tensor, logits: torch.Tensor) -> dict:
@@ -44,7 +41,7 @@ class ResultsDetector:
         boxes = torch.as_tensor(np.asarray(boxes, np.float32)).reshape(-1, 7)
         p = torch.as_tensor(np.asarray(scores, np.float32))
         logits = torch.full((len(boxes), len(CLASS_NAMES)), ABSENT_LOGIT)
-        logits[torch.arange(len(boxes)), torch.as_tensor(np.asarray(classes, np.int64))] = _logits(p)
+        logits[torch.arange(len(boxes)), torch.as_tensor(np.asarray(classes, np.int64))] = inverse_sigmoid(p, SCORE_EPS)
         out = [_outputs(boxes, logits)]
         if not trace:
             return out, None
@@ -62,15 +59,12 @@ class TraceDetector:
     reads_frame = True
 
     def __init__(self, file: TraceFile, logs: list):
-        from model.data.nuscenes import sample_tokens
+        from model.data.nuscenes import frames_by_token
 
         self.file = file
         self.num_layers = file.num_layers
-        by_token, by_name = {}, {}
-        for log in logs:
-            for frame, token in zip(log.frames, sample_tokens(log)):
-                by_token[token] = (log, frame)
-                by_name[(log.name, frame.index)] = (log, frame)
+        by_token = frames_by_token(logs)
+        by_name = {(log.name, frame.index): (log, frame) for log in logs for frame in log.frames}
         self._frames: dict[tuple[str, int], int] = {}
         self._cameras: dict[str, np.ndarray] = {}
         for i, ident in enumerate(file.header.frames):
@@ -92,7 +86,7 @@ class TraceDetector:
         t, header = self.file.traces[i], self.file.header
         reference, boxes, initial = (None if a is None else torch.from_numpy(a).float() for a in ego_boxes(t, header))
         scores = torch.from_numpy(our_scores(t.scores, header.classes))
-        logits = _logits(scores)
+        logits = inverse_sigmoid(scores, SCORE_EPS)
         out = [_outputs(boxes[k], logits[k]) for k in range(len(boxes))]
         if not trace:
             return out, None

@@ -29,7 +29,7 @@ from torch import nn
 
 from model.checkpoint import check_sizes
 from model.detector.box_coding import encode_boxes
-from model.detector.decoder import DecoderTrace, LayerTrace
+from model.detector.decoder import DecoderTrace, LayerTrace, inverse_sigmoid
 from model.detector.metrics3d import bev_iou
 from model.detector.queries import FROM_PIXEL, QueryOrigins
 from model.errors import UserError
@@ -115,8 +115,7 @@ class SingleCameraDetector(nn.Module):
         boxes = found["boxes"][keep]
         scores = torch.zeros(len(keep), self.config.num_classes)
         scores[torch.arange(len(keep)), found["classes"][keep]] = found["scores"][keep]
-        p = scores.clamp(1e-6, 1 - 1e-6)
-        logits = torch.log(p / (1 - p))
+        logits = inverse_sigmoid(scores, 1e-6)
         out = [{"logits": logits, "code": encode_boxes(boxes), "boxes": boxes}]
         if not trace:
             return out, None
