@@ -26,21 +26,25 @@ def build_diagnosis(folder: Path, logs, priors_of, out: Path, variants: list[str
         f"`priorlens diagnose` on {sum(len(log) for log in logs)} frames of {len(logs)} logs. For each true",
         "object within 50 m, the confident query (score >= 0.3) nearest to it in BEV, if within 4 m;",
         "its BEV centre error split against the ray from the camera that looks most directly at the",
-        "object: |along| (depth) and across, medians in metres.",
+        "object: |along| (depth) and across, medians in metres. Crowd: the queries of the object's",
+        "class within 2 m of it that score at least 0.05 (mean per object); best: the best score of",
+        "any query within 2 m (median). Many queries on one object share its score: the set loss",
+        "makes one of them positive and the rest negative.",
         "",
     ]
     curves = {}
     for variant in chosen:
         model, _ = load_detector(shipped[variant])
         summary = localisation_errors(model, logs, priors_of, progress=True)["summary"]
-        lines += [f"## {variant}", "", "| class | band (m) | objects | found | along (m) | across (m) |"]
-        lines.append("|---|---|---:|---:|---:|---:|")
+        lines += [f"## {variant}", ""]
+        lines.append("| class | band (m) | objects | found | along (m) | across (m) | crowd | best |")
+        lines.append("|---|---|---:|---:|---:|---:|---:|---:|")
         for cls, s in summary.items():
             for b in s["bands"]:
                 lo, hi = b["band"]
                 lines.append(
                     f"| {cls} | {lo:.0f}-{hi:.0f} | {b['objects']} | {100 * b['found']:.0f} % | "
-                    f"{b['along_m']:.2f} | {b['across_m']:.2f} |"
+                    f"{b['along_m']:.2f} | {b['across_m']:.2f} | {b['crowd']:.2f} | {b['best_score']:.2f} |"
                 )
         lines += ["", "By decoder block (0: the initial reference point), all distances:", ""]
         header = " | ".join(str(r["layer"]) for r in summary["vehicle"]["layers"])

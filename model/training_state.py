@@ -40,15 +40,26 @@ def save_training_state(
 
 
 def resume_training_state(
-    path: Path, kind: str, config: Any, model: torch.nn.Module, optimizer, train: dict, history_keys: tuple[str, ...]
+    path: Path,
+    kind: str,
+    config: Any,
+    model: torch.nn.Module,
+    optimizer,
+    train: dict,
+    history_keys: tuple[str, ...],
+    added: dict | None = None,
 ) -> tuple[int, dict] | None:
     """Load a state written by :func:`save_training_state` into ``model`` and ``optimizer``;
     returns ``(step, history)``, or None when there is none. A state of another configuration is a
-    one-line error (the run folder belongs to another run)."""
+    one-line error (the run folder belongs to another run). ``added``: fields of ``train`` added
+    after states were first written, with the value a state without them meant."""
     if not checkpoint_paths(path)[1].is_file():
         return None
     saved, tensors, doc = read_checkpoint(path, kind, type(config))
-    if saved != config or doc["history"].get("train_config") != train:
+    saved_train = doc["history"].get("train_config")
+    if isinstance(saved_train, dict):
+        saved_train = {**(added or {}), **saved_train}
+    if saved != config or saved_train != train:
         raise UserError(f"{checkpoint_paths(path)[1]}: a run with another configuration is in this folder")
     load_module_state(model, {k[6:]: v for k, v in tensors.items() if k.startswith("model.")}, path)
     optimizer_from_tensors(optimizer, tensors, doc["history"]["optimizer"])

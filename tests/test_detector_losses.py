@@ -185,3 +185,38 @@ def test_wrong_class_count_and_empty_outputs_are_refused():
         SetCriterion(num_classes=3)(outputs, targets)
     with pytest.raises(ValueError, match="no decoder layer"):
         SetCriterion()([], targets)
+
+
+def test_spared_queries_near_a_target_of_their_class_take_no_class_loss_and_the_matched_one_does():
+    # Three queries on target 0 (a vehicle): one is matched, two are duplicates; a fourth sits
+    # 3 m away from it, beyond the 2 m vehicle radius; a fifth is near target 1 (a person).
+    boxes = TARGET_BOXES[[0, 0, 0, 0, 1]].clone()
+    boxes[1, 0] += 1.0  # 1 m off: within 2.0 m
+    boxes[2, 1] += 1.5
+    boxes[3, 0] += 3.0  # 3 m off: not spared
+    boxes[4, 0] += 0.3  # 0.3 m from the person: within 0.7 m for the human class only
+    logits = torch.tensor([[[3.0, -3.0], [1.0, -2.0], [0.5, -1.0], [0.2, -1.5], [-1.0, 0.5]]])
+    code = encode_boxes(boxes)[None]
+    targets = [{"classes": TARGET_CLASSES[:2], "boxes": TARGET_BOXES[:2]}]
+    plain = SetCriterion(weight_class=1.0)
+    sparing = SetCriterion(weight_class=1.0, spare_radius=(2.0, 0.7))
+    [(pred_idx, target_idx)] = plain.matcher(logits, decode_boxes(code), targets)
+    onehot = torch.zeros_like(logits)
+    onehot[0, pred_idx, TARGET_CLASSES[:2][target_idx]] = 1.0
+    focal = sigmoid_focal_loss(logits, onehot)
+    keep = torch.ones_like(logits, dtype=torch.bool)
+    unmatched = [q for q in range(5) if q not in pred_idx.tolist()]
+    for q in unmatched:
+        if q in (1, 2):
+            keep[0, q, VEHICLE] = False
+        if q == 4:
+            keep[0, q, HUMAN] = False
+    assert set(pred_idx.tolist()) == {0, 4}  # the exact queries take the targets
+    spared = sparing.spared(decode_boxes(code), targets)
+    assert spared[0, :, VEHICLE].tolist() == [True, True, True, False, False]
+    assert spared[0, :, HUMAN].tolist() == [False, False, False, False, True]
+    got = sparing([{"logits": logits, "code": code}], targets)["layer0.class"]
+    torch.testing.assert_close(got, (focal * keep).sum() / 2)
+    assert got < plain([{"logits": logits, "code": code}], targets)["layer0.class"]
+    with pytest.raises(ValueError, match="spare_radius"):
+        SetCriterion(spare_radius=(2.0,))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import socket
+from dataclasses import asdict
 
 import pytest
 import torch
@@ -212,3 +213,28 @@ def test_a_config_written_before_centre_coding_existed_reads_as_the_sigmoid_codi
     assert config.centre_coding == "sigmoid"
     with pytest.raises(CheckpointError, match="centre_coding"):
         config_from_json(DetectorConfig, {**raw, "centre_coding": "polar"}, tmp_path / "bad.json")
+
+
+def test_a_run_state_written_before_spare_suppressed_existed_resumes_and_another_setting_does_not(tmp_path):
+    from model.errors import UserError
+    from model.training_state import resume_training_state, save_training_state
+
+    config = small_config("feat,loc")
+    model = PriorDETR3D(config)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=1e-3)
+    old = asdict(DetectorTrainConfig())
+    del old["spare_suppressed"]  # as runs wrote it before the field
+    history = {"loss": [], "epochs": [], "train_frames": 1, "world_size": 1}
+    save_training_state(tmp_path / "last", "detector-training-state", config, model, optimizer, 7, old, history)
+    now = DetectorTrainConfig()
+    keys = ("loss", "epochs", "train_frames", "world_size")
+    step, _ = resume_training_state(
+        tmp_path / "last", "detector-training-state", config, model, optimizer,
+        asdict(now), keys, now.ADDED_FIELDS,
+    )  # fmt: skip
+    assert step == 7
+    sparing = asdict(DetectorTrainConfig(spare_suppressed=True))
+    with pytest.raises(UserError, match="another configuration"):
+        resume_training_state(
+            tmp_path / "last", "detector-training-state", config, model, optimizer, sparing, keys, now.ADDED_FIELDS
+        )

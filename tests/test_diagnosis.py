@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from model.detector.diagnosis import frame_errors, split_error, summarise, viewing_rays
+from model.detector.diagnosis import frame_crowding, frame_errors, split_error, summarise, viewing_rays
 
 
 def test_an_error_along_the_ray_is_depth_and_one_across_it_is_not():
@@ -55,3 +55,18 @@ def test_the_finding_query_is_the_nearest_confident_one_and_its_error_is_followe
     assert band["objects"] == 1 and band["found"] == 1.0 and band["along_m"] == 1.0
     assert summary["human"]["bands"][3]["found"] == 0.0
     assert [r["along_m"] for r in summary["vehicle"]["layers"]] == [5.0, 2.0, 1.0]
+
+
+def test_crowding_counts_the_scoring_queries_of_the_class_near_each_object_and_keeps_the_best_score():
+    gt = np.array([[20.0, 0.0, 0.8, 4.5, 1.9, 1.6, 0.0], [40.0, 30.0, 0.8, 0.6, 0.6, 1.8, 0.0]])
+    classes = np.array([0, 1])
+    centres = [[20.5, 0.0], [19.0, 0.5], [21.0, 1.5], [23.0, 0.0], [40.2, 30.0]]
+    # vehicle scores: 0.4 and 0.2 near it, 0.01 near it (too low to count), 0.9 but 3 m away;
+    # the last query is near the person but scores for the vehicle class only.
+    scores = [[0.4, 0.0], [0.2, 0.0], [0.01, 0.0], [0.9, 0.0], [0.8, 0.02]]
+    crowd, best = frame_crowding(_outputs([centres], scores), gt, classes)
+    assert crowd.tolist() == [2, 0]
+    assert np.allclose(best, [0.4, 0.02])
+    no_queries = [{"boxes": torch.zeros(0, 7), "logits": torch.zeros(0, 2)}]
+    empty_crowd, empty_best = frame_crowding(no_queries, gt, classes)
+    assert empty_crowd.tolist() == [0, 0] and empty_best.tolist() == [0.0, 0.0]

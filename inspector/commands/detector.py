@@ -60,6 +60,10 @@ def add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--depth-points", type=int, default=None, help="points per ray of the depth prior (--priors with depth; 1-12)"
     )
+    p.add_argument(
+        "--spare-suppressed", action="store_true",
+        help="the class loss spares unmatched queries the duplicate suppression would remove (--model decoder)",
+    )  # fmt: skip
     p.set_defaults(func=run_train)
 
 
@@ -72,6 +76,8 @@ def run_train(a: argparse.Namespace) -> int:
         raise UserError(f"--max-rays: expected 1 to 4096 rays per frame, got {a.max_rays}")
     if (a.model == "decoder") != (a.priors is not None):
         raise UserError("--priors: expected with --model decoder (the default), and only with it")
+    if a.spare_suppressed and a.model != "decoder":
+        raise UserError("--spare-suppressed: only for --model decoder (the set loss)")
     try:
         if a.model == "decoder":
             fields = {} if a.max_rays is None else {"max_rays": a.max_rays}
@@ -107,7 +113,13 @@ def run_train(a: argparse.Namespace) -> int:
         dist.barrier()  # rank 0 filled the cache
     source = "oracle" if a.oracle else "backbone"
     train = DetectorTrainConfig(
-        epochs=a.epochs, lr=a.lr, batch_size=a.batch_size, max_frames=a.max_frames, seed=a.seed, priors_source=source
+        epochs=a.epochs,
+        lr=a.lr,
+        batch_size=a.batch_size,
+        max_frames=a.max_frames,
+        seed=a.seed,
+        priors_source=source,
+        spare_suppressed=a.spare_suppressed,
     )
     if a.model == "decoder":
         path, _ = train_detector(logs, priors_of, Path(a.out), config, train, device=device)

@@ -8,6 +8,13 @@ predicted centre lies nearest to it in BEV; an object with no confident query wi
 initial reference point, is split in BEV against the ray from the camera that looks most
 directly at the object: ``along`` is the signed part along the ray (positive: too far), ``across``
 the part across it.
+
+Crowding asks why an object that is well placed can still score low: the queries of its class
+whose last-block centre lies within ``CROWD_RADIUS`` of it with a score of at least
+``CROWD_SCORE`` are counted, and the best score among all queries within that radius is kept. The
+set loss makes one query of each object positive and every other one negative, so where several
+queries converge on one object (location priors give it one ray from every camera that sees it,
+and twelve queries along each) the decoder learns to score all of them lower.
 """
 
 from __future__ import annotations
@@ -29,6 +36,10 @@ DISTANCE_BANDS: tuple[tuple[float, float], ...] = ((0.0, 10.0), (10.0, 20.0), (2
 FOUND_SCORE = 0.3
 #: An object is found when a confident query of its class predicts a centre this close (metres).
 FOUND_DISTANCE = 4.0
+#: Crowding counts the queries of an object's class within this BEV distance (metres) of it...
+CROWD_RADIUS = 2.0
+#: ...that score at least this in its class.
+CROWD_SCORE = 0.05
 
 
 def viewing_rays(centres: np.ndarray, cam_centres: np.ndarray, cam_axes: np.ndarray) -> np.ndarray:
@@ -78,6 +89,23 @@ def frame_errors(outputs: list[dict], initial: np.ndarray, gt_boxes: np.ndarray,
     return found, along, across
 
 
+def frame_crowding(outputs: list[dict], gt_boxes: np.ndarray, gt_classes: np.ndarray):
+    """Per true object ``[M]`` of one frame: ``crowd``, the number of queries of its class whose
+    last-block centre lies within CROWD_RADIUS of it and scores at least CROWD_SCORE, and
+    ``best``, the best score of its class among all queries within CROWD_RADIUS (0 with none)."""
+    m = len(gt_boxes)
+    crowd, best = np.zeros(m, dtype=np.int64), np.zeros(m)
+    if not m or not len(outputs[-1]["boxes"]):
+        return crowd, best
+    scores = torch.sigmoid(outputs[-1]["logits"]).numpy()  # (q, c)
+    centres = outputs[-1]["boxes"][:, :2].numpy()
+    near = np.linalg.norm(centres[:, None, :] - gt_boxes[None, :, :2], axis=-1) <= CROWD_RADIUS  # (q, m)
+    mine = scores[:, gt_classes.astype(np.int64)]  # (q, m): each query's score in each object's class
+    crowd = (near & (mine >= CROWD_SCORE)).sum(axis=0)
+    best = np.where(near, mine, 0.0).max(axis=0)
+    return crowd, best
+
+
 def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v, axis=-1, keepdims=True).clip(1e-9)
 
@@ -98,6 +126,7 @@ def localisation_errors(model: Detector, logs: list[Log], priors_of, progress: b
         near = np.hypot(boxes[:, 0], boxes[:, 1]) <= MAX_RANGE
         boxes, classes = boxes[near], classes[near]
         found, along, across = frame_errors(outputs, trace.initial_reference.numpy(), boxes, classes, cams)
+        crowd, best = frame_crowding(outputs, boxes, classes)
         for k in range(len(boxes)):
             records.append(
                 {
@@ -106,14 +135,17 @@ def localisation_errors(model: Detector, logs: list[Log], priors_of, progress: b
                     "found": bool(found[k]),
                     "along": along[k],
                     "across": across[k],
+                    "crowd": int(crowd[k]),
+                    "best_score": float(best[k]),
                 }
             )
     return {"records": records, "summary": summarise(records, model.num_layers)}
 
 
 def summarise(records: list[dict], num_layers: int) -> dict:
-    """Per class: per distance band the number of objects, the fraction found, and the median
-    |along| and across error (m) of the last block; per layer (initial reference, blocks 1..L) the
+    """Per class: per distance band the number of objects, the fraction found, the median |along|
+    and across error (m) of the last block, and (for records that have them) the mean crowd and
+    median best score of :func:`frame_crowding`; per layer (initial reference, blocks 1..L) the
     median |along| and across over all found objects."""
     out = {}
     for c, name in enumerate(CLASS_NAMES):
@@ -129,6 +161,8 @@ def summarise(records: list[dict], num_layers: int) -> dict:
                     "found": len(got) / len(band) if band else float("nan"),
                     "along_m": _median([abs(r["along"][-1]) for r in got]),
                     "across_m": _median([r["across"][-1] for r in got]),
+                    "crowd": _mean([r["crowd"] for r in band if "crowd" in r]),
+                    "best_score": _median([r["best_score"] for r in band if "best_score" in r]),
                 }
             )
         got = [r for r in mine if r["found"]]
@@ -146,3 +180,7 @@ def summarise(records: list[dict], num_layers: int) -> dict:
 
 def _median(values: list[float]) -> float:
     return float(np.median(values)) if values else float("nan")
+
+
+def _mean(values: list[float]) -> float:
+    return float(np.mean(values)) if values else float("nan")

@@ -30,6 +30,12 @@ class SetCriterion(nn.Module):
     is all zeros; there is no background class) and ``weight_box * sum |code - encode(target)| *
     code_weights / N`` over the matched pairs, where N is the number of target boxes in the batch,
     at least 1.
+
+    ``spare_radius`` (metres per class, or None): an unmatched query whose box centre lies within
+    ``spare_radius[c]`` (BEV) of a target of class c takes no class-c loss. The duplicate
+    suppression after the decoder removes such a query anyway, so the loss need not push it down;
+    pushing it down is what makes the decoder score every one of several queries that converge on
+    one object lower (``model.detector.diagnosis``'s crowding).
     """
 
     def __init__(
@@ -41,8 +47,12 @@ class SetCriterion(nn.Module):
         code_weights: tuple[float, ...] = (1.0,) * CODE_SIZE,
         alpha: float = 0.25,
         gamma: float = 2.0,
+        spare_radius: tuple[float, ...] | None = None,
     ):
         super().__init__()
+        if spare_radius is not None and (len(spare_radius) != num_classes or min(spare_radius) < 0):
+            raise ValueError(f"spare_radius: expected {num_classes} radii >= 0, got {spare_radius}")
+        self.spare_radius = None if spare_radius is None else tuple(float(r) for r in spare_radius)
         if len(code_weights) != CODE_SIZE:
             raise ValueError(f"code_weights needs {CODE_SIZE} entries, got {len(code_weights)}")
         self.num_classes = num_classes
@@ -73,6 +83,10 @@ class SetCriterion(nn.Module):
         onehot = torch.zeros_like(logits)  # [B, Q, C]
         onehot[batch_idx, pred_idx, matched_classes.to(logits.device, torch.long)] = 1.0
         focal = sigmoid_focal_loss(logits, onehot, self.alpha, self.gamma)  # [B, Q, C]
+        if self.spare_radius is not None:
+            spared = self.spared(boxes.detach(), targets)  # [B, Q, C]
+            spared[batch_idx, pred_idx] = False  # a matched query is supervised in full
+            focal = focal.masked_fill(spared, 0.0)
         if valid is not None:
             focal = focal * valid[..., None].to(focal)
         loss_class = focal.sum() / num_boxes
@@ -81,6 +95,22 @@ class SetCriterion(nn.Module):
         l1 = (code[batch_idx, pred_idx] - target_code).abs() * self.code_weights.to(code)  # [K, 8]
         loss_box = l1.sum() / num_boxes
         return self.weight_class * loss_class, self.weight_box * loss_box
+
+    def spared(self, boxes: torch.Tensor, targets: list[dict[str, torch.Tensor]]) -> torch.Tensor:
+        """[B, Q, C] bool: query q's box centre (``boxes`` [B, Q, 7]) lies within
+        ``spare_radius[c]`` of a target of class c of its frame."""
+        B, Q, _ = boxes.shape
+        out = torch.zeros(B, Q, self.num_classes, dtype=torch.bool, device=boxes.device)
+        radius = torch.tensor(self.spare_radius, device=boxes.device)
+        for b, t in enumerate(targets):
+            classes = t["classes"].to(boxes.device, torch.long)
+            if not len(classes):
+                continue
+            centres = t["boxes"][:, :2].to(boxes)
+            near = torch.cdist(boxes[b, :, :2], centres) < radius[classes]  # [Q, M]
+            hits = near.to(boxes.dtype) @ nn.functional.one_hot(classes, self.num_classes).to(boxes.dtype)
+            out[b] = hits > 0
+        return out
 
     def forward(
         self, outputs: list[dict[str, torch.Tensor]], targets: list[dict[str, torch.Tensor]]

@@ -14,6 +14,7 @@ optimizer moments and the step.
 from __future__ import annotations
 
 import os
+import typing
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -40,7 +41,9 @@ class DetectorTrainConfig:
     metres) or seen by no camera are not targets; ``max_frames``: cap on training frames;
     ``batch_size``: frames per optimizer step and process; ``checkpoint_every``: steps;
     ``priors_source``: where the 2D priors came from (``backbone`` or the ground-truth ``oracle``),
-    recorded with the run."""
+    recorded with the run; ``spare_suppressed``: the class loss spares the unmatched queries that
+    the duplicate suppression would remove (``SetCriterion.spare_radius`` at
+    ``evaluation.NMS_RADIUS``)."""
 
     epochs: int = 12
     batch_size: int = 4
@@ -52,6 +55,10 @@ class DetectorTrainConfig:
     target_range: float = 60.0
     checkpoint_every: int = 200
     priors_source: str = "backbone"
+    spare_suppressed: bool = False
+
+    #: Fields added after runs were first written, with the value older run states meant.
+    ADDED_FIELDS: typing.ClassVar[dict[str, object]] = {"spare_suppressed": False}
 
 
 def seen_by_a_camera(frame) -> np.ndarray:
@@ -159,7 +166,10 @@ def train_detector(
     """
     torch.manual_seed(train.seed)
     model = PriorDETR3D(config).to(device)
-    criterion = SetCriterion(num_classes=config.num_classes).to(device)
+    from model.detector.evaluation import NMS_RADIUS  # evaluation imports this module
+
+    spare = NMS_RADIUS[: config.num_classes] if train.spare_suppressed else None
+    criterion = SetCriterion(num_classes=config.num_classes, spare_radius=spare).to(device)
     cameras_of: dict[int, dict] = {}
 
     def step_fn(ddp, optimizer, frames) -> float:
@@ -203,7 +213,9 @@ def fit(
     history: dict = {"loss": [], "epochs": [], "train_frames": len(items), "world_size": world}
     step = 0
     state_kind = STATE_KIND if kind == DETECTOR_KIND else f"{kind}-training-state"
-    resumed = resume_training_state(out / "last", state_kind, config, model, optimizer, asdict(train), HISTORY_KEYS)
+    resumed = resume_training_state(
+        out / "last", state_kind, config, model, optimizer, asdict(train), HISTORY_KEYS, train.ADDED_FIELDS
+    )
     if resumed is not None:
         step, history = resumed
     ddp = model
