@@ -29,7 +29,10 @@ def build_diagnosis(folder: Path, logs, priors_of, out: Path, variants: list[str
         "object: |along| (depth) and across, medians in metres. Crowd: the queries of the object's",
         "class within 2 m of it that score at least 0.05 (mean per object); best: the best score of",
         "any query within 2 m (median). Many queries on one object share its score: the set loss",
-        "makes one of them positive and the rest negative.",
+        "makes one of them positive and the rest negative. AP: AP at BEV IoU 0.1 on the objects of",
+        "the band (ground truth within 1 m of its edges ignored); a variant can win every band and",
+        "lose the AP over all distances when its scores rank one band's objects below another's",
+        "false positives.",
         "",
     ]
     curves = {}
@@ -37,14 +40,15 @@ def build_diagnosis(folder: Path, logs, priors_of, out: Path, variants: list[str
         model, _ = load_detector(shipped[variant])
         summary = localisation_errors(model, logs, priors_of, progress=True)["summary"]
         lines += [f"## {variant}", ""]
-        lines.append("| class | band (m) | objects | found | along (m) | across (m) | crowd | best |")
-        lines.append("|---|---|---:|---:|---:|---:|---:|---:|")
+        lines.append("| class | band (m) | objects | found | along (m) | across (m) | crowd | best | AP |")
+        lines.append("|---|---|---:|---:|---:|---:|---:|---:|---:|")
         for cls, s in summary.items():
             for b in s["bands"]:
                 lo, hi = b["band"]
                 lines.append(
                     f"| {cls} | {lo:.0f}-{hi:.0f} | {b['objects']} | {100 * b['found']:.0f} % | "
-                    f"{b['along_m']:.2f} | {b['across_m']:.2f} | {b['crowd']:.2f} | {b['best_score']:.2f} |"
+                    f"{b['along_m']:.2f} | {b['across_m']:.2f} | {b['crowd']:.2f} | {b['best_score']:.2f} | "
+                    f"{b.get('ap', float('nan')):.3f} |"
                 )
         lines += ["", "By decoder block (0: the initial reference point), all distances:", ""]
         header = " | ".join(str(r["layer"]) for r in summary["vehicle"]["layers"])

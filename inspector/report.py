@@ -25,6 +25,8 @@ from model.detector.variants import (
     ALL_PRIORS,
     ALL_VARIANTS,
     BASELINES,
+    DEPTH_GUIDED,
+    EXTENSIONS,
     OVERFIT,
     PAPER_VARIANTS,
     VANILLA,
@@ -90,19 +92,20 @@ def build_report(folder: Path, logs: list, cache: FeatureCache, out: Path) -> st
             f"| {steps} | {final} |"
         )
     lines.append("")
-    baselines = {b.name for b in BASELINES}
+    apart = {v.name for v in (*BASELINES, *EXTENSIONS)}  # in tables of their own
     for title, key in (
         ("Table 1: AP at BEV IoU 0.1", "ap_bev_iou_0.1"),
         ("Table 2: AP at 4 m centre distance", "ap_centre_4m"),
     ):
         lines += [f"## {title}", "", "| variant | VEHICLE | HUMAN |", "|---|---:|---:|"]
         for priors, f in figures.items():
-            if priors in baselines:
+            if priors in apart:
                 continue
             name = f"{priors} (lidar ablation)" if priors == ABLATION else priors
             lines.append(f"| {name} | {f[key]['vehicle']:.3f} | {f[key]['human']:.3f} |")
         lines.append("")
     lines += _table_3(figures)
+    lines += _depth_table(figures)
     histories = {p: h for p in OVERFIT if (h := overfit_history(folder, p)) is not None}
     lines += _paper_checks(figures, histories)
     lines += [
@@ -179,6 +182,35 @@ def _table_3(figures: dict) -> list[str]:
             f"| {label(v)} | {f['ap_bev_iou_0.1']['vehicle']:.3f} | {f['ap_bev_iou_0.1']['human']:.3f} "
             f"| {f['ap_centre_4m']['vehicle']:.3f} | {f['ap_centre_4m']['human']:.3f} "
             f"| {pv / 100:.3f} / {ph / 100:.3f} |"
+        )
+    return lines + [""]
+
+
+def _depth_table(figures: dict) -> list[str]:
+    """The depth-guided location priors against the paper's 5 m sampling (all priors)."""
+    title = "## Depth-guided location priors against the 5 m sampling"
+    if DEPTH_GUIDED not in figures:
+        return [title, "", "Not found: no depth-guided checkpoint was shipped.", ""]
+    lines = [
+        title,
+        "",
+        "Queries: mean per frame. Coverage: median distance (m) from each object to its nearest initial",
+        "reference point. Smearing: every query of the last block, per true object (as below).",
+        "",
+        "| decoder | queries | IoU 0.1 V | IoU 0.1 H | 4 m V | 4 m H | coverage V / H (m) | smearing | decoder ms |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for v in (ALL_PRIORS, DEPTH_GUIDED):
+        if v not in figures:
+            continue
+        f = figures[v]
+        queries = f["smearing_queries"]["queries"] / max(f["frames"], 1)
+        cov = f["coverage_m"]
+        lines.append(
+            f"| {label(v)} | {queries:.0f} | {f['ap_bev_iou_0.1']['vehicle']:.3f} | {f['ap_bev_iou_0.1']['human']:.3f} "
+            f"| {f['ap_centre_4m']['vehicle']:.3f} | {f['ap_centre_4m']['human']:.3f} "
+            f"| {cov['vehicle']['median']:.2f} / {cov['human']['median']:.2f} "
+            f"| {f['smearing_queries']['per_object']:.2f} | {f['decoder_ms']:.0f} |"
         )
     return lines + [""]
 

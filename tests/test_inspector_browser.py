@@ -319,3 +319,39 @@ def test_a_trace_file_is_a_variant_with_its_layers_rays_and_clickable_queries(ti
         wait_until(lambda: "2D source 0 (as the trace file numbers them), step 2" in view.query_tab.info.content)
         page.get_by_role("tab", name="Query").click()  # and the page shows it
         expect(page.get_by_text(re.compile("as the trace file numbers them"))).to_be_visible(timeout=TIMEOUT_MS)
+
+
+def test_the_single_camera_baseline_is_a_variant_whose_boxes_name_their_camera_and_pixel(tiny_log, tmp_path):
+    """The paper's Table 3 baseline beside a decoder: chosen as a variant, its boxes are drawn,
+    and a click on one names the camera and pixel it came from, on the page."""
+    import torch
+
+    from inspector import decoder_scene as ds
+    from model.checkpoint import save_checkpoint
+    from model.detector.single_camera import SINGLE_CAMERA_KIND, SingleCameraConfig, SingleCameraDetector
+    from model.detector.zoo import detector_path
+
+    zoo = write_small_zoo(tmp_path / "zoo", ("none",))
+    torch.manual_seed(0)
+    config = SingleCameraConfig(feature_channels=16, head_channels=16, per_camera=10)
+    save_checkpoint(
+        detector_path(zoo, "single-camera"), SINGLE_CAMERA_KIND, config, SingleCameraDetector(config).state_dict()
+    )
+    with inspector_in_chromium([str(tiny_log)], zoo) as (page, view):
+        assert view.shared.inspection.variants == ["none", "single-camera"]
+        view.set_variant("single-camera")
+        expect(page.get_by_text(re.compile(r"^single-camera baseline, layer 1:"))).to_be_visible(timeout=TIMEOUT_MS)
+        result = view.result()
+        refs, _ = ds.reference_points(result.trace, view.state.layer)
+        assert len(refs) == len(result.trace.origins) > 0
+        target = len(refs) // 2
+        view.pick_query(refs[target] + [0.0, 0.0, 30.0], np.array([0.0, 0.0, -1.0]))
+        wait_until(lambda: view.state.query >= 0)
+        q = view.state.query
+        u, v = result.trace.origins.pixel[q].tolist()
+        camera = read_log(tiny_log).rig.camera_names[int(result.trace.origins.camera[q])]
+        wait_until(lambda: f"pixel ({u:.0f}, {v:.0f}) of {camera}" in view.query_tab.info.content)
+        page.get_by_role("tab", name="Query").click()
+        expect(page.get_by_text(re.compile(rf"pixel \({u:.0f}, {v:.0f}\) of {camera}"))).to_be_visible(
+            timeout=TIMEOUT_MS
+        )

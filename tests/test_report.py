@@ -31,7 +31,7 @@ def test_report_writes_the_tables_the_checks_and_the_figures(tiny_log, tmp_path)
     save_checkpoint(tmp_path / "bb", BACKBONE_KIND, SMALL, MultiTaskBackbone(SMALL).state_dict())
     cache = FeatureCache(tmp_path / "cache", BackboneSource(tmp_path / "bb"))
     runs = tmp_path / "runs"
-    for priors in ("none", "feat", "feat,loc", "feat,loc,query", "feat,lidar"):
+    for priors in ("none", "feat", "feat,loc", "feat,loc,query", "feat,lidar", "feat,loc,depth,query"):
         train_detector([log], cache, run_folder(runs, priors), _config(priors), DetectorTrainConfig(epochs=1), False)
     for priors in ("none", "feat,loc,query"):
         out = run_folder(runs, priors, overfit=True)
@@ -43,12 +43,20 @@ def test_report_writes_the_tables_the_checks_and_the_figures(tiny_log, tmp_path)
     assert sorted(p.name for p in shipped.iterdir()) == sorted(
         [
             f"detector-{v}.{ext}"
-            for v in ("none", "feat", "feat-loc", "feat-loc-query", "feat-lidar", "single-camera")
+            for v in (
+                "none",
+                "feat",
+                "feat-loc",
+                "feat-loc-query",
+                "feat-lidar",
+                "feat-loc-depth-query",
+                "single-camera",
+            )
             for ext in ("json", "safetensors")
         ]
         + ["overfit-none.json", "overfit-feat-loc-query.json"]
     )
-    assert len(written) == 8
+    assert len(written) == 9
     (shipped / "detector-feat-lidar.json").unlink()  # a missing variant is reported, not skipped silently
     text = build_report(shipped, [log], cache, tmp_path / "docs" / "results.md")
     assert "## Table 1: AP at BEV IoU 0.1" in text and "## Table 2: AP at 4 m centre distance" in text
@@ -57,5 +65,8 @@ def test_report_writes_the_tables_the_checks_and_the_figures(tiny_log, tmp_path)
     table_3 = text.split("## Table 3")[1].split("##")[0]
     assert "| single-camera baseline |" in table_3 and "| +feat +loc +query |" in table_3
     assert "single-camera" not in text.split("## Table 1")[1].split("## Table 3")[0]  # not a decoder variant
+    depth = text.split("## Depth-guided location priors")[1].split("##")[0]
+    assert "| +feat +loc (depth-guided) +query |" in depth and "| +feat +loc +query |" in depth
+    assert "depth" not in text.split("## Table 1")[1].split("## Table 3")[0]  # a table of its own
     for png in ("results-pr-vehicle.png", "results-pr-human.png", "results-learning-curves.png"):
         assert (tmp_path / "docs" / png).read_bytes()[:4] == b"\x89PNG"

@@ -15,6 +15,12 @@ whose last-block centre lies within ``CROWD_RADIUS`` of it with a score of at le
 set loss makes one query of each object positive and every other one negative, so where several
 queries converge on one object (location priors give it one ray from every camera that sees it,
 and twelve queries along each) the decoder learns to score all of them lower.
+
+AP per distance band (:func:`band_aps`) is the paper's AP at BEV IoU 0.1 on the objects of one
+band: ground truth within ``BAND_MARGIN`` of the band's edges is ignored (a prediction matched to
+it counts neither way), predictions more than ``BAND_MARGIN`` outside the band are left out. A
+variant can win every band and still lose the AP over all distances, when its scores rank the
+objects of one band below the false positives of another.
 """
 
 from __future__ import annotations
@@ -26,8 +32,9 @@ from tqdm import tqdm
 from model.classes import CLASS_NAMES
 from model.data.log import Log
 from model.detector.decoder import camera_tensors
+from model.detector.evaluation import postprocess
 from model.detector.interface import Detector, run_on_frame
-from model.detector.metrics3d import MAX_RANGE
+from model.detector.metrics3d import MAX_RANGE, ap_bev_iou
 from model.detector.training import seen_by_a_camera
 
 #: Distance bands (BEV metres from the ego origin) of the tables.
@@ -40,6 +47,8 @@ FOUND_DISTANCE = 4.0
 CROWD_RADIUS = 2.0
 #: ...that score at least this in its class.
 CROWD_SCORE = 0.05
+#: AP per band ignores the ground truth this close (metres) outside a band's edges.
+BAND_MARGIN = 1.0
 
 
 def viewing_rays(centres: np.ndarray, cam_centres: np.ndarray, cam_axes: np.ndarray) -> np.ndarray:
@@ -106,6 +115,23 @@ def frame_crowding(outputs: list[dict], gt_boxes: np.ndarray, gt_classes: np.nda
     return crowd, best
 
 
+def band_aps(predictions: list[tuple], truths: list[tuple], bands=DISTANCE_BANDS) -> list[np.ndarray]:
+    """AP at BEV IoU 0.1 per class ``[C]`` for each band of ``bands`` (module docstring):
+    ``predictions`` per frame ``(boxes [N, 7], scores [N], classes [N])`` after post-processing,
+    ``truths`` per frame ``(boxes [M, 7], classes [M])``."""
+    out = []
+    for lo, hi in bands:
+        kept_preds, kept_truths = [], []
+        for (boxes, scores, classes), (gt_boxes, gt_classes) in zip(predictions, truths, strict=True):
+            rp, rg = np.hypot(boxes[:, 0], boxes[:, 1]), np.hypot(gt_boxes[:, 0], gt_boxes[:, 1])
+            p = (rp >= lo - BAND_MARGIN) & (rp < hi + BAND_MARGIN)
+            g = (rg >= lo - BAND_MARGIN) & (rg < hi + BAND_MARGIN)
+            kept_preds.append((boxes[p], scores[p], classes[p]))
+            kept_truths.append((gt_boxes[g], gt_classes[g], ~((rg[g] >= lo) & (rg[g] < hi))))
+        out.append(ap_bev_iou(kept_preds, kept_truths)["ap"])
+    return out
+
+
 def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v, axis=-1, keepdims=True).clip(1e-9)
 
@@ -117,7 +143,7 @@ def localisation_errors(model: Detector, logs: list[Log], priors_of, progress: b
     ``along`` / ``across`` ``[1 + L]`` (initial reference point, then each block); and the summary
     of :func:`summarise`.
     """
-    records = []
+    records, predictions, truths = [], [], []
     for frame in tqdm([fr for log in logs for fr in log.frames], desc="diagnose", disable=not progress, leave=False):
         cams = camera_tensors(frame.rig)
         outputs, trace = run_on_frame(model, frame, priors_of(frame), trace=True, cameras=cams)
@@ -127,6 +153,9 @@ def localisation_errors(model: Detector, logs: list[Log], priors_of, progress: b
         boxes, classes = boxes[near], classes[near]
         found, along, across = frame_errors(outputs, trace.initial_reference.numpy(), boxes, classes, cams)
         crowd, best = frame_crowding(outputs, boxes, classes)
+        pred = postprocess(outputs[-1]["logits"], outputs[-1]["boxes"])
+        predictions.append((pred["boxes"], pred["scores"], pred["classes"]))
+        truths.append((boxes, classes))
         for k in range(len(boxes)):
             records.append(
                 {
@@ -139,7 +168,11 @@ def localisation_errors(model: Detector, logs: list[Log], priors_of, progress: b
                     "best_score": float(best[k]),
                 }
             )
-    return {"records": records, "summary": summarise(records, model.num_layers)}
+    summary = summarise(records, model.num_layers)
+    for band, aps in enumerate(band_aps(predictions, truths)):
+        for c, name in enumerate(CLASS_NAMES):
+            summary[name]["bands"][band]["ap"] = float(aps[c])
+    return {"records": records, "summary": summary}
 
 
 def summarise(records: list[dict], num_layers: int) -> dict:

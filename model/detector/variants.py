@@ -56,16 +56,20 @@ TABLE: tuple[Variant, ...] = (
 )
 PAPER_VARIANTS: tuple[str, ...] = tuple(v.name for v in TABLE if not v.ablation)
 ALL_VARIANTS: tuple[str, ...] = tuple(v.name for v in TABLE)
+#: Decoder variants past the paper, shipped and shown when their run is there: the depth-guided
+#: location priors (the paper's future work), six points a ray, half the 5 m sampling's queries.
+DEPTH_GUIDED = "feat,loc,depth,query"
+EXTENSIONS: tuple[Variant, ...] = (Variant(DEPTH_GUIDED, "+feat +loc (depth-guided) +query"),)
 #: Detectors beside the decoder: the paper's single-camera baseline (Table 3). Shown and shipped
 #: when their checkpoint is there; they have no priors to toggle.
 BASELINES: tuple[Variant, ...] = (Variant("single-camera", "single-camera baseline"),)
 #: Everything a shipped folder may hold, in the order the inspector lists it.
-SHOWN_VARIANTS: tuple[str, ...] = ALL_VARIANTS + tuple(v.name for v in BASELINES)
+SHOWN_VARIANTS: tuple[str, ...] = ALL_VARIANTS + tuple(v.name for v in (*EXTENSIONS, *BASELINES))
 #: The overfitting runs of the paper's Sec. IV-D (Fig. 5): vanilla and all priors.
 OVERFIT: tuple[str, ...] = (VANILLA, ALL_PRIORS)
 
-_BY_NAME = {v.name: v for v in TABLE}
-_LABELS = {v.name: v.label for v in (*TABLE, *BASELINES)}
+_BY_NAME = {v.name: v for v in (*TABLE, *EXTENSIONS)}
+_LABELS = {v.name: v.label for v in (*TABLE, *EXTENSIONS, *BASELINES)}
 
 
 def slug(name: str) -> str:

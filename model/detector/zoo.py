@@ -14,7 +14,7 @@ from pathlib import Path
 
 from model.atomic import atomic_write_text
 from model.checkpoint import checkpoint_paths, save_half_copy
-from model.detector.variants import ALL_VARIANTS, BASELINES, OVERFIT, SHOWN_VARIANTS, slug
+from model.detector.variants import ALL_VARIANTS, BASELINES, EXTENSIONS, OVERFIT, SHOWN_VARIANTS, slug
 from model.errors import UserError
 from model.jsonio import parse_json
 
@@ -61,10 +61,10 @@ def ship(runs: str | Path, dest: str | Path) -> list[Path]:
         if not checkpoint_paths(source)[1].is_file():
             raise UserError(f"{source}.json: expected the finished run of --priors {priors}")
         written.append(save_half_copy(source, detector_path(dest, priors)))
-    for baseline in BASELINES:  # shipped when trained
-        source = run_folder(runs, baseline.name) / "detector"
+    for extra in (*EXTENSIONS, *BASELINES):  # shipped when trained
+        source = run_folder(runs, extra.name) / "detector"
         if checkpoint_paths(source)[1].is_file():
-            written.append(save_half_copy(source, detector_path(dest, baseline.name)))
+            written.append(save_half_copy(source, detector_path(dest, extra.name)))
     for priors in OVERFIT:
         meta = checkpoint_paths(run_folder(runs, priors, overfit=True) / "detector")[1]
         if not meta.is_file():
