@@ -5,7 +5,8 @@
 # docs/results.md.
 # Every stage resumes: finished logs are kept, training runs continue from runs/*/last.
 # On 2 cores: data about 25 min, backbone about 70 min, cache 5 min, decoders and the baseline
-# about 3 h 40 min (eight epochs a variant, 60 rays; docs/detector.md): about 5 h 20 min in all.
+# about 4 h 50 min (eight epochs a variant, 60 rays, and the two depth-guided runs; docs/detector.md):
+# about 6 h 30 min in all.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/bootstrap.sh
