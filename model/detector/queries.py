@@ -72,11 +72,8 @@ def ray_reference_points(
     depths = torch.arange(1, int(max_depth / step + 1e-6) + 1, dtype=torch.float32, device=device) * step  # (s,)
     cam, det, uv = best_detections(detections, max_rays, device)
     if not len(cam):
-        none = torch.zeros(0, dtype=torch.long)
-        return torch.zeros(0, 3, device=device), _ray_origins(none, none, 0)
-    rays_ego, origins = _rays(uv, cam, K, T_ego_cam)
-    points = origins[:, None, :] + depths[None, :, None] * rays_ego[:, None, :]  # (r, s, 3)
-    return points.reshape(-1, 3), _ray_origins(cam.cpu(), det.cpu(), len(depths))
+        return _no_rays(device)
+    return _points_on_rays(uv, cam, det, K, T_ego_cam, depths.expand(len(cam), -1))
 
 
 def best_detections(
@@ -176,16 +173,27 @@ def depth_reference_points(
     device = K.device
     cam, det, uv = best_detections(detections, max_rays, device)
     if not len(cam):
-        none = torch.zeros(0, dtype=torch.long)
-        return torch.zeros(0, 3, device=device), _ray_origins(none, none, 0)
+        return _no_rays(device)
     per_camera = [box_depths(d, depth[c], image_size) if len(d) else None for c, d in enumerate(detections)]
     d = torch.stack([per_camera[c][0][k] for c, k in zip(cam.tolist(), det.tolist())]).to(device)  # (r,)
     spread = torch.stack([per_camera[c][1][k] for c, k in zip(cam.tolist(), det.tolist())]).to(device)
     offsets = depth_offsets(points).to(device)
     depths = (d[:, None] + spread[:, None] * offsets[None, :]).clamp(1.0, max_depth)  # (r, points)
+    return _points_on_rays(uv, cam, det, K, T_ego_cam, depths)
+
+
+def _points_on_rays(uv, cam, det, K, T_ego_cam, depths: torch.Tensor) -> tuple[torch.Tensor, QueryOrigins]:
+    """Reference points ``[R * S, 3]`` at z-depths ``depths`` [R, S] along the rays through the
+    pixels ``uv`` [R, 2] of cameras ``cam`` [R] (detection ``det`` [R] there), and their origins."""
     rays_ego, origins = _rays(uv, cam, K, T_ego_cam)
-    pts = origins[:, None, :] + depths[:, :, None] * rays_ego[:, None, :]  # (r, points, 3)
-    return pts.reshape(-1, 3), _ray_origins(cam.cpu(), det.cpu(), points)
+    points = origins[:, None, :] + depths[:, :, None] * rays_ego[:, None, :]  # (r, s, 3)
+    return points.reshape(-1, 3), _ray_origins(cam.cpu(), det.cpu(), depths.shape[1])
+
+
+def _no_rays(device) -> tuple[torch.Tensor, QueryOrigins]:
+    """No reference points and no origins: a frame without 2D detections."""
+    none = torch.zeros(0, dtype=torch.long)
+    return torch.zeros(0, 3, device=device), _ray_origins(none, none, 0)
 
 
 def _ray_origins(cam: torch.Tensor, det: torch.Tensor, steps: int) -> QueryOrigins:
