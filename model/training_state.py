@@ -63,4 +63,4 @@ def resume_training_state(
         raise UserError(f"{checkpoint_paths(path)[1]}: a run with another configuration is in this folder")
     load_module_state(model, {k[6:]: v for k, v in tensors.items() if k.startswith("model.")}, path)
     optimizer_from_tensors(optimizer, tensors, doc["history"]["optimizer"])
-    return int(doc["history"]["step"]), {k: doc["history"][k] for k in history_keys}
+    return int(doc["history"]["step"]), {k: doc["history"][k] for k in history_keys if k in doc["history"]}

@@ -4,9 +4,9 @@
 # the single-camera baseline, then ships the checkpoints into sample_logs/checkpoints and rewrites
 # docs/results.md.
 # Every stage resumes: finished logs are kept, training runs continue from runs/*/last.
-# On 2 cores: data about 25 min, backbone about 70 min, cache 5 min, decoders and the baseline
-# about 4 h 50 min (eight epochs a variant, 60 rays, and the two depth-guided runs; docs/detector.md):
-# about 6 h 30 min in all.
+# On 2 cores: data about 15 min, backbone about 70 min, cache 5 min, decoders and the baseline
+# about 4 h 50 min (eight epochs a variant, 60 rays, and the two depth-guided runs; docs/detector.md),
+# the sparing epoch of the seven decoders about 45 min: about 7 h in all.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/bootstrap.sh
@@ -28,20 +28,28 @@ $P train-backbone --logs data/train --val-logs data/val --epochs 5 --out runs/ba
 # than one run on two threads). Each run logs to runs/<run>/train.log.
 $P cache --logs data/train data/val data/test
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
-running=0
-while read -r line; do
-    run=$(sed 's/.*--out \([^ ]*\).*/\1/' <<< "$line")
-    mkdir -p "$run"
-    echo "priorlens train $line  (log: $run/train.log)"
-    # shellcheck disable=SC2086  # the line holds several flags
-    $P train --logs data/train $line > "$run/train.log" 2>&1 &
-    running=$((running + 1))
-    if ((running == 2)); then
-        wait -n
-        running=$((running - 1))
-    fi
-done < scripts/decoder_runs.txt
-wait
+queue() {  # a file of `priorlens train` flag lines, two runs at a time
+    local running=0 line run
+    while read -r line; do
+        run=$(sed 's/.*--out \([^ ]*\).*/\1/' <<< "$line")
+        mkdir -p "$run"
+        echo "priorlens train $line  (log: $run/train.log)"
+        # shellcheck disable=SC2086  # the line holds several flags
+        $P train --logs data/train $line >> "$run/train.log" 2>&1 &
+        running=$((running + 1))
+        if ((running == 2)); then
+            wait -n
+            running=$((running - 1))
+        fi
+    done < "$1"
+    wait
+}
+# Stage 1: every decoder from scratch with the plain set loss (runs/plain/*), the overfitting runs
+# and the single-camera baseline. Stage 2: one epoch more of each decoder with the class loss
+# sparing the queries the duplicate suppression removes (--spare-suppressed, docs/detector.md,
+# "Crowding"), into the run folders that are shipped.
+queue scripts/decoder_runs.txt
+queue scripts/finetune_runs.txt
 unset OMP_NUM_THREADS MKL_NUM_THREADS
 
 .venv/bin/python scripts/ship_detectors.py runs sample_logs/checkpoints

@@ -74,6 +74,33 @@ def test_checkpoint_that_does_not_fit_the_config_fails_in_one_line(tiny_log, tmp
     assert "\n" not in str(e.value)
 
 
+def test_a_fine_tuning_stage_starts_from_the_checkpoint_and_continues_its_history(tiny_log, tmp_path):
+    from model.errors import UserError
+
+    log = read_log(tiny_log)
+    oracle = OracleSource(stand_in_features)
+    config = small_config("feat,loc")
+    first, model = train_detector([log], oracle, tmp_path / "a", config, DetectorTrainConfig(epochs=2), progress=False)
+    frames = len(log.frames)
+    stage = DetectorTrainConfig(
+        epochs=1, lr=1e-9, warmup_steps=1, spare_suppressed=True, init=str(tmp_path / "a/detector")
+    )
+    path, tuned = train_detector([log], oracle, tmp_path / "b", config, stage, progress=False)
+    # With a vanishing learning rate the stage leaves the weights where the checkpoint had them.
+    for (name, a), b in zip(model.state_dict().items(), tuned.state_dict().values()):
+        assert torch.allclose(a, b, atol=1e-5), name
+    history = load_detector(path)[1]["history"]
+    steps = -(-frames // 4)
+    assert history["init"]["epoch"] == 2 and history["init"]["step"] == 2 * steps
+    assert [e["epoch"] for e in history["epochs"]] == [1, 2, 3]
+    assert history["loss"][-1]["step"] == 3 * steps and history["loss"][-1]["epoch"] == 3
+    assert history["train_config"]["init"] == str(tmp_path / "a/detector")
+    # Another variant's checkpoint is refused in one line, naming it.
+    with pytest.raises(UserError, match="another configuration") as e:
+        train_detector([log], oracle, tmp_path / "c", small_config("feat"), stage, progress=False)
+    assert str(checkpoint_paths(first)[1]) in str(e.value) and "\n" not in str(e.value)
+
+
 def _ddp_worker(rank: int, world: int, port: int, log_dir: str, out: str, result: str) -> None:
     os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), WORLD_SIZE=str(world), RANK=str(rank))
     torch.set_num_threads(1)

@@ -45,3 +45,33 @@ def test_one_toggle_away_lists_the_variants_a_single_checkbox_reaches():
     assert one_toggle_away("feat", shipped) == ["none", "feat,loc", "feat,lidar"]
     assert one_toggle_away("feat,loc", shipped) == ["feat", "feat,loc,query"]
     assert one_toggle_away("feat", ["feat", "none"]) == ["none"]  # only what has a checkpoint
+
+
+def _run_lines(name: str) -> list[list[str]]:
+    from pathlib import Path
+
+    text = (Path(__file__).parent.parent / "scripts" / name).read_text()
+    return [line.split() for line in text.splitlines() if line.strip()]
+
+
+def test_the_retrain_schedule_parses_and_ships_every_variant_from_its_sparing_stage():
+    from inspector.cli import build_parser
+    from model.detector.variants import ALL_VARIANTS, EXTENSIONS, OVERFIT
+    from model.detector.zoo import run_folder
+
+    parser = build_parser()
+    stage1 = [parser.parse_args(["train", "--logs", "data/train", *line]) for line in _run_lines("decoder_runs.txt")]
+    stage2 = [parser.parse_args(["train", "--logs", "data/train", *line]) for line in _run_lines("finetune_runs.txt")]
+    first = {a.out: a for a in stage1}
+    shipped = {a.out: a for a in stage2}
+    # Every decoder the zoo ships (and the depth-guided extension) comes out of the sparing stage...
+    for priors in (*ALL_VARIANTS, *(v.name for v in EXTENSIONS)):
+        assert str(run_folder("runs", priors)) in shipped, priors
+    for priors in OVERFIT:
+        assert str(run_folder("runs", priors, overfit=True)) in first, priors
+    # ...which starts from a stage-1 run of the same variant and configuration, trained plain.
+    for a in stage2:
+        assert a.spare_suppressed and a.epochs == 1
+        source = first[a.init.removesuffix("/detector")]
+        assert not source.spare_suppressed and not source.init
+        assert (source.priors, source.depth_points, source.max_rays) == (a.priors, a.depth_points, a.max_rays)

@@ -64,6 +64,11 @@ def add_train(sub: argparse._SubParsersAction) -> None:
         "--spare-suppressed", action="store_true",
         help="the class loss spares unmatched queries the duplicate suppression would remove (--model decoder)",
     )  # fmt: skip
+    p.add_argument(
+        "--init", default="", metavar="CHECKPOINT",
+        help="start from this finished checkpoint's weights (same variant and configuration): a fine-tuning "
+        "stage with a fresh optimizer and schedule, its learning history continued",
+    )  # fmt: skip
     p.set_defaults(func=run_train)
 
 
@@ -120,6 +125,7 @@ def run_train(a: argparse.Namespace) -> int:
         seed=a.seed,
         priors_source=source,
         spare_suppressed=a.spare_suppressed,
+        init=a.init,
     )
     if a.model == "decoder":
         path, _ = train_detector(logs, priors_of, Path(a.out), config, train, device=device)

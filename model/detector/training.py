@@ -23,7 +23,7 @@ import torch
 import torch.distributed as dist
 from tqdm import tqdm
 
-from model.checkpoint import build_for_weights, checkpoint_paths, read_checkpoint, save_checkpoint
+from model.checkpoint import build_for_weights, checkpoint_paths, load_module_state, read_checkpoint, save_checkpoint
 from model.data.log import Log
 from model.detector.decoder import DetectorConfig, FrameInputs, PriorDETR3D, camera_tensors
 from model.detector.losses import SetCriterion
@@ -32,7 +32,7 @@ from model.training_state import resume_training_state, save_training_state, war
 
 DETECTOR_KIND = "detector"
 STATE_KIND = "detector-training-state"
-HISTORY_KEYS = ("loss", "epochs", "train_frames", "world_size")
+HISTORY_KEYS = ("loss", "epochs", "train_frames", "world_size", "init")
 
 
 @dataclass(frozen=True)
@@ -43,7 +43,9 @@ class DetectorTrainConfig:
     ``priors_source``: where the 2D priors came from (``backbone`` or the ground-truth ``oracle``),
     recorded with the run; ``spare_suppressed``: the class loss spares the unmatched queries that
     the duplicate suppression would remove (``SetCriterion.spare_radius`` at
-    ``evaluation.NMS_RADIUS``)."""
+    ``evaluation.NMS_RADIUS``); ``init``: a finished checkpoint of the same configuration whose
+    weights the run starts from (a fine-tuning stage: fresh optimizer and schedule, its history
+    continued; "" trains from scratch)."""
 
     epochs: int = 12
     batch_size: int = 4
@@ -56,9 +58,10 @@ class DetectorTrainConfig:
     checkpoint_every: int = 200
     priors_source: str = "backbone"
     spare_suppressed: bool = False
+    init: str = ""
 
     #: Fields added after runs were first written, with the value older run states meant.
-    ADDED_FIELDS: typing.ClassVar[dict[str, object]] = {"spare_suppressed": False}
+    ADDED_FIELDS: typing.ClassVar[dict[str, object]] = {"spare_suppressed": False, "init": ""}
 
 
 def seen_by_a_camera(frame) -> np.ndarray:
@@ -218,6 +221,10 @@ def fit(
     )
     if resumed is not None:
         step, history = resumed
+    elif train.init:
+        history.update(start_from(model, kind, config, train.init))
+    # A fine-tuning stage counts its steps and epochs on from those of the checkpoint it started from.
+    step0, epoch0 = (history["init"]["step"], history["init"]["epoch"]) if history.get("init") else (0, 0)
     ddp = model
     if world > 1:
         ids = [torch.cuda.current_device()] if device == "cuda" else None
@@ -227,7 +234,7 @@ def fit(
     model.train()
     while step < total:
         epoch = step // per_epoch
-        g = torch.Generator().manual_seed(train.seed + epoch)  # the same order on every rank
+        g = torch.Generator().manual_seed(train.seed + epoch0 + epoch)  # the same order on every rank
         order = torch.randperm(len(items), generator=g).tolist()
         mine = order[rank::world][:per_rank]
         batches = [mine[i : i + train.batch_size] for i in range(0, per_rank, train.batch_size)]
@@ -240,12 +247,13 @@ def fit(
             count += 1
             bar.update(1)
             if count == 25 or (count and step % per_epoch == 0):  # every 25 steps and at each epoch's end
-                history["loss"].append({"step": step, "epoch": step / per_epoch, "total": running / count})
+                at = {"step": step0 + step, "epoch": epoch0 + step / per_epoch}
+                history["loss"].append({**at, "total": running / count})
                 bar.set_postfix(loss=f"{running / count:.3f}")
                 running, count = 0.0, 0
             if rank == 0 and (step % train.checkpoint_every == 0 or step % per_epoch == 0):
                 if step % per_epoch == 0:
-                    history["epochs"].append({"epoch": step // per_epoch, "step": step})
+                    history["epochs"].append({"epoch": epoch0 + step // per_epoch, "step": step0 + step})
                 save_training_state(out / "last", state_kind, config, model, optimizer, step, asdict(train), history)
             if step >= total:
                 break
@@ -257,6 +265,21 @@ def fit(
     if world > 1:
         dist.barrier()
     return checkpoint_paths(final)[0], model.cpu()
+
+
+def start_from(model: torch.nn.Module, kind: str, config, path: str) -> dict:
+    """Load the weights of the finished checkpoint ``path`` (``--init``) into ``model``; it must be
+    of ``kind`` and of ``config``. Returns the history the run continues: the checkpoint's losses
+    and epochs, and ``init`` (the checkpoint, its weights' hash, its last step and epoch)."""
+    saved, tensors, doc = read_checkpoint(path, kind, type(config))
+    meta = checkpoint_paths(path)[1]
+    if saved != config:
+        raise UserError(f"--init: {meta} is a checkpoint of another configuration than this run's")
+    load_module_state(model, tensors, meta)
+    before = doc.get("history", {})
+    epochs = before.get("epochs") or [{"epoch": 0, "step": 0}]
+    init = {"checkpoint": str(path), "weights_sha256": doc["weights_sha256"], **epochs[-1]}
+    return {"loss": list(before.get("loss", [])), "epochs": list(before.get("epochs", [])), "init": init}
 
 
 def load_detector(path: str | Path):
