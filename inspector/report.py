@@ -106,6 +106,7 @@ def build_report(folder: Path, logs: list, cache: FeatureCache, out: Path) -> st
         lines.append("")
     lines += _table_3(figures)
     lines += _depth_table(figures)
+    lines += _data_scale(out.parent)
     histories = {p: h for p in OVERFIT if (h := overfit_history(folder, p)) is not None}
     lines += _paper_checks(figures, histories)
     lines += [
@@ -212,6 +213,72 @@ def _depth_table(figures: dict) -> list[str]:
             f"| {cov['vehicle']['median']:.2f} / {cov['human']['median']:.2f} "
             f"| {f['smearing_queries']['per_object']:.2f} | {f['decoder_ms']:.0f} |"
         )
+    return lines + [""]
+
+
+#: Written by scripts/data_scale.py beside the report: the figures of the data-scale runs.
+DATA_SCALE = "data-scale.json"
+
+
+def _data_scale(folder: Path) -> list[str]:
+    """The data-scale experiment (paper Sec. IV-E): AP against training frames for vanilla and all
+    priors, from ``folder/data-scale.json``, as a table, the gap per size and a plot."""
+    from model.jsonio import parse_json
+
+    title = "## Data scale: AP against training frames"
+    path = folder / DATA_SCALE
+    if not path.is_file():
+        return [title, "", f"Not measured: no {DATA_SCALE} (scripts/data_scale.py).", ""]
+    doc = parse_json(path.read_bytes(), path)
+    by = {(r["variant"], r["train_frames"]): r for r in doc.get("points", [])}
+    sizes = sorted({n for v, n in by if all((w, n) in by for w in (VANILLA, ALL_PRIORS))})
+    lines = [
+        title,
+        "",
+        f"Vanilla and all priors trained on the first worlds of the training preset (`priorlens train "
+        f"--max-logs`, the same epochs, so fewer steps), evaluated on {doc.get('test_frames')} frames of "
+        f"the test preset (scripts/data_scale.py, `{DATA_SCALE}`). Gap: all priors minus vanilla, AP points.",
+        "",
+        "| training frames | variant | IoU 0.1 V | IoU 0.1 H | 4 m V | 4 m H | gap IoU 0.1 V | gap 4 m H |",
+        "|---:|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for n in sizes:
+        gap_v = by[(ALL_PRIORS, n)]["ap_bev_iou_0.1"]["vehicle"] - by[(VANILLA, n)]["ap_bev_iou_0.1"]["vehicle"]
+        gap_h = by[(ALL_PRIORS, n)]["ap_centre_4m"]["human"] - by[(VANILLA, n)]["ap_centre_4m"]["human"]
+        for v in (VANILLA, ALL_PRIORS):
+            r = by[(v, n)]
+            i, c = r["ap_bev_iou_0.1"], r["ap_centre_4m"]
+            gaps = f"{100 * gap_v:+.1f} | {100 * gap_h:+.1f}" if v == ALL_PRIORS else " | "
+            lines.append(
+                f"| {n} | {label(v)} | {i['vehicle']:.3f} | {i['human']:.3f} | {c['vehicle']:.3f} | {c['human']:.3f} "
+                f"| {gaps} |"
+            )
+    if len(sizes) > 1:
+        lo, hi = sizes[0], sizes[-1]
+
+        def ap(v, n):
+            return 100 * by[(v, n)]["ap_bev_iou_0.1"]["vehicle"]
+
+        g_lo, g_hi = ap(ALL_PRIORS, lo) - ap(VANILLA, lo), ap(ALL_PRIORS, hi) - ap(VANILLA, hi)
+        lines += [
+            "",
+            f"- With {hi / lo:.0f}x the training frames ({lo} to {hi}) all priors gains "
+            f"{ap(ALL_PRIORS, hi) - ap(ALL_PRIORS, lo):+.1f} vehicle AP points at IoU 0.1 and vanilla "
+            f"{ap(VANILLA, hi) - ap(VANILLA, lo):+.1f}; the gap goes from {g_lo:+.1f} to {g_hi:+.1f} points "
+            f"({'shrinks' if abs(g_hi) < abs(g_lo) else 'does not shrink'}). The paper: 20x more data adds about "
+            "1.5 AP to all priors, the 2D priors making up for much of the data.",
+        ]
+    series = {}
+    for v in (VANILLA, ALL_PRIORS):
+        for key, cls, name in (("ap_bev_iou_0.1", "vehicle", "IoU0.1 V"), ("ap_centre_4m", "human", "4m H")):
+            x = np.array(sizes, float)
+            series[f"{v} {name}"] = (x, np.array([by[(v, n)][key][cls] for n in sizes]))
+    if sizes:
+        atomic_write_bytes(
+            folder / "results-data-scale.png",
+            png_bytes(line_plot(series, "AP against training frames (x frames)", log_y=False)),
+        )
+        lines += ["", "![AP against training frames](results-data-scale.png)"]
     return lines + [""]
 
 

@@ -265,6 +265,7 @@ def test_a_config_that_asks_for_a_huge_model_is_refused_before_allocating(checkp
         ["export", "sample_logs", "--format", "gif", "--out", "x"],
         ["train", "--priors", "feat,query", "--logs", "sample_logs", "--out", "x"],
         ["train", "--priors", "feat,loc", "--logs", "sample_logs", "--out", "x", "--max-rays", "0"],
+        ["train", "--priors", "feat,loc", "--logs", "sample_logs", "--out", "x", "--max-logs", "-1"],
         ["info", "/no/such/log"],
     ],
 )

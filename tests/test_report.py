@@ -70,3 +70,27 @@ def test_report_writes_the_tables_the_checks_and_the_figures(tiny_log, tmp_path)
     assert "depth" not in text.split("## Table 1")[1].split("## Table 3")[0]  # a table of its own
     for png in ("results-pr-vehicle.png", "results-pr-human.png", "results-learning-curves.png"):
         assert (tmp_path / "docs" / png).read_bytes()[:4] == b"\x89PNG"
+
+
+def test_the_data_scale_section_gives_each_size_the_gap_and_a_plot(tmp_path):
+    import json
+
+    from inspector.report import DATA_SCALE, _data_scale
+
+    def point(variant, frames, v, h4):
+        return {
+            "variant": variant, "train_frames": frames,
+            "ap_bev_iou_0.1": {"vehicle": v, "human": 0.01}, "ap_centre_4m": {"vehicle": 0.5, "human": h4},
+        }  # fmt: skip
+
+    assert "Not measured" in "\n".join(_data_scale(tmp_path))
+    points = [point("none", 400, 0.30, 0.20), point("feat,loc,query", 400, 0.50, 0.45)]
+    points += [point("none", 1600, 0.45, 0.30), point("feat,loc,query", 1600, 0.60, 0.55)]
+    points.append(point("none", 800, 0.40, 0.25))  # vanilla alone at a size: no gap, no row
+    (tmp_path / DATA_SCALE).write_text(json.dumps({"test_frames": 320, "points": points}))
+    text = "\n".join(_data_scale(tmp_path))
+    assert "| 400 | +feat +loc +query | 0.500 | 0.010 | 0.500 | 0.450 | +20.0 | +25.0 |" in text
+    assert "| 1600 | +feat +loc +query | 0.600 | 0.010 | 0.500 | 0.550 | +15.0 | +25.0 |" in text
+    assert "| 800 |" not in text
+    assert "all priors gains +10.0" in text and "vanilla +15.0" in text and "+20.0 to +15.0 points (shrinks)" in text
+    assert (tmp_path / "results-data-scale.png").read_bytes()[:4] == b"\x89PNG"

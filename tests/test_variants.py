@@ -74,4 +74,5 @@ def test_the_retrain_schedule_parses_and_ships_every_variant_from_its_sparing_st
         assert a.spare_suppressed and a.epochs == 1
         source = first[a.init.removesuffix("/detector")]
         assert not source.spare_suppressed and not source.init
-        assert (source.priors, source.depth_points, source.max_rays) == (a.priors, a.depth_points, a.max_rays)
+        same = ("priors", "depth_points", "max_rays", "max_logs", "max_frames")
+        assert [getattr(source, k) for k in same] == [getattr(a, k) for k in same]

@@ -53,6 +53,9 @@ def add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--oracle", action="store_true", help="ground-truth 2D priors (the decoder's upper bound)")
     p.add_argument("--device", default="cpu", help="cpu (default) or cuda: train on the GPU (nccl under torchrun)")
     p.add_argument("--max-frames", type=int, default=0, help="train on at most this many frames (0 = all)")
+    p.add_argument(
+        "--max-logs", type=int, default=0, help="train on the first this many logs, whole worlds (0 = all; data scale)"
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
         "--max-rays", type=int, default=None, help="most 2D detections made rays per frame (default: the config's)"
@@ -101,8 +104,12 @@ def run_train(a: argparse.Namespace) -> int:
         raise UserError(f"--epochs/--lr: expected epochs >= 1 and lr > 0, got {a.epochs} and {a.lr}")
     if not 1 <= a.batch_size <= 256:
         raise UserError(f"--batch-size: expected 1 to 256 frames per step, got {a.batch_size}")
+    if a.max_logs < 0:
+        raise UserError(f"--max-logs: expected 0 (all) or a number of logs, got {a.max_logs}")
     device = training_device(a.device)
     logs = open_logs(a.logs)
+    if a.max_logs:
+        logs = logs[: a.max_logs]
     priors_of = _priors_source(a, logs, device)
     if a.model == "single-camera":  # the head reads the backbone's levels at their width
         import dataclasses
