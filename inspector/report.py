@@ -47,6 +47,18 @@ def decoder_time_ms(model, logs, priors_of, frames: int = 10) -> float:
     return 1000 * float(np.median(times)) if times else float("nan")
 
 
+def _stages(history: dict) -> str:
+    """How a checkpoint was trained: its epochs with the plain set loss and with sparing
+    (``--spare-suppressed``), a fine-tuning stage (``--init``) after the stage it started from."""
+
+    def loss(d: dict) -> str:
+        return "sparing" if d.get("spare_suppressed") else "plain"
+
+    cfg, init = history.get("train_config", {}), history.get("init")
+    stage = f"{cfg.get('epochs', '?')} {loss(cfg)}"
+    return f"{init['epoch']} {loss(init)} + {stage}" if isinstance(init, dict) and "epoch" in init else stage
+
+
 def epochs_to_reach(history: dict, loss: float) -> float:
     """First epoch at which a run's training loss is at or below ``loss`` (inf if never)."""
     for r in history.get("loss", []):
@@ -80,15 +92,16 @@ def build_report(folder: Path, logs: list, cache: FeatureCache, out: Path) -> st
         "",
         "## Training",
         "",
-        "| variant | epochs | training frames | frames per step | steps | final training loss |",
-        "|---|---:|---:|---:|---:|---:|",
+        "| variant | epochs | stages | training frames | frames per step | steps | final training loss |",
+        "|---|---:|---|---:|---:|---:|---:|",
     ]
     for priors, h in training.items():
         cfg, loss = h.get("train_config", {}), h.get("loss", [])
         final = f"{loss[-1]['total']:.2f}" if loss else "-"
         steps = loss[-1]["step"] if loss else 0
+        epochs = h["epochs"][-1]["epoch"] if h.get("epochs") else cfg.get("epochs", "-")
         lines.append(
-            f"| {priors} | {cfg.get('epochs', '-')} | {h.get('train_frames', '-')} | {cfg.get('batch_size', 1)} "
+            f"| {priors} | {epochs} | {_stages(h)} | {h.get('train_frames', '-')} | {cfg.get('batch_size', 1)} "
             f"| {steps} | {final} |"
         )
     lines.append("")

@@ -95,6 +95,9 @@ def test_a_fine_tuning_stage_starts_from_the_checkpoint_and_continues_its_histor
     assert [e["epoch"] for e in history["epochs"]] == [1, 2, 3]
     assert history["loss"][-1]["step"] == 3 * steps and history["loss"][-1]["epoch"] == 3
     assert history["train_config"]["init"] == str(tmp_path / "a/detector")
+    from inspector.report import _stages
+
+    assert _stages(history) == "2 plain + 1 sparing"  # the report's Training table
     # Another variant's checkpoint is refused in one line, naming it.
     with pytest.raises(UserError, match="another configuration") as e:
         train_detector([log], oracle, tmp_path / "c", small_config("feat"), stage, progress=False)

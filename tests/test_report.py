@@ -60,7 +60,7 @@ def test_report_writes_the_tables_the_checks_and_the_figures(tiny_log, tmp_path)
     (shipped / "detector-feat-lidar.json").unlink()  # a missing variant is reported, not skipped silently
     text = build_report(shipped, [log], cache, tmp_path / "docs" / "results.md")
     assert "## Table 1: AP at BEV IoU 0.1" in text and "## Table 2: AP at 4 m centre distance" in text
-    assert "| feat,loc,query |" in text and "Variants not found: feat,lidar." in text
+    assert "| feat,loc,query | 1 | 1 plain |" in text and "Variants not found: feat,lidar." in text
     assert "rises in the paper's order:" in text and "overfitting: all priors reach" in text
     table_3 = text.split("## Table 3")[1].split("##")[0]
     assert "| single-camera baseline |" in table_3 and "| +feat +loc +query |" in table_3

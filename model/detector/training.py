@@ -270,7 +270,8 @@ def fit(
 def start_from(model: torch.nn.Module, kind: str, config, path: str) -> dict:
     """Load the weights of the finished checkpoint ``path`` (``--init``) into ``model``; it must be
     of ``kind`` and of ``config``. Returns the history the run continues: the checkpoint's losses
-    and epochs, and ``init`` (the checkpoint, its weights' hash, its last step and epoch)."""
+    and epochs, and ``init`` (the checkpoint, its weights' hash, its last step and epoch, whether
+    it spared the suppressed queries)."""
     saved, tensors, doc = read_checkpoint(path, kind, type(config))
     meta = checkpoint_paths(path)[1]
     if saved != config:
@@ -278,7 +279,8 @@ def start_from(model: torch.nn.Module, kind: str, config, path: str) -> dict:
     load_module_state(model, tensors, meta)
     before = doc.get("history", {})
     epochs = before.get("epochs") or [{"epoch": 0, "step": 0}]
-    init = {"checkpoint": str(path), "weights_sha256": doc["weights_sha256"], **epochs[-1]}
+    sparing = bool(before.get("train_config", {}).get("spare_suppressed", False))
+    init = {"checkpoint": str(path), "weights_sha256": doc["weights_sha256"], "spare_suppressed": sparing, **epochs[-1]}
     return {"loss": list(before.get("loss", [])), "epochs": list(before.get("epochs", [])), "init": init}
 
 
