@@ -220,3 +220,30 @@ def test_spared_queries_near_a_target_of_their_class_take_no_class_loss_and_the_
     assert got < plain([{"logits": logits, "code": code}], targets)["layer0.class"]
     with pytest.raises(ValueError, match="spare_radius"):
         SetCriterion(spare_radius=(2.0,))
+
+
+def test_sparing_around_the_match_measures_the_radius_from_the_matched_query():
+    # The matched query sits 0.5 m off a person; a duplicate 0.5 m off on the other side is within
+    # 0.7 m of the person but 1.0 m from the match: the suppression keeps it, so only sparing
+    # around the target spares it. A second duplicate 0.3 m from the match is spared either way.
+    boxes = TARGET_BOXES[[1, 1, 1]].clone()
+    boxes[0, 0] += 0.5
+    boxes[1, 0] -= 0.5
+    boxes[2, 0] += 0.8
+    logits = torch.tensor([[[-3.0, 3.0], [-3.0, 0.5], [-3.0, 0.2]]])
+    code = encode_boxes(boxes)[None]
+    targets = [{"classes": TARGET_CLASSES[1:2], "boxes": TARGET_BOXES[1:2]}]
+    around = {a: SetCriterion(weight_class=1.0, spare_radius=(2.0, 0.7), spare_around=a) for a in ("target", "match")}
+    [(pred_idx, _)] = around["match"].matcher(logits, decode_boxes(code), targets)
+    assert pred_idx.tolist() == [0]
+    focal = sigmoid_focal_loss(logits, torch.tensor([[[0.0, 1.0], [0.0, 0.0], [0.0, 0.0]]]))
+    keep = torch.ones_like(focal, dtype=torch.bool)
+    keep[0, 2, HUMAN] = False  # 0.3 m from the match, 0.8 m from the person
+    got = around["match"]([{"logits": logits, "code": code}], targets)["layer0.class"]
+    torch.testing.assert_close(got, (focal * keep).sum())
+    keep = torch.ones_like(focal, dtype=torch.bool)
+    keep[0, 1, HUMAN] = False  # 0.5 m from the person
+    got = around["target"]([{"logits": logits, "code": code}], targets)["layer0.class"]
+    torch.testing.assert_close(got, (focal * keep).sum())
+    with pytest.raises(ValueError, match="spare_around"):
+        SetCriterion(spare_radius=(2.0, 0.7), spare_around="query")

@@ -68,6 +68,10 @@ def add_train(sub: argparse._SubParsersAction) -> None:
         help="the class loss spares unmatched queries the duplicate suppression would remove (--model decoder)",
     )  # fmt: skip
     p.add_argument(
+        "--spare-around", choices=("target", "match"), default="target",
+        help="--spare-suppressed measures the radius from the target (default) or from the query matched to it",
+    )  # fmt: skip
+    p.add_argument(
         "--init", default="", metavar="CHECKPOINT",
         help="start from this finished checkpoint's weights (same variant and configuration): a fine-tuning "
         "stage with a fresh optimizer and schedule, its learning history continued",
@@ -132,6 +136,7 @@ def run_train(a: argparse.Namespace) -> int:
         seed=a.seed,
         priors_source=source,
         spare_suppressed=a.spare_suppressed,
+        spare_around=a.spare_around,
         init=a.init,
     )
     if a.model == "decoder":

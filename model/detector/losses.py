@@ -35,7 +35,10 @@ class SetCriterion(nn.Module):
     ``spare_radius[c]`` (BEV) of a target of class c takes no class-c loss. The duplicate
     suppression after the decoder removes such a query anyway, so the loss need not push it down;
     pushing it down is what makes the decoder score every one of several queries that converge on
-    one object lower (``model.detector.diagnosis``'s crowding).
+    one object lower (``model.detector.diagnosis``'s crowding). ``spare_around``: ``target``
+    measures that radius from the target's centre; ``match`` from the box centre of the query
+    matched to the target, which is where the suppression measures it from (two queries within
+    the radius of a target can lie twice the radius apart, and both survive it).
     """
 
     def __init__(
@@ -48,10 +51,14 @@ class SetCriterion(nn.Module):
         alpha: float = 0.25,
         gamma: float = 2.0,
         spare_radius: tuple[float, ...] | None = None,
+        spare_around: str = "target",
     ):
         super().__init__()
         if spare_radius is not None and (len(spare_radius) != num_classes or min(spare_radius) < 0):
             raise ValueError(f"spare_radius: expected {num_classes} radii >= 0, got {spare_radius}")
+        if spare_around not in ("target", "match"):
+            raise ValueError(f'spare_around: expected "target" or "match", got {spare_around!r}')
+        self.spare_around = spare_around
         self.spare_radius = None if spare_radius is None else tuple(float(r) for r in spare_radius)
         if len(code_weights) != CODE_SIZE:
             raise ValueError(f"code_weights needs {CODE_SIZE} entries, got {len(code_weights)}")
@@ -84,7 +91,14 @@ class SetCriterion(nn.Module):
         onehot[batch_idx, pred_idx, matched_classes.to(logits.device, torch.long)] = 1.0
         focal = sigmoid_focal_loss(logits, onehot, self.alpha, self.gamma)  # [B, Q, C]
         if self.spare_radius is not None:
-            spared = self.spared(boxes.detach(), targets)  # [B, Q, C]
+            if self.spare_around == "match":  # around the matched queries' own centres
+                anchors = [
+                    {"boxes": boxes.detach()[b, pred], "classes": t["classes"][tgt]}
+                    for b, (t, (pred, tgt)) in enumerate(zip(targets, indices))
+                ]
+            else:
+                anchors = targets
+            spared = self.spared(boxes.detach(), anchors)  # [B, Q, C]
             spared[batch_idx, pred_idx] = False  # a matched query is supervised in full
             focal = focal.masked_fill(spared, 0.0)
         if valid is not None:
@@ -98,7 +112,7 @@ class SetCriterion(nn.Module):
 
     def spared(self, boxes: torch.Tensor, targets: list[dict[str, torch.Tensor]]) -> torch.Tensor:
         """[B, Q, C] bool: query q's box centre (``boxes`` [B, Q, 7]) lies within
-        ``spare_radius[c]`` of a target of class c of its frame."""
+        ``spare_radius[c]`` of a box of class c of its frame (``targets``' boxes and classes)."""
         B, Q, _ = boxes.shape
         out = torch.zeros(B, Q, self.num_classes, dtype=torch.bool, device=boxes.device)
         radius = torch.tensor(self.spare_radius, device=boxes.device)

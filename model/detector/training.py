@@ -43,7 +43,8 @@ class DetectorTrainConfig:
     ``priors_source``: where the 2D priors came from (``backbone`` or the ground-truth ``oracle``),
     recorded with the run; ``spare_suppressed``: the class loss spares the unmatched queries that
     the duplicate suppression would remove (``SetCriterion.spare_radius`` at
-    ``evaluation.NMS_RADIUS``); ``init``: a finished checkpoint of the same configuration whose
+    ``evaluation.NMS_RADIUS``), measured from the target (``spare_around="target"``) or from the
+    query matched to it (``"match"``); ``init``: a finished checkpoint of the same configuration whose
     weights the run starts from (a fine-tuning stage: fresh optimizer and schedule, its history
     continued; "" trains from scratch)."""
 
@@ -58,10 +59,11 @@ class DetectorTrainConfig:
     checkpoint_every: int = 200
     priors_source: str = "backbone"
     spare_suppressed: bool = False
+    spare_around: str = "target"
     init: str = ""
 
     #: Fields added after runs were first written, with the value older run states meant.
-    ADDED_FIELDS: typing.ClassVar[dict[str, object]] = {"spare_suppressed": False, "init": ""}
+    ADDED_FIELDS: typing.ClassVar[dict[str, object]] = {"spare_suppressed": False, "spare_around": "target", "init": ""}
 
 
 def seen_by_a_camera(frame) -> np.ndarray:
@@ -172,7 +174,8 @@ def train_detector(
     from model.detector.evaluation import NMS_RADIUS  # evaluation imports this module
 
     spare = NMS_RADIUS[: config.num_classes] if train.spare_suppressed else None
-    criterion = SetCriterion(num_classes=config.num_classes, spare_radius=spare).to(device)
+    criterion = SetCriterion(num_classes=config.num_classes, spare_radius=spare, spare_around=train.spare_around)
+    criterion = criterion.to(device)
     cameras_of: dict[int, dict] = {}
 
     def step_fn(ddp, optimizer, frames) -> float:
