@@ -197,6 +197,18 @@ def _table_3(figures: dict) -> list[str]:
             f"| {f['ap_centre_4m']['vehicle']:.3f} | {f['ap_centre_4m']['human']:.3f} "
             f"| {pv / 100:.3f} / {ph / 100:.3f} |"
         )
+    if ALL_PRIORS in figures:
+        gain = [
+            100 * (figures[ALL_PRIORS]["ap_bev_iou_0.1"][c] - figures["single-camera"]["ap_bev_iou_0.1"][c])
+            for c in ("vehicle", "human")
+        ]
+        (pv, ph), (bv, bh) = PAPER_TABLE_3[ALL_PRIORS], PAPER_TABLE_3["single-camera"]
+        lines += [
+            "",
+            f"- All priors minus the single-camera baseline at IoU 0.1: {gain[0]:+.1f} vehicle, {gain[1]:+.1f} "
+            f"human AP points (the paper: {pv - bv:+.1f} and {ph - bh:+.1f}, with 20x more data). "
+            + ("The paper's order holds." if min(gain) > 0 else "The paper's order does not hold for both classes."),
+        ]
     return lines + [""]
 
 
@@ -226,6 +238,17 @@ def _depth_table(figures: dict) -> list[str]:
             f"| {cov['vehicle']['median']:.2f} / {cov['human']['median']:.2f} "
             f"| {f['smearing_queries']['per_object']:.2f} | {f['decoder_ms']:.0f} |"
         )
+    if ALL_PRIORS in figures:
+        five, depth = (figures[v] for v in (ALL_PRIORS, DEPTH_GUIDED))
+        ratio = [depth[k]["vehicle"] / max(five[k]["vehicle"], 1e-9) for k in ("ap_bev_iou_0.1", "ap_centre_4m")]
+        share = depth["smearing_queries"]["queries"] / max(five["smearing_queries"]["queries"], 1)
+        lines += [
+            "",
+            f"- With {share:.2f} of the queries, the depth-guided priors reach {ratio[0]:.2f} of the 5 m sampling's "
+            f"vehicle AP at IoU 0.1 and {ratio[1]:.2f} at 4 m; people at IoU 0.1 "
+            f"{depth['ap_bev_iou_0.1']['human']:.3f} against {five['ap_bev_iou_0.1']['human']:.3f} (the goal: at "
+            "least the 5 m sampling's AP with half the queries; the paper proposes more 2D priors as future work).",
+        ]
     return lines + [""]
 
 

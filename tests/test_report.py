@@ -67,6 +67,8 @@ def test_report_writes_the_tables_the_checks_and_the_figures(tiny_log, tmp_path)
     assert "single-camera" not in text.split("## Table 1")[1].split("## Table 3")[0]  # not a decoder variant
     depth = text.split("## Depth-guided location priors")[1].split("##")[0]
     assert "| +feat +loc (depth-guided) +query |" in depth and "| +feat +loc +query |" in depth
+    assert "All priors minus the single-camera baseline at IoU 0.1:" in table_3
+    assert "of the queries, the depth-guided priors reach" in depth
     assert "depth" not in text.split("## Table 1")[1].split("## Table 3")[0]  # a table of its own
     for png in ("results-pr-vehicle.png", "results-pr-human.png", "results-learning-curves.png"):
         assert (tmp_path / "docs" / png).read_bytes()[:4] == b"\x89PNG"
