@@ -118,7 +118,7 @@ def build_report(folder: Path, logs: list, cache: FeatureCache, out: Path) -> st
             lines.append(f"| {name} | {f[key]['vehicle']:.3f} | {f[key]['human']:.3f} |")
         lines.append("")
     lines += _table_3(figures)
-    lines += _depth_table(figures)
+    lines += _depth_table(figures, out.parent)
     lines += _data_scale(out.parent)
     histories = {p: h for p in OVERFIT if (h := overfit_history(folder, p)) is not None}
     lines += _paper_checks(figures, histories)
@@ -212,11 +212,23 @@ def _table_3(figures: dict) -> list[str]:
     return lines + [""]
 
 
-def _depth_table(figures: dict) -> list[str]:
-    """The depth-guided location priors against the paper's 5 m sampling (all priors)."""
+#: Written by scripts/depth_runs.py beside the report: the depth-guided runs that are not shipped.
+DEPTH_RUNS = "depth-runs.json"
+
+
+def _depth_table(figures: dict, folder: Path | None = None) -> list[str]:
+    """The depth-guided location priors against the paper's 5 m sampling (all priors), with the
+    runs that are not shipped from ``folder/depth-runs.json`` when it is there."""
+    from model.jsonio import parse_json
+
     title = "## Depth-guided location priors against the 5 m sampling"
     if DEPTH_GUIDED not in figures:
         return [title, "", "Not found: no depth-guided checkpoint was shipped.", ""]
+    rows = {v: figures[v] for v in (ALL_PRIORS, DEPTH_GUIDED) if v in figures}
+    path = folder / DEPTH_RUNS if folder is not None else None
+    if path is not None and path.is_file():
+        for run in parse_json(path.read_bytes(), path).get("runs", []):
+            rows[f"{label(DEPTH_GUIDED)}, {run['depth_points']} a ray (not shipped)"] = run
     lines = [
         title,
         "",
@@ -226,29 +238,31 @@ def _depth_table(figures: dict) -> list[str]:
         "| decoder | queries | IoU 0.1 V | IoU 0.1 H | 4 m V | 4 m H | coverage V / H (m) | smearing | decoder ms |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for v in (ALL_PRIORS, DEPTH_GUIDED):
-        if v not in figures:
-            continue
-        f = figures[v]
+    for v, f in rows.items():
         queries = f["smearing_queries"]["queries"] / max(f["frames"], 1)
         cov = f["coverage_m"]
+        name = label(v) if v in figures else v
         lines.append(
-            f"| {label(v)} | {queries:.0f} | {f['ap_bev_iou_0.1']['vehicle']:.3f} | {f['ap_bev_iou_0.1']['human']:.3f} "
+            f"| {name} | {queries:.0f} | {f['ap_bev_iou_0.1']['vehicle']:.3f} | {f['ap_bev_iou_0.1']['human']:.3f} "
             f"| {f['ap_centre_4m']['vehicle']:.3f} | {f['ap_centre_4m']['human']:.3f} "
             f"| {cov['vehicle']['median']:.2f} / {cov['human']['median']:.2f} "
             f"| {f['smearing_queries']['per_object']:.2f} | {f['decoder_ms']:.0f} |"
         )
-    if ALL_PRIORS in figures:
-        five, depth = (figures[v] for v in (ALL_PRIORS, DEPTH_GUIDED))
-        ratio = [depth[k]["vehicle"] / max(five[k]["vehicle"], 1e-9) for k in ("ap_bev_iou_0.1", "ap_centre_4m")]
-        share = depth["smearing_queries"]["queries"] / max(five["smearing_queries"]["queries"], 1)
-        lines += [
-            "",
-            f"- With {share:.2f} of the queries, the depth-guided priors reach {ratio[0]:.2f} of the 5 m sampling's "
-            f"vehicle AP at IoU 0.1 and {ratio[1]:.2f} at 4 m; people at IoU 0.1 "
-            f"{depth['ap_bev_iou_0.1']['human']:.3f} against {five['ap_bev_iou_0.1']['human']:.3f} (the goal: at "
-            "least the 5 m sampling's AP with half the queries; the paper proposes more 2D priors as future work).",
-        ]
+    if ALL_PRIORS in rows:
+        five = rows.pop(ALL_PRIORS)
+        lines.append("")
+        for v, depth in rows.items():
+            ratio = [depth[k]["vehicle"] / max(five[k]["vehicle"], 1e-9) for k in ("ap_bev_iou_0.1", "ap_centre_4m")]
+            share = depth["smearing_queries"]["queries"] / max(five["smearing_queries"]["queries"], 1)
+            lines.append(
+                f"- {label(v) if v in figures else v}: with {share:.2f} of the queries, {ratio[0]:.2f} of the 5 m "
+                f"sampling's vehicle AP at IoU 0.1 and {ratio[1]:.2f} at 4 m; people at IoU 0.1 "
+                f"{depth['ap_bev_iou_0.1']['human']:.3f} against {five['ap_bev_iou_0.1']['human']:.3f}."
+            )
+        lines.append(
+            "- The goal: at least the 5 m sampling's AP with half the queries. The paper proposes more 2D "
+            "priors as future work; this one places the ray's points by the backbone's depth map."
+        )
     return lines + [""]
 
 

@@ -68,7 +68,7 @@ def test_report_writes_the_tables_the_checks_and_the_figures(tiny_log, tmp_path)
     depth = text.split("## Depth-guided location priors")[1].split("##")[0]
     assert "| +feat +loc (depth-guided) +query |" in depth and "| +feat +loc +query |" in depth
     assert "All priors minus the single-camera baseline at IoU 0.1:" in table_3
-    assert "of the queries, the depth-guided priors reach" in depth
+    assert "+feat +loc (depth-guided) +query: with" in depth and "of the 5 m sampling's vehicle AP" in depth
     assert "depth" not in text.split("## Table 1")[1].split("## Table 3")[0]  # a table of its own
     for png in ("results-pr-vehicle.png", "results-pr-human.png", "results-learning-curves.png"):
         assert (tmp_path / "docs" / png).read_bytes()[:4] == b"\x89PNG"
@@ -96,3 +96,26 @@ def test_the_data_scale_section_gives_each_size_the_gap_and_a_plot(tmp_path):
     assert "| 800 |" not in text
     assert "all priors gains +10.0" in text and "vanilla +15.0" in text and "+20.0 to +15.0 points (shrinks)" in text
     assert (tmp_path / "results-data-scale.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_the_depth_table_adds_the_runs_that_are_not_shipped(tmp_path):
+    import json
+
+    from inspector.report import DEPTH_RUNS, _depth_table
+
+    def figures(v, h, queries, **extra):
+        cov = {"median": 1.0, "within_4m": 0.9}
+        return {
+            "ap_bev_iou_0.1": {"vehicle": v, "human": h}, "ap_centre_4m": {"vehicle": v, "human": h},
+            "coverage_m": {"vehicle": cov, "human": cov}, "smearing_queries": {"queries": queries, "per_object": 2.0},
+            "frames": 10, "decoder_ms": 30.0, **extra,
+        }  # fmt: skip
+
+    shown = {"feat,loc,query": figures(0.6, 0.06, 7200), "feat,loc,depth,query": figures(0.5, 0.07, 3600)}
+    run = figures(0.66, 0.05, 7200, depth_points=12, checkpoint="runs/x/detector")
+    (tmp_path / DEPTH_RUNS).write_text(json.dumps({"runs": [run]}))
+    text = "\n".join(_depth_table(shown, tmp_path))
+    assert "| +feat +loc (depth-guided) +query, 12 a ray (not shipped) | 720 | 0.660 | 0.050 |" in text
+    assert "| +feat +loc (depth-guided) +query | 360 | 0.500 | 0.070 |" in text
+    assert "+feat +loc (depth-guided) +query: with 0.50 of the queries, 0.83 of the 5 m" in text
+    assert "12 a ray (not shipped): with 1.00 of the queries, 1.10 of the 5 m" in text
