@@ -27,7 +27,7 @@ sample-logs: bootstrap
 	$(BIN)/python scripts/sample_logs_readme.py sample_logs
 
 # Retrains everything we ship from scratch (data, backbone, the decoders), ships the checkpoints
-# and rewrites docs/results.md: about 5 h 20 min on 2 cores, resumable. See scripts/retrain.sh.
+# and rewrites docs/results.md: about 7 h on 2 cores, resumable. See scripts/retrain.sh.
 retrain:
 	bash scripts/retrain.sh
 

@@ -25,7 +25,8 @@ are distinct objects; distance is bird's-eye-view distance from the ego.
 
 `checkpoints/` holds what we trained, in float16: `backbone.{safetensors,json}`, the 2D prior
 backbone (`docs/backbone.md`), and `detector-<variant>.{safetensors,json}` for the five decoder
-variants (`none`, `feat`, `feat-loc`, `feat-loc-query`, `feat-lidar`) with the learning histories
+variants (`none`, `feat`, `feat-loc`, `feat-loc-query`, `feat-lidar`), the depth-guided variant
+(`feat-loc-depth-query`) and the single-camera baseline (`single-camera`), with the learning histories
 of the two overfitting runs, `overfit-<variant>.json` (`docs/detector.md`, `docs/results.md`).
 `make retrain` retrains all of it from scratch.
 """
