@@ -38,15 +38,12 @@ def scale_runs(runs: Path) -> list[tuple[str, Path]]:
 
 
 def main() -> int:
-    from inspector.commands.report import _test_logs
+    from inspector.commands.report import _add_test_logs, _test_logs
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--runs", default="runs")
     p.add_argument("--checkpoints", default="sample_logs/checkpoints")
-    p.add_argument("--logs", nargs="*", default=None, help="logs to evaluate (default: the test preset)")
-    p.add_argument("--backbone", default="sample_logs/checkpoints/backbone")
-    p.add_argument("--cache", default="data/cache")
-    p.add_argument("--presets-dir", default="data")
+    _add_test_logs(p)  # --logs (default: the test preset), --backbone, --cache, --presets-dir
     p.add_argument("--out", default="docs/data-scale.json")
     a = p.parse_args()
     points = scale_runs(Path(a.runs))

@@ -25,15 +25,12 @@ KEYS = ("ap_bev_iou_0.1", "ap_centre_4m", "coverage_m", "smearing_queries", "sme
 
 
 def main() -> int:
-    from inspector.commands.report import _test_logs
+    from inspector.commands.report import _add_test_logs, _test_logs
     from inspector.report import decoder_time_ms
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--runs", default="runs")
-    p.add_argument("--logs", nargs="*", default=None, help="logs to evaluate (default: the test preset)")
-    p.add_argument("--backbone", default="sample_logs/checkpoints/backbone")
-    p.add_argument("--cache", default="data/cache")
-    p.add_argument("--presets-dir", default="data")
+    _add_test_logs(p)  # --logs (default: the test preset), --backbone, --cache, --presets-dir
     p.add_argument("--out", default="docs/depth-runs.json")
     a = p.parse_args()
     pattern = rf"{re.escape(slug(DEPTH_GUIDED))}-\d+"
