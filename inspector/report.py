@@ -216,7 +216,7 @@ def _table_3(figures: dict) -> list[str]:
 DEPTH_RUNS = "depth-runs.json"
 
 
-def _depth_table(figures: dict, folder: Path | None = None) -> list[str]:
+def _depth_table(figures: dict, folder: Path) -> list[str]:
     """The depth-guided location priors against the paper's 5 m sampling (all priors), with the
     runs that are not shipped from ``folder/depth-runs.json`` when it is there."""
     from model.jsonio import parse_json
@@ -225,8 +225,8 @@ def _depth_table(figures: dict, folder: Path | None = None) -> list[str]:
     if DEPTH_GUIDED not in figures:
         return [title, "", "Not found: no depth-guided checkpoint was shipped.", ""]
     rows = {v: figures[v] for v in (ALL_PRIORS, DEPTH_GUIDED) if v in figures}
-    path = folder / DEPTH_RUNS if folder is not None else None
-    if path is not None and path.is_file():
+    path = folder / DEPTH_RUNS
+    if path.is_file():
         for run in parse_json(path.read_bytes(), path).get("runs", []):
             rows[f"{label(DEPTH_GUIDED)}, {run['depth_points']} a ray (not shipped)"] = run
     lines = [

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import sys
 from pathlib import Path
 
@@ -20,7 +19,7 @@ from model.checkpoint import checkpoint_paths
 from model.detector.evaluation import evaluate_detector
 from model.detector.training import load_detector
 from model.detector.variants import ALL_PRIORS, VANILLA, slug
-from model.detector.zoo import detector_path
+from model.detector.zoo import detector_path, numbered_runs
 from model.errors import UserError
 
 KEYS = ("ap_bev_iou_0.1", "ap_centre_4m")
@@ -28,13 +27,7 @@ KEYS = ("ap_bev_iou_0.1", "ap_centre_4m")
 
 def scale_runs(runs: Path) -> list[tuple[str, Path]]:
     """(variant, checkpoint) of every finished data-scale run under ``runs``."""
-    found = []
-    for variant in (VANILLA, ALL_PRIORS):
-        for folder in sorted(runs.glob(f"scale-*-{slug(variant)}")):
-            named = re.fullmatch(rf"scale-\d+-{re.escape(slug(variant))}", folder.name)
-            if named and checkpoint_paths(folder / "detector")[1].is_file():
-                found.append((variant, folder / "detector"))
-    return found
+    return [(v, path) for v in (VANILLA, ALL_PRIORS) for path in numbered_runs(runs, "scale-", f"-{slug(v)}")]
 
 
 def main() -> int:

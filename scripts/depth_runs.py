@@ -10,15 +10,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import sys
-from pathlib import Path
 
 from model.atomic import atomic_write_text
-from model.checkpoint import checkpoint_paths
 from model.detector.evaluation import evaluate_detector
 from model.detector.training import load_detector
 from model.detector.variants import DEPTH_GUIDED, slug
+from model.detector.zoo import numbered_runs
 from model.errors import UserError
 
 KEYS = ("ap_bev_iou_0.1", "ap_centre_4m", "coverage_m", "smearing_queries", "smearing", "frames")
@@ -33,12 +31,7 @@ def main() -> int:
     _add_test_logs(p)  # --logs (default: the test preset), --backbone, --cache, --presets-dir
     p.add_argument("--out", default="docs/depth-runs.json")
     a = p.parse_args()
-    pattern = rf"{re.escape(slug(DEPTH_GUIDED))}-\d+"
-    found = [
-        f / "detector"
-        for f in sorted(Path(a.runs).glob(f"{slug(DEPTH_GUIDED)}-*"))
-        if re.fullmatch(pattern, f.name) and checkpoint_paths(f / "detector")[1].is_file()
-    ]
+    found = numbered_runs(a.runs, f"{slug(DEPTH_GUIDED)}-")
     if not found:
         raise UserError(f"{a.runs}: no finished run {slug(DEPTH_GUIDED)}-N (the depth-guided runs not shipped)")
     logs, cache = _test_logs(a)

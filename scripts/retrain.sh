@@ -6,7 +6,7 @@
 # Every stage resumes: finished logs are kept, training runs continue from runs/*/last.
 # On 2 cores: data about 15 min, backbone about 70 min, cache 5 min, decoders and the baseline
 # about 4 h 50 min (eight epochs a variant, 60 rays, and the two depth-guided runs; docs/detector.md),
-# the sparing epoch of the seven decoders about 45 min: about 7 h in all.
+# the data-scale runs and the sparing epoch of nine runs about 1 h: about 7 h in all.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/bootstrap.sh
@@ -53,4 +53,7 @@ queue scripts/finetune_runs.txt
 unset OMP_NUM_THREADS MKL_NUM_THREADS
 
 .venv/bin/python scripts/ship_detectors.py runs sample_logs/checkpoints
+# The figures of the runs that are not shipped (data scale, twelve points a ray), for the report.
+.venv/bin/python scripts/data_scale.py
+.venv/bin/python scripts/depth_runs.py
 $P report

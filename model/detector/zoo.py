@@ -10,6 +10,7 @@ inspector read that folder.
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 from model.atomic import atomic_write_text
@@ -24,6 +25,17 @@ SHIPPED = Path("sample_logs/checkpoints")
 def run_folder(runs: str | Path, priors: str, overfit: bool = False) -> Path:
     """The training run folder of a variant (``priorlens train --out``)."""
     return Path(runs) / (("overfit-" if overfit else "") + slug(priors))
+
+
+def numbered_runs(runs: str | Path, prefix: str, suffix: str = "") -> list[Path]:
+    """The finished checkpoints (``detector`` NAMEs) of the run folders ``<prefix>N<suffix>`` under
+    ``runs`` (N a number), in name order: the data-scale and depth-guided runs that are not shipped."""
+    pattern = re.compile(rf"{re.escape(prefix)}\d+{re.escape(suffix)}")
+    return [
+        f / "detector"
+        for f in sorted(Path(runs).glob(f"{prefix}*{suffix}"))
+        if pattern.fullmatch(f.name) and checkpoint_paths(f / "detector")[1].is_file()
+    ]
 
 
 def detector_path(folder: str | Path, priors: str) -> Path:
