@@ -268,3 +268,13 @@ def test_a_run_state_written_before_spare_suppressed_existed_resumes_and_another
         resume_training_state(
             tmp_path / "last", "detector-training-state", config, model, optimizer, sparing, keys, now.ADDED_FIELDS
         )
+
+
+def test_spare_radii_take_the_suppression_radii_by_default_and_refuse_a_wrong_count_or_sign():
+    from model.detector.training import spare_radii
+
+    assert spare_radii("", 2, (2.0, 0.7, 9.0)) == (2.0, 0.7)
+    assert spare_radii("2.0,0", 2, (2.0, 0.7)) == (2.0, 0.0)
+    for bad in ("2.0", "2,0,1", "2,-1", "x,1", "2,,"):
+        with pytest.raises(ValueError, match="expected 2 comma-separated metres"):
+            spare_radii(bad, 2, (2.0, 0.7))

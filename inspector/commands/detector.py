@@ -72,6 +72,11 @@ def add_train(sub: argparse._SubParsersAction) -> None:
         help="--spare-suppressed measures the radius from the target (default) or from the query matched to it",
     )  # fmt: skip
     p.add_argument(
+        "--spare-radius", default="", metavar="V,H",
+        help="--spare-suppressed spares within these metres per class (default: the suppression's radii; "
+        "2.0,0 spares around vehicles only)",
+    )  # fmt: skip
+    p.add_argument(
         "--init", default="", metavar="CHECKPOINT",
         help="start from this finished checkpoint's weights (same variant and configuration): a fine-tuning "
         "stage with a fresh optimizer and schedule, its learning history continued",
@@ -90,6 +95,8 @@ def run_train(a: argparse.Namespace) -> int:
         raise UserError("--priors: expected with --model decoder (the default), and only with it")
     if a.spare_suppressed and a.model != "decoder":
         raise UserError("--spare-suppressed: only for --model decoder (the set loss)")
+    if a.spare_radius and not a.spare_suppressed:
+        raise UserError("--spare-radius: only with --spare-suppressed")
     try:
         if a.model == "decoder":
             fields = {} if a.max_rays is None else {"max_rays": a.max_rays}
@@ -104,6 +111,13 @@ def run_train(a: argparse.Namespace) -> int:
             config = SingleCameraConfig()
     except ValueError as e:
         raise UserError(str(e)) from None
+    if a.spare_radius:
+        from model.detector.training import spare_radii
+
+        try:
+            spare_radii(a.spare_radius, config.num_classes, ())
+        except ValueError as e:
+            raise UserError(f"--spare-radius: {e}") from None
     if a.epochs < 1 or a.lr <= 0:
         raise UserError(f"--epochs/--lr: expected epochs >= 1 and lr > 0, got {a.epochs} and {a.lr}")
     if not 1 <= a.batch_size <= 256:
@@ -137,6 +151,7 @@ def run_train(a: argparse.Namespace) -> int:
         priors_source=source,
         spare_suppressed=a.spare_suppressed,
         spare_around=a.spare_around,
+        spare_radius=a.spare_radius,
         init=a.init,
     )
     if a.model == "decoder":

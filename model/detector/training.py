@@ -44,7 +44,8 @@ class DetectorTrainConfig:
     recorded with the run; ``spare_suppressed``: the class loss spares the unmatched queries that
     the duplicate suppression would remove (``SetCriterion.spare_radius`` at
     ``evaluation.NMS_RADIUS``), measured from the target (``spare_around="target"``) or from the
-    query matched to it (``"match"``); ``init``: a finished checkpoint of the same configuration whose
+    query matched to it (``"match"``), with ``spare_radius`` metres per class (``"2.0,0.0"``:
+    vehicles only; "" takes ``NMS_RADIUS``); ``init``: a finished checkpoint of the same configuration whose
     weights the run starts from (a fine-tuning stage: fresh optimizer and schedule, its history
     continued; "" trains from scratch)."""
 
@@ -60,10 +61,31 @@ class DetectorTrainConfig:
     priors_source: str = "backbone"
     spare_suppressed: bool = False
     spare_around: str = "target"
+    spare_radius: str = ""
     init: str = ""
 
     #: Fields added after runs were first written, with the value older run states meant.
-    ADDED_FIELDS: typing.ClassVar[dict[str, object]] = {"spare_suppressed": False, "spare_around": "target", "init": ""}
+    ADDED_FIELDS: typing.ClassVar[dict[str, object]] = {
+        "spare_suppressed": False,
+        "spare_around": "target",
+        "spare_radius": "",
+        "init": "",
+    }
+
+
+def spare_radii(text: str, num_classes: int, default: tuple[float, ...]) -> tuple[float, ...]:
+    """The sparing radii of ``DetectorTrainConfig.spare_radius``: ``text`` as metres per class
+    (``"2.0,0.0"``), or ``default``'s first ``num_classes`` when it is empty. Anything else is a
+    ValueError that names what was expected."""
+    if not text:
+        return tuple(default[:num_classes])
+    try:
+        radii = tuple(float(r) for r in text.split(","))
+    except ValueError:
+        radii = ()
+    if len(radii) != num_classes or not all(0.0 <= r < 100.0 for r in radii):
+        raise ValueError(f"expected {num_classes} comma-separated metres in [0, 100), got {text!r}")
+    return radii
 
 
 def seen_by_a_camera(frame) -> np.ndarray:
@@ -173,7 +195,7 @@ def train_detector(
     model = PriorDETR3D(config).to(device)
     from model.detector.evaluation import NMS_RADIUS  # evaluation imports this module
 
-    spare = NMS_RADIUS[: config.num_classes] if train.spare_suppressed else None
+    spare = spare_radii(train.spare_radius, config.num_classes, NMS_RADIUS) if train.spare_suppressed else None
     criterion = SetCriterion(num_classes=config.num_classes, spare_radius=spare, spare_around=train.spare_around)
     criterion = criterion.to(device)
     cameras_of: dict[int, dict] = {}
