@@ -255,6 +255,9 @@ def test_a_config_that_asks_for_a_huge_model_is_refused_before_allocating(checkp
     assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 500_000  # KiB
 
 
+TRAIN_FEAT = ["train", "--priors", "feat", "--logs", "sample_logs", "--out", "x"]
+
+
 @pytest.mark.parametrize(
     "args",
     [
@@ -267,30 +270,8 @@ def test_a_config_that_asks_for_a_huge_model_is_refused_before_allocating(checkp
         ["train", "--priors", "feat,loc", "--logs", "sample_logs", "--out", "x", "--max-rays", "0"],
         ["train", "--priors", "feat,loc", "--logs", "sample_logs", "--out", "x", "--max-logs", "-1"],
         ["train", "--priors", "feat,loc", "--logs", "sample_logs", "--out", "x", "--spare-radius", "2,0"],
-        [
-            "train",
-            "--priors",
-            "feat",
-            "--logs",
-            "sample_logs",
-            "--out",
-            "x",
-            "--spare-suppressed",
-            "--spare-radius",
-            "2",
-        ],
-        [
-            "train",
-            "--priors",
-            "feat",
-            "--logs",
-            "sample_logs",
-            "--out",
-            "x",
-            "--spare-suppressed",
-            "--spare-radius",
-            "a,b",
-        ],
+        [*TRAIN_FEAT, "--spare-suppressed", "--spare-radius", "2"],
+        [*TRAIN_FEAT, "--spare-suppressed", "--spare-radius", "a,b"],
         ["info", "/no/such/log"],
     ],
 )
