@@ -104,7 +104,7 @@ def layer_predictions(
 ) -> dict[str, np.ndarray]:
     """The ``k`` best (query, class) pairs of block ``layer``, as the last block's are chosen
     (with ``nms``, after duplicate suppression)."""
-    return top_predictions(trace.layers[layer].scores, trace.layers[layer].boxes, k, nms)
+    return top_predictions(trace.layers[layer].scores, trace.layers[layer].boxes, trace.origins, k, nms)
 
 
 def score_colormap(scores: np.ndarray) -> np.ndarray:

@@ -22,7 +22,7 @@ def _box(x: float, y: float, cls_size=(4.5, 1.9, 1.6)) -> list[float]:
 def test_postprocess_keeps_the_best_query_class_pairs():
     logits = torch.tensor([[-5.0, 2.0], [1.0, -5.0], [-1.0, -2.0]])
     boxes = torch.arange(21, dtype=torch.float32).view(3, 7)
-    out = postprocess(logits, boxes, k=2)
+    out = postprocess(logits, boxes, None, k=2)
     assert out["queries"].tolist() == [0, 1] and out["classes"].tolist() == [1, 0]
     assert np.allclose(out["boxes"], boxes[[0, 1]].numpy())
     assert np.allclose(out["scores"], torch.sigmoid(torch.tensor([2.0, 1.0])).numpy())
@@ -33,11 +33,11 @@ def test_suppression_drops_a_worse_duplicate_of_the_same_class_only():
     boxes = torch.tensor([_box(10.0, 0.0), _box(10.0, 1.0), _box(10.0, 3.5), _box(30.0, 0.0)])
     # Query 0 is the best vehicle; query 1, 1 m from it, is a worse vehicle and the only human.
     logits = torch.tensor([[3.0, -9.0], [2.0, 1.0], [1.0, -9.0], [0.0, -9.0]])
-    out = postprocess(logits, boxes, k=10)
+    out = postprocess(logits, boxes, None, k=10)
     kept = list(zip(out["queries"].tolist(), out["classes"].tolist()))
     assert (1, vehicle) not in kept and (1, human) in kept
     assert kept[:2] == [(0, vehicle), (1, human)] and {(2, vehicle), (3, vehicle)} <= set(kept)
-    raw = postprocess(logits, boxes, k=10, nms=False)
+    raw = postprocess(logits, boxes, None, k=10, nms=False)
     assert (1, vehicle) in zip(raw["queries"].tolist(), raw["classes"].tolist())
     assert np.all(np.diff(out["scores"]) <= 0)
 
@@ -106,3 +106,41 @@ def test_suppression_matches_the_one_by_one_greedy_rule_on_random_crowds():
 def test_suppression_keeps_every_prediction_of_a_class_without_a_radius():
     centres = np.zeros((3, 2))
     assert suppress_duplicates(centres, np.array([2, 2, 0]), NMS_RADIUS).tolist() == [0, 1, 2]
+
+
+def _origins(kind, camera, detection):
+    from model.detector.queries import QueryOrigins
+
+    kind, camera, detection = (torch.tensor(x) for x in (kind, camera, detection))
+    none = torch.full_like(kind, -1)
+    return QueryOrigins(kind, camera, detection, none.clone(), none.clone())
+
+
+def test_ray_rescoring_lowers_all_but_the_best_query_of_each_ray_and_class():
+    from model.detector.evaluation import RAY_RESCORE, rescore_rays
+    from model.detector.queries import FROM_LEARNED, FROM_RAY
+
+    # Queries 0-2: one ray (camera 0, detection 1); 3-4: camera 1's detection 1, another ray;
+    # 5: a learned query. Scores per (vehicle, human).
+    scores = torch.tensor([[0.9, 0.1], [0.5, 0.6], [0.9, 0.2], [0.4, 0.3], [0.3, 0.3], [0.8, 0.8]])
+    kinds = [FROM_RAY] * 5 + [FROM_LEARNED]
+    origins = _origins(kinds, [0, 0, 0, 1, 1, -1], [1, 1, 1, 1, 1, -1])
+    out = rescore_rays(scores, origins)
+    f = RAY_RESCORE
+    expected = [[0.9, 0.1 * f], [0.5 * f, 0.6], [0.9, 0.2 * f], [0.4, 0.3], [0.3 * f, 0.3], [0.8, 0.8]]
+    assert torch.allclose(out, torch.tensor(expected))  # ties both keep theirs; the learned query too
+    assert torch.equal(rescore_rays(scores, origins, factor=1.0), scores)
+
+
+def test_postprocess_rescores_along_rays_before_the_suppression_and_not_without_it():
+    # Two queries of one ray, 15 m apart (no BEV suppression between them), and one of another ray.
+    boxes = torch.tensor([_box(10.0, 0.0), _box(25.0, 0.0), _box(10.0, 8.0)])
+    logits = torch.logit(torch.tensor([[0.8, 0.01], [0.75, 0.01], [0.7, 0.01]]))
+    from model.detector.queries import FROM_RAY
+
+    origins = _origins([FROM_RAY] * 3, [0, 0, 2], [0, 0, 0])
+    out = postprocess(logits, boxes, origins, k=3)
+    vehicles = out["queries"][out["classes"] == 0].tolist()
+    assert vehicles == [0, 2, 1]  # the ray's second query fell below the other ray's best
+    raw = postprocess(logits, boxes, origins, k=3, nms=False)
+    assert raw["queries"][raw["classes"] == 0].tolist() == [0, 1, 2]

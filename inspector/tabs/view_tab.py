@@ -114,7 +114,7 @@ class ModelPanel:
             self.nms_box = gui.add_checkbox(
                 "Suppress duplicates",
                 initial_value=view.state.nms,
-                hint="BEV non-maximum suppression of the predictions; off shows the decoder's raw best pairs",
+                hint="rescoring along each ray and BEV non-maximum suppression; off shows the decoder's raw best pairs",
             )
             self.nms_box.on_update(lambda _: view.set_nms(bool(self.nms_box.value)))
             self.compare_dropdown = gui.add_dropdown("Compare with", ["off", *labels], initial_value="off")

@@ -300,6 +300,16 @@ def _read(path: Path) -> bytes:
         raise UserError(f"{path}: cannot read ({e.strerror})") from None
 
 
+def _count(ann: dict, key: str) -> int:
+    """``ann[key]`` as a count (an integer >= 0); anything else is a one-line error naming it."""
+    n = ann[key]
+    if isinstance(n, float) and n.is_integer():
+        n = int(n)
+    if isinstance(n, bool) or not isinstance(n, int) or not 0 <= n < 2**63:
+        raise UserError(f"sample_annotation {ann.get('token')!r}: {key}: expected an integer >= 0, got {n!r}")
+    return n
+
+
 def _boxes(ds: Dataset, annotations: list[dict], T_world_ego: np.ndarray, track_ids: dict) -> tuple[list, np.ndarray]:
     """The manifest boxes (ego frame) of a sample's annotations, and the same as ``[N, 7]``."""
     T_ego_world = invert_transform(T_world_ego)
@@ -325,7 +335,7 @@ def _boxes(ds: Dataset, annotations: list[dict], T_world_ego: np.ndarray, track_
             "yaw": round(yaw, 6),
         }
         if ann.get("num_lidar_pts") is not None:
-            box["lidar_points"] = int(ann["num_lidar_pts"])
+            box["lidar_points"] = _count(ann, "num_lidar_pts")
         visibility = VISIBILITY.get(str(ann.get("visibility_token", "")))
         if visibility is not None:
             box["visibility"] = visibility

@@ -153,7 +153,7 @@ def localisation_errors(model: Detector, logs: list[Log], priors_of, progress: b
         boxes, classes = boxes[near], classes[near]
         found, along, across = frame_errors(outputs, trace.initial_reference.numpy(), boxes, classes, cams)
         crowd, best = frame_crowding(outputs, boxes, classes)
-        pred = postprocess(outputs[-1]["logits"], outputs[-1]["boxes"])
+        pred = postprocess(outputs[-1]["logits"], outputs[-1]["boxes"], trace.origins)
         predictions.append((pred["boxes"], pred["scores"], pred["classes"]))
         truths.append((boxes, classes))
         for k in range(len(boxes)):

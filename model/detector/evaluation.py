@@ -13,6 +13,7 @@ from model.data.log import Log
 from model.detector.decoder import camera_tensors
 from model.detector.interface import Detector, run_on_frame
 from model.detector.metrics3d import MAX_RANGE, nuscenes_aps, paper_aps
+from model.detector.queries import FROM_RAY, QueryOrigins
 from model.detector.training import seen_by_a_camera
 from model.geometry import bev_polygons
 
@@ -26,6 +27,12 @@ MAX_PREDICTIONS = 100
 #: cars side by side, two people shoulder to shoulder) and were chosen on the validation preset
 #: (docs/metrics.md).
 NMS_RADIUS = (2.0, 0.7)
+#: Post-processing, before the suppression: along one 2D detection's ray (the queries of the
+#: location priors, one ray per detection), every query but the best-scoring one of each class
+#: has its score multiplied by this factor. One 2D box shows one object, so the others on its ray
+#: are most likely the same object at a wrong depth (the smearing the BEV suppression cannot
+#: reach: they lie metres apart). Chosen on the validation preset (docs/metrics.md).
+RAY_RESCORE = 0.7
 #: How many of the best pairs suppression looks at before it keeps MAX_PREDICTIONS.
 NMS_CANDIDATES = 400
 #: Score above which a prediction is "confident" for the smearing measure.
@@ -37,27 +44,56 @@ SMEAR_DISTANCE = 4.0
 
 
 def postprocess(
-    logits: torch.Tensor, boxes: torch.Tensor, k: int = MAX_PREDICTIONS, nms: bool = True
+    logits: torch.Tensor,
+    boxes: torch.Tensor,
+    origins: QueryOrigins | None,
+    k: int = MAX_PREDICTIONS,
+    nms: bool = True,
 ) -> dict[str, np.ndarray]:
-    """The ``k`` best (query, class) pairs of the last block (``logits`` [Q, C], ``boxes`` [Q, 7])
-    after duplicate suppression (``nms``): see :func:`top_predictions`."""
-    return top_predictions(torch.sigmoid(logits), boxes, k, nms)
+    """The ``k`` best (query, class) pairs of the last block (``logits`` [Q, C], ``boxes`` [Q, 7],
+    the queries' ``origins``) after duplicate suppression (``nms``): see :func:`top_predictions`."""
+    return top_predictions(torch.sigmoid(logits), boxes, origins, k, nms)
 
 
 def top_predictions(
-    scores: torch.Tensor, boxes: torch.Tensor, k: int = MAX_PREDICTIONS, nms: bool = True
+    scores: torch.Tensor,
+    boxes: torch.Tensor,
+    origins: QueryOrigins | None,
+    k: int = MAX_PREDICTIONS,
+    nms: bool = True,
 ) -> dict[str, np.ndarray]:
-    """The ``k`` best (query, class) pairs by sigmoid score (``scores`` [Q, C], ``boxes`` [Q, 7]),
-    with ``nms`` after :data:`NMS_RADIUS` suppression among the best :data:`NMS_CANDIDATES`:
-    ``boxes`` [k, 7], ``scores`` [k], ``classes`` [k], ``queries`` [k] (index of the query each
-    came from), in order of decreasing score."""
-    flat = scores.detach().flatten()  # (q * c,)
+    """The ``k`` best (query, class) pairs by sigmoid score (``scores`` [Q, C], ``boxes`` [Q, 7]).
+    With ``nms``, the scores are first rescored along each ray (:func:`rescore_rays`, from the
+    queries' ``origins``; None: no ray queries), then :data:`NMS_RADIUS` suppression runs among
+    the best :data:`NMS_CANDIDATES`. Returns ``boxes`` [k, 7], ``scores`` [k], ``classes`` [k],
+    ``queries`` [k] (index of the query each came from), in order of decreasing score."""
+    scores = scores.detach()
+    if nms and origins is not None:
+        scores = rescore_rays(scores, origins)
+    flat = scores.flatten()  # (q * c,)
     top, idx = flat.topk(min(max(k, NMS_CANDIDATES) if nms else k, len(flat)))
     num_classes = scores.shape[1]
     query, classes = (idx // num_classes).numpy(), (idx % num_classes).numpy()
     picked = boxes.detach()[query].numpy().astype(np.float64)
     keep = suppress_duplicates(picked[:, :2], classes, NMS_RADIUS)[:k] if nms else np.arange(len(query))
     return {"boxes": picked[keep], "scores": top.numpy()[keep], "classes": classes[keep], "queries": query[keep]}
+
+
+def rescore_rays(scores: torch.Tensor, origins: QueryOrigins, factor: float = RAY_RESCORE) -> torch.Tensor:
+    """``scores`` [Q, C] with every ray query's score times ``factor`` where another query of the
+    same ray (the same camera and 2D detection in ``origins``) scores higher for that class; the
+    best of each ray and every query not from a ray keep theirs."""
+    ray = (origins.kind == FROM_RAY).to(scores.device)
+    if factor == 1.0 or not bool(ray.any()):
+        return scores
+    camera, detection = origins.camera.to(scores.device)[ray], origins.detection.to(scores.device)[ray]
+    _, group = torch.unique(camera * (int(detection.max()) + 1) + detection, return_inverse=True)  # (r,)
+    s = scores[ray]  # (r, c)
+    best = torch.full((int(group.max()) + 1, s.shape[1]), -torch.inf, dtype=s.dtype, device=s.device)
+    best = best.scatter_reduce(0, group[:, None].expand_as(s), s, reduce="amax")
+    out = scores.clone()
+    out[ray] = torch.where(s < best[group], s * factor, s)
+    return out
 
 
 def suppress_duplicates(centres: np.ndarray, classes: np.ndarray, radius: tuple[float, ...]) -> np.ndarray:
@@ -176,7 +212,7 @@ def evaluate_detector(model: Detector, logs: list[Log], priors_of, progress: boo
         outputs, trace = run_on_frame(model, frame, priors_of(frame), trace="full" if on_trace else True, cameras=cams)
         if on_trace:
             on_trace(frame, trace)
-        pred = postprocess(outputs[-1]["logits"], outputs[-1]["boxes"])
+        pred = postprocess(outputs[-1]["logits"], outputs[-1]["boxes"], trace.origins)
         seen = seen_by_a_camera(frame)
         gt_boxes, gt_classes = frame.boxes[seen], frame.classes[seen]
         predictions.append((pred["boxes"], pred["scores"], pred["classes"]))

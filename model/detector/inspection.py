@@ -204,7 +204,7 @@ class FrameResult:
         """True and false positives and misses at BEV IoU 0.1 (:func:`frame_outcomes`) of the
         predictions, or without ``nms`` of the last block's raw best pairs."""
         last = self.trace.layers[-1]
-        p = self.predictions if nms else top_predictions(last.scores, last.boxes, nms=False)
+        p = self.predictions if nms else top_predictions(last.scores, last.boxes, self.trace.origins, nms=False)
         return frame_outcomes(p["boxes"], p["scores"], p["classes"], frame.boxes, frame.classes, min_score)
 
 
@@ -371,7 +371,7 @@ class Inspection:
             last = outputs[-1]
             match_gt, match_cost = self._match(frame, last)
             result = FrameResult(
-                variant, priors, trace, postprocess(last["logits"], last["boxes"]), match_gt, match_cost, decoder_ms
+                variant, priors, trace, postprocess(last["logits"], last["boxes"], trace.origins), match_gt, match_cost, decoder_ms
             )
             if remember:
                 with self._lock:
