@@ -370,9 +370,8 @@ class Inspection:
             decoder_ms = 1000 * (time.perf_counter() - start)
             last = outputs[-1]
             match_gt, match_cost = self._match(frame, last)
-            result = FrameResult(
-                variant, priors, trace, postprocess(last["logits"], last["boxes"], trace.origins), match_gt, match_cost, decoder_ms
-            )
+            predictions = postprocess(last["logits"], last["boxes"], trace.origins)
+            result = FrameResult(variant, priors, trace, predictions, match_gt, match_cost, decoder_ms)
             if remember:
                 with self._lock:
                     self._results.put(key, result)
