@@ -43,6 +43,11 @@ def main() -> None:
             page = browser.new_page(viewport={"width": 1600, "height": 1000})
             page.goto(f"http://127.0.0.1:{server.get_port()}")
             expect(page.get_by_text(re.compile(r"Frame 0 / \d+"))).to_be_visible(timeout=120_000)
+            # viser's notice that this browser renders WebGL in software covers part of the scene.
+            notice = page.get_by_text("Software WebGL rendering detected")
+            if notice.count():
+                page.locator(".mantine-Notification-root").filter(has=notice).locator("button").click()
+                expect(notice).to_have_count(0)
             (view,) = server.views.values()
             view.playback.frame_slider.value = a.frame
             for variant in a.variants:
