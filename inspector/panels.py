@@ -8,6 +8,7 @@ import numpy as np
 
 from model.classes import CLASS_NAMES
 from model.data.log import Frame
+from model.detector.evaluation import rescore_rays
 from model.detector.inspection import FrameResult
 from model.detector.queries import FROM_LIDAR, FROM_PIXEL, FROM_RAY
 from model.detector.variants import label as variant_label
@@ -61,6 +62,7 @@ def query_text(result: FrameResult, frame: Frame, q: int, layer: int, ray_step: 
         lines.append(
             f"| {i + 1}{mark} | {x:.1f}, {y:.1f}, {z:.1f} | {float(s.max()):.3f} | {CLASS_NAMES[int(s.argmax())]} |"
         )
+    lines += ["", _post_processing_text(result, q)]
     j = int(result.match_gt[q])
     lines.append("")
     if j >= 0:
@@ -80,6 +82,23 @@ def query_text(result: FrameResult, frame: Frame, q: int, layer: int, ray_step: 
         for c, name in enumerate(cameras):
             lines.append(f"| {name} | " + " | ".join(f"{float(w):.2f}" for w in weights[q, c]) + " |")
     return "\n".join(lines)
+
+
+def _post_processing_text(result: FrameResult, q: int) -> str:
+    """What the post-processing made of query ``q``'s best class at the last block: its rescoring
+    along its ray, and whether it is among the frame's predictions."""
+    trace = result.trace
+    raw = trace.layers[-1].scores
+    c = int(raw[q].argmax())
+    before, after = float(raw[q, c]), float(rescore_rays(raw, trace.origins)[q, c])
+    name = CLASS_NAMES[c]
+    text = f"Post-processing ({name}): score {before:.3f}"
+    if after < before:
+        text += f", rescored to {after:.3f} (another query of its ray scores higher)"
+    kept = (result.predictions["queries"] == q) & (result.predictions["classes"] == c)
+    if kept.any():
+        return text + ", kept among the frame's predictions."
+    return text + ", not among the frame's predictions (a duplicate of a better one, or beyond the best 100)."
 
 
 def frame_metrics_text(frame: Frame, outcomes: dict[str, np.ndarray], min_score: float) -> str:

@@ -185,3 +185,23 @@ def test_a_checkpoint_is_served_as_its_config_says_and_a_broken_one_is_skipped(t
     assert inspection.variants == ["none"]
     assert len(errors) == 2 and all("\n" not in e for e in errors)
     assert any("a checkpoint of none, not of feat,loc" in e for e in errors)
+
+
+def test_the_query_panel_says_what_the_post_processing_made_of_a_query():
+    from inspector.panels import query_text
+    from model.detector.evaluation import RAY_RESCORE, rescore_rays
+    from tests.test_trace_file import SAMPLE_LOG, SHIPPED
+
+    frame = read_log(SAMPLE_LOG).frames[0]
+    result = Inspection(SHIPPED / "backbone", SHIPPED).run(frame, "feat,loc,query")
+    raw = result.trace.layers[-1].scores
+    best = raw.max(dim=1)
+    rescored = rescore_rays(raw, result.trace.origins).gather(1, best.indices[:, None])[:, 0]
+    top = int(result.predictions["queries"][0])  # the frame's best prediction: the best of its ray
+    assert "kept among the frame's predictions" in query_text(result, frame, top, 5)
+    lowered = np.flatnonzero((rescored < best.values).numpy())
+    assert len(lowered)
+    q = int(lowered[int(best.values[lowered].argmax())])  # the most confident query its ray outranks
+    assert float(rescored[q]) == pytest.approx(RAY_RESCORE * float(best.values[q]), rel=1e-5)
+    text = query_text(result, frame, q, 5)
+    assert f"score {float(best.values[q]):.3f}, rescored to {float(rescored[q]):.3f}" in text
