@@ -225,7 +225,7 @@ def _depth_table(figures: dict, folder: Path) -> list[str]:
     title = "## Depth-guided location priors against the 5 m sampling"
     if DEPTH_GUIDED not in figures:
         return [title, "", "Not found: no depth-guided checkpoint was shipped.", ""]
-    rows = {v: figures[v] for v in (ALL_PRIORS, DEPTH_GUIDED) if v in figures}
+    rows = {label(v): figures[v] for v in (ALL_PRIORS, DEPTH_GUIDED) if v in figures}  # by the name shown
     path = folder / DEPTH_RUNS
     if path.is_file():
         for run in parse_json(path.read_bytes(), path).get("runs", []):
@@ -239,24 +239,23 @@ def _depth_table(figures: dict, folder: Path) -> list[str]:
         "| decoder | queries | IoU 0.1 V | IoU 0.1 H | 4 m V | 4 m H | coverage V / H (m) | smearing | decoder ms |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for v, f in rows.items():
+    for name, f in rows.items():
         queries = f["smearing_queries"]["queries"] / max(f["frames"], 1)
         cov = f["coverage_m"]
-        name = label(v) if v in figures else v
         lines.append(
             f"| {name} | {queries:.0f} | {f['ap_bev_iou_0.1']['vehicle']:.3f} | {f['ap_bev_iou_0.1']['human']:.3f} "
             f"| {f['ap_centre_4m']['vehicle']:.3f} | {f['ap_centre_4m']['human']:.3f} "
             f"| {cov['vehicle']['median']:.2f} / {cov['human']['median']:.2f} "
             f"| {f['smearing_queries']['per_object']:.2f} | {f['decoder_ms']:.0f} |"
         )
-    if ALL_PRIORS in rows:
-        five = rows.pop(ALL_PRIORS)
+    if ALL_PRIORS in figures:
+        five = rows.pop(label(ALL_PRIORS))
         lines.append("")
-        for v, depth in rows.items():
+        for name, depth in rows.items():
             ratio = [depth[k]["vehicle"] / max(five[k]["vehicle"], 1e-9) for k in ("ap_bev_iou_0.1", "ap_centre_4m")]
             share = depth["smearing_queries"]["queries"] / max(five["smearing_queries"]["queries"], 1)
             lines.append(
-                f"- {label(v) if v in figures else v}: with {share:.2f} of the queries, {ratio[0]:.2f} of the 5 m "
+                f"- {name}: with {share:.2f} of the queries, {ratio[0]:.2f} of the 5 m "
                 f"sampling's vehicle AP at IoU 0.1 and {ratio[1]:.2f} at 4 m; people at IoU 0.1 "
                 f"{depth['ap_bev_iou_0.1']['human']:.3f} against {five['ap_bev_iou_0.1']['human']:.3f}."
             )

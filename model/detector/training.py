@@ -45,9 +45,9 @@ class DetectorTrainConfig:
     the duplicate suppression would remove (``SetCriterion.spare_radius`` at
     ``evaluation.NMS_RADIUS``), measured from the target (``spare_around="target"``) or from the
     query matched to it (``"match"``), with ``spare_radius`` metres per class (``"2.0,0.0"``:
-    vehicles only; "" takes ``NMS_RADIUS``); ``init``: a finished checkpoint of the same configuration whose
-    weights the run starts from (a fine-tuning stage: fresh optimizer and schedule, its history
-    continued; "" trains from scratch)."""
+    vehicles only; "" takes ``NMS_RADIUS``); ``init``: a finished checkpoint of the same
+    configuration whose weights the run starts from (a fine-tuning stage: fresh optimizer and
+    schedule, its history continued; "" trains from scratch)."""
 
     epochs: int = 12
     batch_size: int = 4
