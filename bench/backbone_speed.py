@@ -1,5 +1,7 @@
 """Backbone inference time per frame (6 cameras) on this machine: JPEG decoding, the CNN forward
-pass and the decoding of its heads into priors.
+pass and the decoding of its heads into priors, in float32 and, where the CPU has AMX, in
+bfloat16 (the two alternate frame by frame). ``total_ms`` is the precision the inspector and the
+exports take by default (``--backbone-precision auto``).
 
 usage: python bench/backbone_speed.py [--checkpoint CKPT] [--frames N] [--threads T]
 Without a checkpoint (or when the shipped one is absent) a freshly initialised network of the
@@ -19,7 +21,7 @@ import torch
 
 from model.data.log import read_log
 from model.priors.backbone import MultiTaskBackbone, for_inference
-from model.priors.sources import backbone_priors
+from model.priors.sources import backbone_priors, resolve_precision
 from model.priors.training import frame_images, load_backbone
 
 SHIPPED = Path("sample_logs/checkpoints/backbone")
@@ -48,22 +50,28 @@ def main() -> None:
     print(
         f"backbone: {what}; {len(cams)} cameras at {w}x{h}; {torch.get_num_threads()} threads, {os.cpu_count()} cores"
     )
-    backbone_priors(model, frame_images(frames[0], cams))  # warm-up
-    decode, infer = [], []
+    default = resolve_precision("auto")
+    precisions = ["float32"] + (["bfloat16"] if default == "bfloat16" else [])
+    for precision in precisions:  # warm-up
+        backbone_priors(model, frame_images(frames[0], cams), precision=precision)
+    decode, infer = [], {p: [] for p in precisions}
     for frame in frames:
         t0 = time.perf_counter()
         images = frame_images(frame, cams)
-        t1 = time.perf_counter()
-        backbone_priors(model, images)
-        t2 = time.perf_counter()
-        decode.append(t1 - t0)
-        infer.append(t2 - t1)
+        decode.append(time.perf_counter() - t0)
+        for precision in precisions:
+            t1 = time.perf_counter()
+            backbone_priors(model, images, precision=precision)
+            infer[precision].append(time.perf_counter() - t1)
     ms = lambda xs: 1000 * float(np.median(xs))  # noqa: E731
     print(f"  JPEG decoding:            {ms(decode):6.1f} ms per frame (p50)")
-    print(f"  CNN + head decoding:      {ms(infer):6.1f} ms per frame (p50), {1000 * max(infer):.1f} ms max")
-    print(f"  total:                    {ms(np.add(decode, infer)):6.1f} ms per frame (p50)")
+    for precision, times in infer.items():
+        print(f"  CNN + heads, {precision:<9}:  {ms(times):6.1f} ms per frame (p50), {1000 * max(times):.1f} ms max")
+    total = ms(decode) + ms(infer[default])
+    print(f"  total, {default} (the inspector's default here): {total:6.1f} ms per frame (p50)")
     if a.json:
-        figures = {"decode_ms": ms(decode), "infer_ms": ms(infer), "total_ms": ms(np.add(decode, infer))}
+        figures = {"decode_ms": ms(decode), "infer_ms": ms(infer[default]), "total_ms": total, "precision": default}
+        figures |= {f"infer_ms_{p}": ms(t) for p, t in infer.items()}
         Path(a.json).write_text(json.dumps(figures, indent=1) + "\n")
 
 

@@ -2,6 +2,9 @@
 (backbone and decoder run for every frame, nothing cached), and bytes per frame. The budget
 (DESIGN.md) is at least 10 frames/s to .rrd with inference on the CPU.
 
+The backbone runs in the precision ``priorlens export`` takes by default (``auto``: bfloat16 on
+CPUs with AMX), or ``--backbone-precision``.
+
 usage: python bench/export_speed.py [--log LOG] [--checkpoints DIR] [--variant V] [--formats rrd,viser,mp4]
 """
 
@@ -22,6 +25,7 @@ from inspector.export.video import export_mp4  # noqa: E402
 from inspector.export.viser_recording import export_viser  # noqa: E402
 from model.data.log import read_log  # noqa: E402
 from model.detector.inspection import Inspection  # noqa: E402
+from model.priors.sources import PRECISIONS, resolve_precision  # noqa: E402
 
 EXPORTERS = {"rrd": export_rrd, "viser": export_viser, "mp4": export_mp4}
 RRD_BUDGET_FPS = 10.0
@@ -33,14 +37,16 @@ def main() -> None:
     ap.add_argument("--checkpoints", default="sample_logs/checkpoints")
     ap.add_argument("--variant", default="feat,loc,query")
     ap.add_argument("--formats", default="rrd,viser,mp4")
+    ap.add_argument("--backbone-precision", default="auto", choices=PRECISIONS)
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
     log = read_log(a.log)
     rows = {}
-    print(f"export of {a.log} ({len(log)} frames), variant {a.variant}, backbone and decoder per frame")
+    precision = resolve_precision(a.backbone_precision)
+    print(f"export of {a.log} ({len(log)} frames), variant {a.variant}, backbone ({precision}) and decoder per frame")
     print(f"{'format':<7} {'frames/s':>9} {'KB/frame':>9}  budget")
     for fmt in a.formats.split(","):
-        inspection = Inspection(Path(a.checkpoints) / "backbone", a.checkpoints)  # fresh: nothing cached
+        inspection = Inspection(Path(a.checkpoints) / "backbone", a.checkpoints, precision=precision)  # nothing cached
         inspection.model(a.variant)  # loading the weights is not export time
         with tempfile.TemporaryDirectory() as tmp:
             start = time.perf_counter()

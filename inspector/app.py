@@ -363,12 +363,15 @@ def serve(
     cache_bytes: int = CACHE_BYTES,
     results: dict[str, str] | None = None,
     traces: dict[str, str] | None = None,
+    precision: str = "auto",
 ) -> viser.ViserServer | None:
     """Serve the inspector on the logs named by ``logs`` (see :func:`find_logs`) with the decoders
     in ``checkpoints`` (``None``: logs only); ``cache_bytes`` bounds the memory of the cached
     priors and decoder results; ``results``: name -> nuScenes results file, each shown as one
     more detector (it needs the backbone of ``checkpoints`` for the priors the views draw);
-    ``traces``: name -> decoder trace file (docs/trace-format.md), each one more detector too.
+    ``traces``: name -> decoder trace file (docs/trace-format.md), each one more detector too;
+    ``precision``: the backbone's arithmetic (``auto``: bfloat16 on CPUs with AMX, float32 elsewhere;
+    ``model.priors.sources.PRECISIONS``).
 
     With ``block`` it plays frames until interrupted (Ctrl-C) and stops the server; without, it
     returns the server (with ``server.views``, the live :class:`ClientView` of each tab) for the
@@ -398,7 +401,7 @@ def serve(
         plugged |= {name: TraceDetector(read_trace_file(path), opened) for name, path in (traces or {}).items()}
     if checkpoints is not None and (available(checkpoints) or plugged):
         inspection = Inspection(
-            backbone or Path(checkpoints) / "backbone", checkpoints, detectors=plugged, cache_bytes=cache_bytes
+            backbone or Path(checkpoints) / "backbone", checkpoints, plugged, cache_bytes, precision=precision
         )
         for e in inspection.validate():  # every checkpoint is loaded before the URL is printed
             print(f"priorlens: warning: skipped a decoder: {e}", file=sys.stderr)
@@ -435,8 +438,10 @@ def serve(
             time.sleep(0.02)
 
     variants = ", ".join(inspection.variants) if inspection else "none"
+    arithmetic = f", backbone in {inspection.source.precision}" if inspection else ""
     print(
-        f"priorlens inspector: http://{host}:{server.get_port()}  ({len(opened)} logs, decoders: {variants})",
+        f"priorlens inspector: http://{host}:{server.get_port()}  ({len(opened)} logs, decoders: {variants}"
+        f"{arithmetic})",
         flush=True,
     )
     if not block:

@@ -56,3 +56,33 @@ def test_the_cache_command_fills_the_cache_once(tiny_log, tmp_path, capsys):
     assert f"{len(read_log(tiny_log))} frames computed" in capsys.readouterr().out
     assert main(args) == 0
     assert ": 0 frames computed" in capsys.readouterr().out
+
+
+def test_a_bfloat16_backbone_gives_float32_priors_near_float32_ones_in_a_cache_of_their_own(tiny_log, tmp_path):
+    log = read_log(tiny_log)
+    _source(tmp_path, 0)
+    exact = BackboneSource(tmp_path / "bb0")
+    rounded = BackboneSource(tmp_path / "bb0", precision="bfloat16")
+    assert (exact.precision, rounded.precision) == ("float32", "bfloat16")
+    a, b = exact(log.frames[0]), rounded(log.frames[0])
+    for fa, fb in zip(a.features, b.features):
+        assert fb.dtype == torch.float32 and fa.shape == fb.shape and fb.is_contiguous()
+        assert not torch.equal(fa, fb)  # the CNN did run in bfloat16 ...
+        assert (fa - fb).abs().max() <= 0.05 * fa.abs().max() + 1e-3  # ... and its rounding stays small
+    assert b.depth.dtype == b.semantic.dtype == torch.float32
+    assert torch.allclose(b.semantic.sum(1), torch.ones_like(b.semantic[:, 0]), atol=1e-5)
+    first, second = FeatureCache(tmp_path / "c", exact), FeatureCache(tmp_path / "c", rounded)
+    assert first.folder != second.folder  # never read back as the other's
+    assert first.folder == FeatureCache(tmp_path / "c", BackboneSource(tmp_path / "bb0")).folder
+
+
+def test_the_backbone_precision_resolves_auto_and_refuses_others_by_the_flag(tmp_path):
+    import pytest
+
+    from model.errors import UserError
+    from model.priors.sources import bfloat16_pays, resolve_precision
+
+    assert resolve_precision("auto") == ("bfloat16" if bfloat16_pays() else "float32")
+    assert resolve_precision("float32") == "float32"
+    with pytest.raises(UserError, match=r"^--backbone-precision: expected one of auto, float32, bfloat16, got 'half'$"):
+        resolve_precision("half")

@@ -16,6 +16,17 @@ def add(sub: argparse._SubParsersAction) -> None:
     add_cache(sub)
 
 
+def add_precision(p: argparse.ArgumentParser, default: str) -> None:
+    """``--backbone-precision``: the CNN in float32, in bfloat16, or ``auto`` (bfloat16 on CPUs with
+    AMX, ``model.priors.sources.bfloat16_pays``); a cache keeps each precision in a folder of its own."""
+    from model.priors.sources import PRECISIONS
+
+    p.add_argument(
+        "--backbone-precision", default=default, choices=PRECISIONS,
+        help=f"the backbone's arithmetic (default {default}; auto: bfloat16 where the CPU has AMX)",
+    )  # fmt: skip
+
+
 def _priors_source(a: argparse.Namespace, logs, device: str = "cpu"):
     """The 2D priors of a frame: the backbone's, through the feature cache, or with ``--oracle``
     the ground-truth oracle's boxes, semantic and depth maps around the backbone's features."""
@@ -24,7 +35,7 @@ def _priors_source(a: argparse.Namespace, logs, device: str = "cpu"):
     from model.priors.oracle import OracleSource
     from model.priors.sources import BackboneSource
 
-    cache = FeatureCache(a.cache, BackboneSource(a.backbone))
+    cache = FeatureCache(a.cache, BackboneSource(a.backbone, precision=a.backbone_precision))
     rank, _ = distributed_context(device)
     if rank == 0:
         cache.build(logs)  # one pass of the backbone; later epochs read it back
@@ -47,6 +58,7 @@ def add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, help="run folder (resumed when it holds an unfinished run)")
     p.add_argument("--backbone", default="sample_logs/checkpoints/backbone", help="frozen backbone checkpoint")
     p.add_argument("--cache", default="data/cache", help="feature cache folder")
+    add_precision(p, "float32")
     p.add_argument("--epochs", type=int, default=12)
     p.add_argument("--lr", type=float, default=4e-4)
     p.add_argument("--batch-size", type=int, default=4, help="frames per optimizer step (and process)")
@@ -174,6 +186,7 @@ def add_eval(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--logs", nargs="+", required=True, help="logs to evaluate")
     p.add_argument("--backbone", default="sample_logs/checkpoints/backbone", help="backbone checkpoint")
     p.add_argument("--cache", default="data/cache", help="feature cache folder")
+    add_precision(p, "float32")
     p.add_argument("--json", default=None, help="write the figures as JSON to this file")
     p.add_argument("--dump-predictions", default=None, help="write every frame's predictions and ground truth")
     p.add_argument("--results-out", default=None, help="write the predictions as a nuScenes results JSON")
@@ -311,6 +324,7 @@ def add_cache(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--logs", nargs="+", required=True, help="log folders, or folders that contain logs")
     p.add_argument("--backbone", default="sample_logs/checkpoints/backbone", help="backbone checkpoint")
     p.add_argument("--cache", default="data/cache", help="feature cache folder")
+    add_precision(p, "float32")
 
     p.set_defaults(func=run_cache)
 
@@ -320,7 +334,7 @@ def run_cache(a: argparse.Namespace) -> int:
     from model.priors.cache import FeatureCache
     from model.priors.sources import BackboneSource
 
-    cache = FeatureCache(a.cache, BackboneSource(a.backbone))
+    cache = FeatureCache(a.cache, BackboneSource(a.backbone, precision=a.backbone_precision))
     computed = cache.build(open_logs(a.logs))
     print(f"{cache.folder}: {computed} frames computed, the rest were cached")
     return 0

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from inspector.commands.detector import add_precision
 from inspector.export.naming import EXPORTS, output_paths
 from model.errors import UserError
 
@@ -45,7 +46,8 @@ def run_export(a: argparse.Namespace) -> int:
         return _export_nuscenes(logs, Path(a.out), a.force)
     found = list(available(a.checkpoints)) if Path(a.checkpoints).is_dir() else []
     variants = _variants(a.variants, found)
-    inspection = Inspection(a.backbone or Path(a.checkpoints) / "backbone", a.checkpoints) if variants else None
+    backbone = a.backbone or Path(a.checkpoints) / "backbone"
+    inspection = Inspection(backbone, a.checkpoints, precision=a.backbone_precision) if variants else None
     out = Path(a.out)
     if out.exists() and not out.is_dir():
         raise UserError(f"--out: {out} exists and is not a folder")
@@ -89,5 +91,6 @@ def add(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--checkpoints", default="sample_logs/checkpoints", help="folder of decoders (default: shipped)")
     p.add_argument("--backbone", default=None, help="backbone checkpoint (default: CHECKPOINTS/backbone)")
+    add_precision(p, "auto")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     p.set_defaults(func=run_export)

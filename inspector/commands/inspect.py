@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from inspector.commands.detector import add_precision
 from model.errors import UserError
 
 
@@ -17,6 +18,7 @@ def add(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--backbone", default=None, help="backbone checkpoint (default: CHECKPOINTS/backbone)")
     p.add_argument("--no-model", action="store_true", help="show the logs only, without the detector")
+    add_precision(p, "auto")
     p.add_argument(
         "--results", nargs="+", default=[], metavar="NAME=FILE.json",
         help="nuScenes results files of any detector, each shown as one more variant (docs/nuscenes.md)",
@@ -58,5 +60,6 @@ def run(a: argparse.Namespace) -> int:
     traces = {n: p for n, (flag, p) in named.items() if flag == "--traces"}
     checkpoints = None if a.no_model else a.checkpoints
     return serve(
-        a.logs, checkpoints, a.backbone, host=a.host, port=a.port, cache_bytes=cache, results=results, traces=traces
-    )
+        a.logs, checkpoints, a.backbone, host=a.host, port=a.port, cache_bytes=cache, results=results, traces=traces,
+        precision=a.backbone_precision,
+    )  # fmt: skip

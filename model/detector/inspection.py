@@ -235,13 +235,15 @@ class Inspection:
         checkpoints: str | Path | dict[str, Path],
         detectors: dict[str, Detector] | None = None,
         cache_bytes: int = CACHE_BYTES,
+        precision: str = "float32",
     ):
         """``checkpoints``: a folder of shipped decoders or variant -> checkpoint; ``detectors``:
         further detectors by name (any :class:`Detector`), shown after the decoder variants;
-        ``cache_bytes``: the memory budget of the two caches together (:data:`CACHE_BYTES`)."""
+        ``cache_bytes``: the memory budget of the two caches together (:data:`CACHE_BYTES`);
+        ``precision``: the backbone's arithmetic (``model.priors.sources.PRECISIONS``)."""
         if cache_bytes < 1:
             raise ValueError(f"cache_bytes: expected a positive number of bytes, got {cache_bytes}")
-        self.source = BackboneSource(backbone)
+        self.source = BackboneSource(backbone, precision=precision)
         self.oracle = OracleSource(self.source.features)
         self.checkpoints = available(checkpoints) if isinstance(checkpoints, (str, Path)) else dict(checkpoints)
         self._models: dict[str, Detector] = dict(detectors or {})

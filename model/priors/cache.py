@@ -2,8 +2,8 @@
 
 The decoder trains for many epochs on the same frames; running the CNN once per frame and reading
 its outputs back is much cheaper than running it every epoch. The cache is keyed by the backbone
-checkpoint's weights hash (with the detection thresholds and a format version): a new checkpoint
-gets a new folder, so stale outputs are never read::
+checkpoint's weights hash (with the detection thresholds, a format version and the backbone's
+precision): a new checkpoint gets a new folder, so stale outputs are never read::
 
     ROOT/<key>/<log name>-<manifest hash>/<frame index>.safetensors
 """
@@ -67,6 +67,8 @@ class FeatureCache:
     def __init__(self, root: str | Path, source: BackboneSource):
         self.source = source
         key = f"{source.document['weights_sha256']}:{MAX_DETECTIONS}:{MIN_SCORE}:{CACHE_VERSION}"
+        if source.precision != "float32":  # a folder of its own; float32 keeps the folders it had
+            key += f":{source.precision}"
         self.root = Path(root)
         self.folder = self.root / hashlib.sha256(key.encode()).hexdigest()[:16]
 

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from contextlib import nullcontext
 from pathlib import Path
 
 import torch
 
+from model.errors import UserError
 from model.priors.backbone import MultiTaskBackbone, for_inference
 from model.priors.heatmap import decode_detections
 from model.priors.interface import PriorOutputs
@@ -15,6 +17,39 @@ from model.priors.training import frame_images, load_backbone
 #: location and query priors are built from these boxes.
 MAX_DETECTIONS = 60
 MIN_SCORE = 0.2
+#: What ``--backbone-precision`` takes: ``float32``; ``bfloat16``, the CNN under bfloat16
+#: autocast (its heads decoded in float32); ``auto``, bfloat16 where the CPU multiplies it in
+#: hardware (:func:`bfloat16_pays`), float32 elsewhere.
+PRECISIONS = ("auto", "float32", "bfloat16")
+
+
+def bfloat16_pays() -> bool:
+    """Whether this CPU has AMX tiles, on which the backbone's CNN runs about 2.3 times faster in
+    bfloat16 than in float32 (docs/performance.md); without them bfloat16 is emulated and slower."""
+    probe = getattr(torch.cpu, "_is_amx_tile_supported", None)
+    try:
+        return bool(probe()) if probe is not None else False
+    except RuntimeError:
+        return False
+
+
+def resolve_precision(precision: str) -> str:
+    """``float32`` or ``bfloat16`` for one of :data:`PRECISIONS`; anything else is a one-line error
+    naming the flag."""
+    if precision not in PRECISIONS:
+        raise UserError(f"--backbone-precision: expected one of {', '.join(PRECISIONS)}, got {precision!r}")
+    if precision == "auto":
+        return "bfloat16" if bfloat16_pays() else "float32"
+    return precision
+
+
+def _autocast(precision: str):
+    return torch.autocast("cpu", dtype=torch.bfloat16) if precision == "bfloat16" else nullcontext()
+
+
+def _stored(t: torch.Tensor) -> torch.Tensor:
+    """Float32, in the default (contiguous) order: what the priors keep of a head's output."""
+    return t.float().contiguous()
 
 
 def backbone_priors(
@@ -22,15 +57,18 @@ def backbone_priors(
     images: torch.Tensor,
     max_detections: int = MAX_DETECTIONS,
     min_score: float = MIN_SCORE,
+    precision: str = "float32",
 ) -> PriorOutputs:
     """Run the backbone on ``images`` ``[N_cam, 3, H, W]`` (uint8, or float in [0, 1]) and decode its
-    heads into priors: features, 2D detections, semantic probabilities and depth in [0, 1]."""
+    heads into priors: features, 2D detections, semantic probabilities and depth in [0, 1]. With
+    ``precision`` ``bfloat16`` the CNN runs under bfloat16 autocast; the priors are float32 either
+    way."""
     if images.dtype == torch.uint8:
         images = images.float() / 255.0
-    with torch.no_grad():
+    with torch.no_grad(), _autocast(precision):
         out = model(images)
     # A model from for_inference answers in channels-last order; the priors are stored and sliced.
-    out = {k: [f.contiguous() for f in v] if isinstance(v, list) else v.contiguous() for k, v in out.items()}
+    out = {k: [_stored(f) for f in v] if isinstance(v, list) else _stored(v) for k, v in out.items()}
     size = torch.exp(out["size"])  # the head predicts log width and height in pixels
     h, w = images.shape[-2:]
     detections = decode_detections(
@@ -46,9 +84,11 @@ def backbone_priors(
 
 
 class BackboneSource:
-    """Prior source backed by a trained backbone checkpoint."""
+    """Prior source backed by a trained backbone checkpoint, run in ``precision`` (one of
+    :data:`PRECISIONS`; ``self.precision`` is what ``auto`` resolved to)."""
 
-    def __init__(self, checkpoint: str | Path, threads: int | None = None):
+    def __init__(self, checkpoint: str | Path, threads: int | None = None, precision: str = "float32"):
+        self.precision = resolve_precision(precision)
         trained, self.document = load_backbone(checkpoint)
         self.model = for_inference(trained)
         self.checkpoint = Path(checkpoint)
@@ -56,11 +96,12 @@ class BackboneSource:
             torch.set_num_threads(threads)
 
     def __call__(self, frame) -> PriorOutputs:
-        return backbone_priors(self.model, frame_images(frame, frame.rig.camera_names))
+        images = frame_images(frame, frame.rig.camera_names)
+        return backbone_priors(self.model, images, precision=self.precision)
 
     def features(self, images: torch.Tensor) -> list[torch.Tensor]:
         """Only the decoder's image features (the oracle pairs them with ground-truth priors)."""
         if images.dtype == torch.uint8:
             images = images.float() / 255.0
-        with torch.no_grad():
-            return [f.contiguous() for f in self.model.features(images)]
+        with torch.no_grad(), _autocast(self.precision):
+            return [_stored(f) for f in self.model.features(images)]
