@@ -14,7 +14,6 @@ import numpy as np
 from inspector.colours import FADED, LEARNED_COLOR, LIDAR_QUERY_COLOR, RAY_PALETTE
 from inspector.scene import class_colors, object_segments
 from model.detector.decoder import DecoderTrace
-from model.detector.evaluation import MAX_PREDICTIONS, top_predictions
 from model.detector.queries import FROM_LIDAR, FROM_RAY, QueryOrigins
 
 
@@ -97,14 +96,6 @@ def prediction_segments(
     keep = np.asarray(scores) >= min_score
     boxes, classes, scores = np.asarray(boxes)[keep], np.asarray(classes)[keep], np.asarray(scores)[keep]
     return object_segments(boxes, score_shaded_colors(classes, scores))
-
-
-def layer_predictions(
-    trace: DecoderTrace, layer: int, k: int = MAX_PREDICTIONS, nms: bool = True
-) -> dict[str, np.ndarray]:
-    """The ``k`` best (query, class) pairs of block ``layer``, as the last block's are chosen
-    (with ``nms``, after duplicate suppression)."""
-    return top_predictions(trace.layers[layer].scores, trace.layers[layer].boxes, trace.origins, k, nms)
 
 
 def score_colormap(scores: np.ndarray) -> np.ndarray:

@@ -36,8 +36,9 @@ class DrawOptions:
 
 
 def shown_predictions(result: FrameResult, options: DrawOptions) -> dict[str, np.ndarray]:
-    """The best predictions of the shown block at or above the threshold (``layer_predictions``)."""
-    pred = ds.layer_predictions(result.trace, options.layer, nms=options.nms)
+    """The best predictions of the shown block at or above the threshold
+    (:meth:`FrameResult.layer_predictions`)."""
+    pred = result.layer_predictions(options.layer, nms=options.nms)
     keep = pred["scores"] >= options.min_score
     return {k: v[keep] for k, v in pred.items()}
 

@@ -9,7 +9,6 @@ from inspector.bev import BEV_RANGE, BEV_SIZE, bev_layers, bev_pixels, draw_bev
 from inspector.camera_views import CameraLayers, camera_layers, draw_camera, project_box_edges
 from inspector.colours import BEV_BACKGROUND, COMPARE_COLOR
 from inspector.decoder_scene import (
-    layer_predictions,
     query_colors,
     query_paths,
     ray_ids,
@@ -86,7 +85,7 @@ def test_bev_circles_sit_at_the_predicted_centres(run):
     trace = result.trace
     last = trace.layers[-1]
     centres, scores = last.boxes[:, :3].numpy(), last.scores.max(1).values.numpy()
-    pred = layer_predictions(trace, len(trace.layers) - 1, k=5)
+    pred = {k: v[:5] for k, v in result.layer_predictions(len(trace.layers) - 1).items()}
     layers = bev_layers(
         frame.boxes, frame.classes, pred["boxes"], score_shaded_colors(pred["classes"], pred["scores"]),
         centres, scores, np.zeros((0, 2, 3)), np.zeros((0, 3)),

@@ -205,3 +205,20 @@ def test_the_query_panel_says_what_the_post_processing_made_of_a_query():
     assert float(rescored[q]) == pytest.approx(RAY_RESCORE * float(best.values[q]), rel=1e-5)
     text = query_text(result, frame, q, 5)
     assert f"score {float(best.values[q]):.3f}, rescored to {float(rescored[q]):.3f}" in text
+
+
+def test_each_blocks_predictions_are_chosen_once_per_result_as_the_last_blocks_are(inspection, tiny_log):
+    from model.detector.evaluation import top_predictions
+
+    frame = read_log(tiny_log).frames[0]
+    result = inspection.run(frame, "feat,loc,query")
+    assert result.layer_predictions(-1) is result.predictions  # the run's own post-processing
+    for k, block in enumerate(result.trace.layers):
+        chosen = result.layer_predictions(k)
+        direct = top_predictions(block.scores, block.boxes, result.trace.origins)
+        assert all(np.array_equal(chosen[key], direct[key]) for key in direct)
+        assert result.layer_predictions(k) is chosen  # computed once
+    raw = result.layer_predictions(-1, nms=False)
+    assert len(raw["scores"]) >= len(result.predictions["scores"])
+    hit = inspection.run(frame, "feat,loc,query")
+    assert hit.cached and hit.layer_predictions(0) is result.layer_predictions(0)  # a hit shares them

@@ -4,11 +4,14 @@ ahead are prepared in the background without ever running while a user's action 
 from __future__ import annotations
 
 import contextlib
+import gc
 import os
 import threading
 import time
 
+import numpy as np
 import pytest
+import torch
 
 from inspector.prefetch import WORKER_NICE, Prefetcher
 from inspector.tabs.view_tab import Playback
@@ -176,24 +179,36 @@ def test_a_frame_asked_for_by_two_threads_is_computed_once_and_other_frames_besi
     assert most[0] == 2  # frames 0 and 1 were computed at the same time
 
 
-def test_exports_compute_the_next_frames_backbone_beside_the_current_frame(inspection):
+def test_exports_compute_the_next_frames_beside_the_current_one_once_each_in_order(inspection):
     _, log, zoo = inspection
     fresh = Inspection(zoo / "backbone", zoo)
     source, threads = fresh.source, []
 
     def counted(frame):
-        threads.append((frame.index, threading.current_thread().name))
+        threads.append((frame.index, threading.current_thread().name, torch.get_num_threads()))
         return source(frame)
 
     fresh.source = counted
+    before = torch.get_num_threads()
     seen = []
-    for frame in fresh.ahead(log.frames):
+    for frame, results in fresh.ahead(log.frames, ["none", "feat,loc"], workers=2):
         seen.append(frame.index)
-        fresh.run(frame, "none", remember=False)
+        assert sorted(results) == ["feat,loc", "none"]
+        again = fresh.run(frame, "none")  # what the background thread computed, recomputed here
+        assert np.array_equal(results["none"].predictions["scores"], again.predictions["scores"])
     assert seen == [f.index for f in log.frames]
-    assert sorted(i for i, _ in threads) == seen  # each frame's backbone ran once
-    # The first frame is the caller's; the later ones are the background thread's (unless the
-    # caller got to one first, on a loaded machine: then it was still computed only once).
-    by_frame = dict(threads)
-    assert by_frame[log.frames[0].index] == threading.current_thread().name
-    assert any(by_frame[f.index].startswith("priorlens-backbone") for f in log.frames[1:])
+    assert sorted(i for i, _, _ in threads) == seen  # each frame's backbone ran once for both variants
+    assert all(name.startswith("priorlens-ahead") for _, name, _ in threads)
+    assert {n for _, _, n in threads} == {1}  # one thread per operation while frames run side by side
+    assert torch.get_num_threads() == before  # restored afterwards
+
+
+def test_an_export_that_stops_early_restores_the_thread_count(inspection):
+    _, log, zoo = inspection
+    fresh = Inspection(zoo / "backbone", zoo)
+    before = torch.get_num_threads()
+    for _ in fresh.ahead(log.frames, ["none"], workers=1):
+        assert torch.get_num_threads() == 1
+        break
+    gc.collect()
+    assert torch.get_num_threads() == before

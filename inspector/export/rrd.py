@@ -32,7 +32,7 @@ from inspector.scene import lidar_colors, mosaic_order
 from model.atomic import scratch_file
 from model.classes import CLASS_NAMES
 from model.data.log import Log
-from model.detector.inspection import Inspection
+from model.detector.inspection import FrameResult, Inspection, frames_and_results
 from model.detector.variants import slug
 from model.geometry import quaternion_xyzw, yaw_quaternions_xyzw
 
@@ -80,10 +80,9 @@ def log_static(rec: rr.RecordingStream, log: Log) -> None:
         )
 
 
-def log_frame(
-    rec: rr.RecordingStream, log: Log, index: int, inspection: Inspection | None, variants: list[str]
-) -> None:
-    """One frame: ego pose, images, lidar, ground truth and every variant's decoder output."""
+def log_frame(rec: rr.RecordingStream, log: Log, index: int, results: dict[str, FrameResult]) -> None:
+    """One frame: ego pose, images, lidar, ground truth and each variant's decoder output
+    (``results``: variant -> its :class:`FrameResult` on this frame)."""
     frame = log.frames[index]
     rec.set_time("frame", sequence=frame.index)
     rec.set_time("time", duration=float(frame.timestamp))
@@ -96,10 +95,7 @@ def log_frame(
     if points is not None:
         rec.log("/world/ego/lidar", rr.Points3D(points[:, :3], colors=lidar_colors(points), radii=0.04))
     rec.log("/world/ego/ground_truth", _boxes(frame.boxes, frame.classes))
-    if inspection is None:
-        return
-    for variant in variants:
-        result = inspection.run(frame, variant, remember=False)
+    for variant, result in results.items():
         base = f"/world/ego/{slug(variant)}"
         options = DrawOptions()
         drawn = result_drawables(frame, result, options)
@@ -137,8 +133,8 @@ def export_rrd(
         try:
             rec.save(partial, default_blueprint=blueprint(log.rig.camera_names, variants))
             log_static(rec, log)
-            for i, _ in enumerate(inspection.ahead(log.frames) if inspection else log.frames):
-                log_frame(rec, log, i, inspection, variants)
+            for i, (_, results) in enumerate(frames_and_results(inspection, log.frames, variants, layers=True)):
+                log_frame(rec, log, i, results)
                 if progress:
                     progress()
             rec.flush()

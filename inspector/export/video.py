@@ -16,7 +16,7 @@ from inspector.export.naming import output_name
 from inspector.frame_view import DrawOptions, bev_view, camera_tiles, camera_views, result_drawables
 from model.atomic import scratch_file
 from model.data.log import Frame, Log
-from model.detector.inspection import FrameResult, Inspection
+from model.detector.inspection import FrameResult, Inspection, frames_and_results
 from model.detector.variants import label as variant_label
 from model.errors import UserError
 
@@ -56,8 +56,8 @@ def write_video(log: Log, inspection: Inspection | None, variant: str | None, pa
     partial = scratch_file(path, ".mp4")  # OpenCV picks the container by the extension
     writer = None
     try:
-        for frame in inspection.ahead(log.frames) if inspection else log.frames:
-            result = inspection.run(frame, variant, remember=False) if inspection and variant else None
+        for frame, results in frames_and_results(inspection, log.frames, [variant] if variant else []):
+            result = results.get(variant)
             image = composite(frame, result, variant, DrawOptions())
             if writer is None:
                 h, w = image.shape[:2]

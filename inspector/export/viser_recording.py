@@ -16,7 +16,7 @@ from inspector.frame_view import DrawOptions, result_drawables
 from inspector.scene_nodes import SceneNodes, Visible
 from model.atomic import atomic_write_bytes
 from model.data.log import Log
-from model.detector.inspection import Inspection
+from model.detector.inspection import Inspection, frames_and_results
 
 #: Playback period (seconds) between frames when a log's timestamps do not advance.
 DEFAULT_PERIOD = 0.5
@@ -38,9 +38,9 @@ def record_log(log: Log, inspection: Inspection | None, variant: str | None, pro
         nodes = SceneNodes(server.scene, log.rig)
         serializer = server.get_scene_serializer()
         visible, options = Visible(), DrawOptions()
-        for i, frame in enumerate(inspection.ahead(log.frames) if inspection else log.frames):
+        for i, (frame, results) in enumerate(frames_and_results(inspection, log.frames, [variant] if variant else [])):
             images = [frame.image(c.name) for c in log.rig.cameras]
-            result = inspection.run(frame, variant, remember=False) if inspection and variant else None
+            result = results.get(variant)
             with server.atomic():
                 nodes.show_frame(frame, images, visible)
                 nodes.show_result(frame, result_drawables(frame, result, options), options, visible)

@@ -10,9 +10,10 @@ post-processed, matched to the ground truth and scored for the frame.
 from __future__ import annotations
 
 import dataclasses
+import os
 import threading
 import time
-from collections import OrderedDict
+from collections import OrderedDict, deque
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -108,6 +109,28 @@ class BoundedLRU:
         return len(self._items)
 
 
+_threads_lock = threading.Lock()
+_threads_users = [0, 0]  # callers inside _one_thread_per_op, torch's thread count before the first
+
+
+@contextmanager
+def _one_thread_per_op():
+    """Within: ``torch.set_num_threads(1)``; the count before is restored when the last of the
+    callers that overlap leaves."""
+    with _threads_lock:
+        if _threads_users[0] == 0:
+            _threads_users[1] = torch.get_num_threads()
+            torch.set_num_threads(1)
+        _threads_users[0] += 1
+    try:
+        yield
+    finally:
+        with _threads_lock:
+            _threads_users[0] -= 1
+            if _threads_users[0] == 0:
+                torch.set_num_threads(_threads_users[1])
+
+
 @dataclass(frozen=True)
 class ManualBox:
     """A 2D detection added by hand: ``xyxy`` pixels of ``camera``, class id, objectness."""
@@ -194,6 +217,20 @@ class FrameResult:
     match_cost: np.ndarray
     decoder_ms: float
     cached: bool = field(default=False)
+    #: (block, nms) -> :meth:`layer_predictions` of this trace (a copy made with another trace
+    #: starts empty; the copies a cache hit hands out share it).
+    layer_memo: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    def layer_predictions(self, layer: int, nms: bool = True) -> dict[str, np.ndarray]:
+        """The best (query, class) pairs of block ``layer`` (-1: the last), chosen as the last
+        block's are (:func:`top_predictions`; with ``nms``, rescored along the rays and
+        suppressed), computed once per result."""
+        layer = range(len(self.trace.layers))[layer]
+        key = (layer, nms)
+        if key not in self.layer_memo:
+            block = self.trace.layers[layer]
+            self.layer_memo[key] = top_predictions(block.scores, block.boxes, self.trace.origins, nms=nms)
+        return self.layer_memo[key]
 
     @property
     def full(self) -> bool:
@@ -203,8 +240,7 @@ class FrameResult:
     def outcomes(self, frame: Frame, min_score: float, nms: bool = True) -> dict[str, np.ndarray]:
         """True and false positives and misses at BEV IoU 0.1 (:func:`frame_outcomes`) of the
         predictions, or without ``nms`` of the last block's raw best pairs."""
-        last = self.trace.layers[-1]
-        p = self.predictions if nms else top_predictions(last.scores, last.boxes, self.trace.origins, nms=False)
+        p = self.predictions if nms else self.layer_predictions(-1, nms=False)
         return frame_outcomes(p["boxes"], p["scores"], p["classes"], frame.boxes, frame.classes, min_score)
 
 
@@ -327,18 +363,42 @@ class Inspection:
                     del self._computing[key]
                 found.owner.set()
 
-    def ahead(self, frames: list[Frame], depth: int = 1):
-        """Yield ``frames`` in order while one background thread computes the backbone's priors
-        of the next ``depth`` of them, so that an export's CNN for frame i + 1 runs beside the
-        decoder and the drawing of frame i (torch leaves Python's lock while it computes)."""
-        with ThreadPoolExecutor(1, thread_name_prefix="priorlens-backbone") as pool:
-            started: set[int] = set()
-            for i, frame in enumerate(frames):
-                for j in range(i + 1, min(i + 1 + depth, len(frames))):
-                    if j not in started:
-                        started.add(j)
-                        pool.submit(self.backbone_priors, frames[j])  # an error surfaces when used
-                yield frame
+    def ahead(self, frames: list[Frame], variants: list[str], workers: int | None = None, layers: bool = False):
+        """Yield ``(frame, results)`` for ``frames`` in order, ``results`` the :class:`FrameResult` of
+        each of ``variants`` on it (not remembered), while ``workers`` background threads (default:
+        one a core) compute the frames after it, at most ``2 * workers + 1`` frames ahead; with
+        ``layers`` they also choose every block's predictions (:meth:`FrameResult.layer_predictions`).
+
+        Meanwhile each torch operation runs on the thread that calls it (``torch.set_num_threads(1)``,
+        restored afterwards): the work is split across frames instead of within operations, which
+        pays for these small networks (an export's frames per second, docs/performance.md), and
+        torch leaves Python's lock while it computes."""
+        workers = max(1, workers or os.cpu_count() or 1)
+
+        def compute(frame: Frame) -> dict[str, FrameResult]:
+            results = {v: self.run(frame, v, remember=False) for v in variants}
+            for result in results.values() if layers else ():
+                for k in range(len(result.trace.layers)):
+                    result.layer_predictions(k)
+            return results
+
+        with _one_thread_per_op(), ThreadPoolExecutor(workers, thread_name_prefix="priorlens-ahead") as pool:
+            pending: deque = deque()
+            upcoming = iter(frames)
+            try:
+                for frame in upcoming:
+                    pending.append((frame, pool.submit(compute, frame)))
+                    if len(pending) > 2 * workers:
+                        break
+                while pending:
+                    frame, job = pending.popleft()
+                    for more in upcoming:
+                        pending.append((more, pool.submit(compute, more)))
+                        break
+                    yield frame, job.result()
+            finally:
+                for _, job in pending:
+                    job.cancel()
 
     def priors(self, frame: Frame, what: WhatIf = WhatIf()) -> PriorOutputs:
         """The priors the decoder sees for ``frame`` under ``what``."""
@@ -364,7 +424,9 @@ class Inspection:
 
         with self._claim(("result",) + key, cached) as found:
             if found.value is not None:
-                return dataclasses.replace(found.value, cached=True)
+                hit = dataclasses.replace(found.value, cached=True)
+                hit.layer_memo = found.value.layer_memo  # the same trace
+                return hit
             detector = self.model(variant)
             priors = self.priors(frame, what)
             start = time.perf_counter()
@@ -374,6 +436,9 @@ class Inspection:
             match_gt, match_cost = self._match(frame, last)
             predictions = postprocess(last["logits"], last["boxes"], trace.origins)
             result = FrameResult(variant, priors, trace, predictions, match_gt, match_cost, decoder_ms)
+            final = trace.layers[-1] if trace.layers else None
+            if final is not None and torch.equal(final.scores, torch.sigmoid(last["logits"])):
+                result.layer_memo[(len(trace.layers) - 1, True)] = predictions  # the same pairs
             if remember:
                 with self._lock:
                     self._results.put(key, result)
@@ -412,3 +477,11 @@ class Inspection:
             match_gt[pred.numpy()] = rows[tgt.numpy()]
             match_cost[pred.numpy()] = cost[pred, tgt].numpy()
         return match_gt, match_cost
+
+
+def frames_and_results(inspection: Inspection | None, frames: list[Frame], variants: list[str], layers: bool = False):
+    """``(frame, results)`` for each of ``frames``: :meth:`Inspection.ahead` with a model, and
+    empty results without one (an export of the logs alone)."""
+    if inspection is None or not variants:
+        return ((frame, {}) for frame in frames)
+    return inspection.ahead(frames, variants, layers=layers)
