@@ -25,6 +25,7 @@ import viser
 
 from inspector import decoder_scene as ds
 from inspector.frame_view import DrawOptions, bev_view, camera_tiles, camera_views, result_drawables
+from inspector.memory import MemoryReturner
 from inspector.panels import compare_summary, variant_label
 from inspector.prefetch import Prefetcher
 from inspector.scene import frame_summary
@@ -428,13 +429,18 @@ def serve(
     def _(client: viser.ClientHandle) -> None:
         views.pop(client.client_id, None)
 
+    memory = MemoryReturner()
+
     def play_forever() -> None:
         while True:
+            now = time.monotonic()
             for view in list(views.values()):
                 try:
-                    view.tick(time.monotonic())
+                    view.tick(now)
                 except Exception as e:  # a closing tab must not stop playback for the others
                     print(f"priorlens: warning: playback: {e}", file=sys.stderr)
+            if inspection is not None:
+                memory.tick(inspection.evicted_bytes, now)  # what the caches dropped, back to the system
             time.sleep(0.02)
 
     variants = ", ".join(inspection.variants) if inspection else "none"

@@ -86,6 +86,7 @@ class BoundedLRU:
         self.capacity = capacity
         self.max_bytes = max_bytes
         self.bytes = 0
+        self.evicted = 0  # bytes of the entries dropped so far
         self._items: OrderedDict = OrderedDict()  # key -> (value, bytes)
 
     def get(self, key):
@@ -103,7 +104,9 @@ class BoundedLRU:
         while len(self._items) > 1 and (
             len(self._items) > self.capacity or (self.max_bytes is not None and self.bytes > self.max_bytes)
         ):
-            self.bytes -= self._items.popitem(last=False)[1][1]
+            gone = self._items.popitem(last=False)[1][1]
+            self.bytes -= gone
+            self.evicted += gone
 
     def __len__(self) -> int:
         return len(self._items)
@@ -264,6 +267,12 @@ class Inspection:
         """Bytes the two caches hold now (a result's priors may share tensors with the priors
         cache and are then counted twice: the budget errs on the safe side)."""
         return self._priors.bytes + self._results.bytes
+
+    @property
+    def evicted_bytes(self) -> int:
+        """Bytes the two caches have dropped so far (freed, though not always given back to the
+        system: ``inspector.memory``)."""
+        return self._priors.evicted + self._results.evicted
 
     def __init__(
         self,
