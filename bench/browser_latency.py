@@ -1,10 +1,15 @@
 """The inspector as its user feels it: from a click in Chromium to the page showing the result.
 
 Debian's Chromium, driven by Playwright, opens the inspector on a sample log with all shipped
-decoders. In the page, capturing listeners note the time of each pointer or key press and the time each of
-the two view images (the camera mosaic and the BEV, sent in the same batch as the 3D scene's
-changes) has loaded a new picture. A change's latency is from the press to
-the moment both images have changed. Measured:
+decoders. In the page, capturing listeners note the time of each pointer or key press, the time
+each of the two view images (the camera mosaic and the BEV) has loaded a new picture, the arrival
+of each 3D scene message and the end of each WebGL frame of the 3D view. A change's latency is
+from the press to the moment the page shows all of it: both images changed, and the 3D view drew
+a frame with the change's scene messages applied. That is the second frame to end after the first
+of them arrived: the client applies a batch at the start of a frame and React commits the new
+scene state after that frame, so the first still draws the old scene (checked by the draw counts
+of the renderer: the first frame after the messages draws as many triangles as before the press,
+the second the new number). Measured:
 
 - a prior toggle (the *Query priors* checkbox; the backbone's output is cached),
 - a layer change (the *Decoder layer* slider, one key press),
@@ -53,11 +58,37 @@ PROBE = """() => {
   };
   // A picture counts once it has loaded (decoded), not when its URL is set.
   document.addEventListener('load', (e) => { if (e.target.tagName === 'IMG') note(e.target); }, true);
+  // The 3D view: when scene (not GUI) messages reach the client's queue, and when frames end.
+  window.__sceneMessages = [];
+  window.__frames = [];
+  const viewer = window.__viserMutable;
+  const queue = viewer.messageQueue;
+  const push = queue.push.bind(queue);
+  queue.push = (...messages) => {
+    for (const m of messages) if (!m.type.startsWith('Gui')) { window.__sceneMessages.push(performance.now()); break; }
+    return push(...messages);
+  };
+  const scene = viewer.scene;
+  const after = scene.onAfterRender;
+  scene.onAfterRender = function (...args) {
+    window.__frames.push(performance.now());
+    if (after) after.apply(this, args);
+  };
+}"""
+
+#: The page's time of the frame that shows the scene messages that arrived first after ``since``
+#: (the second frame to end after them; null while there is none yet), or -1 without such messages.
+SCENE_SHOWN = """(since) => {
+  const first = window.__sceneMessages.find((t) => t > since);
+  if (first === undefined) return -1;
+  const frames = window.__frames.filter((t) => t > first);
+  return frames.length >= 2 ? frames[1] : null;
 }"""
 
 
-def _wait_both(page, since: float, timeout_s: float = 30.0) -> float | None:
-    """Milliseconds from the press at ``since`` until both images changed after it."""
+def _wait_shown(page, since: float, timeout_s: float = 30.0) -> float | None:
+    """Milliseconds from the press at ``since`` until both images changed after it and the 3D view
+    drew the change (:data:`SCENE_SHOWN`; a change without scene messages: the images alone)."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         changes = page.evaluate("() => window.__changes")
@@ -66,7 +97,9 @@ def _wait_both(page, since: float, timeout_s: float = 30.0) -> float | None:
             if t > since and name not in after:
                 after[name] = t
         if len(after) == 2:
-            return max(after.values()) - since
+            scene = page.evaluate(SCENE_SHOWN, since)
+            if scene is not None:
+                return max(*after.values(), scene) - since
         time.sleep(0.01)
     return None
 
@@ -79,7 +112,7 @@ def _press(page, action) -> float | None:
     while page.evaluate("() => window.__presses.length") == before and time.monotonic() < deadline:
         time.sleep(0.005)
     since = page.evaluate(f"() => window.__presses[{before}]")
-    return _wait_both(page, since) if since is not None else None
+    return _wait_shown(page, since) if since is not None else None
 
 
 def _settle(page, quiet_s: float = 0.4) -> None:
@@ -175,7 +208,7 @@ def main() -> None:
             for _ in range(2):
                 _play(page, view, 10, n)
             memory = {"frames": n, "rss_mb_after_two_plays": rss_mb()}
-    print(f"inspector latency in Chromium, click to both view images changed, {a.log}")
+    print(f"inspector latency in Chromium, click to the 3D view and both view images changed, {a.log}")
     print(f"{'change':<14} {'p50 ms':>8} {'p95 ms':>8} {'budget':>8} {'presses':>8} {'server p50':>11}")
     for name, r in rows.items():
         budget = f"{r['budget_ms']:.0f}" if r["budget_ms"] else "-"
