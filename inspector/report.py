@@ -59,6 +59,24 @@ def _stages(history: dict) -> str:
     return f"{init['epoch']} {loss(init)} + {stage}" if isinstance(init, dict) and "epoch" in init else stage
 
 
+def trained_on(history: dict) -> tuple[str, str]:
+    """How long a checkpoint trained (hours, over its stages and resumes) and on what, from its
+    history (``model.training_state.TrainingClock``); "-" for a checkpoint that predates it."""
+    seconds, machines = history.get("seconds"), history.get("machines")
+    hours = f"{seconds / 3600:.2f}" if isinstance(seconds, (int, float)) else "-"
+    if not isinstance(machines, list) or not machines:
+        return hours, "-"
+    names = []
+    for m in machines:
+        if not isinstance(m, dict):
+            continue
+        what = m.get("gpu") or m.get("cpu", "?")
+        name = f"{what}, {m.get('processes', 1)} x {m.get('threads', '?')} threads"
+        if name not in names:
+            names.append(name)
+    return hours, "; ".join(names) or "-"
+
+
 def epochs_to_reach(history: dict, loss: float) -> float:
     """First epoch at which a run's training loss is at or below ``loss`` (inf if never)."""
     for r in history.get("loss", []):
@@ -93,17 +111,19 @@ def build_report(folder: Path, logs: list, cache: FeatureCache, out: Path) -> st
         "",
         "## Training",
         "",
-        "| variant | epochs | stages | training frames | frames per step | steps | final training loss |",
-        "|---|---:|---|---:|---:|---:|---:|",
+        "| variant | epochs | stages | training frames | frames per step | steps | final training loss | hours "
+        "| trained on |",
+        "|---|---:|---|---:|---:|---:|---:|---:|---|",
     ]
     for priors, h in training.items():
         cfg, loss = h.get("train_config", {}), h.get("loss", [])
         final = f"{loss[-1]['total']:.2f}" if loss else "-"
         steps = loss[-1]["step"] if loss else 0
         epochs = h["epochs"][-1]["epoch"] if h.get("epochs") else cfg.get("epochs", "-")
+        hours, machine = trained_on(h)
         lines.append(
             f"| {priors} | {epochs} | {_stages(h)} | {h.get('train_frames', '-')} | {cfg.get('batch_size', 1)} "
-            f"| {steps} | {final} |"
+            f"| {steps} | {final} | {hours} | {machine} |"
         )
     lines.append("")
     apart = {v.name for v in (*BASELINES, *EXTENSIONS)}  # in tables of their own

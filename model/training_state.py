@@ -1,9 +1,12 @@
-"""What the backbone and detector trainings share: the learning-rate schedule and the resumable
-training state (weights, optimizer moments, step and history in a safetensors checkpoint)."""
+"""What the backbone and detector trainings share: the learning-rate schedule, the resumable
+training state (weights, optimizer moments, step and history in a safetensors checkpoint) and the
+clock of a run (how long it trained, on which machines)."""
 
 from __future__ import annotations
 
 import math
+import platform
+import time
 from pathlib import Path
 from typing import Any
 
@@ -64,3 +67,46 @@ def resume_training_state(
     load_module_state(model, {k[6:]: v for k, v in tensors.items() if k.startswith("model.")}, path)
     optimizer_from_tensors(optimizer, tensors, doc["history"]["optimizer"])
     return int(doc["history"]["step"]), {k: doc["history"][k] for k in history_keys if k in doc["history"]}
+
+
+def this_machine(device: str = "cpu", processes: int = 1) -> dict:
+    """What a training process runs on: the CPU's model name, torch's threads, the device (with the
+    GPU's name under cuda) and the number of processes of the run."""
+    cpu = platform.processor()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    entry = {"cpu": cpu or "unknown", "threads": torch.get_num_threads(), "device": device, "processes": processes}
+    if device.startswith("cuda") and torch.cuda.is_available():
+        entry["gpu"] = torch.cuda.get_device_name()
+    return entry
+
+
+class TrainingClock:
+    """How long a run has trained, summed over its resumes: ``history["seconds"]`` of wall time
+    (what went into the checkpoints: the steps after the last one an interruption loses are not
+    counted, they are trained again), and ``history["machines"]``, each machine it ran on once
+    (:func:`this_machine`). Values a resumed history holds that are not of these types start over."""
+
+    def __init__(self, history: dict, device: str = "cpu", processes: int = 1):
+        seconds = history.get("seconds")
+        history["seconds"] = float(seconds) if isinstance(seconds, (int, float)) and seconds >= 0 else 0.0
+        machines = history.get("machines")
+        machines = [m for m in machines if isinstance(m, dict)] if isinstance(machines, list) else []
+        here = this_machine(device, processes)
+        if here not in machines:
+            machines.append(here)
+        history["machines"] = machines
+        self.history = history
+        self._since = time.monotonic()
+
+    def lap(self) -> None:
+        """Add the time since the last lap (or the start) to ``history["seconds"]``: call it right
+        before the history is written."""
+        now = time.monotonic()
+        self.history["seconds"] += now - self._since
+        self._since = now

@@ -124,10 +124,14 @@ def test_training_resumes_from_its_last_state(tiny_log, tmp_path):
     config = TrainConfig(epochs=2, warmup_steps=1, checkpoint_every=1)
     first = train_backbone(logs, tmp_path / "run", SMALL, config, progress=False)
     resumed = train_backbone(logs, tmp_path / "run", SMALL, config, progress=False)  # nothing left to do
-    a, _ = load_backbone(first)
-    b, _ = load_backbone(resumed)
+    a, doc_a = load_backbone(first)
+    b, doc_b = load_backbone(resumed)
     for k, v in a.state_dict().items():
         assert torch.equal(v, b.state_dict()[k])
+    # The resumed run adds no steps, and about no time, to what the first one trained.
+    seconds = doc_a["history"]["seconds"]
+    assert seconds > 0 and seconds <= doc_b["history"]["seconds"] < seconds + 5
+    assert len(doc_b["history"]["machines"]) == 1
     other = TrainConfig(epochs=3, warmup_steps=1, checkpoint_every=1)
     with pytest.raises(Exception, match="another configuration"):
         train_backbone(logs, tmp_path / "run", SMALL, other, progress=False)

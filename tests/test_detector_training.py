@@ -98,6 +98,10 @@ def test_a_fine_tuning_stage_starts_from_the_checkpoint_and_continues_its_histor
     from inspector.report import _stages
 
     assert _stages(history) == "2 plain + 1 sparing"  # the report's Training table
+    # The training time counts both stages, on this machine.
+    before = load_detector(first)[1]["history"]
+    assert 0 < before["seconds"] < history["seconds"]
+    assert history["machines"] == before["machines"] and history["machines"][0]["processes"] == 1
     # Another variant's checkpoint is refused in one line, naming it.
     with pytest.raises(UserError, match="another configuration") as e:
         train_detector([log], oracle, tmp_path / "c", small_config("feat"), stage, progress=False)
@@ -278,3 +282,29 @@ def test_spare_radii_take_the_suppression_radii_by_default_and_refuse_a_wrong_co
     for bad in ("2.0", "2,0,1", "2,-1", "x,1", "2,,"):
         with pytest.raises(ValueError, match="expected 2 comma-separated metres"):
             spare_radii(bad, 2, (2.0, 0.7))
+
+
+def test_a_runs_clock_sums_its_resumes_and_names_each_machine_once(monkeypatch):
+    import model.training_state as ts
+    from inspector.report import trained_on
+
+    now = [100.0]
+    monkeypatch.setattr(ts.time, "monotonic", lambda: now[0])
+    history = {"seconds": "an hour", "machines": "a laptop"}  # what a damaged state might hold
+    clock = ts.TrainingClock(history)
+    assert history["seconds"] == 0.0 and len(history["machines"]) == 1
+    now[0] += 30.0
+    clock.lap()
+    now[0] += 12.0
+    clock.lap()
+    assert history["seconds"] == 42.0
+    now[0] += 86400.0  # a day away: not counted, the clock starts again with the resumed run
+    resumed = ts.TrainingClock(history)  # the same machine
+    now[0] += 3600.0
+    resumed.lap()
+    assert history["seconds"] == 42.0 + 3600.0 and len(history["machines"]) == 1
+    other = dict(history["machines"][0], cpu="another CPU", threads=8)
+    history["machines"].append(other)
+    hours, machine = trained_on(history)
+    assert hours == f"{3642 / 3600:.2f}" and machine.count("threads") == 2 and "another CPU, 1 x 8 threads" in machine
+    assert trained_on({}) == ("-", "-")  # a checkpoint from before the clock

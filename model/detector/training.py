@@ -28,11 +28,11 @@ from model.data.log import Log
 from model.detector.decoder import DetectorConfig, FrameInputs, PriorDETR3D, camera_tensors
 from model.detector.losses import SetCriterion
 from model.errors import UserError
-from model.training_state import resume_training_state, save_training_state, warmup_cosine_lr
+from model.training_state import TrainingClock, resume_training_state, save_training_state, warmup_cosine_lr
 
 DETECTOR_KIND = "detector"
 STATE_KIND = "detector-training-state"
-HISTORY_KEYS = ("loss", "epochs", "train_frames", "world_size", "init")
+HISTORY_KEYS = ("loss", "epochs", "train_frames", "world_size", "init", "seconds", "machines")
 
 
 @dataclass(frozen=True)
@@ -250,6 +250,7 @@ def fit(
         history.update(start_from(model, kind, config, train.init))
     # A fine-tuning stage counts its steps and epochs on from those of the checkpoint it started from.
     step0, epoch0 = (history["init"]["step"], history["init"]["epoch"]) if history.get("init") else (0, 0)
+    clock = TrainingClock(history, device, world)
     ddp = model
     if world > 1:
         ids = [torch.cuda.current_device()] if device == "cuda" else None
@@ -279,12 +280,14 @@ def fit(
             if rank == 0 and (step % train.checkpoint_every == 0 or step % per_epoch == 0):
                 if step % per_epoch == 0:
                     history["epochs"].append({"epoch": epoch0 + step // per_epoch, "step": step0 + step})
+                clock.lap()
                 save_training_state(out / "last", state_kind, config, model, optimizer, step, asdict(train), history)
             if step >= total:
                 break
     bar.close()
     final = out / "detector"
     if rank == 0:
+        clock.lap()
         history["train_config"] = asdict(train)
         save_checkpoint(final, kind, config, model.state_dict(), history)
     if world > 1:
@@ -295,8 +298,8 @@ def fit(
 def start_from(model: torch.nn.Module, kind: str, config, path: str) -> dict:
     """Load the weights of the finished checkpoint ``path`` (``--init``) into ``model``; it must be
     of ``kind`` and of ``config``. Returns the history the run continues: the checkpoint's losses
-    and epochs, and ``init`` (the checkpoint, its weights' hash, its last step and epoch, whether
-    it spared the suppressed queries)."""
+    and epochs, its training time and machines, and ``init`` (the checkpoint, its weights' hash,
+    its last step and epoch, whether it spared the suppressed queries)."""
     saved, tensors, doc = read_checkpoint(path, kind, type(config))
     meta = checkpoint_paths(path)[1]
     if saved != config:
@@ -306,7 +309,8 @@ def start_from(model: torch.nn.Module, kind: str, config, path: str) -> dict:
     epochs = before.get("epochs") or [{"epoch": 0, "step": 0}]
     sparing = bool(before.get("train_config", {}).get("spare_suppressed", False))
     init = {"checkpoint": str(path), "weights_sha256": doc["weights_sha256"], "spare_suppressed": sparing, **epochs[-1]}
-    return {"loss": list(before.get("loss", [])), "epochs": list(before.get("epochs", [])), "init": init}
+    carried = {k: before[k] for k in ("seconds", "machines") if k in before}  # the stage before counts too
+    return {"loss": list(before.get("loss", [])), "epochs": list(before.get("epochs", [])), "init": init} | carried
 
 
 def load_detector(path: str | Path):

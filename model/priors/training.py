@@ -11,7 +11,6 @@ finished model is ``OUT/backbone.{safetensors,json}`` with the training history.
 
 from __future__ import annotations
 
-import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -28,11 +27,11 @@ from model.priors.heatmap import encode_targets
 from model.priors.interface import MAP_STRIDE
 from model.priors.losses import backbone_loss
 from model.priors.targets import frame_dense_targets
-from model.training_state import resume_training_state, save_training_state, warmup_cosine_lr
+from model.training_state import TrainingClock, resume_training_state, save_training_state, warmup_cosine_lr
 
 BACKBONE_KIND = "backbone"
 STATE_KIND = "backbone-training-state"
-HISTORY_KEYS = ("loss", "epochs", "train_frames")
+HISTORY_KEYS = ("loss", "epochs", "train_frames", "seconds", "machines")
 
 
 @dataclass(frozen=True)
@@ -156,11 +155,11 @@ def train_backbone(
     resumed = resume_training_state(out / "last", STATE_KIND, config, model, optimizer, asdict(train), HISTORY_KEYS)
     if resumed is not None:
         step, history = resumed
+    clock = TrainingClock(history)
     generator = torch.Generator().manual_seed(train.seed)
     bar = tqdm(total=total, initial=step, unit="frame", desc="train-backbone", disable=not progress)
     running: dict[str, float] = {}
     window = 0
-    t_start = time.perf_counter()
     while step < total:
         epoch = step // steps_per_epoch
         # Each epoch visits the frames in a fixed order per (seed, epoch), so a resumed run sees
@@ -202,11 +201,12 @@ def train_backbone(
                         record.update(evaluate(model, val_logs))
                         model.train()
                     history["epochs"].append(record)
+                clock.lap()
                 save_training_state(out / "last", STATE_KIND, config, model, optimizer, step, asdict(train), history)
             if step >= total:
                 break
     bar.close()
-    history["train_seconds_this_run"] = time.perf_counter() - t_start
+    clock.lap()
     history["train_config"] = asdict(train)
     final = out / "backbone"
     save_checkpoint(final, BACKBONE_KIND, config, model.state_dict(), history)
