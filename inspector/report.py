@@ -61,9 +61,12 @@ def _stages(history: dict) -> str:
 
 def trained_on(history: dict) -> tuple[str, str]:
     """How long a checkpoint trained (hours, over its stages and resumes) and on what, from its
-    history (``model.training_state.TrainingClock``); "-" for a checkpoint that predates it."""
+    history (``model.training_state.TrainingClock``); "-" for a checkpoint that predates it, and
+    ">= hours" for a stage that started from such a checkpoint."""
     seconds, machines = history.get("seconds"), history.get("machines")
     hours = f"{seconds / 3600:.2f}" if isinstance(seconds, (int, float)) else "-"
+    if hours != "-" and history.get("seconds_partial"):
+        hours = f">= {hours}"
     if not isinstance(machines, list) or not machines:
         return hours, "-"
     names = []

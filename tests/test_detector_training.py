@@ -102,6 +102,7 @@ def test_a_fine_tuning_stage_starts_from_the_checkpoint_and_continues_its_histor
     before = load_detector(first)[1]["history"]
     assert 0 < before["seconds"] < history["seconds"]
     assert history["machines"] == before["machines"] and history["machines"][0]["processes"] == 1
+    assert "seconds_partial" not in history  # the first stage was clocked
     # Another variant's checkpoint is refused in one line, naming it.
     with pytest.raises(UserError, match="another configuration") as e:
         train_detector([log], oracle, tmp_path / "c", small_config("feat"), stage, progress=False)
@@ -308,3 +309,4 @@ def test_a_runs_clock_sums_its_resumes_and_names_each_machine_once(monkeypatch):
     hours, machine = trained_on(history)
     assert hours == f"{3642 / 3600:.2f}" and machine.count("threads") == 2 and "another CPU, 1 x 8 threads" in machine
     assert trained_on({}) == ("-", "-")  # a checkpoint from before the clock
+    assert trained_on({"seconds": 7200.0, "seconds_partial": True})[0] == ">= 2.00"  # a stage after one

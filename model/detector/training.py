@@ -32,7 +32,7 @@ from model.training_state import TrainingClock, resume_training_state, save_trai
 
 DETECTOR_KIND = "detector"
 STATE_KIND = "detector-training-state"
-HISTORY_KEYS = ("loss", "epochs", "train_frames", "world_size", "init", "seconds", "machines")
+HISTORY_KEYS = ("loss", "epochs", "train_frames", "world_size", "init", "seconds", "machines", "seconds_partial")
 
 
 @dataclass(frozen=True)
@@ -310,6 +310,8 @@ def start_from(model: torch.nn.Module, kind: str, config, path: str) -> dict:
     sparing = bool(before.get("train_config", {}).get("spare_suppressed", False))
     init = {"checkpoint": str(path), "weights_sha256": doc["weights_sha256"], "spare_suppressed": sparing, **epochs[-1]}
     carried = {k: before[k] for k in ("seconds", "machines") if k in before}  # the stage before counts too
+    if "seconds" not in before:  # a checkpoint from before the clock: this stage's time is not all of it
+        carried["seconds_partial"] = True
     return {"loss": list(before.get("loss", [])), "epochs": list(before.get("epochs", [])), "init": init} | carried
 
 
