@@ -375,14 +375,15 @@ class Inspection:
     def ahead(self, frames: list[Frame], variants: list[str], workers: int | None = None, layers: bool = False):
         """Yield ``(frame, results)`` for ``frames`` in order, ``results`` the :class:`FrameResult` of
         each of ``variants`` on it (not remembered), while ``workers`` background threads (default:
-        one a core) compute the frames after it, at most ``2 * workers + 1`` frames ahead; with
+        one per core this process may use) compute the frames after it, at most ``2 * workers + 1`` frames ahead; with
         ``layers`` they also choose every block's predictions (:meth:`FrameResult.layer_predictions`).
 
         Meanwhile each torch operation runs on the thread that calls it (``torch.set_num_threads(1)``,
         restored afterwards): the work is split across frames instead of within operations, which
         pays for these small networks (an export's frames per second, docs/performance.md), and
         torch leaves Python's lock while it computes."""
-        workers = max(1, workers or os.cpu_count() or 1)
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+        workers = max(1, workers or cores or 1)
 
         def compute(frame: Frame) -> dict[str, FrameResult]:
             results = {v: self.run(frame, v, remember=False) for v in variants}
