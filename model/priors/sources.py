@@ -24,8 +24,9 @@ PRECISIONS = ("auto", "float32", "bfloat16")
 
 
 def bfloat16_pays() -> bool:
-    """Whether this CPU has AMX tiles, on which the backbone's CNN runs about 2.3 times faster in
-    bfloat16 than in float32 (docs/performance.md); without them bfloat16 is emulated and slower."""
+    """Whether this CPU has AMX tiles, on which the backbone's CNN runs 2 to 3 times faster in
+    bfloat16 than in float32 (docs/performance.md). Without them it may be slower: 2.5 times, for
+    a matrix product, on an AMD EPYC with AVX2 (docs/detector.md)."""
     probe = getattr(torch.cpu, "_is_amx_tile_supported", None)
     try:
         return bool(probe()) if probe is not None else False
