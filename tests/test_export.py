@@ -173,3 +173,15 @@ def test_a_hostile_log_name_is_written_inside_the_output_folder(tiny_log, zoo, t
     assert _export(tiny_log, zoo, fmt, out, "--variants", "none") == 0
     written = [p for p in tmp_path.rglob("*") if p.is_file() and "escaped" in p.name]
     assert written and all(out in p.parents for p in written)
+
+
+def test_the_export_runs_the_backbone_in_the_precision_asked_for(tiny_log, zoo, tmp_path, monkeypatch):
+    import model.detector.inspection as inspection
+    from model.priors.sources import resolve_precision
+
+    made, real = [], inspection.BackboneSource
+    monkeypatch.setattr(inspection, "BackboneSource", lambda *a, **k: made.append(real(*a, **k)) or made[-1])
+    out = tmp_path / "out"
+    assert _export(tiny_log, zoo, "mp4", out / "a", "--variants", "none", "--backbone-precision", "bfloat16") == 0
+    assert _export(tiny_log, zoo, "mp4", out / "b", "--variants", "none") == 0  # the default: auto
+    assert [m.precision for m in made] == ["bfloat16", resolve_precision("auto")]
