@@ -15,6 +15,7 @@ import pytest
 from playwright.sync_api import expect, sync_playwright
 
 from inspector.cli import main
+from model.data.log import read_log
 from tests.conftest import CHROMIUM, CHROMIUM_ARGS, free_port, wait_for_port, write_small_zoo
 
 VARIANTS = ("none", "feat,loc,query")
@@ -89,7 +90,7 @@ def test_existing_outputs_need_force_and_failures_leave_nothing(tiny_log, zoo, t
     def broken(*args, **kwargs):
         raise RuntimeError("disk full")
 
-    monkeypatch.setattr(rec, "record_log", broken)
+    monkeypatch.setattr(rec, "record_logs", broken)
     with pytest.raises(RuntimeError):
         _export(tiny_log, zoo, "viser", out, "--variants", "none", "--force")
     assert recording.read_bytes() == before  # the old file is untouched
@@ -185,3 +186,22 @@ def test_the_export_runs_the_backbone_in_the_precision_asked_for(tiny_log, zoo, 
     assert _export(tiny_log, zoo, "mp4", out / "a", "--variants", "none", "--backbone-precision", "bfloat16") == 0
     assert _export(tiny_log, zoo, "mp4", out / "b", "--variants", "none") == 0  # the default: auto
     assert [m.precision for m in made] == ["bfloat16", resolve_precision("auto")]
+
+
+@pytest.mark.parametrize("fmt", ["mp4", "viser"])
+def test_an_export_of_several_variants_runs_each_frames_backbone_once(tiny_log, zoo, tmp_path, monkeypatch, fmt):
+    import model.detector.inspection as inspection
+
+    calls, real = [], inspection.BackboneSource
+
+    class Counted(real):
+        def __call__(self, frame):
+            calls.append(frame.index)
+            return super().__call__(frame)
+
+    monkeypatch.setattr(inspection, "BackboneSource", Counted)
+    # Fewer frames than the log holds: a pass per variant would run the first frames' backbone again.
+    monkeypatch.setattr(inspection, "PRIOR_FRAMES", 2)
+    assert _export(tiny_log, zoo, fmt, tmp_path / "out", "--variants", "none;feat,loc,query") == 0
+    assert sorted(calls) == sorted(f.index for f in read_log(tiny_log).frames)
+    assert len(list((tmp_path / "out").glob(f"*.{fmt}"))) == 2

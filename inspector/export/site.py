@@ -18,7 +18,7 @@ import viser
 
 from inspector.export.naming import output_name
 from inspector.export.video import composite
-from inspector.export.viser_recording import record_log
+from inspector.export.viser_recording import record_logs
 from inspector.frame_view import DrawOptions
 from model.atomic import atomic_write_bytes, atomic_write_text, replace_directory, scratch_folder
 from model.data.log import Log
@@ -52,9 +52,10 @@ def export_web(
         shutil.copyfile(VISER_CLIENT, staging / "viewer" / "index.html")
         entries, recordings = [], []
         for log in logs:
-            for variant in variants or [None]:
+            shown = variants or [None]
+            for variant, recording in zip(shown, record_logs(log, inspection, shown, progress)):
                 path = staging / "recordings" / output_name(log.name, variant, ".viser")
-                atomic_write_bytes(path, record_log(log, inspection, variant, progress))
+                atomic_write_bytes(path, recording)
                 thumb = staging / "thumbnails" / output_name(log.name, variant, ".jpg")
                 atomic_write_bytes(thumb, thumbnail(log, inspection, variant))
                 title = f"{log.name} · {variant_label(variant) if variant else 'ground truth'}"

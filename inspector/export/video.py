@@ -50,31 +50,42 @@ def composite(frame: Frame, result: FrameResult | None, variant: str | None, opt
     return canvas
 
 
-def write_video(log: Log, inspection: Inspection | None, variant: str | None, path: Path, progress=None) -> Path:
-    """``path`` (.mp4, MPEG-4 part 2) of every frame of ``log``, written atomically."""
-    path = Path(path)
-    partial = scratch_file(path, ".mp4")  # OpenCV picks the container by the extension
-    writer = None
+def write_videos(
+    log: Log, inspection: Inspection | None, variants: list[str | None], paths: list[Path], progress=None
+) -> list[Path]:
+    """``paths[i]`` (.mp4, MPEG-4 part 2) of every frame of ``log`` under ``variants[i]`` (None:
+    the ground truth alone), all in one pass over the log, so that each frame's backbone runs once
+    for every variant; each file is written atomically. ``progress()`` after each video frame."""
+    paths = [Path(p) for p in paths]
+    partials = [scratch_file(p, ".mp4") for p in paths]  # OpenCV picks the container by the extension
+    writers: list = [None] * len(paths)
     try:
-        for frame, results in frames_and_results(inspection, log.frames, [variant] if variant else []):
-            result = results.get(variant)
-            image = composite(frame, result, variant, DrawOptions())
-            if writer is None:
-                h, w = image.shape[:2]
-                writer = cv2.VideoWriter(str(partial), cv2.VideoWriter_fourcc(*"mp4v"), frame_rate(log), (w, h))
-                if not writer.isOpened():
-                    raise UserError(f"{path}: OpenCV cannot write MPEG-4 video here")
-            writer.write(np.ascontiguousarray(image[:, :, ::-1]))
-            if progress:
-                progress()
-        writer.release()
-        writer = None
-        os.replace(partial, path)
-    finally:
-        if writer is not None:
+        for frame, results in frames_and_results(inspection, log.frames, [v for v in variants if v]):
+            for i, variant in enumerate(variants):
+                image = composite(frame, results.get(variant), variant, DrawOptions())
+                if writers[i] is None:
+                    h, w = image.shape[:2]
+                    fourcc = cv2.VideoWriter_fourcc(*"mp4v")
+                    writers[i] = cv2.VideoWriter(str(partials[i]), fourcc, frame_rate(log), (w, h))
+                    if not writers[i].isOpened():
+                        raise UserError(f"{paths[i]}: OpenCV cannot write MPEG-4 video here")
+                writers[i].write(np.ascontiguousarray(image[:, :, ::-1]))
+                if progress:
+                    progress()
+        if any(writer is None for writer in writers):
+            raise UserError(f"{log.path}: the log has no frames to write")
+        for i, writer in enumerate(writers):
             writer.release()
-        partial.unlink(missing_ok=True)
-    return path
+            writers[i] = None
+        for partial, path in zip(partials, paths):
+            os.replace(partial, path)
+    finally:
+        for writer in writers:
+            if writer is not None:
+                writer.release()
+        for partial in partials:
+            partial.unlink(missing_ok=True)
+    return paths
 
 
 def export_mp4(
@@ -84,7 +95,7 @@ def export_mp4(
     Path(out).mkdir(parents=True, exist_ok=True)
     written = []
     for log in logs:
-        for variant in variants or [None]:
-            name = output_name(log.name, variant, ".mp4")
-            written.append(write_video(log, inspection, variant, Path(out) / name, progress))
+        shown = variants or [None]
+        paths = [Path(out) / output_name(log.name, variant, ".mp4") for variant in shown]
+        written += write_videos(log, inspection, shown, paths, progress)
     return written

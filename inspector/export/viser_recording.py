@@ -29,28 +29,36 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def record_log(log: Log, inspection: Inspection | None, variant: str | None, progress=None) -> bytes:
-    """The serialised recording of ``log`` under ``variant`` (None: the log alone)."""
-    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+def record_logs(log: Log, inspection: Inspection | None, variants: list[str | None], progress=None) -> list[bytes]:
+    """The serialised recordings of ``log``, one under each of ``variants`` (None: the log alone),
+    made in one pass over the log so that each frame's backbone runs once for all of them: a
+    server with no clients per recording, whose scene messages are serialised with the log's
+    frame timing. ``progress()`` after each frame of each recording."""
+    servers = []
     try:
-        server.initial_camera.position = (-14.0, 0.0, 9.0)
-        server.initial_camera.look_at = (8.0, 0.0, 0.0)
-        nodes = SceneNodes(server.scene, log.rig)
-        serializer = server.get_scene_serializer()
+        recordings = []
+        for _ in variants:
+            server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+            servers.append(server)
+            server.initial_camera.position = (-14.0, 0.0, 9.0)
+            server.initial_camera.look_at = (8.0, 0.0, 0.0)
+            recordings.append((server, SceneNodes(server.scene, log.rig), server.get_scene_serializer()))
         visible, options = Visible(), DrawOptions()
-        for i, (frame, results) in enumerate(frames_and_results(inspection, log.frames, [variant] if variant else [])):
+        shown = [v for v in variants if v]
+        for i, (frame, results) in enumerate(frames_and_results(inspection, log.frames, shown)):
             images = [frame.image(c.name) for c in log.rig.cameras]
-            result = results.get(variant)
-            with server.atomic():
-                nodes.show_frame(frame, images, visible)
-                nodes.show_result(frame, result_drawables(frame, result, options), options, visible)
             nxt = log.frames[i + 1].timestamp - frame.timestamp if i + 1 < len(log) else DEFAULT_PERIOD
-            serializer.insert_sleep(nxt if nxt > 0 else DEFAULT_PERIOD)
-            if progress:
-                progress()
-        return serializer.serialize()
+            for variant, (server, nodes, serializer) in zip(variants, recordings):
+                with server.atomic():
+                    nodes.show_frame(frame, images, visible)
+                    nodes.show_result(frame, result_drawables(frame, results.get(variant), options), options, visible)
+                serializer.insert_sleep(nxt if nxt > 0 else DEFAULT_PERIOD)
+                if progress:
+                    progress()
+        return [serializer.serialize() for _, _, serializer in recordings]
     finally:
-        server.stop()
+        for server in servers:
+            server.stop()
 
 
 def export_viser(
@@ -59,9 +67,9 @@ def export_viser(
     """One ``<log>-<variant>.viser`` per log and variant (``<log>.viser`` without a model) in ``out``."""
     written = []
     for log in logs:
-        for variant in variants or [None]:
-            name = output_name(log.name, variant, ".viser")
-            path = Path(out) / name
-            atomic_write_bytes(path, record_log(log, inspection, variant, progress))
+        shown = variants or [None]
+        for variant, recording in zip(shown, record_logs(log, inspection, shown, progress)):
+            path = Path(out) / output_name(log.name, variant, ".viser")
+            atomic_write_bytes(path, recording)
             written.append(path)
     return written

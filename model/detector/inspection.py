@@ -383,7 +383,9 @@ class Inspection:
         pays for these small networks (an export's frames per second, docs/performance.md), and
         torch leaves Python's lock while it computes."""
         cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-        workers = max(1, workers or cores or 1)
+        # Every frame in flight (the one being yielded and 2 * workers + 1 ahead) keeps its priors
+        # in the LRU, so that each frame's backbone runs once for all the variants.
+        workers = max(1, min(workers or cores or 1, (PRIOR_FRAMES - 2) // 2))
 
         def compute(frame: Frame) -> dict[str, FrameResult]:
             results = {v: self.run(frame, v, remember=False) for v in variants}
