@@ -94,7 +94,8 @@ class TrainingClock:
 
     def __init__(self, history: dict, device: str = "cpu", processes: int = 1):
         seconds = history.get("seconds")
-        history["seconds"] = float(seconds) if isinstance(seconds, (int, float)) and seconds >= 0 else 0.0
+        valid = isinstance(seconds, (int, float)) and math.isfinite(seconds) and seconds >= 0
+        history["seconds"] = float(seconds) if valid else 0.0
         machines = history.get("machines")
         machines = [m for m in machines if isinstance(m, dict)] if isinstance(machines, list) else []
         here = this_machine(device, processes)

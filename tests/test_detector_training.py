@@ -309,4 +309,5 @@ def test_a_runs_clock_sums_its_resumes_and_names_each_machine_once(monkeypatch):
     hours, machine = trained_on(history)
     assert hours == f"{3642 / 3600:.2f}" and machine.count("threads") == 2 and "another CPU, 1 x 8 threads" in machine
     assert trained_on({}) == ("-", "-")  # a checkpoint from before the clock
+    assert ts.TrainingClock({"seconds": float("inf")}).history["seconds"] == 0.0
     assert trained_on({"seconds": 7200.0, "seconds_partial": True})[0] == ">= 2.00"  # a stage after one
