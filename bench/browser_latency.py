@@ -3,13 +3,13 @@
 Debian's Chromium, driven by Playwright, opens the inspector on a sample log with all shipped
 decoders. In the page, capturing listeners note the time of each pointer or key press, the time
 each of the two view images (the camera mosaic and the BEV) has loaded a new picture, the arrival
-of each 3D scene message and the end of each WebGL frame of the 3D view. A change's latency is
-from the press to the moment the page shows all of it: both images changed, and the 3D view drew
-a frame with the change's scene messages applied. That is the second frame to end after the first
-of them arrived: the client applies a batch at the start of a frame and React commits the new
-scene state after that frame, so the first still draws the old scene (checked by the draw counts
-of the renderer: the first frame after the messages draws as many triangles as before the press,
-the second the new number). Measured:
+of each 3D scene message and the end and draw counts of each WebGL frame of the 3D view. A
+change's latency is from the press to the moment the page shows all of it: both images changed,
+and the 3D view drew a frame with the change's scene messages applied. That is the first frame
+after them whose draw counts (calls, triangles, points, lines) differ from the frame's before
+them; when none of the next three differs, the second frame. New geometry is committed by React
+after the frame that applied its messages, so that frame still draws the old scene and the next
+the new one; a change of visibility shows in the first (docs/performance.md). Measured:
 
 - a prior toggle (the *Query priors* checkbox; the backbone's output is cached),
 - a layer change (the *Decoder layer* slider, one key press),
@@ -69,20 +69,31 @@ PROBE = """() => {
     return push(...messages);
   };
   const scene = viewer.scene;
+  const info = window.__viserTestpoints.rendererInfo;
   const after = scene.onAfterRender;
   scene.onAfterRender = function (...args) {
-    window.__frames.push(performance.now());
+    const r = info.render;
+    window.__frames.push([performance.now(), `${r.calls}/${r.triangles}/${r.points}/${r.lines}`]);
     if (after) after.apply(this, args);
   };
 }"""
 
 #: The page's time of the frame that shows the scene messages that arrived first after ``since``
-#: (the second frame to end after them; null while there is none yet), or -1 without such messages.
+#: (null while there is none yet), or -1 without such messages: the first frame after them whose
+#: draw counts differ from the frame's before them, or, when none of the next three differs, the
+#: second (new geometry waits for a React commit after the first frame; a visibility switch does not).
 SCENE_SHOWN = """(since) => {
   const first = window.__sceneMessages.find((t) => t > since);
   if (first === undefined) return -1;
-  const frames = window.__frames.filter((t) => t > first);
-  return frames.length >= 2 ? frames[1] : null;
+  const before = window.__frames.filter(([t]) => t <= first);
+  const frames = window.__frames.filter(([t]) => t > first);
+  if (before.length) {
+    const changed = frames.slice(0, 3).find(([, counts]) => counts !== before[before.length - 1][1]);
+    if (changed) return changed[0];
+  }
+  // Wait for the frames that can tell (the client renders for 250 ms after a change).
+  if (frames.length < 3 && before.length && performance.now() - first < 1000) return null;
+  return frames.length >= 2 ? frames[1][0] : null;
 }"""
 
 

@@ -24,7 +24,7 @@ import numpy as np
 import viser
 
 from inspector import decoder_scene as ds
-from inspector.frame_view import DrawOptions, bev_view, camera_tiles, camera_views, result_drawables
+from inspector.frame_view import DrawOptions, bev_view, block_drawables, camera_tiles, camera_views, result_drawables
 from inspector.memory import MemoryReturner
 from inspector.panels import compare_summary, variant_label
 from inspector.prefetch import Prefetcher
@@ -105,7 +105,8 @@ class ClientView:
         # The 3D scene: a click picks the nearest reference point.
         client.camera.position = (-14.0, 0.0, 9.0)
         client.camera.look_at = (8.0, 0.0, 0.0)
-        self.scene = SceneNodes(client.scene, self.log.rig)
+        self.scene = SceneNodes(client.scene, self.log.rig, per_block=True)
+        self._blocks_of = None  # what the scene's per-block nodes were drawn for (draw_model)
         self.nodes = self.scene.nodes
         client.scene.on_click()(lambda e: self.pick_query(np.array(e.ray_origin), np.array(e.ray_direction)))
 
@@ -301,10 +302,30 @@ class ClientView:
             if compare is not None and not overlay:  # side by side: the compared variant's own BEV
                 right = dataclasses.replace(options, layer=-1, query=-1)
                 bev = np.concatenate([bev, bev_view(frame, result_drawables(frame, compare, right), right)], axis=1)
+            # Every block's layers are in the scene: a change of block alone is a switch of
+            # visibility, which the browser shows a frame sooner than new geometry.
+            visible = self.visible()
+            blocks_of = None
+            if drawn is not None:
+                compared = compare.trace if compare is not None else None
+                blocks_of = (result.trace, compared, overlay, dataclasses.replace(options, layer=0), visible)
+            same = blocks_of is not None and self._blocks_of is not None and _same_blocks(blocks_of, self._blocks_of)
+            blocks = None
+            if drawn is not None and not same:
+                layers = range(len(result.trace.layers))
+                blocks = [drawn if k == drawn.layer else block_drawables(drawn, k, options) for k in layers]
+            # The view images first, in a batch of their own: the client applies a batch of GUI
+            # messages alone as it arrives, where one with scene messages waits for a frame.
             with self.client.atomic():
-                self.scene.show_result(frame, drawn, options, self.visible())
                 self.cameras.mosaic.image = camera_views(frame, images, bases, drawn, options, gt_on_bases=True)
                 self.cameras.bev.image = bev
+            self.client.flush()
+            with self.client.atomic():
+                if same:
+                    self.scene.show_block(drawn.layer)
+                else:
+                    self.scene.show_result(frame, drawn, options, visible, blocks)
+                self._blocks_of = blocks_of
                 if drawn is None:
                     return
                 outcomes = result.outcomes(frame, self.state.min_score, self.state.nms)
@@ -322,6 +343,12 @@ class ClientView:
                         f"{' (cached)' if result.cached else ''}."
                     )
                 self.query_tab.refresh(frame, drawn, self.state.query)
+
+
+def _same_blocks(a: tuple, b: tuple) -> bool:
+    """Whether two (trace, compared trace, overlay, options but the block, visible layers) keys
+    draw the same scene but for the block shown."""
+    return a[0] is b[0] and a[1] is b[1] and a[2:] == b[2:]
 
 
 def check_address(host: str, port: int) -> None:

@@ -5,6 +5,7 @@ frame is drawn the same way everywhere. Pure: arrays in, RGB images out (no vise
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -82,6 +83,20 @@ def result_drawables(
     return ResultDrawables(
         result, options.layer % len(result.trace.layers), pred,
         ds.score_shaded_colors(pred["classes"], pred["scores"]), refs, ref_colors, rays, ray_colors, other,
+    )  # fmt: skip
+
+
+def block_drawables(drawn: ResultDrawables, layer: int, options: DrawOptions) -> ResultDrawables:
+    """What the same redraw shows of block ``layer`` instead of ``drawn.layer``: its predictions
+    and reference points; the rays and the compared predictions are ``drawn``'s (they do not
+    depend on the block)."""
+    result = drawn.result
+    shown = dataclasses.replace(options, layer=layer)
+    pred = shown_predictions(result, shown)
+    refs, ref_colors = ds.reference_points(result.trace, layer)
+    return dataclasses.replace(
+        drawn, layer=layer % len(result.trace.layers), pred=pred,
+        pred_colors=ds.score_shaded_colors(pred["classes"], pred["scores"]), refs=refs, ref_colors=ref_colors,
     )  # fmt: skip
 
 

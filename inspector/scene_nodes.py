@@ -18,6 +18,13 @@ from model.data.log import Frame, Rig
 
 FRUSTUM_SCALE = 0.8  # viser normalises a frustum's volume to this size (about metres)
 JPEG_QUALITY = 80
+#: The layers drawn once per decoder block in a live tab (``SceneNodes(..., per_block=True)``):
+#: a change of the shown block then only switches which block's nodes are visible, which the viser
+#: client applies in the frame the message arrives in; new geometry goes through a React commit
+#: and shows one frame later, a frame that costs about 100 ms in a software-rendered browser
+#: (docs/performance.md).
+PER_BLOCK = ("pred", "refs", "paths", "selected")
+_SIZES = {"pred": 2.0, "refs": 0.18, "paths": 1.5, "selected": 0.7}  # line thickness, point size
 
 
 @dataclass(frozen=True)
@@ -35,13 +42,19 @@ class Visible:
 
 class SceneNodes:
     """Grid, ego, frustums and one node per drawing layer in ``scene`` (a tab's or the server's).
+    With ``per_block``, the layers of :data:`PER_BLOCK` are kept once per decoder block
+    (:meth:`show_result` with ``blocks``, :meth:`show_block`); a recording keeps one.
 
     The viser client rejects empty buffers: every layer starts from a hidden placeholder and is
     hidden rather than emptied.
     """
 
-    def __init__(self, scene: viser.SceneApi, rig: Rig):
+    def __init__(self, scene: viser.SceneApi, rig: Rig, per_block: bool = False):
         self.scene = scene
+        self.per_block = per_block
+        self._blocks: list[dict[str, viser.SceneNodeHandle]] = []  # per block: layer -> node
+        self._wanted: list[dict[str, bool]] = []  # per block: layer -> shown when its block is
+        self._shown_block = -1
         scene.set_up_direction("+z")
         # Lines and points only: shadow maps (three cascades) and the image-based lighting of the
         # default environment map change nothing they show, and cost a software-rendering
@@ -93,10 +106,46 @@ class SceneNodes:
 
     def set(self, name: str, data: np.ndarray, colors: np.ndarray, visible: bool) -> None:
         """Give layer ``name`` new points or segments and colours, or hide it when there are none."""
-        node = self.nodes[name]
+        self._assign(self.nodes[name], data, colors, visible)
+
+    @staticmethod
+    def _assign(node, data: np.ndarray, colors: np.ndarray, visible: bool, shown: bool = True) -> bool:
+        """New data into ``node``, visible if ``visible``, there is data and its block is
+        ``shown``; returns whether it would be visible when shown."""
         if len(data):
             node.points, node.colors = data, colors
-        node.visible = visible and len(data) > 0
+        wanted = visible and len(data) > 0
+        node.visible = wanted and shown
+        return wanted
+
+    def shown(self, name: str):
+        """The node that shows layer ``name`` now: the shown block's own node for the layers of
+        :data:`PER_BLOCK` while per-block nodes are in use, else the layer's node."""
+        if name in PER_BLOCK and 0 <= self._shown_block < len(self._blocks):
+            return self._blocks[self._shown_block][name]
+        return self.nodes[name]
+
+    def _block_nodes(self, k: int) -> dict:
+        while len(self._blocks) <= k:
+            b = len(self._blocks)
+            self._blocks.append(
+                {
+                    "pred": self._segments(f"/ego/blocks/{b + 1}/predictions", _SIZES["pred"]),
+                    "refs": self._points(f"/ego/blocks/{b + 1}/reference_points", _SIZES["refs"]),
+                    "paths": self._segments(f"/ego/blocks/{b + 1}/query_paths", _SIZES["paths"]),
+                    "selected": self._points(f"/ego/blocks/{b + 1}/selected_query", _SIZES["selected"]),
+                }
+            )
+            self._wanted.append(dict.fromkeys(PER_BLOCK, False))
+        return self._blocks[k]
+
+    def show_block(self, layer: int) -> None:
+        """Show block ``layer``'s predictions, reference points and paths, drawn before by
+        :meth:`show_result` with ``blocks``: only visibilities change."""
+        for k, nodes in enumerate(self._blocks):
+            for name, node in nodes.items():
+                node.visible = k == layer and self._wanted[k][name]
+        self._shown_block = layer
 
     def show_frame(self, frame: Frame, images: list[np.ndarray], visible: Visible) -> None:
         """What depends on the frame alone and no drawing toggle of the model's: frustum images, lidar."""
@@ -108,30 +157,60 @@ class SceneNodes:
         else:
             self.nodes["lidar"].visible = False
 
-    def show_result(self, frame: Frame, drawn: ResultDrawables | None, options: DrawOptions, visible: Visible) -> None:
+    def show_result(
+        self,
+        frame: Frame,
+        drawn: ResultDrawables | None,
+        options: DrawOptions,
+        visible: Visible,
+        blocks: list[ResultDrawables] | None = None,
+    ) -> None:
         """Ground truth and the decoder's layers: predictions (and the compared variant's in
         green), reference points, rays, query paths (confident queries and the selected one) and
-        the selected query."""
+        the selected query. ``blocks``: the drawables of every block (``blocks[drawn.layer]`` is
+        shown), for per-block nodes; None draws the shown block alone."""
         self.set("gt", *ground_truth_segments(frame.boxes, frame.classes), visible.gt)
         if drawn is None:
             for name in ("pred", "compare", "rays", "paths", "refs", "selected"):
                 self.nodes[name].visible = False
+            self.show_block(-1)
             return
-        pred = drawn.pred
-        self.set("pred", *ds.prediction_segments(pred["boxes"], pred["classes"], pred["scores"], 0.0), visible.pred)
         if drawn.compare is not None:
             other = drawn.compare["boxes"]
             self.set("compare", *ds.object_segments(other, np.tile(COMPARE_COLOR, (len(other), 1))), True)
         else:
             self.nodes["compare"].visible = False
-        self.set("refs", drawn.refs, drawn.ref_colors, visible.refs)
         self.set("rays", drawn.rays, drawn.ray_colors, visible.rays)
+        if blocks is None:
+            self._show_block_layers(self.nodes, drawn, options, visible, True)
+            self.show_block(-1)
+            return
+        for name in PER_BLOCK:
+            self.nodes[name].visible = False
+        for k, block in enumerate(blocks):
+            self._wanted[k] = self._show_block_layers(self._block_nodes(k), block, options, visible, k == drawn.layer)
+        for k in range(len(blocks), len(self._blocks)):
+            self._wanted[k] = dict.fromkeys(PER_BLOCK, False)
+        self.show_block(drawn.layer)
+
+    def _show_block_layers(
+        self, nodes: dict, drawn: ResultDrawables, options: DrawOptions, visible: Visible, shown: bool
+    ) -> dict[str, bool]:
+        """One block's predictions, reference points, query paths and selected query into
+        ``nodes`` (visible when ``shown``); returns which of them have something to show."""
+        pred = drawn.pred
+        wanted = {}
+        segments = ds.prediction_segments(pred["boxes"], pred["classes"], pred["scores"], 0.0)
+        wanted["pred"] = self._assign(nodes["pred"], *segments, visible.pred, shown)
+        wanted["refs"] = self._assign(nodes["refs"], drawn.refs, drawn.ref_colors, visible.refs, shown)
         q = options.query
         selected = [q] if 0 <= q < len(drawn.refs) else []
-        shown = pred["queries"] if visible.paths else np.zeros(0, np.int64)
-        queries = np.unique(np.concatenate([shown, selected]).astype(np.int64))
-        self.set("paths", *ds.query_paths(drawn.result.trace, queries, drawn.layer), True)
+        chosen = pred["queries"] if visible.paths else np.zeros(0, np.int64)
+        queries = np.unique(np.concatenate([chosen, selected]).astype(np.int64))
+        paths = ds.query_paths(drawn.result.trace, queries, drawn.layer)
+        wanted["paths"] = self._assign(nodes["paths"], *paths, True, shown)
         if selected:
-            self.set("selected", drawn.refs[q : q + 1], SELECTED_COLOR, True)
+            wanted["selected"] = self._assign(nodes["selected"], drawn.refs[q : q + 1], SELECTED_COLOR, True, shown)
         else:
-            self.nodes["selected"].visible = False
+            nodes["selected"].visible = wanted["selected"] = False
+        return wanted

@@ -195,3 +195,41 @@ def test_ground_truth_drawn_once_on_the_tiles_gives_the_same_views(run):
     assert not np.array_equal(
         once, camera_views(frame, images, camera_tiles(frame, images, 128), drawn, options, gt_on_bases=True)
     )
+
+
+def test_a_live_tab_keeps_every_blocks_layers_and_a_block_change_only_switches_visibility(run):
+    import dataclasses
+
+    import viser
+
+    from inspector.export.viser_recording import free_port
+    from inspector.frame_view import DrawOptions, result_drawables
+    from inspector.scene_nodes import PER_BLOCK, SceneNodes, Visible
+
+    frame, result = run
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    try:
+        nodes = SceneNodes(server.scene, frame.rig, per_block=True)
+        options, visible = DrawOptions(layer=0, min_score=0.0), Visible()
+        blocks = [result_drawables(frame, result, dataclasses.replace(options, layer=k)) for k in range(2)]
+        nodes.show_result(frame, blocks[0], options, visible, blocks)
+        assert not any(nodes.nodes[name].visible for name in PER_BLOCK)  # the single nodes stand aside
+        for k in range(2):
+            np.testing.assert_allclose(
+                nodes._blocks[k]["refs"].points, result.trace.layers[k].reference.numpy(), atol=1e-3
+            )
+        assert nodes.shown("refs") is nodes._blocks[0]["refs"] and nodes.shown("refs").visible
+        assert not nodes._blocks[1]["refs"].visible
+        before = nodes._blocks[1]["refs"].points.copy()
+        nodes.show_block(1)  # the block changes, nothing is redrawn
+        assert nodes.shown("refs") is nodes._blocks[1]["refs"] and nodes.shown("refs").visible
+        assert not nodes._blocks[0]["refs"].visible and np.array_equal(nodes.shown("refs").points, before)
+        nodes.show_result(frame, blocks[1], options, Visible(refs=False), blocks)  # a layer turned off stays off
+        nodes.show_block(0)
+        assert not nodes._blocks[0]["refs"].visible and not nodes._blocks[1]["refs"].visible
+        # A recording draws the shown block alone, in the single nodes.
+        single = SceneNodes(server.scene, frame.rig)
+        single.show_result(frame, blocks[1], options, visible)
+        assert single.shown("refs") is single.nodes["refs"] and single.nodes["refs"].visible
+    finally:
+        server.stop()

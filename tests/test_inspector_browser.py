@@ -85,9 +85,9 @@ def test_toggle_a_prior_move_the_layer_and_step_a_frame(server, tiny_log, tmp_pa
             expect(page.get_by_text(re.compile(r"\+feat \+loc, layer 2"))).to_be_visible(timeout=TIMEOUT_MS)
             result = view.result()
             if len(result.trace.origins):
-                np.testing.assert_allclose(view.nodes["refs"].points, result.trace.layers[1].reference.numpy())
+                np.testing.assert_allclose(view.scene.shown("refs").points, result.trace.layers[1].reference.numpy())
             else:
-                assert not view.nodes["refs"].visible  # no 2D boxes, no ray queries
+                assert not view.scene.shown("refs").visible  # no 2D boxes, no ray queries
             page.screenshot(path=str(shots / "inspector-layer-2.png"))
 
             # Stepping a frame redraws the frame: images and ground truth are the next frame's.
@@ -101,7 +101,7 @@ def test_toggle_a_prior_move_the_layer_and_step_a_frame(server, tiny_log, tmp_pa
             wait_until(
                 lambda: not np.array_equal(view.cameras.mosaic.image, mosaic_before)
             )  # the tiny log's images differ per frame
-            assert view.nodes["refs"].points.shape[1] == 3
+            assert view.scene.shown("refs").points.shape[1] == 3
             page.screenshot(path=str(shots / "inspector-frame-1.png"))
 
             # The cheap trace is drawn until a query is picked; then the full one, with its
@@ -148,8 +148,12 @@ def test_one_checkbox_toggle_draws_the_model_once(server, monkeypatch):
                 wait_until(lambda key=key, before=before: not view.layers.show[key].value and len(draws) > before)
                 time.sleep(0.5)  # a second, duplicate draw would follow within this
                 assert len(draws) - before == 1, label
-                # One redraw builds each drawable once for the 3D scene, the cameras and the BEV.
-                assert {k: built[k] - counts[k] for k in built} == dict.fromkeys(built, 1), label
+                # One redraw builds each drawable once for the 3D scene, the cameras and the BEV:
+                # the rays once, the predictions and reference points once per decoder block (the
+                # scene keeps every block's, so that a change of block only switches visibility).
+                blocks = len(view.result().trace.layers)
+                once = {"shown_predictions": blocks, "reference_points": blocks, "source_rays": 1}
+                assert {k: built[k] - counts[k] for k in built} == once, label
             # A prior toggle changes the variant once and draws once: the checkboxes and the
             # dropdown that follow the new variant do not draw again.
             before = len(draws)
@@ -311,7 +315,7 @@ def test_a_trace_file_is_a_variant_with_its_layers_rays_and_clickable_queries(ti
         assert (view.model_panel.layer_slider.max, view.model_panel.layer_slider.value) == (2, 2)
         wait_until(lambda: view.nodes["rays"].visible and len(view.nodes["rays"].points) == 1)
         np.testing.assert_allclose(view.nodes["rays"].points[0], [centre, traces[0].reference[0, 3]], atol=1e-5)
-        np.testing.assert_allclose(view.nodes["refs"].points, traces[0].reference[1], atol=1e-6)
+        np.testing.assert_allclose(view.scene.shown("refs").points, traces[0].reference[1], atol=1e-6)
         # A click whose ray passes through the third reference point of the shown layer.
         eye = traces[0].reference[1, 2] + [0.0, 0.0, 30.0]
         view.pick_query(eye, np.array([0.0, 0.0, -1.0]))
