@@ -109,7 +109,11 @@ class Prefetcher:
             try:
                 self.inspection.backbone_priors(job.frame)
                 if self._idle():
-                    self.inspection.run(job.frame, job.variant, job.what)
+                    result = self.inspection.run(job.frame, job.variant, job.what)
+                    for k in range(len(result.trace.layers)):  # what a tab's per-block nodes show
+                        if not self._idle():
+                            break
+                        result.layer_predictions(k)
             except Exception:  # noqa: BLE001 (the tab computes it again when shown, and reports then)
                 pass
             with self._cond:
