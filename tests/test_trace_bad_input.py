@@ -57,7 +57,8 @@ def _bad_tensor(data, value: np.ndarray) -> np.ndarray:
                                                                "negative": -5.0}[kind]  # fmt: skip
         return out
     if kind == "ints":
-        return value.astype(np.int64)
+        with np.errstate(invalid="ignore"):  # an earlier mutation may have left a NaN: any int will do
+            return value.astype(np.int64)
     if kind == "floats":
         return value.astype(np.float64)
     return np.zeros((0,) * value.ndim, value.dtype)
