@@ -24,7 +24,7 @@ JPEG_QUALITY = 80
 #: and shows one frame later, a frame that costs about 100 ms in a software-rendered browser
 #: (docs/performance.md).
 PER_BLOCK = ("pred", "refs", "paths", "selected")
-_SIZES = {"pred": 2.0, "refs": 0.18, "paths": 1.5, "selected": 0.7}  # line thickness, point size
+_SIZES = {"pred": 2.0, "refs": 0.18, "paths": 1.5, "selected": 0.7}  # line thickness, point size (both sets)
 
 
 @dataclass(frozen=True)
@@ -69,12 +69,12 @@ class SceneNodes:
         self.set_rig(rig)
         self.nodes = {
             "gt": self._segments("/ego/ground_truth", 2.5),
-            "pred": self._segments("/ego/predictions", 2.0),
+            "pred": self._segments("/ego/predictions", _SIZES["pred"]),
             "compare": self._segments("/ego/compare", 2.0),
             "rays": self._segments("/ego/rays", 1.0),
-            "paths": self._segments("/ego/query_paths", 1.5),
-            "refs": self._points("/ego/reference_points", 0.18),
-            "selected": self._points("/ego/selected_query", 0.7),
+            "paths": self._segments("/ego/query_paths", _SIZES["paths"]),
+            "refs": self._points("/ego/reference_points", _SIZES["refs"]),
+            "selected": self._points("/ego/selected_query", _SIZES["selected"]),
             "lidar": self._points("/ego/lidar", 0.06),
         }
 
