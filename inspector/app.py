@@ -44,6 +44,10 @@ from model.errors import UserError
 from model.priors.training import check_one_image_size
 
 PICK_DISTANCE = 2.0  # metres: a click selects the nearest reference point within this of the click ray
+#: Decoder results a tab keeps drawn in its scene: the shown one and, staged hidden while the user
+#: looks, those one prior's checkbox away (at most three for the shipped variants), so that a
+#: prior toggle is a switch of visibility (docs/performance.md).
+SCENE_SLOTS = 4
 
 
 @dataclass
@@ -105,8 +109,9 @@ class ClientView:
         # The 3D scene: a click picks the nearest reference point.
         client.camera.position = (-14.0, 0.0, 9.0)
         client.camera.look_at = (8.0, 0.0, 0.0)
-        self.scene = SceneNodes(client.scene, self.log.rig, per_block=True)
-        self._blocks_of = None  # what the scene's per-block nodes were drawn for (draw_model)
+        self.scene = SceneNodes(client.scene, self.log.rig, slots=SCENE_SLOTS)
+        self._slot_keys: list[tuple | None] = [None] * SCENE_SLOTS  # what each slot holds (_scene_key)
+        self._shown_slot = 0
         self.nodes = self.scene.nodes
         client.scene.on_click()(lambda e: self.pick_query(np.array(e.ray_origin), np.array(e.ray_direction)))
 
@@ -132,6 +137,7 @@ class ClientView:
             gui.add_markdown("**Logs that could not be opened**\n\n" + "\n".join(f"- {e}" for e in shared.errors))
         self.cameras = CameraPanel(gui)
         self.draw_frame()
+        self.prefetch_likely()
 
     # --- state changes (each redraws once) -----------------------------------------------------
 
@@ -239,6 +245,78 @@ class ClientView:
 
     def tick(self, now: float) -> None:
         self.playback.tick(now)
+        self.stage_neighbours()
+
+    def stage_neighbours(self) -> bool:
+        """While the tab is idle, draw one result one prior's checkbox away from the shown one into
+        a hidden slot, once the prefetching has it cached (nothing is computed here), so that the
+        toggle to it is a switch of visibility. Returns whether it staged one; it never waits for
+        the lock, and does nothing while the tab plays or any tab handles a user's action."""
+        inspection = self.shared.inspection
+        prefetch = self.shared.prefetch
+        if inspection is None or not self.state.variant or self.playback.playing.value:
+            return False
+        if prefetch is not None and prefetch.busy():
+            return False
+        if not self.shared.lock.acquire(blocking=False):
+            return False
+        try:
+            shown = self._slot_keys[self._shown_slot]
+            if shown is None:
+                return False
+            frame = self.log.frames[self.state.frame]
+            compare = None
+            if self.state.compare:
+                compare = inspection.peek(frame, self.state.compare, self.state.what)
+                if compare is None:
+                    return False
+            overlay = self.state.compare_mode == "overlay"
+            options = dataclasses.replace(self.options(), query=-1)  # a toggle clears the selected query
+            visible = self.visible()
+            for variant in one_toggle_away(self.state.variant, inspection.variants):
+                result = inspection.peek(frame, variant, self.state.what)
+                if result is None:
+                    continue
+                key = self._key(result, compare, overlay, options, visible)
+                if self._slot_holding(key) is not None:
+                    continue
+                slot = self._slot_for(key, keep=self._shown_slot)
+                if slot is None:
+                    return False
+                drawn = result_drawables(frame, result, options, compare if overlay else None)
+                blocks = [block_drawables(drawn, k, options) for k in range(len(result.trace.layers))]
+                with self.client.atomic():
+                    self.scene.stage(slot, drawn, options, visible, blocks)
+                self.client.flush()
+                self._slot_keys[slot] = key
+                return True
+            return False
+        finally:
+            self.shared.lock.release()
+
+    def _key(self, result: FrameResult, compare, overlay: bool, options: DrawOptions, visible: Visible) -> tuple:
+        """:func:`_scene_key` of ``result`` in this tab's current place (log, frame, what-ifs)."""
+        place = (self.state.log, self.state.frame, self.state.what)
+        return _scene_key(result, compare, overlay, options, visible, place)
+
+    def _slot_holding(self, key: tuple | None) -> int | None:
+        """The slot that holds the drawing ``key`` describes, if any."""
+        return next((s for s, held in enumerate(self._slot_keys) if _same_scene(held, key)), None)
+
+    def _slot_for(self, key: tuple | None, keep: int | None = None) -> int | None:
+        """The slot to draw ``key``'s result into, all but ``keep``: an empty one, else one drawn for
+        another place or state, else one holding a variant that no checkbox reaches from
+        ``key``'s; None when every other slot holds a variant one checkbox away."""
+        slots = [s for s in range(SCENE_SLOTS) if s != keep]
+        empty = [s for s in slots if self._slot_keys[s] is None]
+        if empty or key is None:
+            return (empty or slots)[0] if slots else None
+        stale = [s for s in slots if not _siblings(self._slot_keys[s], key)]
+        if stale:
+            return stale[0]
+        near = set(one_toggle_away(key[1], self.shared.inspection.variants))
+        far = [s for s in slots if self._slot_keys[s][1] not in near]
+        return far[0] if far else None
 
     # --- drawing -------------------------------------------------------------------------------
 
@@ -302,16 +380,15 @@ class ClientView:
             if compare is not None and not overlay:  # side by side: the compared variant's own BEV
                 right = dataclasses.replace(options, layer=-1, query=-1)
                 bev = np.concatenate([bev, bev_view(frame, result_drawables(frame, compare, right), right)], axis=1)
-            # Every block's layers are in the scene: a change of block alone is a switch of
-            # visibility, which the browser shows a frame sooner than new geometry.
+            # Every block's layers are in the scene, and the results one checkbox away are staged
+            # beside them (stage_neighbours): a change of block or of such a prior alone is a
+            # switch of visibility, which the browser shows a frame sooner than new geometry.
             visible = self.visible()
-            blocks_of = None
-            if drawn is not None:
-                compared = compare.trace if compare is not None else None
-                blocks_of = (result.trace, compared, overlay, dataclasses.replace(options, layer=0), visible)
-            same = blocks_of is not None and self._blocks_of is not None and _same_blocks(blocks_of, self._blocks_of)
+            key = self._key(result, compare, overlay, options, visible) if drawn is not None else None
+            held = self._slot_holding(key)
+            slot = held if held is not None else self._slot_for(key)
             blocks = None
-            if drawn is not None and not same:
+            if drawn is not None and held is None:
                 layers = range(len(result.trace.layers))
                 blocks = [drawn if k == drawn.layer else block_drawables(drawn, k, options) for k in layers]
             # The view images first, in a batch of their own: the client applies a batch of GUI
@@ -321,34 +398,52 @@ class ClientView:
                 self.cameras.bev.image = bev
             self.client.flush()
             with self.client.atomic():
-                if same:
-                    self.scene.show_block(drawn.layer)
+                if held is not None:
+                    self.scene.show_staged(frame, drawn, visible, held)
                 else:
-                    self.scene.show_result(frame, drawn, options, visible, blocks)
-                self._blocks_of = blocks_of
-                if drawn is None:
-                    return
-                outcomes = result.outcomes(frame, self.state.min_score, self.state.nms)
-                self.metrics_tab.refresh(frame, outcomes, self.state.min_score)
-                if compare is not None:
-                    other = compare.outcomes(frame, self.state.min_score, self.state.nms)
-                    self.cameras.note.content = compare_summary(
-                        frame, self.state.variant, outcomes, self.state.compare, other
-                    )
-                else:
-                    self.cameras.note.content = (
-                        f"{variant_label(self.state.variant)}, layer {drawn.layer + 1}: circles are every query's "
-                        f"predicted centre, coloured by score (dark low, yellow high); lines are the camera "
-                        f"rays through the 2D box centroids. {result.decoder_ms:.0f} ms decoder"
-                        f"{' (cached)' if result.cached else ''}."
-                    )
-                self.query_tab.refresh(frame, drawn, self.state.query)
+                    self.scene.show_result(frame, drawn, options, visible, blocks, slot)
+                    self._slot_keys[slot] = key
+                self._shown_slot = slot
+                if drawn is not None:
+                    self._refresh_panels(frame, result, compare, drawn)
+            self.client.flush()  # the scene's batch too goes out now, not at the next send window
+
+    def _refresh_panels(self, frame, result: FrameResult, compare: FrameResult | None, drawn) -> None:
+        """The Metrics tab, the note under the views and the Query tab, for the shown result."""
+        outcomes = result.outcomes(frame, self.state.min_score, self.state.nms)
+        self.metrics_tab.refresh(frame, outcomes, self.state.min_score)
+        if compare is not None:
+            other = compare.outcomes(frame, self.state.min_score, self.state.nms)
+            self.cameras.note.content = compare_summary(frame, self.state.variant, outcomes, self.state.compare, other)
+        else:
+            self.cameras.note.content = (
+                f"{variant_label(self.state.variant)}, layer {drawn.layer + 1}: circles are every query's "
+                f"predicted centre, coloured by score (dark low, yellow high); lines are the camera "
+                f"rays through the 2D box centroids. {result.decoder_ms:.0f} ms decoder"
+                f"{' (cached)' if result.cached else ''}."
+            )
+        self.query_tab.refresh(frame, drawn, self.state.query)
 
 
-def _same_blocks(a: tuple, b: tuple) -> bool:
-    """Whether two (trace, compared trace, overlay, options but the block, visible layers) keys
-    draw the same scene but for the block shown."""
-    return a[0] is b[0] and a[1] is b[1] and a[2:] == b[2:]
+def _scene_key(
+    result: FrameResult, compare: FrameResult | None, overlay: bool, options: DrawOptions, visible: Visible, place
+) -> tuple:
+    """What a slot's drawing of ``result`` depends on but the block shown: the trace (by identity:
+    the frame, variant and what-ifs), the variant, the compared trace, the compare mode, the
+    options, the layers on, and the tab's ``place`` it was drawn for (log, frame, what-ifs)."""
+    compared = compare.trace if compare is not None else None
+    return (result.trace, result.variant, compared, overlay, dataclasses.replace(options, layer=0), visible, place)
+
+
+def _siblings(a: tuple, b: tuple) -> bool:
+    """Whether two :func:`_scene_key` keys were drawn in the same place and state, for the same or
+    another variant (the compared traces by identity)."""
+    return a[2] is b[2] and a[3:] == b[3:]
+
+
+def _same_scene(a: tuple | None, b: tuple | None) -> bool:
+    """Whether two :func:`_scene_key` keys draw the same slot (the traces by identity)."""
+    return a is not None and b is not None and a[0] is b[0] and a[1] == b[1] and _siblings(a, b)
 
 
 def check_address(host: str, port: int) -> None:

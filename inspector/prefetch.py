@@ -75,6 +75,11 @@ class Prefetcher:
             self._jobs = deque((kept + new)[-self.depth :])
             self._cond.notify_all()
 
+    def busy(self) -> bool:
+        """Whether some tab is handling a user's action now."""
+        with self._cond:
+            return self._busy > 0
+
     def pending(self) -> int:
         with self._cond:
             return len(self._jobs)

@@ -5,7 +5,7 @@ pure builders; this module only moves them into nodes.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import viser
@@ -18,13 +18,16 @@ from model.data.log import Frame, Rig
 
 FRUSTUM_SCALE = 0.8  # viser normalises a frustum's volume to this size (about metres)
 JPEG_QUALITY = 80
-#: The layers drawn once per decoder block in a live tab (``SceneNodes(..., per_block=True)``):
-#: a change of the shown block then only switches which block's nodes are visible, which the viser
+#: The layers drawn once per decoder block in a live tab (``SceneNodes(..., slots=N)``): a
+#: change of the shown block then only switches which block's nodes are visible, which the viser
 #: client applies in the frame the message arrives in; new geometry goes through a React commit
 #: and shows one frame later, a frame that costs about 100 ms in a software-rendered browser
 #: (docs/performance.md).
 PER_BLOCK = ("pred", "refs", "paths", "selected")
-_SIZES = {"pred": 2.0, "refs": 0.18, "paths": 1.5, "selected": 0.7}  # line thickness, point size (both sets)
+#: The layers a slot (one decoder result) holds once for all its blocks.
+PER_SLOT = ("rays",)
+#: Line thickness or point size of each layer (the single and the slots' nodes).
+_SIZES = {"pred": 2.0, "refs": 0.18, "paths": 1.5, "selected": 0.7, "rays": 1.0}
 
 
 @dataclass(frozen=True)
@@ -40,21 +43,37 @@ class Visible:
     images: bool = True
 
 
+@dataclass
+class _Slot:
+    """One decoder result's nodes in a live tab's scene: ``nodes`` (the layers of
+    :data:`PER_SLOT`) and per block the layers of :data:`PER_BLOCK` (``blocks``), and which of them
+    have something to show when shown (``slot_wanted``, ``wanted``)."""
+
+    root: str
+    nodes: dict
+    blocks: list = field(default_factory=list)
+    slot_wanted: dict = field(default_factory=lambda: dict.fromkeys(PER_SLOT, False))
+    wanted: list = field(default_factory=list)
+
+
 class SceneNodes:
     """Grid, ego, frustums and one node per drawing layer in ``scene`` (a tab's or the server's).
-    With ``per_block``, the layers of :data:`PER_BLOCK` are kept once per decoder block
-    (:meth:`show_result` with ``blocks``, :meth:`show_block`); a recording keeps one.
+
+    With ``slots``, the scene keeps that many decoder results drawn at once (a live tab: the shown
+    one and those one prior's checkbox away), each in a *slot* with the layers of :data:`PER_BLOCK`
+    once per decoder block and those of :data:`PER_SLOT` once (:meth:`show_result` and
+    :meth:`stage` with ``blocks``). Showing another block or another slot's result is then only a
+    switch of visibility (:meth:`show_block`). Without (a recording), one node per layer.
 
     The viser client rejects empty buffers: every layer starts from a hidden placeholder and is
     hidden rather than emptied.
     """
 
-    def __init__(self, scene: viser.SceneApi, rig: Rig, per_block: bool = False):
+    def __init__(self, scene: viser.SceneApi, rig: Rig, slots: int = 0):
         self.scene = scene
-        self.per_block = per_block
-        self._blocks: list[dict[str, viser.SceneNodeHandle]] = []  # per block: layer -> node
-        self._wanted: list[dict[str, bool]] = []  # per block: layer -> shown when its block is
-        self._shown_block = -1
+        self.slots = slots
+        self._slots: list[_Slot] = []
+        self._shown = (-1, -1)  # (slot, block) shown, -1: none
         scene.set_up_direction("+z")
         # Lines and points only: shadow maps (three cascades) and the image-based lighting of the
         # default environment map change nothing they show, and cost a software-rendering
@@ -71,7 +90,7 @@ class SceneNodes:
             "gt": self._segments("/ego/ground_truth", 2.5),
             "pred": self._segments("/ego/predictions", _SIZES["pred"]),
             "compare": self._segments("/ego/compare", 2.0),
-            "rays": self._segments("/ego/rays", 1.0),
+            "rays": self._segments("/ego/rays", _SIZES["rays"]),
             "paths": self._segments("/ego/query_paths", _SIZES["paths"]),
             "refs": self._points("/ego/reference_points", _SIZES["refs"]),
             "selected": self._points("/ego/selected_query", _SIZES["selected"]),
@@ -119,33 +138,48 @@ class SceneNodes:
         return wanted
 
     def shown(self, name: str):
-        """The node that shows layer ``name`` now: the shown block's own node for the layers of
-        :data:`PER_BLOCK` while per-block nodes are in use, else the layer's node."""
-        if name in PER_BLOCK and 0 <= self._shown_block < len(self._blocks):
-            return self._blocks[self._shown_block][name]
+        """The node that shows layer ``name`` now: the shown slot's node (of the shown block, for
+        the layers of :data:`PER_BLOCK`) while slots are in use, else the layer's node."""
+        slot, block = self._shown
+        if 0 <= slot < len(self._slots):
+            if name in PER_SLOT:
+                return self._slots[slot].nodes[name]
+            if name in PER_BLOCK and 0 <= block < len(self._slots[slot].blocks):
+                return self._slots[slot].blocks[block][name]
         return self.nodes[name]
 
-    def _block_nodes(self, k: int) -> dict:
-        while len(self._blocks) <= k:
-            b = len(self._blocks)
-            self._blocks.append(
+    def _slot(self, s: int, blocks: int) -> _Slot:
+        """Slot ``s``, with nodes for at least ``blocks`` blocks (made on first use)."""
+        if not 0 <= s < self.slots:
+            raise ValueError(f"slot: expected 0 to {self.slots - 1}, got {s}")
+        while len(self._slots) <= s:
+            root = f"/ego/results/{len(self._slots) + 1}"
+            self._slots.append(_Slot(root, {"rays": self._segments(f"{root}/rays", _SIZES["rays"])}))
+        slot = self._slots[s]
+        while len(slot.blocks) < blocks:
+            b = f"{slot.root}/blocks/{len(slot.blocks) + 1}"
+            slot.blocks.append(
                 {
-                    "pred": self._segments(f"/ego/blocks/{b + 1}/predictions", _SIZES["pred"]),
-                    "refs": self._points(f"/ego/blocks/{b + 1}/reference_points", _SIZES["refs"]),
-                    "paths": self._segments(f"/ego/blocks/{b + 1}/query_paths", _SIZES["paths"]),
-                    "selected": self._points(f"/ego/blocks/{b + 1}/selected_query", _SIZES["selected"]),
+                    "pred": self._segments(f"{b}/predictions", _SIZES["pred"]),
+                    "refs": self._points(f"{b}/reference_points", _SIZES["refs"]),
+                    "paths": self._segments(f"{b}/query_paths", _SIZES["paths"]),
+                    "selected": self._points(f"{b}/selected_query", _SIZES["selected"]),
                 }
             )
-            self._wanted.append(dict.fromkeys(PER_BLOCK, False))
-        return self._blocks[k]
+            slot.wanted.append(dict.fromkeys(PER_BLOCK, False))
+        return slot
 
-    def show_block(self, layer: int) -> None:
-        """Show block ``layer``'s predictions, reference points and paths, drawn before by
-        :meth:`show_result` with ``blocks``: only visibilities change."""
-        for k, nodes in enumerate(self._blocks):
-            for name, node in nodes.items():
-                node.visible = k == layer and self._wanted[k][name]
-        self._shown_block = layer
+    def show_block(self, layer: int, slot: int | None = None) -> None:
+        """Show block ``layer`` of ``slot`` (default: the shown slot), drawn before by
+        :meth:`show_result` or :meth:`stage`: only visibilities change. ``layer`` -1: no block."""
+        slot = self._shown[0] if slot is None else slot
+        for s, held in enumerate(self._slots):
+            for name, node in held.nodes.items():
+                node.visible = s == slot and held.slot_wanted[name]
+            for k, nodes in enumerate(held.blocks):
+                for name, node in nodes.items():
+                    node.visible = s == slot and k == layer and held.wanted[k][name]
+        self._shown = (slot, layer)
 
     def show_frame(self, frame: Frame, images: list[np.ndarray], visible: Visible) -> None:
         """What depends on the frame alone and no drawing toggle of the model's: frustum images, lidar."""
@@ -164,34 +198,74 @@ class SceneNodes:
         options: DrawOptions,
         visible: Visible,
         blocks: list[ResultDrawables] | None = None,
+        slot: int = 0,
     ) -> None:
         """Ground truth and the decoder's layers: predictions (and the compared variant's in
         green), reference points, rays, query paths (confident queries and the selected one) and
         the selected query. ``blocks``: the drawables of every block (``blocks[drawn.layer]`` is
-        shown), for per-block nodes; None draws the shown block alone."""
-        self.set("gt", *ground_truth_segments(frame.boxes, frame.classes), visible.gt)
+        shown), drawn into ``slot`` and shown; None draws the shown block alone."""
+        self._show_shared(frame, drawn, visible)
         if drawn is None:
             for name in ("pred", "compare", "rays", "paths", "refs", "selected"):
                 self.nodes[name].visible = False
-            self.show_block(-1)
+            self.show_block(-1, slot=-1)
             return
-        if drawn.compare is not None:
+        if blocks is None:
+            self.set("rays", drawn.rays, drawn.ray_colors, visible.rays)
+            self._show_block_layers(self.nodes, drawn, options, visible, True)
+            self.show_block(-1, slot=-1)
+            return
+        for name in PER_BLOCK + PER_SLOT:
+            self.nodes[name].visible = False
+        self._draw_slot(slot, drawn, options, visible, blocks, shown=True)
+        self.show_block(drawn.layer, slot)
+
+    def show_staged(self, frame: Frame, drawn: ResultDrawables, visible: Visible, slot: int) -> None:
+        """Show ``slot``, which holds ``drawn``'s result already (:meth:`stage`, or an earlier
+        :meth:`show_result`), at block ``drawn.layer``, with the ground truth and the compared
+        predictions of ``frame``: what changes is visibility, and any of those two that differ."""
+        self._show_shared(frame, drawn, visible)
+        self.show_block(drawn.layer, slot)
+
+    def _show_shared(self, frame: Frame, drawn: ResultDrawables | None, visible: Visible) -> None:
+        """The layers every slot shares: the ground truth, and the compared variant's predictions."""
+        self.set("gt", *ground_truth_segments(frame.boxes, frame.classes), visible.gt)
+        if drawn is not None and drawn.compare is not None:
             other = drawn.compare["boxes"]
             self.set("compare", *ds.object_segments(other, np.tile(COMPARE_COLOR, (len(other), 1))), True)
         else:
             self.nodes["compare"].visible = False
-        self.set("rays", drawn.rays, drawn.ray_colors, visible.rays)
-        if blocks is None:
-            self._show_block_layers(self.nodes, drawn, options, visible, True)
-            self.show_block(-1)
-            return
-        for name in PER_BLOCK:
-            self.nodes[name].visible = False
+
+    def stage(
+        self, slot: int, drawn: ResultDrawables, options: DrawOptions, visible: Visible, blocks: list[ResultDrawables]
+    ) -> None:
+        """Draw a result into ``slot`` hidden, every block of it (``blocks``), for a later
+        :meth:`show_block` to show by a switch of visibility; the shown slot cannot be staged."""
+        if slot == self._shown[0]:
+            raise ValueError(f"slot: {slot} is shown; stage into another")
+        self._draw_slot(slot, drawn, options, visible, blocks, shown=False)
+
+    def _draw_slot(
+        self,
+        s: int,
+        drawn: ResultDrawables,
+        options: DrawOptions,
+        visible: Visible,
+        blocks: list[ResultDrawables],
+        shown: bool,
+    ) -> None:
+        """``drawn``'s rays and every block's layers into slot ``s``, visible if ``shown`` (the
+        block ``drawn.layer`` of it)."""
+        slot = self._slot(s, len(blocks))
+        rays = slot.nodes["rays"]
+        slot.slot_wanted["rays"] = self._assign(rays, drawn.rays, drawn.ray_colors, visible.rays, shown)
         for k, block in enumerate(blocks):
-            self._wanted[k] = self._show_block_layers(self._block_nodes(k), block, options, visible, k == drawn.layer)
-        for k in range(len(blocks), len(self._blocks)):
-            self._wanted[k] = dict.fromkeys(PER_BLOCK, False)
-        self.show_block(drawn.layer)
+            on = shown and k == drawn.layer
+            slot.wanted[k] = self._show_block_layers(slot.blocks[k], block, options, visible, on)
+        for k in range(len(blocks), len(slot.blocks)):
+            slot.wanted[k] = dict.fromkeys(PER_BLOCK, False)
+            for node in slot.blocks[k].values():
+                node.visible = False
 
     def _show_block_layers(
         self, nodes: dict, drawn: ResultDrawables, options: DrawOptions, visible: Visible, shown: bool

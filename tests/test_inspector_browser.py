@@ -138,6 +138,9 @@ def test_one_checkbox_toggle_draws_the_model_once(server, monkeypatch):
         try:
             page, view = open_inspector_page(browser, server)
             expect(page.get_by_text(re.compile(r"\+feat \+loc \+query, layer 3"))).to_be_visible(timeout=TIMEOUT_MS)
+            view.stage_neighbours = lambda: False  # counted here: the drawing of one redraw alone
+            with view.shared.lock:  # (a staging in flight holds the lock until it is done)
+                pass
             draws = []
             original = view.draw_model
             view.draw_model = lambda: (original(), draws.append(1))  # counted once drawn
@@ -165,6 +168,38 @@ def test_one_checkbox_toggle_draws_the_model_once(server, monkeypatch):
             assert [boxes[n].value for n in ("feat", "loc", "query", "lidar")] == [True, True, False, False]
         finally:
             browser.close()
+
+
+def test_a_toggle_to_a_result_staged_while_the_user_looked_only_switches_visibility(tiny_log, tmp_path):
+    # +feat and vanilla: both have learned queries, so every block draws reference points.
+    zoo = write_small_zoo(tmp_path / "zoo", ("none", "feat"))
+    with inspector_in_chromium([str(tiny_log)], zoo) as (page, view):
+        expect(page.get_by_text(re.compile(r"\+feat, layer 3"))).to_be_visible(timeout=TIMEOUT_MS)
+        # Vanilla is one checkbox away: the worker computes it and the tab stages it hidden.
+        wait_until(lambda: any(key is not None and key[1] == "none" for key in view._slot_keys))
+        with view.shared.lock:
+            slot = next(s for s, key in enumerate(view._slot_keys) if key is not None and key[1] == "none")
+            staged = view.scene._slots[slot]
+            assert slot != view._shown_slot
+            assert all(staged.wanted[k]["refs"] and not b["refs"].visible for k, b in enumerate(staged.blocks))
+            points = [block["refs"].points for block in staged.blocks]
+        page.get_by_label("Feature-map priors").click()
+        expect(page.get_by_text(re.compile(r"vanilla, layer 3"))).to_be_visible(timeout=TIMEOUT_MS)
+        with view.shared.lock:
+            assert view._shown_slot == slot and view.scene.shown("refs") is staged.blocks[-1]["refs"]
+            assert staged.blocks[-1]["refs"].visible
+            assert all(block["refs"].points is p for block, p in zip(staged.blocks, points))  # not sent again
+            np.testing.assert_allclose(
+                view.scene.shown("refs").points, view.result().trace.layers[-1].reference.numpy(), atol=1e-2
+            )
+        # And back: the result shown before is staged still (or again), and it is +feat's.
+        page.get_by_label("Feature-map priors").click()
+        expect(page.get_by_text(re.compile(r"\+feat, layer 3"))).to_be_visible(timeout=TIMEOUT_MS)
+        with view.shared.lock:
+            assert view.scene.shown("refs").visible
+            np.testing.assert_allclose(
+                view.scene.shown("refs").points, view.result().trace.layers[-1].reference.numpy(), atol=1e-2
+            )
 
 
 def test_each_tab_has_its_own_view_state(server):
@@ -313,8 +348,8 @@ def test_a_trace_file_is_a_variant_with_its_layers_rays_and_clickable_queries(ti
         view.set_variant("mine")
         expect(page.get_by_text(re.compile(r"^mine, layer 2:"))).to_be_visible(timeout=TIMEOUT_MS)
         assert (view.model_panel.layer_slider.max, view.model_panel.layer_slider.value) == (2, 2)
-        wait_until(lambda: view.nodes["rays"].visible and len(view.nodes["rays"].points) == 1)
-        np.testing.assert_allclose(view.nodes["rays"].points[0], [centre, traces[0].reference[0, 3]], atol=1e-5)
+        wait_until(lambda: view.scene.shown("rays").visible and len(view.scene.shown("rays").points) == 1)
+        np.testing.assert_allclose(view.scene.shown("rays").points[0], [centre, traces[0].reference[0, 3]], atol=1e-5)
         np.testing.assert_allclose(view.scene.shown("refs").points, traces[0].reference[1], atol=1e-6)
         # A click whose ray passes through the third reference point of the shown layer.
         eye = traces[0].reference[1, 2] + [0.0, 0.0, 30.0]

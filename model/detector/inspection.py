@@ -456,6 +456,17 @@ class Inspection:
                     self._results.put(key, result)
             return result
 
+    def peek(self, frame: Frame, variant: str, what: WhatIf = WhatIf()) -> FrameResult | None:
+        """The cached result of ``frame`` under ``variant`` and ``what`` (:meth:`run`'s, sharing its
+        trace), or None when there is none: nothing is computed."""
+        with self._lock:
+            found = self._results.get((str(frame.log_dir), frame.index, variant, what))
+        if found is None:
+            return None
+        hit = dataclasses.replace(found, cached=True)
+        hit.layer_memo = found.layer_memo
+        return hit
+
     def evaluate(self, log: Log, variants: list[str], what: WhatIf = WhatIf(), progress=None) -> dict[str, dict]:
         """AP at BEV IoU 0.1 and at 4 m of each variant over every frame of ``log`` under ``what``
         (:func:`ap_bev_iou`, :func:`ap_centre_distance`: ``ap`` [C], PR curves), and nuScenes' AP
