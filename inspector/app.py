@@ -48,6 +48,10 @@ PICK_DISTANCE = 2.0  # metres: a click selects the nearest reference point withi
 #: looks, those one prior's checkbox away (at most three for the shipped variants), so that a
 #: prior toggle is a switch of visibility (docs/performance.md).
 SCENE_SLOTS = 4
+#: The page without its decorative transitions (a checkbox's tick, a panel's slide): in a
+#: software-rendered browser every frame of one repaints and composites the whole page, and the
+#: 3D view's next frame waits behind them (docs/performance.md). State changes still show at once.
+STILL_PAGE = "<style>*, *::before, *::after { transition: none !important; animation: none !important; }</style>"
 
 
 @dataclass
@@ -120,6 +124,7 @@ class ClientView:
         gui.configure_theme(control_width="large", show_share_button=False, dark_mode=True)
         gui.main_panel.dock_left()
         gui.main_panel.set_width(360)
+        gui.add_html(STILL_PAGE)
         tabs = gui.add_tab_group()
         with tabs.add_tab("View", viser.Icon.EYE):
             self.playback = Playback(gui, self)

@@ -175,6 +175,15 @@ def test_a_toggle_to_a_result_staged_while_the_user_looked_only_switches_visibil
     zoo = write_small_zoo(tmp_path / "zoo", ("none", "feat"))
     with inspector_in_chromium([str(tiny_log)], zoo) as (page, view):
         expect(page.get_by_text(re.compile(r"\+feat, layer 3"))).to_be_visible(timeout=TIMEOUT_MS)
+        # The page has no decorative transitions (each frame of one would hold the 3D view's back).
+        moving = page.evaluate(
+            """() => [...document.querySelectorAll('*')].filter((el) => {
+                const s = getComputedStyle(el);
+                return s.transitionDuration.split(',').some((d) => parseFloat(d) > 0)
+                    || s.animationDuration.split(',').some((d) => parseFloat(d) > 0);
+            }).length"""
+        )
+        assert moving == 0
         # Vanilla is one checkbox away: the worker computes it and the tab stages it hidden.
         wait_until(lambda: any(key is not None and key[1] == "none" for key in view._slot_keys))
         with view.shared.lock:
