@@ -12,7 +12,9 @@ after the frame that applied its messages, so that frame still draws the old sce
 the new one; a change of visibility shows in the first (docs/performance.md). Measured:
 
 - a prior toggle (the *Query priors* checkbox; the backbone's output is cached),
-- a layer change (the *Decoder layer* slider, one key press),
+- a layer change (a click on the *Decoder layer* slider's track, one block up or down), and the
+  same by a key press on the slider (*layer change, keys*: viser's client also turns the 3D camera
+  while an arrow key is down, so the page renders frames of its own first),
 - a frame step to a frame not seen before (*next ▶*),
 - a what-if edit (*Blank the depth map*, on and off);
 
@@ -26,6 +28,7 @@ usage: python bench/browser_latency.py [--log LOG] [--rounds N] [--long-log LOG]
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 import time
@@ -34,11 +37,18 @@ from pathlib import Path
 import numpy as np
 from common import inspector_tab, rss_mb
 
-BUDGETS_MS = {"prior toggle": 100.0, "layer change": 100.0, "frame step": 300.0, "what-if edit": None}
+BUDGETS_MS = {
+    "prior toggle": 100.0,
+    "layer change": 100.0,
+    "layer change, keys": None,
+    "frame step": 300.0,
+    "what-if edit": None,
+}
 #: The server's own record (ClientView.timings) of each change: its handling, drawing included.
 SERVER_TIMING = {
     "prior toggle": "prior toggle",
     "layer change": "layer",
+    "layer change, keys": "layer",
     "frame step": "frame",
     "what-if edit": "what-if",
 }
@@ -142,6 +152,13 @@ def _slider_thumb(page, label: str):
     return page.locator(f'[id="{slider_id}"] [role="slider"]')
 
 
+def _click_slider(page, label: str, value: float, low: float, high: float) -> None:
+    """Click the track of the slider ``label`` where it reads ``value`` (of ``low`` to ``high``)."""
+    slider_id = page.locator("label", has_text=label).first.get_attribute("for")
+    box = page.locator(f'[id="{slider_id}"] .mantine-Slider-track').first.bounding_box()
+    page.mouse.click(box["x"] + (value - low) / (high - low) * box["width"], box["y"] + box["height"] / 2)
+
+
 def _play(page, view, fps: int, frames: int) -> dict:
     """Play at ``fps`` until ``frames`` have been shown; frames per second seen in the page."""
     playback = view.playback
@@ -183,16 +200,22 @@ def main() -> None:
         _settle(page, 1.0)
         times: dict[str, list[float]] = {k: [] for k in BUDGETS_MS}
         thumb = _slider_thumb(page, "Decoder layer")
-        for i in range(a.rounds):
+        for _ in range(a.rounds):
             if view.state.frame >= len(view.log) - 1:
                 break
             times["frame step"].append(_press(page, lambda: page.get_by_text("next ▶").click()))
             _settle(page)
             times["prior toggle"].append(_press(page, lambda: page.get_by_label("Query priors").click()))
             _settle(page)
+            slider = view.model_panel.layer_slider
+            low, high = slider.min, slider.max
+            to = slider.value - 1 if slider.value > low else slider.value + 1
+            click = functools.partial(_click_slider, page, "Decoder layer", to, low, high)
+            times["layer change"].append(_press(page, click))
+            _settle(page)
             thumb.focus()
-            key = "ArrowLeft" if i % 2 == 0 else "ArrowRight"
-            times["layer change"].append(_press(page, lambda k=key: thumb.press(k)))
+            key = "ArrowRight" if slider.value < high else "ArrowLeft"
+            times["layer change, keys"].append(_press(page, lambda k=key: thumb.press(k)))
             _settle(page)
         page.get_by_role("tab", name="What-ifs").click()
         for _ in range(a.rounds):
@@ -220,14 +243,14 @@ def main() -> None:
                 _play(page, view, 10, n)
             memory = {"frames": n, "rss_mb_after_two_plays": rss_mb()}
     print(f"inspector latency in Chromium, click to the 3D view and both view images changed, {a.log}")
-    print(f"{'change':<14} {'p50 ms':>8} {'p95 ms':>8} {'budget':>8} {'presses':>8} {'server p50':>11}")
+    print(f"{'change':<18} {'p50 ms':>8} {'p95 ms':>8} {'budget':>8} {'presses':>8} {'server p50':>11}")
     for name, r in rows.items():
         budget = f"{r['budget_ms']:.0f}" if r["budget_ms"] else "-"
         server = f"{r['server_p50_ms']:>11.1f}"
-        print(f"{name:<14} {r['p50_ms']:>8.1f} {r['p95_ms']:>8.1f} {budget:>8} {r['presses']:>8} {server}")
-    print(f"{'play':<14} {'asked':>8} {'shown/s':>8} {'dropped':>8} {'frames':>8}")
+        print(f"{name:<18} {r['p50_ms']:>8.1f} {r['p95_ms']:>8.1f} {budget:>8} {r['presses']:>8} {server}")
+    print(f"{'play':<18} {'asked':>8} {'shown/s':>8} {'dropped':>8} {'frames':>8}")
     for r in playback:
-        print(f"{'':<14} {r['fps_asked']:>8} {r['shown_per_s_page']:>8.2f} {r['dropped']:>8} {r['frames_shown']:>8}")
+        print(f"{'':<18} {r['fps_asked']:>8} {r['shown_per_s_page']:>8.2f} {r['dropped']:>8} {r['frames_shown']:>8}")
     if memory:
         rss = memory["rss_mb_after_two_plays"]
         print(f"server RSS after playing a {memory['frames']}-frame log twice: {rss:.0f} MB")

@@ -48,6 +48,11 @@ PICK_DISTANCE = 2.0  # metres: a click selects the nearest reference point withi
 #: looks, those one prior's checkbox away (at most three for the shipped variants), so that a
 #: prior toggle is a switch of visibility (docs/performance.md).
 SCENE_SLOTS = 4
+#: How long a tab must have been left alone before it stages results: the staged geometry makes
+#: the page render for a while, which would hold back the response to a quick next click.
+STAGE_AFTER_IDLE_S = 1.0
+#: How long a redraw waits after sending the view images before it queues the scene's messages.
+IMAGES_FIRST_S = 0.002
 #: The page without its decorative transitions (a checkbox's tick, a panel's slide): in a
 #: software-rendered browser every frame of one repaints and composites the whole page, and the
 #: 3D view's next frame waits behind them (docs/performance.md). State changes still show at once.
@@ -116,6 +121,7 @@ class ClientView:
         self.scene = SceneNodes(client.scene, self.log.rig, slots=SCENE_SLOTS)
         self._slot_keys: list[tuple | None] = [None] * SCENE_SLOTS  # what each slot holds (_scene_key)
         self._shown_slot = 0
+        self._last_action = time.monotonic()  # the end of the last user action this tab handled
         self.nodes = self.scene.nodes
         client.scene.on_click()(lambda e: self.pick_query(np.array(e.ray_origin), np.array(e.ray_direction)))
 
@@ -159,6 +165,7 @@ class ClientView:
             with self.shared.prefetch.user_action():
                 fn()
         self.timings.setdefault(name, []).append(1000 * (time.perf_counter() - start))
+        self._last_action = time.monotonic()
         if not self.playback.playing.value:  # playback asks for the frames it will show itself
             self.prefetch_likely()
 
@@ -253,21 +260,23 @@ class ClientView:
         self.stage_neighbours()
 
     def stage_neighbours(self) -> bool:
-        """While the tab is idle, draw one result one prior's checkbox away from the shown one into
-        a hidden slot, once the prefetching has it cached (nothing is computed here), so that the
-        toggle to it is a switch of visibility. Returns whether it staged one; it never waits for
-        the lock, and does nothing while the tab plays or any tab handles a user's action."""
+        """Once the tab has been left alone for :data:`STAGE_AFTER_IDLE_S`, draw the results one
+        prior's checkbox away from the shown one into hidden slots, those the prefetching has
+        cached (nothing is computed here), all in one batch, so that a toggle to one of them is a
+        switch of visibility. Returns whether it staged any; it never waits for the lock, and does
+        nothing while the tab plays or any tab handles a user's action."""
         inspection = self.shared.inspection
         prefetch = self.shared.prefetch
         if inspection is None or not self.state.variant or self.playback.playing.value:
+            return False
+        if time.monotonic() - self._last_action < STAGE_AFTER_IDLE_S:
             return False
         if prefetch is not None and prefetch.busy():
             return False
         if not self.shared.lock.acquire(blocking=False):
             return False
         try:
-            shown = self._slot_keys[self._shown_slot]
-            if shown is None:
+            if self._slot_keys[self._shown_slot] is None:
                 return False
             frame = self.log.frames[self.state.frame]
             compare = None
@@ -278,24 +287,26 @@ class ClientView:
             overlay = self.state.compare_mode == "overlay"
             options = dataclasses.replace(self.options(), query=-1)  # a toggle clears the selected query
             visible = self.visible()
-            for variant in one_toggle_away(self.state.variant, inspection.variants):
-                result = inspection.peek(frame, variant, self.state.what)
-                if result is None:
-                    continue
-                key = self._key(result, compare, overlay, options, visible)
-                if self._slot_holding(key) is not None:
-                    continue
-                slot = self._slot_for(key, keep=self._shown_slot)
-                if slot is None:
-                    return False
-                drawn = result_drawables(frame, result, options, compare if overlay else None)
-                blocks = [block_drawables(drawn, k, options) for k in range(len(result.trace.layers))]
-                with self.client.atomic():
+            staged = 0
+            with self.client.atomic():
+                for variant in one_toggle_away(self.state.variant, inspection.variants):
+                    result = inspection.peek(frame, variant, self.state.what)
+                    if result is None:
+                        continue
+                    key = self._key(result, compare, overlay, options, visible)
+                    if self._slot_holding(key) is not None:
+                        continue
+                    slot = self._slot_for(key, keep=self._shown_slot)
+                    if slot is None:
+                        break
+                    drawn = result_drawables(frame, result, options, compare if overlay else None)
+                    blocks = [block_drawables(drawn, k, options) for k in range(len(result.trace.layers))]
                     self.scene.stage(slot, drawn, options, visible, blocks)
+                    self._slot_keys[slot] = key
+                    staged += 1
+            if staged:
                 self.client.flush()
-                self._slot_keys[slot] = key
-                return True
-            return False
+            return staged > 0
         finally:
             self.shared.lock.release()
 
@@ -309,9 +320,9 @@ class ClientView:
         return next((s for s, held in enumerate(self._slot_keys) if _same_scene(held, key)), None)
 
     def _slot_for(self, key: tuple | None, keep: int | None = None) -> int | None:
-        """The slot to draw ``key``'s result into, all but ``keep``: an empty one, else one drawn for
-        another place or state, else one holding a variant that no checkbox reaches from
-        ``key``'s; None when every other slot holds a variant one checkbox away."""
+        """The slot to draw ``key``'s result into, any but ``keep``: an empty one, else one drawn
+        for another place or state, else one holding a variant that no checkbox reaches from the
+        tab's variant (the one shown, or about to be); None when every other slot holds one."""
         slots = [s for s in range(SCENE_SLOTS) if s != keep]
         empty = [s for s in slots if self._slot_keys[s] is None]
         if empty or key is None:
@@ -319,11 +330,9 @@ class ClientView:
         stale = [s for s in slots if not _siblings(self._slot_keys[s], key)]
         if stale:
             return stale[0]
-        near = set(one_toggle_away(key[1], self.shared.inspection.variants))
+        near = set(one_toggle_away(self.state.variant, self.shared.inspection.variants))
         far = [s for s in slots if self._slot_keys[s][1] not in near]
         return far[0] if far else None
-
-    # --- drawing -------------------------------------------------------------------------------
 
     def result(self, variant: str | None = None) -> FrameResult | None:
         variant = variant or self.state.variant
@@ -402,6 +411,9 @@ class ClientView:
                 self.cameras.mosaic.image = camera_views(frame, images, bases, drawn, options, gt_on_bases=True)
                 self.cameras.bev.image = bev
             self.client.flush()
+            # The server sends a window of messages only outside atomic blocks: let the images go
+            # in their own window before the scene's block starts (else both wait for a frame).
+            time.sleep(IMAGES_FIRST_S)
             with self.client.atomic():
                 if held is not None:
                     self.scene.show_staged(frame, drawn, visible, held)
