@@ -15,6 +15,8 @@ the new one; a change of visibility shows in the first (docs/performance.md). Me
 - a layer change (a click on the *Decoder layer* slider's track, one block up or down), and the
   same by a key press on the slider (*layer change, keys*: viser's client also turns the 3D camera
   while an arrow key is down, so the page renders frames of its own first),
+- the same toggle after the tab was left alone for 2 s (*prior toggle, idle*: the tab has staged the
+  results one checkbox away by then, so that the toggle is a switch of visibility),
 - a frame step to a frame not seen before (*next ▶*),
 - a what-if edit (*Blank the depth map*, on and off);
 
@@ -41,14 +43,18 @@ BUDGETS_MS = {
     "prior toggle": 100.0,
     "layer change": 100.0,
     "layer change, keys": None,
+    "prior toggle, idle": None,
     "frame step": 300.0,
     "what-if edit": None,
 }
+#: How long the idle toggles leave the tab alone before the press (the tab stages after 1 s).
+IDLE_S = 2.0
 #: The server's own record (ClientView.timings) of each change: its handling, drawing included.
 SERVER_TIMING = {
     "prior toggle": "prior toggle",
     "layer change": "layer",
     "layer change, keys": "layer",
+    "prior toggle, idle": "prior toggle",
     "frame step": "frame",
     "what-if edit": "what-if",
 }
@@ -216,6 +222,14 @@ def main() -> None:
             thumb.focus()
             key = "ArrowRight" if slider.value < high else "ArrowLeft"
             times["layer change, keys"].append(_press(page, lambda k=key: thumb.press(k)))
+            _settle(page)
+        for _ in range(max(1, a.rounds // 2)):
+            if view.state.frame >= len(view.log) - 1:
+                break
+            _press(page, lambda: page.get_by_text("next ▶").click())  # a new frame: nothing drawn for it
+            _settle(page)
+            time.sleep(IDLE_S)
+            times["prior toggle, idle"].append(_press(page, lambda: page.get_by_label("Query priors").click()))
             _settle(page)
         page.get_by_role("tab", name="What-ifs").click()
         for _ in range(a.rounds):
