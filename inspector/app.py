@@ -402,9 +402,8 @@ class ClientView:
             held = self._slot_holding(key)
             slot = held if held is not None else self._slot_for(key)
             blocks = None
-            if drawn is not None and held is None:
-                layers = range(len(result.trace.layers))
-                blocks = [drawn if k == drawn.layer else block_drawables(drawn, k, options) for k in layers]
+            if drawn is not None and held is None:  # the shown block now, the others once it is sent
+                blocks = [drawn if k == drawn.layer else None for k in range(len(result.trace.layers))]
             # The view images first, in a batch of their own: the client applies a batch of GUI
             # messages alone as it arrives, where one with scene messages waits for a frame.
             with self.client.atomic():
@@ -424,6 +423,11 @@ class ClientView:
                 if drawn is not None:
                     self._refresh_panels(frame, result, compare, drawn)
             self.client.flush()  # the scene's batch too goes out now, not at the next send window
+            if blocks is not None:  # the hidden blocks, for a change of block to switch to
+                rest = {k: block_drawables(drawn, k, options) for k, b in enumerate(blocks) if b is None}
+                with self.client.atomic():
+                    self.scene.fill_blocks(slot, rest, options, visible)
+                self.client.flush()
 
     def _refresh_panels(self, frame, result: FrameResult, compare: FrameResult | None, drawn) -> None:
         """The Metrics tab, the note under the views and the Query tab, for the shown result."""

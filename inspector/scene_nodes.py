@@ -203,7 +203,8 @@ class SceneNodes:
         """Ground truth and the decoder's layers: predictions (and the compared variant's in
         green), reference points, rays, query paths (confident queries and the selected one) and
         the selected query. ``blocks``: the drawables of every block (``blocks[drawn.layer]`` is
-        shown), drawn into ``slot`` and shown; None draws the shown block alone."""
+        shown; a None one is left for :meth:`fill_blocks`), drawn into ``slot`` and shown; None
+        draws the shown block alone, in the single nodes."""
         self._show_shared(frame, drawn, visible)
         if drawn is None:
             for name in ("pred", "compare", "rays", "paths", "refs", "selected"):
@@ -255,17 +256,27 @@ class SceneNodes:
         shown: bool,
     ) -> None:
         """``drawn``'s rays and every block's layers into slot ``s``, visible if ``shown`` (the
-        block ``drawn.layer`` of it)."""
+        block ``drawn.layer`` of it). A block that is None is left out, hidden, for
+        :meth:`fill_blocks` to draw."""
         slot = self._slot(s, len(blocks))
         rays = slot.nodes["rays"]
         slot.slot_wanted["rays"] = self._assign(rays, drawn.rays, drawn.ray_colors, visible.rays, shown)
-        for k, block in enumerate(blocks):
-            on = shown and k == drawn.layer
-            slot.wanted[k] = self._show_block_layers(slot.blocks[k], block, options, visible, on)
-        for k in range(len(blocks), len(slot.blocks)):
-            slot.wanted[k] = dict.fromkeys(PER_BLOCK, False)
-            for node in slot.blocks[k].values():
-                node.visible = False
+        for k in range(len(slot.blocks)):
+            block = blocks[k] if k < len(blocks) else None
+            if block is None:
+                slot.wanted[k] = dict.fromkeys(PER_BLOCK, False)
+                for node in slot.blocks[k].values():
+                    node.visible = False
+            else:
+                on = shown and k == drawn.layer
+                slot.wanted[k] = self._show_block_layers(slot.blocks[k], block, options, visible, on)
+
+    def fill_blocks(self, s: int, blocks: dict[int, ResultDrawables], options: DrawOptions, visible: Visible) -> None:
+        """Draw the blocks ``blocks`` (block -> drawables) that :meth:`show_result` left out of slot
+        ``s``, hidden: a redraw sends the shown block first and the others after it."""
+        slot = self._slot(s, max(blocks, default=-1) + 1)
+        for k, block in blocks.items():
+            slot.wanted[k] = self._show_block_layers(slot.blocks[k], block, options, visible, False)
 
     def _show_block_layers(
         self, nodes: dict, drawn: ResultDrawables, options: DrawOptions, visible: Visible, shown: bool

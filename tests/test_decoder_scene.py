@@ -227,6 +227,15 @@ def test_a_live_tab_keeps_every_blocks_layers_and_a_block_change_only_switches_v
         nodes.show_result(frame, blocks[1], options, Visible(refs=False), blocks)  # a layer turned off stays off
         nodes.show_block(0)
         assert not held[0]["refs"].visible and not held[1]["refs"].visible
+        # The shown block first, the other left out, then drawn hidden: a redraw's two batches.
+        nodes.show_result(frame, blocks[0], options, visible, [blocks[0], None], slot=1)
+        later = nodes._slots[1].blocks[1]["refs"]
+        assert nodes.shown("refs").visible and not later.visible and not nodes._slots[1].wanted[1]["refs"]
+        nodes.fill_blocks(1, {1: blocks[1]}, options, visible)
+        assert not later.visible
+        np.testing.assert_allclose(later.points, result.trace.layers[1].reference.numpy(), atol=1e-3)
+        nodes.show_block(1)
+        assert nodes.shown("refs") is later and later.visible
         with pytest.raises(ValueError, match="slot: expected 0 to 1, got 2"):
             nodes.show_result(frame, blocks[0], options, visible, blocks, slot=2)
         # A recording draws the shown block alone, in the single nodes.
