@@ -5,7 +5,7 @@ LOGS ?= sample_logs
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test bootstrap bench sample-logs retrain check check-nuscenes bench-nuscenes
+.PHONY: demo test bootstrap bench sample-logs retrain retrain-smoke check check-nuscenes bench-nuscenes
 
 bootstrap:
 	@bash scripts/bootstrap.sh
@@ -30,6 +30,14 @@ sample-logs: bootstrap
 # and rewrites docs/results.md: about 7 h on 2 cores, resumable. See scripts/retrain.sh.
 retrain:
 	bash scripts/retrain.sh
+
+# The same chain at a toy size in a copy of the repository (build/retrain-smoke, from the last
+# commit): checks that every stage runs and ships, in about ten minutes; nothing here is touched.
+retrain-smoke:
+	rm -rf build/retrain-smoke
+	git clone -q . build/retrain-smoke
+	RETRAIN_SCALE=smoke bash build/retrain-smoke/scripts/retrain.sh
+	@ls build/retrain-smoke/sample_logs/checkpoints/detector-*.safetensors build/retrain-smoke/docs/results.md
 
 # The nuScenes devkit opens an export of the sample logs, its boxes per camera match ours and its
 # detection evaluation of the ground truth gives AP 1 (scripts/nuscenes_devkit_check.py; docs/nuscenes.md).

@@ -7,21 +7,32 @@
 # On 2 cores: data about 15 min, backbone about 70 min, cache 5 min, decoders and the baseline
 # about 4 h 50 min (eight epochs a variant, 60 rays, and the two depth-guided runs; docs/detector.md),
 # the data-scale runs and the sparing epoch of nine runs about 1 h: about 7 h in all.
+#
+# RETRAIN_SCALE=smoke runs the same chain at a toy size (two training worlds of 4 frames, one
+# epoch of at most 8 frames a run) to check it end to end in minutes. It writes where the full
+# run does, so run it in a copy of the repository: `make retrain-smoke` does.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/bootstrap.sh
 P=.venv/bin/priorlens
 
+case ${RETRAIN_SCALE:-full} in
+    full) FRAMES=40 TRAIN_LOGS=40 VAL_LOGS=6 TEST_LOGS=8 BACKBONE=(--epochs 5) RUN=() ;;
+    smoke) FRAMES=4 TRAIN_LOGS=2 VAL_LOGS=1 TEST_LOGS=1 BACKBONE=(--epochs 1 --max-frames 8 --val-frames 4)
+        RUN=(--epochs 1 --max-frames 8) ;;
+    *) echo "retrain: RETRAIN_SCALE: expected full or smoke, got ${RETRAIN_SCALE}" >&2; exit 2 ;;
+esac
+
 synth() {  # preset, number of logs
     local last
     last=$(printf "data/%s/%s-%06d/manifest.json" "$1" "$1" $(($2 - 1)))
-    [[ -f $last ]] || $P synth --preset "$1" --logs "$2" --frames 40 --out "data/$1" --workers 2
+    [[ -f $last ]] || $P synth --preset "$1" --logs "$2" --frames "$FRAMES" --out "data/$1" --workers 2
 }
-synth train 40
-synth val 6
-synth test 8
+synth train "$TRAIN_LOGS"
+synth val "$VAL_LOGS"
+synth test "$TEST_LOGS"
 
-$P train-backbone --logs data/train --val-logs data/val --epochs 5 --out runs/backbone
+$P train-backbone --logs data/train --val-logs data/val "${BACKBONE[@]}" --out runs/backbone
 .venv/bin/python scripts/ship_checkpoint.py runs/backbone/backbone sample_logs/checkpoints/backbone
 
 # Fill the cache once, then train two decoders at a time, one thread each (faster on 2 cores
@@ -35,7 +46,7 @@ queue() {  # a file of `priorlens train` flag lines, two runs at a time
         mkdir -p "$run"
         echo "priorlens train $line  (log: $run/train.log)"
         # shellcheck disable=SC2086  # the line holds several flags
-        $P train --logs data/train $line >> "$run/train.log" 2>&1 &
+        $P train --logs data/train $line "${RUN[@]}" >> "$run/train.log" 2>&1 &
         running=$((running + 1))
         if ((running == 2)); then
             wait -n
