@@ -17,9 +17,9 @@ bash scripts/bootstrap.sh
 P=.venv/bin/priorlens
 
 case ${RETRAIN_SCALE:-full} in
-    full) FRAMES=40 TRAIN_LOGS=40 VAL_LOGS=6 TEST_LOGS=8 BACKBONE=(--epochs 5) RUN=() ;;
+    full) FRAMES=40 TRAIN_LOGS=40 VAL_LOGS=6 TEST_LOGS=8 BACKBONE=(--epochs 5) RUN=() EVAL=() ;;
     smoke) FRAMES=4 TRAIN_LOGS=2 VAL_LOGS=1 TEST_LOGS=1 BACKBONE=(--epochs 1 --max-frames 8 --val-frames 4)
-        RUN=(--epochs 1 --max-frames 8) ;;
+        RUN=(--epochs 1 --max-frames 8) EVAL=(--logs data/test/test-000000) ;;
     *) echo "retrain: RETRAIN_SCALE: expected full or smoke, got ${RETRAIN_SCALE}" >&2; exit 2 ;;
 esac
 
@@ -65,6 +65,6 @@ unset OMP_NUM_THREADS MKL_NUM_THREADS
 
 .venv/bin/python scripts/ship_detectors.py runs sample_logs/checkpoints
 # The figures of the runs that are not shipped (data scale, twelve points a ray), for the report.
-.venv/bin/python scripts/data_scale.py
-.venv/bin/python scripts/depth_runs.py
-$P report
+.venv/bin/python scripts/data_scale.py "${EVAL[@]}"
+.venv/bin/python scripts/depth_runs.py "${EVAL[@]}"
+$P report "${EVAL[@]}"
