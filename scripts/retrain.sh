@@ -23,20 +23,28 @@ case ${RETRAIN_SCALE:-full} in
     *) echo "retrain: RETRAIN_SCALE: expected full or smoke, got ${RETRAIN_SCALE}" >&2; exit 2 ;;
 esac
 
+mkdir -p runs
+stage() {  # what starts now, into runs/retrain-stages.log (the stage times docs/detector.md gives)
+    echo "$(date -u +%FT%TZ) ${RETRAIN_SCALE:-full} $*" >> runs/retrain-stages.log
+}
+
 synth() {  # preset, number of logs
     local last
     last=$(printf "data/%s/%s-%06d/manifest.json" "$1" "$1" $(($2 - 1)))
     [[ -f $last ]] || $P synth --preset "$1" --logs "$2" --frames "$FRAMES" --out "data/$1" --workers 2
 }
+stage data
 synth train "$TRAIN_LOGS"
 synth val "$VAL_LOGS"
 synth test "$TEST_LOGS"
 
+stage backbone
 $P train-backbone --logs data/train --val-logs data/val "${BACKBONE[@]}" --out runs/backbone
 .venv/bin/python scripts/ship_checkpoint.py runs/backbone/backbone sample_logs/checkpoints/backbone
 
 # Fill the cache once, then train two decoders at a time, one thread each (faster on 2 cores
 # than one run on two threads). Each run logs to runs/<run>/train.log.
+stage cache
 $P cache --logs data/train data/val data/test
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
 queue() {  # a file of `priorlens train` flag lines, two runs at a time
@@ -59,12 +67,16 @@ queue() {  # a file of `priorlens train` flag lines, two runs at a time
 # and the single-camera baseline. Stage 2: one epoch more of each decoder with the class loss
 # sparing the queries the duplicate suppression removes (--spare-suppressed, docs/detector.md,
 # "Crowding"), into the run folders that are shipped.
+stage decoders, stage 1
 queue scripts/decoder_runs.txt
+stage decoders, stage 2
 queue scripts/finetune_runs.txt
 unset OMP_NUM_THREADS MKL_NUM_THREADS
 
+stage ship and report
 .venv/bin/python scripts/ship_detectors.py runs sample_logs/checkpoints
 # The figures of the runs that are not shipped (data scale, twelve points a ray), for the report.
 .venv/bin/python scripts/data_scale.py "${EVAL[@]}"
 .venv/bin/python scripts/depth_runs.py "${EVAL[@]}"
 $P report "${EVAL[@]}"
+stage done
