@@ -197,86 +197,94 @@ def test_ground_truth_drawn_once_on_the_tiles_gives_the_same_views(run):
     )
 
 
-def test_a_live_tab_keeps_every_blocks_layers_and_a_block_change_only_switches_visibility(run):
-    import dataclasses
-
+@pytest.fixture
+def two_slots(run):
+    """``(server, nodes, frame, result)``: a viser server whose scene has two result slots, and the
+    run's frame and decoder result."""
     import viser
 
     from inspector.export.viser_recording import free_port
-    from inspector.frame_view import DrawOptions, result_drawables
+    from inspector.scene_nodes import SceneNodes
+
+    frame, result = run
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    try:
+        yield server, SceneNodes(server.scene, frame.rig, slots=2), frame, result
+    finally:
+        server.stop()
+
+
+def _two_blocks(frame, result, options):
+    """The drawables of blocks 0 and 1 of ``result`` under ``options``."""
+    import dataclasses
+
+    from inspector.frame_view import result_drawables
+
+    return [result_drawables(frame, result, dataclasses.replace(options, layer=k)) for k in range(2)]
+
+
+def test_a_live_tab_keeps_every_blocks_layers_and_a_block_change_only_switches_visibility(two_slots):
+    from inspector.frame_view import DrawOptions
     from inspector.scene_nodes import PER_BLOCK, PER_SLOT, SceneNodes, Visible
 
-    frame, result = run
-    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
-    try:
-        nodes = SceneNodes(server.scene, frame.rig, slots=2)
-        options, visible = DrawOptions(layer=0, min_score=0.0), Visible()
-        blocks = [result_drawables(frame, result, dataclasses.replace(options, layer=k)) for k in range(2)]
-        nodes.show_result(frame, blocks[0], options, visible, blocks)
-        assert not any(nodes.nodes[name].visible for name in PER_BLOCK + PER_SLOT)  # the single nodes stand aside
-        held = nodes._slots[0].blocks
-        for k in range(2):
-            np.testing.assert_allclose(held[k]["refs"].points, result.trace.layers[k].reference.numpy(), atol=1e-3)
-        assert nodes.shown("refs") is held[0]["refs"] and nodes.shown("refs").visible
-        assert nodes.shown("rays") is nodes._slots[0].nodes["rays"]
-        assert not held[1]["refs"].visible
-        before = held[1]["refs"].points.copy()
-        nodes.show_block(1)  # the block changes, nothing is redrawn
-        assert nodes.shown("refs") is held[1]["refs"] and nodes.shown("refs").visible
-        assert not held[0]["refs"].visible and np.array_equal(nodes.shown("refs").points, before)
-        nodes.show_result(frame, blocks[1], options, Visible(refs=False), blocks)  # a layer turned off stays off
-        nodes.show_block(0)
-        assert not held[0]["refs"].visible and not held[1]["refs"].visible
-        # The shown block first, the other left out, then drawn hidden: a redraw's two batches.
-        nodes.show_result(frame, blocks[0], options, visible, [blocks[0], None], slot=1)
-        later = nodes._slots[1].blocks[1]["refs"]
-        assert nodes.shown("refs").visible and not later.visible and not nodes._slots[1].wanted[1]["refs"]
-        nodes.fill_blocks(1, {1: blocks[1]}, options, visible)
-        assert not later.visible
-        np.testing.assert_allclose(later.points, result.trace.layers[1].reference.numpy(), atol=1e-3)
-        nodes.show_block(1)
-        assert nodes.shown("refs") is later and later.visible
-        with pytest.raises(ValueError, match="slot: expected 0 to 1, got 2"):
-            nodes.show_result(frame, blocks[0], options, visible, blocks, slot=2)
-        # A recording draws the shown block alone, in the single nodes.
-        single = SceneNodes(server.scene, frame.rig)
-        single.show_result(frame, blocks[1], options, visible)
-        assert single.shown("refs") is single.nodes["refs"] and single.nodes["refs"].visible
-    finally:
-        server.stop()
+    server, nodes, frame, result = two_slots
+    options, visible = DrawOptions(layer=0, min_score=0.0), Visible()
+    blocks = _two_blocks(frame, result, options)
+    nodes.show_result(frame, blocks[0], options, visible, blocks)
+    assert not any(nodes.nodes[name].visible for name in PER_BLOCK + PER_SLOT)  # the single nodes stand aside
+    held = nodes._slots[0].blocks
+    for k in range(2):
+        np.testing.assert_allclose(held[k]["refs"].points, result.trace.layers[k].reference.numpy(), atol=1e-3)
+    assert nodes.shown("refs") is held[0]["refs"] and nodes.shown("refs").visible
+    assert nodes.shown("rays") is nodes._slots[0].nodes["rays"]
+    assert not held[1]["refs"].visible
+    before = held[1]["refs"].points.copy()
+    nodes.show_block(1)  # the block changes, nothing is redrawn
+    assert nodes.shown("refs") is held[1]["refs"] and nodes.shown("refs").visible
+    assert not held[0]["refs"].visible and np.array_equal(nodes.shown("refs").points, before)
+    nodes.show_result(frame, blocks[1], options, Visible(refs=False), blocks)  # a layer turned off stays off
+    nodes.show_block(0)
+    assert not held[0]["refs"].visible and not held[1]["refs"].visible
+    # The shown block first, the other left out, then drawn hidden: a redraw's two batches.
+    nodes.show_result(frame, blocks[0], options, visible, [blocks[0], None], slot=1)
+    later = nodes._slots[1].blocks[1]["refs"]
+    assert nodes.shown("refs").visible and not later.visible and not nodes._slots[1].wanted[1]["refs"]
+    nodes.fill_blocks(1, {1: blocks[1]}, options, visible)
+    assert not later.visible
+    np.testing.assert_allclose(later.points, result.trace.layers[1].reference.numpy(), atol=1e-3)
+    nodes.show_block(1)
+    assert nodes.shown("refs") is later and later.visible
+    with pytest.raises(ValueError, match="slot: expected 0 to 1, got 2"):
+        nodes.show_result(frame, blocks[0], options, visible, blocks, slot=2)
+    # A recording draws the shown block alone, in the single nodes.
+    single = SceneNodes(server.scene, frame.rig)
+    single.show_result(frame, blocks[1], options, visible)
+    assert single.shown("refs") is single.nodes["refs"] and single.nodes["refs"].visible
 
 
-def test_a_staged_result_stays_hidden_until_shown_and_showing_it_only_switches_visibility(run):
+def test_a_staged_result_stays_hidden_until_shown_and_showing_it_only_switches_visibility(two_slots):
     import dataclasses
 
-    import viser
+    from inspector.frame_view import DrawOptions
+    from inspector.scene_nodes import Visible
 
-    from inspector.export.viser_recording import free_port
-    from inspector.frame_view import DrawOptions, result_drawables
-    from inspector.scene_nodes import SceneNodes, Visible
-
-    frame, result = run
-    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
-    try:
-        nodes = SceneNodes(server.scene, frame.rig, slots=2)
-        options, visible = DrawOptions(layer=1, min_score=0.0), Visible()
-        shown = [result_drawables(frame, result, dataclasses.replace(options, layer=k)) for k in range(2)]
-        # Another result: the same trace with its reference points moved by a metre.
-        moved = [dataclasses.replace(d, refs=d.refs + 1.0) for d in shown]
-        nodes.show_result(frame, shown[1], options, visible, shown, slot=0)
-        with pytest.raises(ValueError, match="slot: 0 is shown"):
-            nodes.stage(0, moved[1], options, visible, moved)
-        nodes.stage(1, moved[1], options, visible, moved)
-        staged = nodes._slots[1]
-        assert not any(n.visible for block in staged.blocks for n in block.values())
-        assert not staged.nodes["rays"].visible
-        np.testing.assert_allclose(staged.blocks[1]["refs"].points, shown[1].refs + 1.0, atol=1e-5)
-        assert nodes.shown("refs") is nodes._slots[0].blocks[1]["refs"]
-        points = staged.blocks[1]["refs"].points
-        nodes.show_staged(frame, moved[1], visible, 1)
-        assert nodes.shown("refs") is staged.blocks[1]["refs"] and staged.blocks[1]["refs"].visible
-        assert staged.blocks[1]["refs"].points is points  # shown as staged, not drawn again
-        assert not any(n.visible for block in nodes._slots[0].blocks for n in block.values())
-        assert staged.nodes["rays"].visible == (len(shown[1].rays) > 0)
-    finally:
-        server.stop()
+    _, nodes, frame, result = two_slots
+    options, visible = DrawOptions(layer=1, min_score=0.0), Visible()
+    shown = _two_blocks(frame, result, options)
+    # Another result: the same trace with its reference points moved by a metre.
+    moved = [dataclasses.replace(d, refs=d.refs + 1.0) for d in shown]
+    nodes.show_result(frame, shown[1], options, visible, shown, slot=0)
+    with pytest.raises(ValueError, match="slot: 0 is shown"):
+        nodes.stage(0, moved[1], options, visible, moved)
+    nodes.stage(1, moved[1], options, visible, moved)
+    staged = nodes._slots[1]
+    assert not any(n.visible for block in staged.blocks for n in block.values())
+    assert not staged.nodes["rays"].visible
+    np.testing.assert_allclose(staged.blocks[1]["refs"].points, shown[1].refs + 1.0, atol=1e-5)
+    assert nodes.shown("refs") is nodes._slots[0].blocks[1]["refs"]
+    points = staged.blocks[1]["refs"].points
+    nodes.show_staged(frame, moved[1], visible, 1)
+    assert nodes.shown("refs") is staged.blocks[1]["refs"] and staged.blocks[1]["refs"].visible
+    assert staged.blocks[1]["refs"].points is points  # shown as staged, not drawn again
+    assert not any(n.visible for block in nodes._slots[0].blocks for n in block.values())
+    assert staged.nodes["rays"].visible == (len(shown[1].rays) > 0)
