@@ -30,6 +30,7 @@ from inspector.panels import compare_summary, variant_label
 from inspector.prefetch import Prefetcher
 from inspector.scene import frame_summary
 from inspector.scene_nodes import SceneNodes, Visible
+from inspector.scene_slots import SlotKey, SlotTable, slot_key
 from inspector.tabs.camera_panel import CameraPanel
 from inspector.tabs.export_tab import ExportTab
 from inspector.tabs.metrics import MetricsTab
@@ -119,8 +120,7 @@ class ClientView:
         client.camera.position = (-14.0, 0.0, 9.0)
         client.camera.look_at = (8.0, 0.0, 0.0)
         self.scene = SceneNodes(client.scene, self.log.rig, slots=SCENE_SLOTS)
-        self._slot_keys: list[tuple | None] = [None] * SCENE_SLOTS  # what each slot holds (_scene_key)
-        self._shown_slot = 0
+        self.slots = SlotTable(SCENE_SLOTS)  # what each of the scene's slots holds
         self._last_action = time.monotonic()  # the end of the last user action this tab handled
         self.nodes = self.scene.nodes
         client.scene.on_click()(lambda e: self.pick_query(np.array(e.ray_origin), np.array(e.ray_direction)))
@@ -276,7 +276,7 @@ class ClientView:
         if not self.shared.lock.acquire(blocking=False):
             return False
         try:
-            if self._slot_keys[self._shown_slot] is None:
+            if self.slots.keys[self.slots.shown] is None:
                 return False
             frame = self.log.frames[self.state.frame]
             compare = None
@@ -294,15 +294,15 @@ class ClientView:
                     if result is None:
                         continue
                     key = self._key(result, compare, overlay, options, visible)
-                    if self._slot_holding(key) is not None:
+                    if self.slots.holding(key) is not None:
                         continue
-                    slot = self._slot_for(key, keep=self._shown_slot)
+                    slot = self.slots.choose(key, self._near(), keep=self.slots.shown)
                     if slot is None:
                         break
                     drawn = result_drawables(frame, result, options, compare if overlay else None)
                     blocks = [block_drawables(drawn, k, options) for k in range(len(result.trace.layers))]
                     self.scene.stage(slot, drawn, options, visible, blocks)
-                    self._slot_keys[slot] = key
+                    self.slots.keys[slot] = key
                     staged += 1
             if staged:
                 self.client.flush()
@@ -310,29 +310,13 @@ class ClientView:
         finally:
             self.shared.lock.release()
 
-    def _key(self, result: FrameResult, compare, overlay: bool, options: DrawOptions, visible: Visible) -> tuple:
-        """:func:`_scene_key` of ``result`` in this tab's current place (log, frame, what-ifs)."""
-        place = (self.state.log, self.state.frame, self.state.what)
-        return _scene_key(result, compare, overlay, options, visible, place)
+    def _key(self, result: FrameResult, compare, overlay: bool, options: DrawOptions, visible: Visible) -> SlotKey:
+        """:func:`slot_key` of ``result`` in this tab's current place (log, frame, what-ifs)."""
+        return slot_key(result, compare, overlay, options, visible, (self.state.log, self.state.frame, self.state.what))
 
-    def _slot_holding(self, key: tuple | None) -> int | None:
-        """The slot that holds the drawing ``key`` describes, if any."""
-        return next((s for s, held in enumerate(self._slot_keys) if _same_scene(held, key)), None)
-
-    def _slot_for(self, key: tuple | None, keep: int | None = None) -> int | None:
-        """The slot to draw ``key``'s result into, any but ``keep``: an empty one, else one drawn
-        for another place or state, else one holding a variant that no checkbox reaches from the
-        tab's variant (the one shown, or about to be); None when every other slot holds one."""
-        slots = [s for s in range(SCENE_SLOTS) if s != keep]
-        empty = [s for s in slots if self._slot_keys[s] is None]
-        if empty or key is None:
-            return (empty or slots)[0] if slots else None
-        stale = [s for s in slots if not _siblings(self._slot_keys[s], key)]
-        if stale:
-            return stale[0]
-        near = set(one_toggle_away(self.state.variant, self.shared.inspection.variants))
-        far = [s for s in slots if self._slot_keys[s][1] not in near]
-        return far[0] if far else None
+    def _near(self) -> set[str]:
+        """The variants one prior's checkbox away from the tab's."""
+        return set(one_toggle_away(self.state.variant, self.shared.inspection.variants))
 
     def result(self, variant: str | None = None) -> FrameResult | None:
         variant = variant or self.state.variant
@@ -399,8 +383,8 @@ class ClientView:
             # switch of visibility, which the browser shows a frame sooner than new geometry.
             visible = self.visible()
             key = self._key(result, compare, overlay, options, visible) if drawn is not None else None
-            held = self._slot_holding(key)
-            slot = held if held is not None else self._slot_for(key)
+            held = self.slots.holding(key)
+            slot = held if held is not None else self.slots.choose(key, self._near())
             blocks = None
             if drawn is not None and held is None:  # the shown block now, the others once it is sent
                 blocks = [drawn if k == drawn.layer else None for k in range(len(result.trace.layers))]
@@ -418,8 +402,8 @@ class ClientView:
                     self.scene.show_staged(frame, drawn, visible, held)
                 else:
                     self.scene.show_result(frame, drawn, options, visible, blocks, slot)
-                    self._slot_keys[slot] = key
-                self._shown_slot = slot
+                    self.slots.keys[slot] = key
+                self.slots.shown = slot
                 if drawn is not None:
                     self._refresh_panels(frame, result, compare, drawn)
             self.client.flush()  # the scene's batch too goes out now, not at the next send window
@@ -444,27 +428,6 @@ class ClientView:
                 f"{' (cached)' if result.cached else ''}."
             )
         self.query_tab.refresh(frame, drawn, self.state.query)
-
-
-def _scene_key(
-    result: FrameResult, compare: FrameResult | None, overlay: bool, options: DrawOptions, visible: Visible, place
-) -> tuple:
-    """What a slot's drawing of ``result`` depends on but the block shown: the trace (by identity:
-    the frame, variant and what-ifs), the variant, the compared trace, the compare mode, the
-    options, the layers on, and the tab's ``place`` it was drawn for (log, frame, what-ifs)."""
-    compared = compare.trace if compare is not None else None
-    return (result.trace, result.variant, compared, overlay, dataclasses.replace(options, layer=0), visible, place)
-
-
-def _siblings(a: tuple, b: tuple) -> bool:
-    """Whether two :func:`_scene_key` keys were drawn in the same place and state, for the same or
-    another variant (the compared traces by identity)."""
-    return a[2] is b[2] and a[3:] == b[3:]
-
-
-def _same_scene(a: tuple | None, b: tuple | None) -> bool:
-    """Whether two :func:`_scene_key` keys draw the same slot (the traces by identity)."""
-    return a is not None and b is not None and a[0] is b[0] and a[1] == b[1] and _siblings(a, b)
 
 
 def check_address(host: str, port: int) -> None:

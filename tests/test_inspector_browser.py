@@ -185,17 +185,17 @@ def test_a_toggle_to_a_result_staged_while_the_user_looked_only_switches_visibil
         )
         assert moving == 0
         # Vanilla is one checkbox away: the worker computes it and the tab stages it hidden.
-        wait_until(lambda: any(key is not None and key[1] == "none" for key in view._slot_keys))
+        wait_until(lambda: any(key is not None and key.variant == "none" for key in view.slots.keys))
         with view.shared.lock:
-            slot = next(s for s, key in enumerate(view._slot_keys) if key is not None and key[1] == "none")
+            slot = next(s for s, key in enumerate(view.slots.keys) if key is not None and key.variant == "none")
             staged = view.scene._slots[slot]
-            assert slot != view._shown_slot
+            assert slot != view.slots.shown
             assert all(staged.wanted[k]["refs"] and not b["refs"].visible for k, b in enumerate(staged.blocks))
             points = [block["refs"].points for block in staged.blocks]
         page.get_by_label("Feature-map priors").click()
         expect(page.get_by_text(re.compile(r"vanilla, layer 3"))).to_be_visible(timeout=TIMEOUT_MS)
         with view.shared.lock:
-            assert view._shown_slot == slot and view.scene.shown("refs") is staged.blocks[-1]["refs"]
+            assert view.slots.shown == slot and view.scene.shown("refs") is staged.blocks[-1]["refs"]
             assert staged.blocks[-1]["refs"].visible
             assert all(block["refs"].points is p for block, p in zip(staged.blocks, points))  # not sent again
             np.testing.assert_allclose(

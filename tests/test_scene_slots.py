@@ -1,0 +1,34 @@
+"""The bookkeeping of a tab's scene slots: which result each holds, and where the next one goes."""
+
+from __future__ import annotations
+
+from inspector.frame_view import DrawOptions
+from inspector.scene_nodes import Visible
+from inspector.scene_slots import SlotKey, SlotTable
+
+
+def _key(trace, variant: str, frame: int = 0, min_score: float = 0.3) -> SlotKey:
+    return SlotKey(trace, variant, None, True, DrawOptions(min_score=min_score), Visible(), (0, frame, None))
+
+
+def test_a_slot_is_found_again_by_its_trace_and_state_not_by_equal_looking_traces():
+    table = SlotTable(3)
+    trace = object()
+    table.keys[1] = _key(trace, "feat,loc")
+    assert table.holding(_key(trace, "feat,loc")) == 1
+    assert table.holding(_key(object(), "feat,loc")) is None  # another run's trace
+    assert table.holding(_key(trace, "feat,loc", min_score=0.5)) is None  # drawn under other options
+    assert table.holding(None) is None
+
+
+def test_the_next_result_goes_to_an_empty_slot_then_a_stale_one_then_one_no_checkbox_reaches():
+    table = SlotTable(3)
+    table.keys[0] = _key(object(), "feat,loc,query")
+    assert table.choose(_key(object(), "feat,loc"), near={"feat,loc"}, keep=0) == 1  # empty first
+    table.keys[1] = _key(object(), "feat,loc", frame=0)
+    table.keys[2] = _key(object(), "feat,loc,depth,query", frame=7)  # another frame: stale
+    assert table.choose(_key(object(), "feat,loc,depth,query"), near={"feat,loc", "feat,loc,depth,query"}, keep=0) == 2
+    table.keys[2] = _key(object(), "none", frame=0)  # same state, but vanilla is far from all priors
+    assert table.choose(_key(object(), "feat,loc,depth,query"), near={"feat,loc", "feat,loc,depth,query"}, keep=0) == 2
+    table.keys[2] = _key(object(), "feat,loc,depth,query", frame=0)  # every other slot holds a near one
+    assert table.choose(_key(object(), "feat"), near={"feat,loc", "feat,loc,depth,query"}, keep=0) is None
