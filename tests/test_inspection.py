@@ -70,6 +70,16 @@ def test_runs_are_cached_per_frame_variant_and_what_if(inspection, tiny_log):
         inspection.run(frame, "feat,query")
 
 
+def test_peeking_hands_out_a_cached_result_and_computes_nothing(inspection, tiny_log):
+    frame = read_log(tiny_log).frames[0]
+    assert inspection.peek(frame, "feat,loc") is None  # not run yet: nothing is computed
+    assert inspection.peek(frame, "feat,loc") is None
+    first = inspection.run(frame, "feat,loc")
+    seen = inspection.peek(frame, "feat,loc")
+    assert seen.cached and seen.trace is first.trace and seen.layer_memo is first.layer_memo
+    assert inspection.peek(frame, "feat,loc", WhatIf(blank_depth=True)) is None  # another what-if
+
+
 def test_query_matches_are_the_training_matcher(inspection, tiny_log):
     frame = read_log(tiny_log).frames[0]
     result = inspection.run(frame, "none")
