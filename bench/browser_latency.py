@@ -153,15 +153,19 @@ def _settle(page, quiet_s: float = 0.4) -> None:
         time.sleep(quiet_s)
 
 
-def _slider_thumb(page, label: str):
+def _slider(page, label: str, part: str):
+    """The element ``part`` (a CSS selector) of the slider labelled ``label``."""
     slider_id = page.locator("label", has_text=label).first.get_attribute("for")
-    return page.locator(f'[id="{slider_id}"] [role="slider"]')
+    return page.locator(f'[id="{slider_id}"] {part}').first
+
+
+def _slider_thumb(page, label: str):
+    return _slider(page, label, '[role="slider"]')
 
 
 def _click_slider(page, label: str, value: float, low: float, high: float) -> None:
     """Click the track of the slider ``label`` where it reads ``value`` (of ``low`` to ``high``)."""
-    slider_id = page.locator("label", has_text=label).first.get_attribute("for")
-    box = page.locator(f'[id="{slider_id}"] .mantine-Slider-track').first.bounding_box()
+    box = _slider(page, label, ".mantine-Slider-track").bounding_box()
     page.mouse.click(box["x"] + (value - low) / (high - low) * box["width"], box["y"] + box["height"] / 2)
 
 

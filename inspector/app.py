@@ -398,7 +398,9 @@ class ClientView:
             # in their own window before the scene's block starts (else both wait for a frame).
             time.sleep(IMAGES_FIRST_S)
             with self.client.atomic():
-                if held is not None:
+                if held is not None and held == self.slots.shown:  # the same drawing: only the block changes
+                    self.scene.show_block(drawn.layer, held)
+                elif held is not None:
                     self.scene.show_staged(frame, drawn, visible, held)
                 else:
                     self.scene.show_result(frame, drawn, options, visible, blocks, slot)

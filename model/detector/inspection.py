@@ -253,6 +253,18 @@ class _Found:
     owner: threading.Event | None = None  # set when this thread computes the value
 
 
+def _result_key(frame: Frame, variant: str, what: WhatIf) -> tuple:
+    """The key of a decoder result in :class:`Inspection`'s cache."""
+    return (str(frame.log_dir), frame.index, variant, what)
+
+
+def _cache_hit(found: FrameResult) -> FrameResult:
+    """What a cache hit hands out: a copy marked cached, sharing the trace and its memo."""
+    hit = dataclasses.replace(found, cached=True)
+    hit.layer_memo = found.layer_memo  # the same trace
+    return hit
+
+
 class Inspection:
     """The decoders of every available variant over one backbone, with bounded caches of recent
     frames' priors (:data:`PRIOR_FRAMES`) and decoder results (:data:`TRACES`), both within one
@@ -428,7 +440,7 @@ class Inspection:
         ``remember=False`` leaves the cache as it was, for sweeps over many frames). ``full`` asks
         for the full trace (sampling locations and attention weights, :class:`LayerTrace`), which
         only a view of one query reads; a cached full result also serves the cheap request."""
-        key = (str(frame.log_dir), frame.index, variant, what)
+        key = _result_key(frame, variant, what)
 
         def cached():
             result = self._results.get(key)
@@ -436,9 +448,7 @@ class Inspection:
 
         with self._claim(("result",) + key, cached) as found:
             if found.value is not None:
-                hit = dataclasses.replace(found.value, cached=True)
-                hit.layer_memo = found.value.layer_memo  # the same trace
-                return hit
+                return _cache_hit(found.value)
             detector = self.model(variant)
             priors = self.priors(frame, what)
             start = time.perf_counter()
@@ -460,12 +470,8 @@ class Inspection:
         """The cached result of ``frame`` under ``variant`` and ``what`` (:meth:`run`'s, sharing its
         trace), or None when there is none: nothing is computed."""
         with self._lock:
-            found = self._results.get((str(frame.log_dir), frame.index, variant, what))
-        if found is None:
-            return None
-        hit = dataclasses.replace(found, cached=True)
-        hit.layer_memo = found.layer_memo
-        return hit
+            found = self._results.get(_result_key(frame, variant, what))
+        return None if found is None else _cache_hit(found)
 
     def evaluate(self, log: Log, variants: list[str], what: WhatIf = WhatIf(), progress=None) -> dict[str, dict]:
         """AP at BEV IoU 0.1 and at 4 m of each variant over every frame of ``log`` under ``what``
