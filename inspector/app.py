@@ -121,6 +121,7 @@ class ClientView:
         client.camera.look_at = (8.0, 0.0, 0.0)
         self.scene = SceneNodes(client.scene, self.log.rig, slots=SCENE_SLOTS)
         self.slots = SlotTable(SCENE_SLOTS)  # what each of the scene's slots holds
+        self._slot_images: dict[int, tuple] = {}  # slot -> (key, block, mosaic, BEV) of what it holds
         self._last_action = time.monotonic()  # the end of the last user action this tab handled
         self.nodes = self.scene.nodes
         client.scene.on_click()(lambda e: self.pick_query(np.array(e.ray_origin), np.array(e.ray_direction)))
@@ -259,6 +260,12 @@ class ClientView:
         self.playback.tick(now)
         self.stage_neighbours()
 
+    def _quiet_for(self, seconds: float) -> bool:
+        """Whether the tab has been left alone for ``seconds`` and is not playing."""
+        if self.shared.inspection is None or not self.state.variant or self.playback.playing.value:
+            return False
+        return time.monotonic() - self._last_action >= seconds
+
     def stage_neighbours(self) -> bool:
         """Once the tab has been left alone for :data:`STAGE_AFTER_IDLE_S`, draw the results one
         prior's checkbox away from the shown one into hidden slots, those the prefetching has
@@ -267,9 +274,7 @@ class ClientView:
         nothing while the tab plays or any tab handles a user's action."""
         inspection = self.shared.inspection
         prefetch = self.shared.prefetch
-        if inspection is None or not self.state.variant or self.playback.playing.value:
-            return False
-        if time.monotonic() - self._last_action < STAGE_AFTER_IDLE_S:
+        if not self._quiet_for(STAGE_AFTER_IDLE_S):
             return False
         if prefetch is not None and prefetch.busy():
             return False
@@ -300,9 +305,16 @@ class ClientView:
                     if slot is None:
                         break
                     drawn = result_drawables(frame, result, options, compare if overlay else None)
-                    blocks = [block_drawables(drawn, k, options) for k in range(len(result.trace.layers))]
+                    # The shown block alone (the others follow when it is shown), and its view
+                    # images, so that the toggle only sends what is ready.
+                    blocks = [drawn if k == drawn.layer else None for k in range(len(result.trace.layers))]
                     self.scene.stage(slot, drawn, options, visible, blocks)
                     self.slots.keys[slot] = key
+                    self._slot_images[slot] = (
+                        key,
+                        drawn.layer,
+                        *self._view_images(frame, drawn, options, compare, overlay),
+                    )
                     staged += 1
             if staged:
                 self.client.flush()
@@ -373,11 +385,6 @@ class ClientView:
             overlay = self.state.compare_mode == "overlay"
             options = self.options()
             drawn = result_drawables(frame, result, options, compare if overlay else None)
-            images, bases = self._frame_images(gt=options.gt)
-            bev = bev_view(frame, drawn, options, overlay=overlay)
-            if compare is not None and not overlay:  # side by side: the compared variant's own BEV
-                right = dataclasses.replace(options, layer=-1, query=-1)
-                bev = np.concatenate([bev, bev_view(frame, result_drawables(frame, compare, right), right)], axis=1)
             # Every block's layers are in the scene, and the results one checkbox away are staged
             # beside them (stage_neighbours): a change of block or of such a prior alone is a
             # switch of visibility, which the browser shows a frame sooner than new geometry.
@@ -388,16 +395,25 @@ class ClientView:
             blocks = None
             if drawn is not None and held is None:  # the shown block now, the others once it is sent
                 blocks = [drawn if k == drawn.layer else None for k in range(len(result.trace.layers))]
+            known = self._slot_images.get(held) if held is not None else None
+            if known is not None and known[0].same(key) and known[1] == drawn.layer:
+                mosaic, bev = known[2:]  # drawn when the slot's result was staged or last shown
+            else:
+                mosaic, bev = self._view_images(frame, drawn, options, compare, overlay)
+                if key is not None:
+                    self._slot_images[slot] = (key, drawn.layer, mosaic, bev)
             # The view images first, in a batch of their own: the client applies a batch of GUI
             # messages alone as it arrives, where one with scene messages waits for a frame.
             with self.client.atomic():
-                self.cameras.mosaic.image = camera_views(frame, images, bases, drawn, options, gt_on_bases=True)
+                self.cameras.mosaic.image = mosaic
                 self.cameras.bev.image = bev
             self.client.flush()
             # The server sends a window of messages only outside atomic blocks: let the images go
             # in their own window before the scene's block starts (else both wait for a frame).
             time.sleep(IMAGES_FIRST_S)
             with self.client.atomic():
+                if held is not None and drawn.layer in self.scene.missing_blocks(held, drawn.layer + 1):
+                    self.scene.fill_blocks(held, {drawn.layer: drawn}, options, visible)  # staged without it
                 if held is not None and held == self.slots.shown:  # the same drawing: only the block changes
                     self.scene.show_block(drawn.layer, held)
                 elif held is not None:
@@ -409,11 +425,22 @@ class ClientView:
                 if drawn is not None:
                     self._refresh_panels(frame, result, compare, drawn)
             self.client.flush()  # the scene's batch too goes out now, not at the next send window
-            if blocks is not None:  # the hidden blocks, for a change of block to switch to
-                rest = {k: block_drawables(drawn, k, options) for k, b in enumerate(blocks) if b is None}
+            missing = self.scene.missing_blocks(slot, len(result.trace.layers)) if drawn is not None else []
+            if missing:  # the hidden blocks, for a change of block to switch to
+                rest = {k: block_drawables(drawn, k, options) for k in missing}
                 with self.client.atomic():
                     self.scene.fill_blocks(slot, rest, options, visible)
                 self.client.flush()
+
+    def _view_images(self, frame, drawn, options: DrawOptions, compare: FrameResult | None, overlay: bool):
+        """The camera mosaic and the BEV of ``drawn`` (the compared variant's BEV beside it when
+        ``compare`` is shown side by side)."""
+        images, bases = self._frame_images(gt=options.gt)
+        bev = bev_view(frame, drawn, options, overlay=overlay)
+        if compare is not None and not overlay:  # side by side: the compared variant's own BEV
+            right = dataclasses.replace(options, layer=-1, query=-1)
+            bev = np.concatenate([bev, bev_view(frame, result_drawables(frame, compare, right), right)], axis=1)
+        return camera_views(frame, images, bases, drawn, options, gt_on_bases=True), bev
 
     def _refresh_panels(self, frame, result: FrameResult, compare: FrameResult | None, drawn) -> None:
         """The Metrics tab, the note under the views and the Query tab, for the shown result."""

@@ -46,14 +46,16 @@ class Visible:
 @dataclass
 class _Slot:
     """One decoder result's nodes in a live tab's scene: ``nodes`` (the layers of
-    :data:`PER_SLOT`) and per block the layers of :data:`PER_BLOCK` (``blocks``), and which of them
-    have something to show when shown (``slot_wanted``, ``wanted``)."""
+    :data:`PER_SLOT`) and per block the layers of :data:`PER_BLOCK` (``blocks``), which of them
+    have something to show when shown (``slot_wanted``, ``wanted``), and which blocks hold the
+    slot's result (``drawn``; the others wait for :meth:`SceneNodes.fill_blocks`)."""
 
     root: str
     nodes: dict
     blocks: list = field(default_factory=list)
     slot_wanted: dict = field(default_factory=lambda: dict.fromkeys(PER_SLOT, False))
     wanted: list = field(default_factory=list)
+    drawn: list = field(default_factory=list)
 
 
 class SceneNodes:
@@ -167,7 +169,14 @@ class SceneNodes:
                 }
             )
             slot.wanted.append(dict.fromkeys(PER_BLOCK, False))
+            slot.drawn.append(False)
         return slot
+
+    def missing_blocks(self, s: int, blocks: int) -> list[int]:
+        """The blocks of the first ``blocks`` that slot ``s`` does not hold its result's layers for
+        (left out by :meth:`stage` or :meth:`show_result`, not yet filled)."""
+        held = self._slots[s].drawn if 0 <= s < len(self._slots) else []
+        return [k for k in range(blocks) if k >= len(held) or not held[k]]
 
     def show_block(self, layer: int, slot: int | None = None) -> None:
         """Show block ``layer`` of ``slot`` (default: the shown slot), drawn before by
@@ -240,8 +249,9 @@ class SceneNodes:
     def stage(
         self, slot: int, drawn: ResultDrawables, options: DrawOptions, visible: Visible, blocks: list[ResultDrawables]
     ) -> None:
-        """Draw a result into ``slot`` hidden, every block of it (``blocks``), for a later
-        :meth:`show_block` to show by a switch of visibility; the shown slot cannot be staged."""
+        """Draw a result into ``slot`` hidden, the blocks of it that ``blocks`` holds (None: left
+        for :meth:`fill_blocks`), for a later :meth:`show_block` to show by a switch of
+        visibility; the shown slot cannot be staged."""
         if slot == self._shown[0]:
             raise ValueError(f"slot: {slot} is shown; stage into another")
         self._draw_slot(slot, drawn, options, visible, blocks, shown=False)
@@ -263,6 +273,7 @@ class SceneNodes:
         slot.slot_wanted["rays"] = self._assign(rays, drawn.rays, drawn.ray_colors, visible.rays, shown)
         for k in range(len(slot.blocks)):
             block = blocks[k] if k < len(blocks) else None
+            slot.drawn[k] = block is not None
             if block is None:
                 slot.wanted[k] = dict.fromkeys(PER_BLOCK, False)
                 for node in slot.blocks[k].values():
@@ -277,6 +288,7 @@ class SceneNodes:
         slot = self._slot(s, max(blocks, default=-1) + 1)
         for k, block in blocks.items():
             slot.wanted[k] = self._show_block_layers(slot.blocks[k], block, options, visible, False)
+            slot.drawn[k] = True
 
     def _show_block_layers(
         self, nodes: dict, drawn: ResultDrawables, options: DrawOptions, visible: Visible, shown: bool

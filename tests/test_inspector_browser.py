@@ -190,14 +190,21 @@ def test_a_toggle_to_a_result_staged_while_the_user_looked_only_switches_visibil
             slot = next(s for s, key in enumerate(view.slots.keys) if key is not None and key.variant == "none")
             staged = view.scene._slots[slot]
             assert slot != view.slots.shown
-            assert all(staged.wanted[k]["refs"] and not b["refs"].visible for k, b in enumerate(staged.blocks))
-            points = [block["refs"].points for block in staged.blocks]
+            # The shown block (the last) is staged hidden, with its view images; the others wait.
+            assert staged.wanted[-1]["refs"] and not staged.blocks[-1]["refs"].visible
+            assert view.scene.missing_blocks(slot, len(staged.blocks)) == list(range(len(staged.blocks) - 1))
+            key, block, mosaic, bev = view._slot_images[slot]
+            assert key is view.slots.keys[slot] and block == len(staged.blocks) - 1
+            points = staged.blocks[-1]["refs"].points
         page.get_by_label("Feature-map priors").click()
         expect(page.get_by_text(re.compile(r"vanilla, layer 3"))).to_be_visible(timeout=TIMEOUT_MS)
+        wait_until(lambda: not view.scene.missing_blocks(slot, len(staged.blocks)))
         with view.shared.lock:
             assert view.slots.shown == slot and view.scene.shown("refs") is staged.blocks[-1]["refs"]
             assert staged.blocks[-1]["refs"].visible
-            assert all(block["refs"].points is p for block, p in zip(staged.blocks, points))  # not sent again
+            assert staged.blocks[-1]["refs"].points is points  # not sent again
+            assert view.cameras.bev.image is bev and view.cameras.mosaic.image is mosaic  # not drawn again
+            assert all(staged.wanted[k]["refs"] and not b["refs"].visible for k, b in enumerate(staged.blocks[:-1]))
             np.testing.assert_allclose(
                 view.scene.shown("refs").points, view.result().trace.layers[-1].reference.numpy(), atol=1e-2
             )
