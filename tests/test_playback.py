@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import gc
 import os
+import sys
 import threading
 import time
 
@@ -16,7 +17,7 @@ import torch
 from inspector.prefetch import WORKER_NICE, Prefetcher
 from inspector.tabs.view_tab import Playback
 from model.data.log import read_log
-from model.detector.inspection import Inspection, WhatIf
+from model.detector.inspection import FRAMES_SWITCH_INTERVAL_S, Inspection, WhatIf
 from tests.conftest import write_small_zoo, write_tiny_log
 
 
@@ -186,10 +187,11 @@ def test_exports_compute_the_next_frames_beside_the_current_one_once_each_in_ord
 
     def counted(frame):
         threads.append((frame.index, threading.current_thread().name, torch.get_num_threads()))
+        switches.append(sys.getswitchinterval())
         return source(frame)
 
     fresh.source = counted
-    before = torch.get_num_threads()
+    before, switches, interval = torch.get_num_threads(), [], sys.getswitchinterval()
     seen = []
     for frame, results in fresh.ahead(log.frames, ["none", "feat,loc"], workers=2):
         seen.append(frame.index)
@@ -200,15 +202,17 @@ def test_exports_compute_the_next_frames_beside_the_current_one_once_each_in_ord
     assert sorted(i for i, _, _ in threads) == seen  # each frame's backbone ran once for both variants
     assert all(name.startswith("priorlens-ahead") for _, name, _ in threads)
     assert {n for _, _, n in threads} == {1}  # one thread per operation while frames run side by side
-    assert torch.get_num_threads() == before  # restored afterwards
+    # The threads hand Python's lock over quickly meanwhile.
+    assert set(switches) == {min(interval, FRAMES_SWITCH_INTERVAL_S)} and FRAMES_SWITCH_INTERVAL_S < 0.005
+    assert torch.get_num_threads() == before and sys.getswitchinterval() == interval  # restored afterwards
 
 
 def test_an_export_that_stops_early_restores_the_thread_count(inspection):
     _, log, zoo = inspection
     fresh = Inspection(zoo / "backbone", zoo)
-    before = torch.get_num_threads()
+    before, interval = torch.get_num_threads(), sys.getswitchinterval()
     for _ in fresh.ahead(log.frames, ["none"], workers=1):
-        assert torch.get_num_threads() == 1
+        assert torch.get_num_threads() == 1 and sys.getswitchinterval() <= FRAMES_SWITCH_INTERVAL_S
         break
     gc.collect()
-    assert torch.get_num_threads() == before
+    assert torch.get_num_threads() == before and sys.getswitchinterval() == interval

@@ -24,19 +24,20 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from inspector import decoder_scene as ds
 from inspector.colours import CLASS_COLORS
 from inspector.export.naming import output_paths
 from inspector.frame_view import DrawOptions, bev_view, result_drawables, shown_predictions
 from inspector.scene import lidar_colors, mosaic_order
 from model.atomic import scratch_file
 from model.classes import CLASS_NAMES
+from model.data.codecs import encode_jpeg
 from model.data.log import Log
 from model.detector.inspection import FrameResult, Inspection, frames_and_results
 from model.detector.variants import slug
 from model.geometry import quaternion_xyzw, yaw_quaternions_xyzw
 
 APP_ID = "priorlens"
+BEV_JPEG_QUALITY = 85
 
 
 def blueprint(camera_names: tuple[str, ...], variants: list[str]) -> rrb.Blueprint:
@@ -102,15 +103,18 @@ def log_frame(rec: rr.RecordingStream, log: Log, index: int, results: dict[str, 
         pred = drawn.pred
         labels = [f"{CLASS_NAMES[int(c)]} {s:.2f}" for c, s in zip(pred["classes"], pred["scores"])]
         rec.log(f"{base}/predictions", _boxes(pred["boxes"], pred["classes"], labels, drawn.pred_colors))
-        ref_colors = drawn.ref_colors
+        ref_colors = drawn.ref_colors  # a query's colour is the same in every block
         rec.log(f"{base}/reference_points", rr.Points3D(drawn.refs, colors=ref_colors, radii=0.12))
         rec.log(f"{base}/rays", rr.LineStrips3D(drawn.rays, colors=drawn.ray_colors[:, 0], radii=0.02))
-        for k in range(len(result.trace.layers)):
+        for k, block in enumerate(result.trace.layers):
             layer = shown_predictions(result, DrawOptions(layer=k))
             rec.log(f"{base}/layers/{k + 1}/boxes", _boxes(layer["boxes"], layer["classes"]))
-            refs_k, _ = ds.reference_points(result.trace, k)
+            refs_k = block.reference.numpy().astype(np.float32)
             rec.log(f"{base}/layers/{k + 1}/reference_points", rr.Points3D(refs_k, colors=ref_colors, radii=0.1))
-        rec.log(f"/bev/{slug(variant)}", rr.Image(bev_view(frame, drawn, options)).compress(jpeg_quality=85))
+        # Encoded here (OpenCV leaves Python's lock meanwhile) rather than by rr.Image.compress,
+        # which copies the picture into Arrow first.
+        bev = encode_jpeg(bev_view(frame, drawn, options), BEV_JPEG_QUALITY)
+        rec.log(f"/bev/{slug(variant)}", rr.EncodedImage(contents=bev, media_type="image/jpeg"))
         outcomes = result.outcomes(frame, options.min_score)
         for name, value in (
             ("tp", (outcomes["pred_match"] >= 0).sum()),

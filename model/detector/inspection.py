@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import sys
 import threading
 import time
 from collections import OrderedDict, deque
@@ -113,17 +114,25 @@ class BoundedLRU:
 
 
 _threads_lock = threading.Lock()
-_threads_users = [0, 0]  # callers inside _one_thread_per_op, torch's thread count before the first
+#: Python's thread switch interval while frames are computed on threads (its default is 5 ms).
+#: Each torch operation gives up the interpreter lock and takes it back; with the default, a
+#: thread that runs Python meanwhile (the export's drawing and logging) keeps the others waiting
+#: for up to the whole interval each time, and the cores idle (docs/performance.md).
+FRAMES_SWITCH_INTERVAL_S = 0.001
+# Callers inside _one_thread_per_op, and torch's thread count and the switch interval before the first.
+_threads_users: list = [0, 0, 0.0]
 
 
 @contextmanager
 def _one_thread_per_op():
-    """Within: ``torch.set_num_threads(1)``; the count before is restored when the last of the
-    callers that overlap leaves."""
+    """Within: ``torch.set_num_threads(1)`` and a thread switch interval of at most
+    :data:`FRAMES_SWITCH_INTERVAL_S`; both are restored when the last of the callers that overlap
+    leaves."""
     with _threads_lock:
         if _threads_users[0] == 0:
-            _threads_users[1] = torch.get_num_threads()
+            _threads_users[1:] = torch.get_num_threads(), sys.getswitchinterval()
             torch.set_num_threads(1)
+            sys.setswitchinterval(min(_threads_users[2], FRAMES_SWITCH_INTERVAL_S))
         _threads_users[0] += 1
     try:
         yield
@@ -132,6 +141,7 @@ def _one_thread_per_op():
             _threads_users[0] -= 1
             if _threads_users[0] == 0:
                 torch.set_num_threads(_threads_users[1])
+                sys.setswitchinterval(_threads_users[2])
 
 
 @dataclass(frozen=True)
@@ -393,7 +403,8 @@ class Inspection:
         Meanwhile each torch operation runs on the thread that calls it (``torch.set_num_threads(1)``,
         restored afterwards): the work is split across frames instead of within operations, which
         pays for these small networks (an export's frames per second, docs/performance.md), and
-        torch leaves Python's lock while it computes."""
+        torch leaves Python's lock while it computes; the threads hand that lock over sooner
+        meanwhile (:data:`FRAMES_SWITCH_INTERVAL_S`)."""
         cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
         # Every frame in flight (the one being yielded and 2 * workers + 1 ahead) keeps its priors
         # in the LRU, so that each frame's backbone runs once for all the variants.
