@@ -269,9 +269,10 @@ class ClientView:
     def stage_neighbours(self) -> bool:
         """Once the tab has been left alone for :data:`STAGE_AFTER_IDLE_S`, draw the results one
         prior's checkbox away from the shown one into hidden slots, those the prefetching has
-        cached (nothing is computed here), all in one batch, so that a toggle to one of them is a
-        switch of visibility. Returns whether it staged any; it never waits for the lock, and does
-        nothing while the tab plays or any tab handles a user's action."""
+        cached (nothing is computed here), and the blocks the shown slot lacks, all in one batch,
+        so that a toggle to one of them or a change of block is a switch of visibility. Returns
+        whether it drew any; it never waits for the lock, and does nothing while the tab plays or
+        any tab handles a user's action."""
         inspection = self.shared.inspection
         prefetch = self.shared.prefetch
         if not self._quiet_for(STAGE_AFTER_IDLE_S):
@@ -294,6 +295,7 @@ class ClientView:
             visible = self.visible()
             staged = 0
             with self.client.atomic():
+                staged += self._fill_shown_blocks(frame, compare, overlay, visible)  # left out while playing
                 for variant in one_toggle_away(self.state.variant, inspection.variants):
                     result = inspection.peek(frame, variant, self.state.what)
                     if result is None:
@@ -321,6 +323,21 @@ class ClientView:
             return staged > 0
         finally:
             self.shared.lock.release()
+
+    def _fill_shown_blocks(self, frame, compare: FrameResult | None, overlay: bool, visible: Visible) -> bool:
+        """Draw the blocks the shown slot lacks (a redraw during playback sends the shown block
+        alone), hidden, from the cached result; whether there were any."""
+        shown = self.slots.shown
+        result = self.shared.inspection.peek(frame, self.state.variant, self.state.what)
+        if result is None or result.trace is not self.slots.keys[shown].trace:
+            return False
+        missing = self.scene.missing_blocks(shown, len(result.trace.layers))
+        if not missing:
+            return False
+        options = self.options()
+        drawn = result_drawables(frame, result, options, compare if overlay else None)
+        self.scene.fill_blocks(shown, {k: block_drawables(drawn, k, options) for k in missing}, options, visible)
+        return True
 
     def _key(self, result: FrameResult, compare, overlay: bool, options: DrawOptions, visible: Visible) -> SlotKey:
         """:func:`slot_key` of ``result`` in this tab's current place (log, frame, what-ifs)."""
@@ -425,8 +442,13 @@ class ClientView:
                 if drawn is not None:
                     self._refresh_panels(frame, result, compare, drawn)
             self.client.flush()  # the scene's batch too goes out now, not at the next send window
-            missing = self.scene.missing_blocks(slot, len(result.trace.layers)) if drawn is not None else []
-            if missing:  # the hidden blocks, for a change of block to switch to
+            # The hidden blocks, for a change of block to switch to; while playing, not before the
+            # tab is left alone (stage_neighbours): each frame's would cost the page more than it shows.
+            playing = self.playback.playing.value
+            missing = (
+                self.scene.missing_blocks(slot, len(result.trace.layers)) if drawn is not None and not playing else []
+            )
+            if missing:
                 rest = {k: block_drawables(drawn, k, options) for k in missing}
                 with self.client.atomic():
                     self.scene.fill_blocks(slot, rest, options, visible)

@@ -218,6 +218,30 @@ def test_a_toggle_to_a_result_staged_while_the_user_looked_only_switches_visibil
             )
 
 
+def test_playback_sends_the_shown_block_alone_and_the_others_follow_once_stopped(tiny_log, tmp_path):
+    zoo = write_small_zoo(tmp_path / "zoo", ("none", "feat"))
+    with inspector_in_chromium([str(tiny_log)], zoo) as (page, view):
+        expect(page.get_by_text(re.compile(r"\+feat, layer 3"))).to_be_visible(timeout=TIMEOUT_MS)
+        blocks = len(view.result().trace.layers)
+        wait_until(lambda: not view.scene.missing_blocks(view.slots.shown, blocks))  # all drawn, once shown
+        view.playback.fps.value = 10
+        page.get_by_label("Play").click()
+        # A frame drawn while playing (one not drawn before it): the other blocks wait.
+        wait_until(lambda: view.scene.missing_blocks(view.slots.shown, blocks) == [0, 1])
+        page.get_by_label("Play").click()
+        wait_until(lambda: not view.playback.playing.value)
+        # Left alone, the tab draws them; a change of block is then a switch of visibility.
+        wait_until(lambda: not view.scene.missing_blocks(view.slots.shown, blocks))
+        with view.shared.lock:
+            first = view.scene._slots[view.slots.shown].blocks[0]["refs"]
+            points = first.points
+        _slider_thumb(page, "Decoder layer").focus()
+        _slider_thumb(page, "Decoder layer").press("Home")
+        expect(page.get_by_text(re.compile(r"\+feat, layer 1"))).to_be_visible(timeout=TIMEOUT_MS)
+        with view.shared.lock:
+            assert view.scene.shown("refs") is first and first.visible and first.points is points
+
+
 def test_each_tab_has_its_own_view_state(server):
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
