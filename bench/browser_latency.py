@@ -95,12 +95,14 @@ PROBE = """() => {
 }"""
 
 #: The page's time of the frame that shows the scene messages that arrived first after ``since``
-#: (null while there is none yet), or -1 without such messages: the first frame after them whose
-#: draw counts differ from the frame's before them, or, when none of the next three differs, the
-#: second (new geometry waits for a React commit after the first frame; a visibility switch does not).
+#: (null while there is none yet), or -1 when none came within a second of the press: the first
+#: frame after them whose draw counts differ from the frame's before them, or, when none of the
+#: next three differs, the second (new geometry waits for a React commit after the first frame; a
+#: visibility switch does not). The view images usually arrive before the scene's messages (the
+#: server sends them first), so their absence is only concluded after that second.
 SCENE_SHOWN = """(since) => {
   const first = window.__sceneMessages.find((t) => t > since);
-  if (first === undefined) return -1;
+  if (first === undefined) return performance.now() - since < 1000 ? null : -1;
   const before = window.__frames.filter(([t]) => t <= first);
   const frames = window.__frames.filter(([t]) => t > first);
   if (before.length) {
