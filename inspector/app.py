@@ -30,7 +30,7 @@ from inspector.panels import compare_summary, variant_label
 from inspector.prefetch import Prefetcher
 from inspector.scene import frame_summary
 from inspector.scene_nodes import SceneNodes, Visible
-from inspector.scene_slots import SlotKey, SlotTable, slot_key
+from inspector.scene_slots import SlotImages, SlotKey, SlotTable, slot_key
 from inspector.tabs.camera_panel import CameraPanel
 from inspector.tabs.export_tab import ExportTab
 from inspector.tabs.metrics import MetricsTab
@@ -52,6 +52,9 @@ SCENE_SLOTS = 4
 #: How long a tab must have been left alone before it stages results: the staged geometry makes
 #: the page render for a while, which would hold back the response to a quick next click.
 STAGE_AFTER_IDLE_S = 1.0
+#: How long a tab must have been left alone before it draws the view images of the blocks next to
+#: the shown one (on the server alone: nothing reaches the page until a change of block asks).
+NEAR_BLOCKS_AFTER_S = 0.2
 #: How long a redraw waits after sending the view images before it queues the scene's messages.
 IMAGES_FIRST_S = 0.002
 #: The page without its decorative transitions (a checkbox's tick, a panel's slide): in a
@@ -121,7 +124,7 @@ class ClientView:
         client.camera.look_at = (8.0, 0.0, 0.0)
         self.scene = SceneNodes(client.scene, self.log.rig, slots=SCENE_SLOTS)
         self.slots = SlotTable(SCENE_SLOTS)  # what each of the scene's slots holds
-        self._slot_images: dict[int, tuple] = {}  # slot -> (key, block, mosaic, BEV) of what it holds
+        self.slot_images = SlotImages()  # the view images of what each slot holds
         self._last_action = time.monotonic()  # the end of the last user action this tab handled
         self.nodes = self.scene.nodes
         client.scene.on_click()(lambda e: self.pick_query(np.array(e.ray_origin), np.array(e.ray_direction)))
@@ -258,7 +261,40 @@ class ClientView:
 
     def tick(self, now: float) -> None:
         self.playback.tick(now)
+        self.draw_near_block_images()
         self.stage_neighbours()
+
+    def draw_near_block_images(self) -> bool:
+        """Once the tab has been left alone for :data:`NEAR_BLOCKS_AFTER_S`, draw the view images of
+        the blocks next to the shown one (nothing is sent), so that a change of block to one of them
+        resends pictures already drawn. Returns whether it drew any; it never waits for the lock."""
+        if not self._quiet_for(NEAR_BLOCKS_AFTER_S) or not self.shared.lock.acquire(blocking=False):
+            return False
+        try:
+            shown, key = self.slots.shown, self.slots.keys[self.slots.shown]
+            frame = self.log.frames[self.state.frame]
+            result = self.shared.inspection.peek(frame, self.state.variant, self.state.what)
+            if key is None or result is None or result.trace is not key.trace:
+                return False
+            layer = range(len(result.trace.layers))[self.state.layer]
+            near = [k for k in (layer - 1, layer + 1) if 0 <= k < len(result.trace.layers)]
+            near = [k for k in near if self.slot_images.get(shown, key, k) is None]
+            if not near:
+                return False
+            compare = (
+                self.shared.inspection.peek(frame, self.state.compare, self.state.what) if self.state.compare else None
+            )
+            overlay = self.state.compare_mode == "overlay"
+            options = self.options()
+            drawn = result_drawables(frame, result, options, compare if overlay else None)
+            if not key.same(self._key(result, compare, overlay, options, self.visible())):
+                return False
+            for k in near:
+                block = block_drawables(drawn, k, options)
+                self.slot_images.put(shown, key, k, self._view_images(frame, block, options, compare, overlay))
+            return True
+        finally:
+            self.shared.lock.release()
 
     def _quiet_for(self, seconds: float) -> bool:
         """Whether the tab has been left alone for ``seconds`` and is not playing."""
@@ -312,11 +348,8 @@ class ClientView:
                     blocks = [drawn if k == drawn.layer else None for k in range(len(result.trace.layers))]
                     self.scene.stage(slot, drawn, options, visible, blocks)
                     self.slots.keys[slot] = key
-                    self._slot_images[slot] = (
-                        key,
-                        drawn.layer,
-                        *self._view_images(frame, drawn, options, compare, overlay),
-                    )
+                    images = self._view_images(frame, drawn, options, compare, overlay)
+                    self.slot_images.put(slot, key, drawn.layer, images)
                     staged += 1
             if staged:
                 self.client.flush()
@@ -412,13 +445,13 @@ class ClientView:
             blocks = None
             if drawn is not None and held is None:  # the shown block now, the others once it is sent
                 blocks = [drawn if k == drawn.layer else None for k in range(len(result.trace.layers))]
-            known = self._slot_images.get(held) if held is not None else None
-            if known is not None and known[0].same(key) and known[1] == drawn.layer:
-                mosaic, bev = known[2:]  # drawn when the slot's result was staged or last shown
+            known = self.slot_images.get(held, key, drawn.layer) if held is not None else None
+            if known is not None:
+                mosaic, bev = known  # drawn when the slot's result was staged or shown before
             else:
                 mosaic, bev = self._view_images(frame, drawn, options, compare, overlay)
                 if key is not None:
-                    self._slot_images[slot] = (key, drawn.layer, mosaic, bev)
+                    self.slot_images.put(slot, key, drawn.layer, (mosaic, bev))
             # The view images first, in a batch of their own: the client applies a batch of GUI
             # messages alone as it arrives, where one with scene messages waits for a frame.
             with self.client.atomic():

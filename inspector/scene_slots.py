@@ -5,6 +5,7 @@ the result shown before, or a toggle to a staged result a switch of visibility."
 from __future__ import annotations
 
 import dataclasses
+from collections import OrderedDict
 from dataclasses import dataclass
 
 from inspector.frame_view import DrawOptions
@@ -78,3 +79,32 @@ class SlotTable:
             return stale[0]
         far = [s for s in slots if self.keys[s].variant not in near]
         return far[0] if far else None
+
+
+class SlotImages:
+    """The view images (camera mosaic, BEV) drawn for what each slot holds, per decoder block, so
+    that showing a slot's result again, or another block of it, resends pictures already drawn:
+    at most ``blocks`` blocks a slot (the least recently used go first), only for the key the
+    slot holds."""
+
+    def __init__(self, blocks: int = 4):
+        self.blocks = blocks
+        self._held: dict[int, tuple[SlotKey, OrderedDict]] = {}
+
+    def get(self, slot: int | None, key: SlotKey | None, block: int):
+        """The images of ``block`` of ``key``'s drawing in ``slot``, or None."""
+        held = self._held.get(slot)
+        if key is None or held is None or not key.same(held[0]) or block not in held[1]:
+            return None
+        held[1].move_to_end(block)
+        return held[1][block]
+
+    def put(self, slot: int, key: SlotKey, block: int, images) -> None:
+        """Keep ``images`` for ``block`` of ``key``'s drawing in ``slot`` (another key's go)."""
+        held = self._held.get(slot)
+        if held is None or not key.same(held[0]):
+            held = self._held[slot] = (key, OrderedDict())
+        held[1][block] = images
+        held[1].move_to_end(block)
+        while len(held[1]) > self.blocks:
+            held[1].popitem(last=False)

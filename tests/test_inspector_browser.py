@@ -138,7 +138,8 @@ def test_one_checkbox_toggle_draws_the_model_once(server, monkeypatch):
         try:
             page, view = open_inspector_page(browser, server)
             expect(page.get_by_text(re.compile(r"\+feat \+loc \+query, layer 3"))).to_be_visible(timeout=TIMEOUT_MS)
-            view.stage_neighbours = lambda: False  # counted here: the drawing of one redraw alone
+            # Counted here: the drawing of one redraw alone (not what the tab draws once left alone).
+            view.stage_neighbours = view.draw_near_block_images = lambda: False
             with view.shared.lock:  # (a staging in flight holds the lock until it is done)
                 pass
             draws = []
@@ -193,8 +194,7 @@ def test_a_toggle_to_a_result_staged_while_the_user_looked_only_switches_visibil
             # The shown block (the last) is staged hidden, with its view images; the others wait.
             assert staged.wanted[-1]["refs"] and not staged.blocks[-1]["refs"].visible
             assert view.scene.missing_blocks(slot, len(staged.blocks)) == list(range(len(staged.blocks) - 1))
-            key, block, mosaic, bev = view._slot_images[slot]
-            assert key is view.slots.keys[slot] and block == len(staged.blocks) - 1
+            mosaic, bev = view.slot_images.get(slot, view.slots.keys[slot], len(staged.blocks) - 1)
             points = staged.blocks[-1]["refs"].points
         page.get_by_label("Feature-map priors").click()
         expect(page.get_by_text(re.compile(r"vanilla, layer 3"))).to_be_visible(timeout=TIMEOUT_MS)
@@ -232,14 +232,18 @@ def test_playback_sends_the_shown_block_alone_and_the_others_follow_once_stopped
         wait_until(lambda: not view.playback.playing.value)
         # Left alone, the tab draws them; a change of block is then a switch of visibility.
         wait_until(lambda: not view.scene.missing_blocks(view.slots.shown, blocks))
+        # ... and the view images of the blocks next to the shown one are drawn, not sent.
+        wait_until(lambda: view.slot_images.get(view.slots.shown, view.slots.keys[view.slots.shown], 1))
         with view.shared.lock:
-            first = view.scene._slots[view.slots.shown].blocks[0]["refs"]
-            points = first.points
+            second = view.scene._slots[view.slots.shown].blocks[1]["refs"]
+            points = second.points
+            mosaic, bev = view.slot_images.get(view.slots.shown, view.slots.keys[view.slots.shown], 1)
         _slider_thumb(page, "Decoder layer").focus()
-        _slider_thumb(page, "Decoder layer").press("Home")
-        expect(page.get_by_text(re.compile(r"\+feat, layer 1"))).to_be_visible(timeout=TIMEOUT_MS)
+        _slider_thumb(page, "Decoder layer").press("ArrowLeft")
+        expect(page.get_by_text(re.compile(r"\+feat, layer 2"))).to_be_visible(timeout=TIMEOUT_MS)
         with view.shared.lock:
-            assert view.scene.shown("refs") is first and first.visible and first.points is points
+            assert view.scene.shown("refs") is second and second.visible and second.points is points
+            assert view.cameras.mosaic.image is mosaic and view.cameras.bev.image is bev
 
 
 def test_each_tab_has_its_own_view_state(server):

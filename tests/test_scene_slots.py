@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from inspector.frame_view import DrawOptions
 from inspector.scene_nodes import Visible
-from inspector.scene_slots import SlotKey, SlotTable
+from inspector.scene_slots import SlotImages, SlotKey, SlotTable
 
 
 def _key(trace, variant: str, frame: int = 0, min_score: float = 0.3) -> SlotKey:
@@ -32,3 +32,19 @@ def test_the_next_result_goes_to_an_empty_slot_then_a_stale_one_then_one_no_chec
     assert table.choose(_key(object(), "feat,loc,depth,query"), near={"feat,loc", "feat,loc,depth,query"}, keep=0) == 2
     table.keys[2] = _key(object(), "feat,loc,depth,query", frame=0)  # every other slot holds a near one
     assert table.choose(_key(object(), "feat"), near={"feat,loc", "feat,loc,depth,query"}, keep=0) is None
+
+
+def test_view_images_are_kept_per_block_for_the_drawing_a_slot_holds_the_least_used_going_first():
+    images = SlotImages(blocks=2)
+    trace = object()
+    key = _key(trace, "feat,loc")
+    images.put(1, key, 5, "block 6")
+    assert images.get(1, _key(trace, "feat,loc"), 5) == "block 6"  # an equal key finds them
+    assert images.get(1, key, 4) is None and images.get(0, key, 5) is None and images.get(1, None, 5) is None
+    assert images.get(1, _key(trace, "feat,loc", min_score=0.5), 5) is None  # drawn under other options
+    images.put(1, key, 4, "block 5")
+    assert images.get(1, key, 5) == "block 6"  # used: block 5 is now the least recently used
+    images.put(1, key, 3, "block 4")
+    assert images.get(1, key, 4) is None and images.get(1, key, 5) == "block 6" and images.get(1, key, 3) == "block 4"
+    images.put(1, _key(object(), "feat,loc"), 5, "another result")  # the slot holds another drawing now
+    assert images.get(1, key, 5) is None and images.get(1, key, 3) is None
