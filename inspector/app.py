@@ -267,34 +267,48 @@ class ClientView:
     def draw_near_block_images(self) -> bool:
         """Once the tab has been left alone for :data:`NEAR_BLOCKS_AFTER_S`, draw the view images of
         the blocks next to the shown one (nothing is sent), so that a change of block to one of them
-        resends pictures already drawn. Returns whether it drew any; it never waits for the lock."""
+        resends pictures already drawn. The drawing runs outside the tab's lock (a click meanwhile
+        is not held up); returns whether it drew any."""
         if not self._quiet_for(NEAR_BLOCKS_AFTER_S) or not self.shared.lock.acquire(blocking=False):
             return False
         try:
-            shown, key = self.slots.shown, self.slots.keys[self.slots.shown]
-            frame = self.log.frames[self.state.frame]
-            result = self.shared.inspection.peek(frame, self.state.variant, self.state.what)
-            if key is None or result is None or result.trace is not key.trace:
-                return False
-            layer = range(len(result.trace.layers))[self.state.layer]
-            near = [k for k in (layer - 1, layer + 1) if 0 <= k < len(result.trace.layers)]
-            near = [k for k in near if self.slot_images.get(shown, key, k) is None]
-            if not near:
-                return False
-            compare = (
-                self.shared.inspection.peek(frame, self.state.compare, self.state.what) if self.state.compare else None
-            )
-            overlay = self.state.compare_mode == "overlay"
-            options = self.options()
-            drawn = result_drawables(frame, result, options, compare if overlay else None)
-            if not key.same(self._key(result, compare, overlay, options, self.visible())):
-                return False
-            for k in near:
-                block = block_drawables(drawn, k, options)
-                self.slot_images.put(shown, key, k, self._view_images(frame, block, options, compare, overlay))
-            return True
+            jobs = self._near_block_images()
         finally:
             self.shared.lock.release()
+        if not jobs:
+            return False
+        drawn = [(key, block, view_images(*args)) for key, block, args in jobs]
+        with self.shared.lock:
+            for key, block, images in drawn:
+                if key is self.slots.keys[self.slots.shown]:  # still the shown drawing
+                    self.slot_images.put(self.slots.shown, key, block, images)
+        return True
+
+    def _near_block_images(self) -> list[tuple]:
+        """What :meth:`draw_near_block_images` draws: ``(key, block, view_images args)`` each (under
+        the tab's lock)."""
+        shown, key = self.slots.shown, self.slots.keys[self.slots.shown]
+        inspection = self.shared.inspection
+        frame = self.log.frames[self.state.frame]
+        result = inspection.peek(frame, self.state.variant, self.state.what)
+        if key is None or result is None or result.trace is not key.trace:
+            return []
+        compare = inspection.peek(frame, self.state.compare, self.state.what) if self.state.compare else None
+        overlay = self.state.compare_mode == "overlay"
+        options, visible = self.options(), self.visible()
+        if not key.same(self._key(result, compare, overlay, options, visible)):
+            return []
+        images, bases = self._frame_images(gt=options.gt)
+        layer = range(len(result.trace.layers))[self.state.layer]
+        near = [k for k in (layer - 1, layer + 1) if 0 <= k < len(result.trace.layers)]
+        near = [k for k in near if self.slot_images.get(shown, key, k) is None]
+        if not near:
+            return []
+        drawn = result_drawables(frame, result, options, compare if overlay else None)
+        return [
+            (key, k, (frame, images, bases, block_drawables(drawn, k, options), options, compare, overlay))
+            for k in near
+        ]
 
     def _quiet_for(self, seconds: float) -> bool:
         """Whether the tab has been left alone for ``seconds`` and is not playing."""
@@ -488,14 +502,8 @@ class ClientView:
                 self.client.flush()
 
     def _view_images(self, frame, drawn, options: DrawOptions, compare: FrameResult | None, overlay: bool):
-        """The camera mosaic and the BEV of ``drawn`` (the compared variant's BEV beside it when
-        ``compare`` is shown side by side)."""
-        images, bases = self._frame_images(gt=options.gt)
-        bev = bev_view(frame, drawn, options, overlay=overlay)
-        if compare is not None and not overlay:  # side by side: the compared variant's own BEV
-            right = dataclasses.replace(options, layer=-1, query=-1)
-            bev = np.concatenate([bev, bev_view(frame, result_drawables(frame, compare, right), right)], axis=1)
-        return camera_views(frame, images, bases, drawn, options, gt_on_bases=True), bev
+        """:func:`view_images` of ``drawn`` on this tab's current frame."""
+        return view_images(frame, *self._frame_images(gt=options.gt), drawn, options, compare, overlay)
 
     def _refresh_panels(self, frame, result: FrameResult, compare: FrameResult | None, drawn) -> None:
         """The Metrics tab, the note under the views and the Query tab, for the shown result."""
@@ -512,6 +520,16 @@ class ClientView:
                 f"{' (cached)' if result.cached else ''}."
             )
         self.query_tab.refresh(frame, drawn, self.state.query)
+
+
+def view_images(frame, images, bases, drawn, options: DrawOptions, compare: FrameResult | None, overlay: bool):
+    """The camera mosaic and the BEV of ``drawn`` (the compared variant's BEV beside it when
+    ``compare`` is shown side by side), on the camera ``images`` and their view tiles ``bases``."""
+    bev = bev_view(frame, drawn, options, overlay=overlay)
+    if compare is not None and not overlay:  # side by side: the compared variant's own BEV
+        right = dataclasses.replace(options, layer=-1, query=-1)
+        bev = np.concatenate([bev, bev_view(frame, result_drawables(frame, compare, right), right)], axis=1)
+    return camera_views(frame, images, bases, drawn, options, gt_on_bases=True), bev
 
 
 def check_address(host: str, port: int) -> None:
