@@ -24,7 +24,7 @@ import numpy as np
 import viser
 
 from inspector import decoder_scene as ds
-from inspector.frame_view import DrawOptions, bev_view, block_drawables, camera_tiles, camera_views, result_drawables
+from inspector.frame_view import DrawOptions, block_drawables, camera_tiles, result_drawables, view_images
 from inspector.memory import MemoryReturner
 from inspector.panels import compare_summary, variant_label
 from inspector.prefetch import Prefetcher
@@ -520,16 +520,6 @@ class ClientView:
                 f"{' (cached)' if result.cached else ''}."
             )
         self.query_tab.refresh(frame, drawn, self.state.query)
-
-
-def view_images(frame, images, bases, drawn, options: DrawOptions, compare: FrameResult | None, overlay: bool):
-    """The camera mosaic and the BEV of ``drawn`` (the compared variant's BEV beside it when
-    ``compare`` is shown side by side), on the camera ``images`` and their view tiles ``bases``."""
-    bev = bev_view(frame, drawn, options, overlay=overlay)
-    if compare is not None and not overlay:  # side by side: the compared variant's own BEV
-        right = dataclasses.replace(options, layer=-1, query=-1)
-        bev = np.concatenate([bev, bev_view(frame, result_drawables(frame, compare, right), right)], axis=1)
-    return camera_views(frame, images, bases, drawn, options, gt_on_bases=True), bev
 
 
 def check_address(host: str, port: int) -> None:

@@ -174,3 +174,23 @@ def bev_view(frame: Frame, drawn: ResultDrawables | None, options: DrawOptions, 
         lt.scores.max(1).values.numpy(), drawn.rays, drawn.ray_colors[:, 0],
     )  # fmt: skip
     return draw_bev(layers)
+
+
+def view_images(
+    frame: Frame,
+    images: list[np.ndarray],
+    bases: list[np.ndarray],
+    drawn: ResultDrawables | None,
+    options: DrawOptions,
+    compare: FrameResult | None,
+    overlay: bool,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The two view images of a redraw: the camera mosaic (:func:`camera_views` on the camera
+    ``images`` and their view tiles ``bases``) and the BEV of ``drawn``, with the BEV of
+    ``compare`` (another variant's result) beside it when it is shown side by side, not
+    ``overlay``."""
+    bev = bev_view(frame, drawn, options, overlay=overlay)
+    if compare is not None and not overlay:  # side by side: the compared variant's own BEV
+        right = dataclasses.replace(options, layer=-1, query=-1)
+        bev = np.concatenate([bev, bev_view(frame, result_drawables(frame, compare, right), right)], axis=1)
+    return camera_views(frame, images, bases, drawn, options, gt_on_bases=True), bev
