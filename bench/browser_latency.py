@@ -15,6 +15,7 @@ the new one; a change of visibility shows in the first (docs/performance.md). Me
 - a layer change (a click on the *Decoder layer* slider's track, one block up or down), and the
   same by a key press on the slider (*layer change, keys*: viser's client also turns the 3D camera
   while an arrow key is down, so the page renders frames of its own first),
+- a score-threshold change (a click on the *Score threshold* slider's track, one step up or down),
 - the same toggle after the tab was left alone for 2 s (*prior toggle, idle*: the tab has staged the
   results one checkbox away by then, so that the toggle is a switch of visibility),
 - a frame step to a frame not seen before (*next ▶*),
@@ -43,6 +44,7 @@ BUDGETS_MS = {
     "prior toggle": 100.0,
     "layer change": 100.0,
     "layer change, keys": None,
+    "score threshold": 100.0,
     "prior toggle, idle": None,
     "frame step": 300.0,
     "what-if edit": None,
@@ -54,6 +56,7 @@ SERVER_TIMING = {
     "prior toggle": "prior toggle",
     "layer change": "layer",
     "layer change, keys": "layer",
+    "score threshold": "threshold",
     "prior toggle, idle": "prior toggle",
     "frame step": "frame",
     "what-if edit": "what-if",
@@ -228,6 +231,15 @@ def main() -> None:
             thumb.focus()
             key = "ArrowRight" if slider.value < high else "ArrowLeft"
             times["layer change, keys"].append(_press(page, lambda k=key: thumb.press(k)))
+            _settle(page)
+            score = view.model_panel.score_slider
+            to = (
+                round(score.value + score.step, 2)
+                if score.value + score.step <= score.max
+                else score.value - score.step
+            )
+            click = functools.partial(_click_slider, page, "Score threshold", to, score.min, score.max)
+            times["score threshold"].append(_press(page, click))
             _settle(page)
         for _ in range(max(1, a.rounds // 2)):
             if view.state.frame >= len(view.log) - 1:
