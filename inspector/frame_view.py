@@ -177,14 +177,9 @@ def bev_view(frame: Frame, drawn: ResultDrawables | None, options: DrawOptions, 
 
 
 def view_images(
-    frame: Frame,
-    images: list[np.ndarray],
-    bases: list[np.ndarray],
-    drawn: ResultDrawables | None,
-    options: DrawOptions,
-    compare: FrameResult | None,
-    overlay: bool,
-) -> tuple[np.ndarray, np.ndarray]:
+    frame: Frame, images: list[np.ndarray], bases: list[np.ndarray], drawn: ResultDrawables | None,
+    options: DrawOptions, compare: FrameResult | None, overlay: bool,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """The two view images of a redraw: the camera mosaic (:func:`camera_views` on the camera
     ``images`` and their view tiles ``bases``) and the BEV of ``drawn``, with the BEV of
     ``compare`` (another variant's result) beside it when it is shown side by side, not
