@@ -288,22 +288,20 @@ class ClientView:
         """What :meth:`draw_near_block_images` draws: ``(key, block, view_images args)`` each (under
         the tab's lock)."""
         shown, key = self.slots.shown, self.slots.keys[self.slots.shown]
-        inspection = self.shared.inspection
         frame = self.log.frames[self.state.frame]
-        result = inspection.peek(frame, self.state.variant, self.state.what)
-        if key is None or result is None or result.trace is not key.trace:
+        compare = (
+            self.shared.inspection.peek(frame, self.state.compare, self.state.what) if self.state.compare else None
+        )
+        overlay, options = self.state.compare_mode == "overlay", self.options()
+        result = self._shown_result(frame, compare, overlay, options, self.visible())
+        if result is None:
             return []
-        compare = inspection.peek(frame, self.state.compare, self.state.what) if self.state.compare else None
-        overlay = self.state.compare_mode == "overlay"
-        options, visible = self.options(), self.visible()
-        if not key.same(self._key(result, compare, overlay, options, visible)):
-            return []
-        images, bases = self._frame_images(gt=options.gt)
         layer = range(len(result.trace.layers))[self.state.layer]
         near = [k for k in (layer - 1, layer + 1) if 0 <= k < len(result.trace.layers)]
         near = [k for k in near if self.slot_images.get(shown, key, k) is None]
         if not near:
             return []
+        images, bases = self._frame_images(gt=options.gt)
         drawn = result_drawables(frame, result, options, compare if overlay else None)
         return [
             (key, k, (frame, images, bases, block_drawables(drawn, k, options), options, compare, overlay))
@@ -374,17 +372,25 @@ class ClientView:
     def _fill_shown_blocks(self, frame, compare: FrameResult | None, overlay: bool, visible: Visible) -> bool:
         """Draw the blocks the shown slot lacks (a redraw during playback sends the shown block
         alone), hidden, from the cached result; whether there were any."""
-        shown = self.slots.shown
-        result = self.shared.inspection.peek(frame, self.state.variant, self.state.what)
-        if result is None or result.trace is not self.slots.keys[shown].trace:
-            return False
-        missing = self.scene.missing_blocks(shown, len(result.trace.layers))
+        shown, options = self.slots.shown, self.options()
+        result = self._shown_result(frame, compare, overlay, options, visible)
+        missing = self.scene.missing_blocks(shown, len(result.trace.layers)) if result is not None else []
         if not missing:
             return False
-        options = self.options()
         drawn = result_drawables(frame, result, options, compare if overlay else None)
         self.scene.fill_blocks(shown, {k: block_drawables(drawn, k, options) for k in missing}, options, visible)
         return True
+
+    def _shown_result(
+        self, frame, compare, overlay: bool, options: DrawOptions, visible: Visible
+    ) -> FrameResult | None:
+        """The tab's result on ``frame`` (cached; nothing is computed) while the shown slot holds the
+        tab's current drawing of it, else None."""
+        key = self.slots.keys[self.slots.shown]
+        result = self.shared.inspection.peek(frame, self.state.variant, self.state.what)
+        if key is None or result is None or not key.same(self._key(result, compare, overlay, options, visible)):
+            return None
+        return result
 
     def _key(self, result: FrameResult, compare, overlay: bool, options: DrawOptions, visible: Visible) -> SlotKey:
         """:func:`slot_key` of ``result`` in this tab's current place (log, frame, what-ifs)."""

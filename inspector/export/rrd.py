@@ -24,6 +24,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from inspector import decoder_scene as ds
 from inspector.colours import CLASS_COLORS
 from inspector.export.naming import output_paths
 from inspector.frame_view import DrawOptions, bev_view, result_drawables, shown_predictions
@@ -103,13 +104,13 @@ def log_frame(rec: rr.RecordingStream, log: Log, index: int, results: dict[str, 
         pred = drawn.pred
         labels = [f"{CLASS_NAMES[int(c)]} {s:.2f}" for c, s in zip(pred["classes"], pred["scores"])]
         rec.log(f"{base}/predictions", _boxes(pred["boxes"], pred["classes"], labels, drawn.pred_colors))
-        ref_colors = drawn.ref_colors  # a query's colour is the same in every block
+        ref_colors = drawn.ref_colors
         rec.log(f"{base}/reference_points", rr.Points3D(drawn.refs, colors=ref_colors, radii=0.12))
         rec.log(f"{base}/rays", rr.LineStrips3D(drawn.rays, colors=drawn.ray_colors[:, 0], radii=0.02))
-        for k, block in enumerate(result.trace.layers):
+        for k in range(len(result.trace.layers)):
             layer = shown_predictions(result, DrawOptions(layer=k))
             rec.log(f"{base}/layers/{k + 1}/boxes", _boxes(layer["boxes"], layer["classes"]))
-            refs_k = block.reference.numpy().astype(np.float32)
+            refs_k, _ = ds.reference_points(result.trace, k)
             rec.log(f"{base}/layers/{k + 1}/reference_points", rr.Points3D(refs_k, colors=ref_colors, radii=0.1))
         # Encoded here (OpenCV leaves Python's lock meanwhile) rather than by rr.Image.compress,
         # which copies the picture into Arrow first.
