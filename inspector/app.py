@@ -24,7 +24,7 @@ import numpy as np
 import viser
 
 from inspector import decoder_scene as ds
-from inspector.frame_view import DrawOptions, block_drawables, camera_tiles, result_drawables, view_images
+from inspector.frame_view import SCORE_STEP, DrawOptions, block_drawables, camera_tiles, result_drawables, view_images
 from inspector.memory import MemoryReturner
 from inspector.panels import compare_summary, variant_label
 from inspector.prefetch import Prefetcher
@@ -266,13 +266,14 @@ class ClientView:
 
     def draw_near_block_images(self) -> bool:
         """Once the tab has been left alone for :data:`NEAR_BLOCKS_AFTER_S`, draw the view images of
-        the blocks next to the shown one (nothing is sent), so that a change of block to one of them
-        resends pictures already drawn. The drawing runs outside the tab's lock (a click meanwhile
-        is not held up); returns whether it drew any."""
+        the blocks next to the shown one and of the score thresholds a step either side (those the
+        shown slot's score bands reach; nothing is sent), so that a change to one of them resends
+        pictures already drawn. The drawing runs outside the tab's lock (a click meanwhile is not
+        held up); returns whether it drew any."""
         if not self._quiet_for(NEAR_BLOCKS_AFTER_S) or not self.shared.lock.acquire(blocking=False):
             return False
         try:
-            jobs = self._near_block_images()
+            held, jobs = self._near_block_images()
         finally:
             self.shared.lock.release()
         if not jobs:
@@ -280,33 +281,38 @@ class ClientView:
         drawn = [(key, block, view_images(*args)) for key, block, args in jobs]
         with self.shared.lock:
             for key, block, images in drawn:
-                if key is self.slots.keys[self.slots.shown]:  # still the shown drawing
+                if held is self.slots.keys[self.slots.shown]:  # still the shown drawing
                     self.slot_images.put(self.slots.shown, key, block, images)
         return True
 
-    def _near_block_images(self) -> list[tuple]:
-        """What :meth:`draw_near_block_images` draws: ``(key, block, view_images args)`` each (under
-        the tab's lock)."""
-        shown, key = self.slots.shown, self.slots.keys[self.slots.shown]
+    def _near_block_images(self) -> tuple[SlotKey | None, list[tuple]]:
+        """What :meth:`draw_near_block_images` draws, under the tab's lock: the shown slot's key,
+        and ``(key at the images' threshold, block, view_images args)`` each."""
+        shown, held = self.slots.shown, self.slots.keys[self.slots.shown]
         frame = self.log.frames[self.state.frame]
         compare = (
             self.shared.inspection.peek(frame, self.state.compare, self.state.what) if self.state.compare else None
         )
-        overlay, options = self.state.compare_mode == "overlay", self.options()
-        result = self._shown_result(frame, compare, overlay, options, self.visible())
+        overlay, options, visible = self.state.compare_mode == "overlay", self.options(), self.visible()
+        result = self._shown_result(frame, compare, overlay, options, visible)
         if result is None:
-            return []
-        layer = range(len(result.trace.layers))[self.state.layer]
-        near = [k for k in (layer - 1, layer + 1) if 0 <= k < len(result.trace.layers)]
-        near = [k for k in near if self.slot_images.get(shown, key, k) is None]
-        if not near:
-            return []
+            return held, []
+        blocks = len(result.trace.layers)
+        layer = range(blocks)[self.state.layer]
+        near = [(k, options) for k in (layer - 1, layer + 1) if 0 <= k < blocks]
+        for step in (-SCORE_STEP, SCORE_STEP):
+            threshold = round(options.min_score + step, 6)
+            moved = dataclasses.replace(options, min_score=threshold)
+            if 0.0 <= threshold <= 1.0 and self._key(result, compare, overlay, moved, visible).reaches(held):
+                near.append((layer, moved))
+        jobs = []
         images, bases = self._frame_images(gt=options.gt)
-        drawn = result_drawables(frame, result, options, compare if overlay else None)
-        return [
-            (key, k, (frame, images, bases, block_drawables(drawn, k, options), options, compare, overlay))
-            for k in near
-        ]
+        for k, at in near:
+            key = self._key(result, compare, overlay, at, visible)
+            if self.slot_images.get(shown, key, k) is None:
+                drawn = result_drawables(frame, result, at, compare if overlay else None)
+                jobs.append((key, k, (frame, images, bases, block_drawables(drawn, k, at), at, compare, overlay)))
+        return held, jobs
 
     def _quiet_for(self, seconds: float) -> bool:
         """Whether the tab has been left alone for ``seconds`` and is not playing."""
@@ -388,7 +394,7 @@ class ClientView:
         tab's current drawing of it, else None."""
         key = self.slots.keys[self.slots.shown]
         result = self.shared.inspection.peek(frame, self.state.variant, self.state.what)
-        if key is None or result is None or not key.same(self._key(result, compare, overlay, options, visible)):
+        if key is None or result is None or not self._key(result, compare, overlay, options, visible).reaches(key):
             return None
         return result
 
@@ -484,9 +490,7 @@ class ClientView:
             with self.client.atomic():
                 if held is not None and drawn.layer in self.scene.missing_blocks(held, drawn.layer + 1):
                     self.scene.fill_blocks(held, {drawn.layer: drawn}, options, visible)  # staged without it
-                if held is not None and held == self.slots.shown:  # the same drawing: only the block changes
-                    self.scene.show_block(drawn.layer, held)
-                elif held is not None:
+                if held is not None:  # drawn before: the block, the threshold or the slot shown change
                     self.scene.show_staged(frame, drawn, visible, held)
                 else:
                     self.scene.show_result(frame, drawn, options, visible, blocks, slot)

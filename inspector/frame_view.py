@@ -19,6 +19,11 @@ from model.data.log import Frame
 from model.detector.inspection import FrameResult
 
 TILE_WIDTH = 320
+#: The score threshold's step (the slider's). A live tab's scene keeps each block's predictions
+#: split into bands of this width, :data:`SCORE_BANDS` either side of the threshold they were drawn
+#: at, so that a threshold up to that many steps away is a switch of visibility (:func:`band_offset`).
+SCORE_STEP = 0.05
+SCORE_BANDS = 2
 
 
 @dataclass(frozen=True)
@@ -44,6 +49,24 @@ def shown_predictions(result: FrameResult, options: DrawOptions) -> dict[str, np
     return {k: v[keep] for k, v in pred.items()}
 
 
+def band_edge(drawn_at: float, band: int) -> float:
+    """The lower score edge of band ``band`` (``-SCORE_BANDS`` to ``SCORE_BANDS - 1``; ``SCORE_BANDS``:
+    the predictions above every band) of predictions drawn at threshold ``drawn_at``."""
+    return round(drawn_at + band * SCORE_STEP, 6)
+
+
+def band_offset(drawn_at: float, min_score: float) -> int | None:
+    """How many steps threshold ``min_score`` lies above ``drawn_at``, when the score bands of a
+    drawing at ``drawn_at`` show it exactly: on the step grid and at most :data:`SCORE_BANDS`
+    steps away; else None. The bands at or above the offset, and the predictions above every band,
+    are then the predictions at or above ``min_score``."""
+    steps = (min_score - drawn_at) / SCORE_STEP
+    offset = round(steps)
+    if abs(steps - offset) > 1e-6 or abs(offset) > SCORE_BANDS:
+        return None
+    return offset
+
+
 @dataclass
 class ResultDrawables:
     """What one redraw shows of a decoder result, built once (:func:`result_drawables`) and handed
@@ -53,7 +76,8 @@ class ResultDrawables:
     and ``pred_colors`` [P, 3] their score-shaded colours; ``refs`` [Q, 3] the shown block's
     reference points and ``ref_colors`` [Q, 3]; ``rays`` [R, 2, 3] the camera rays through the 2D
     box centroids and ``ray_colors`` [R, 2, 3]; ``compare`` the last block's predictions of a
-    second variant above the same threshold, or None.
+    second variant above the same threshold, or None; ``min_score`` the threshold ``pred`` and
+    ``compare`` are cut at.
     """
 
     result: FrameResult
@@ -65,6 +89,7 @@ class ResultDrawables:
     rays: np.ndarray
     ray_colors: np.ndarray
     compare: dict[str, np.ndarray] | None = None
+    min_score: float = 0.0
 
 
 def result_drawables(
@@ -83,6 +108,7 @@ def result_drawables(
     return ResultDrawables(
         result, options.layer % len(result.trace.layers), pred,
         ds.score_shaded_colors(pred["classes"], pred["scores"]), refs, ref_colors, rays, ray_colors, other,
+        options.min_score,
     )  # fmt: skip
 
 

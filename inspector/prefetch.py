@@ -109,7 +109,8 @@ class Prefetcher:
         # This thread only (Linux threads have their own nice value); its torch threads inherit
         # it. Where the system refuses, the worker still yields between jobs.
         with contextlib.suppress(AttributeError, OSError):
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), WORKER_NICE)
+            lower = min(19, os.getpriority(os.PRIO_PROCESS, 0) + WORKER_NICE)  # below the thread that started it
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), lower)
         while (job := self._next()) is not None:
             try:
                 self.inspection.backbone_priors(job.frame)

@@ -5,6 +5,7 @@ pure builders; this module only moves them into nodes.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -12,7 +13,7 @@ import viser
 
 from inspector import decoder_scene as ds
 from inspector.colours import COMPARE_COLOR, FRUSTUM_COLOR, SELECTED_COLOR
-from inspector.frame_view import DrawOptions, ResultDrawables
+from inspector.frame_view import SCORE_BANDS, DrawOptions, ResultDrawables, band_edge, band_offset, shown_predictions
 from inspector.scene import camera_frustum_pose, ego_segments, frustum_image, ground_truth_segments, lidar_colors
 from model.data.log import Frame, Rig
 
@@ -24,10 +25,16 @@ JPEG_QUALITY = 80
 #: and shows one frame later, a frame that costs about 100 ms in a software-rendered browser
 #: (docs/performance.md).
 PER_BLOCK = ("pred", "refs", "paths", "selected")
+#: A slot's block splits its predictions into score bands (``frame_view.SCORE_STEP`` wide, from
+#: ``SCORE_BANDS`` steps below the threshold the slot was drawn at to as many above; "pred" holds
+#: those above every band): a change of threshold within them is a switch of visibility.
+BANDS = tuple(range(-SCORE_BANDS, SCORE_BANDS))
+BAND_LAYERS = tuple(f"pred{band:+d}" for band in BANDS)
 #: The layers a slot (one decoder result) holds once for all its blocks.
 PER_SLOT = ("rays",)
 #: Line thickness or point size of each layer (the single and the slots' nodes).
 _SIZES = {"pred": 2.0, "refs": 0.18, "paths": 1.5, "selected": 0.7, "rays": 1.0}
+_SIZES |= dict.fromkeys(BAND_LAYERS, _SIZES["pred"])
 
 
 @dataclass(frozen=True)
@@ -47,8 +54,9 @@ class Visible:
 class _Slot:
     """One decoder result's nodes in a live tab's scene: ``nodes`` (the layers of
     :data:`PER_SLOT`) and per block the layers of :data:`PER_BLOCK` (``blocks``), which of them
-    have something to show when shown (``slot_wanted``, ``wanted``), and which blocks hold the
-    slot's result (``drawn``; the others wait for :meth:`SceneNodes.fill_blocks`)."""
+    have something to show when shown (``slot_wanted``, ``wanted``), which blocks hold the
+    slot's result (``drawn``; the others wait for :meth:`SceneNodes.fill_blocks`), and the score
+    threshold its predictions' bands are drawn around (``drawn_at``, :data:`BAND_LAYERS`)."""
 
     root: str
     nodes: dict
@@ -56,6 +64,7 @@ class _Slot:
     slot_wanted: dict = field(default_factory=lambda: dict.fromkeys(PER_SLOT, False))
     wanted: list = field(default_factory=list)
     drawn: list = field(default_factory=list)
+    drawn_at: float = 0.0
 
 
 class SceneNodes:
@@ -76,6 +85,7 @@ class SceneNodes:
         self.slots = slots
         self._slots: list[_Slot] = []
         self._shown = (-1, -1)  # (slot, block) shown, -1: none
+        self._min_score = 0.0  # the threshold the shown slot's score bands show
         scene.set_up_direction("+z")
         # Lines and points only: shadow maps (three cascades) and the image-based lighting of the
         # default environment map change nothing they show, and cost a software-rendering
@@ -167,8 +177,9 @@ class SceneNodes:
                     "paths": self._segments(f"{b}/query_paths", _SIZES["paths"]),
                     "selected": self._points(f"{b}/selected_query", _SIZES["selected"]),
                 }
+                | {name: self._segments(f"{b}/predictions/{name}", _SIZES[name]) for name in BAND_LAYERS}
             )
-            slot.wanted.append(dict.fromkeys(PER_BLOCK, False))
+            slot.wanted.append(dict.fromkeys(PER_BLOCK + BAND_LAYERS, False))
             slot.drawn.append(False)
         return slot
 
@@ -178,17 +189,27 @@ class SceneNodes:
         held = self._slots[s].drawn if 0 <= s < len(self._slots) else []
         return [k for k in range(blocks) if k >= len(held) or not held[k]]
 
-    def show_block(self, layer: int, slot: int | None = None) -> None:
+    def show_block(self, layer: int, slot: int | None = None, min_score: float | None = None) -> None:
         """Show block ``layer`` of ``slot`` (default: the shown slot), drawn before by
-        :meth:`show_result` or :meth:`stage`: only visibilities change. ``layer`` -1: no block."""
+        :meth:`show_result` or :meth:`stage`, with its predictions at or above ``min_score``
+        (default: the threshold shown before), which :meth:`shows_threshold` must allow: only
+        visibilities change. ``layer`` -1: no block."""
         slot = self._shown[0] if slot is None else slot
+        self._min_score = self._min_score if min_score is None else min_score
         for s, held in enumerate(self._slots):
+            offset = band_offset(held.drawn_at, self._min_score)
+            below = {name for name, band in zip(BAND_LAYERS, BANDS) if offset is None or band < offset}
             for name, node in held.nodes.items():
                 node.visible = s == slot and held.slot_wanted[name]
             for k, nodes in enumerate(held.blocks):
                 for name, node in nodes.items():
-                    node.visible = s == slot and k == layer and held.wanted[k][name]
+                    node.visible = s == slot and k == layer and held.wanted[k][name] and name not in below
         self._shown = (slot, layer)
+
+    def shows_threshold(self, slot: int, min_score: float) -> bool:
+        """Whether the score bands of ``slot`` show its predictions at or above ``min_score``
+        exactly (:func:`frame_view.band_offset`)."""
+        return 0 <= slot < len(self._slots) and band_offset(self._slots[slot].drawn_at, min_score) is not None
 
     def show_frame(self, frame: Frame, images: list[np.ndarray], visible: Visible) -> None:
         """What depends on the frame alone and no drawing toggle of the model's: frustum images, lidar."""
@@ -228,14 +249,17 @@ class SceneNodes:
         for name in PER_BLOCK + PER_SLOT:
             self.nodes[name].visible = False
         self._draw_slot(slot, drawn, options, visible, blocks, shown=True)
-        self.show_block(drawn.layer, slot)
+        self.show_block(drawn.layer, slot, drawn.min_score)
 
     def show_staged(self, frame: Frame, drawn: ResultDrawables, visible: Visible, slot: int) -> None:
         """Show ``slot``, which holds ``drawn``'s result already (:meth:`stage`, or an earlier
-        :meth:`show_result`), at block ``drawn.layer``, with the ground truth and the compared
-        predictions of ``frame``: what changes is visibility, and any of those two that differ."""
+        :meth:`show_result`), at block ``drawn.layer`` and threshold ``drawn.min_score`` (within
+        its score bands), with the ground truth and the compared predictions of ``frame``: what
+        changes is visibility, and any of those two that differ."""
+        if not self.shows_threshold(slot, drawn.min_score):
+            raise ValueError(f"min_score: {drawn.min_score} is outside the score bands of slot {slot}")
         self._show_shared(frame, drawn, visible)
-        self.show_block(drawn.layer, slot)
+        self.show_block(drawn.layer, slot, drawn.min_score)
 
     def _show_shared(self, frame: Frame, drawn: ResultDrawables | None, visible: Visible) -> None:
         """The layers every slot shares: the ground truth, and the compared variant's predictions."""
@@ -269,6 +293,7 @@ class SceneNodes:
         block ``drawn.layer`` of it). A block that is None is left out, hidden, for
         :meth:`fill_blocks` to draw."""
         slot = self._slot(s, len(blocks))
+        slot.drawn_at = options.min_score
         rays = slot.nodes["rays"]
         slot.slot_wanted["rays"] = self._assign(rays, drawn.rays, drawn.ray_colors, visible.rays, shown)
         for k in range(len(slot.blocks)):
@@ -280,25 +305,47 @@ class SceneNodes:
                     node.visible = False
             else:
                 on = shown and k == drawn.layer
-                slot.wanted[k] = self._show_block_layers(slot.blocks[k], block, options, visible, on)
+                slot.wanted[k] = self._show_block_layers(slot.blocks[k], block, options, visible, on, slot.drawn_at)
 
     def fill_blocks(self, s: int, blocks: dict[int, ResultDrawables], options: DrawOptions, visible: Visible) -> None:
         """Draw the blocks ``blocks`` (block -> drawables) that :meth:`show_result` left out of slot
         ``s``, hidden: a redraw sends the shown block first and the others after it."""
         slot = self._slot(s, max(blocks, default=-1) + 1)
         for k, block in blocks.items():
-            slot.wanted[k] = self._show_block_layers(slot.blocks[k], block, options, visible, False)
+            slot.wanted[k] = self._show_block_layers(slot.blocks[k], block, options, visible, False, slot.drawn_at)
             slot.drawn[k] = True
 
     def _show_block_layers(
-        self, nodes: dict, drawn: ResultDrawables, options: DrawOptions, visible: Visible, shown: bool
+        self,
+        nodes: dict,
+        drawn: ResultDrawables,
+        options: DrawOptions,
+        visible: Visible,
+        shown: bool,
+        drawn_at: float | None = None,
     ) -> dict[str, bool]:
         """One block's predictions, reference points, query paths and selected query into
-        ``nodes`` (visible when ``shown``); returns which of them have something to show."""
+        ``nodes`` (visible when ``shown``); returns which of them have something to show. With
+        ``drawn_at`` (a slot's block), the predictions go into score bands around that threshold
+        (:data:`BAND_LAYERS`; when ``shown``, those at or above it: ``drawn_at`` is the shown threshold
+        then)."""
         pred = drawn.pred
         wanted = {}
-        segments = ds.prediction_segments(pred["boxes"], pred["classes"], pred["scores"], 0.0)
-        wanted["pred"] = self._assign(nodes["pred"], *segments, visible.pred, shown)
+        if drawn_at is None:
+            segments = ds.prediction_segments(pred["boxes"], pred["classes"], pred["scores"], 0.0)
+            wanted["pred"] = self._assign(nodes["pred"], *segments, visible.pred, shown)
+        else:
+            near = dataclasses.replace(options, layer=drawn.layer, min_score=band_edge(drawn_at, BANDS[0]))
+            banded = shown_predictions(drawn.result, near)
+            scores = banded["scores"]
+            for name, low, high in zip(
+                ("pred",) + BAND_LAYERS, (SCORE_BANDS,) + BANDS, (None,) + tuple(b + 1 for b in BANDS)
+            ):
+                keep = scores >= band_edge(drawn_at, low)
+                if high is not None:
+                    keep &= scores < band_edge(drawn_at, high)
+                segments = ds.prediction_segments(banded["boxes"][keep], banded["classes"][keep], scores[keep], 0.0)
+                wanted[name] = self._assign(nodes[name], *segments, visible.pred, shown and low >= 0)
         wanted["refs"] = self._assign(nodes["refs"], drawn.refs, drawn.ref_colors, visible.refs, shown)
         q = options.query
         selected = [q] if 0 <= q < len(drawn.refs) else []

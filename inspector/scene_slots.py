@@ -1,6 +1,7 @@
 """Which decoder result each of a tab's scene slots holds (``SceneNodes(..., slots=N)``), and
-which slot the next one goes into: the bookkeeping that makes a change of block, a toggle back to
-the result shown before, or a toggle to a staged result a switch of visibility."""
+which slot the next one goes into: the bookkeeping that makes a change of block or of score
+threshold (within the slot's score bands), a toggle back to the result shown before, or a toggle
+to a staged result a switch of visibility."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import dataclasses
 from collections import OrderedDict
 from dataclasses import dataclass
 
-from inspector.frame_view import DrawOptions
+from inspector.frame_view import DrawOptions, band_offset
 from inspector.scene_nodes import Visible
 from model.detector.inspection import FrameResult
 
@@ -18,7 +19,11 @@ class SlotKey:
     """What a slot's drawing of a result depends on, but the block shown: the trace (by identity:
     the frame, the variant's decoder and the what-ifs), the variant, the compared variant's trace
     (by identity, None without), the compare mode, the options (block 0 for all) and the layers
-    on, and the tab's ``place`` it was drawn for (log, frame position, what-ifs)."""
+    on, and the tab's ``place`` it was drawn for (log, frame position, what-ifs).
+
+    A slot's key is that of its drawing at the threshold its score bands are drawn around; a key
+    at another threshold the bands show (:func:`frame_view.band_offset`) *reaches* it
+    (:meth:`reaches`), unless the query paths are on (they follow the shown predictions)."""
 
     trace: object
     variant: str
@@ -28,20 +33,34 @@ class SlotKey:
     visible: Visible
     place: tuple
 
-    def siblings(self, other: SlotKey) -> bool:
-        """Whether ``other`` was drawn in the same place and state, for this or another variant."""
-        return self.compared is other.compared and (self.overlay, self.options, self.visible, self.place) == (
+    def siblings(self, other: SlotKey, threshold: str = "same") -> bool:
+        """Whether ``other`` was drawn in the same place and state, for this or another variant;
+        ``threshold``: "same" (the same score threshold too), "bands" (``other``'s score bands
+        show this one's, :meth:`reaches`) or "any"."""
+        options = self.options
+        if threshold == "any" or (threshold == "bands" and self._in_bands(other)):
+            options = dataclasses.replace(options, min_score=other.options.min_score)
+        return self.compared is other.compared and (self.overlay, options, self.visible, self.place) == (
             other.overlay,
             other.options,
             other.visible,
             other.place,
         )
 
-    def same(self, other: SlotKey | None) -> bool:
-        """Whether ``other`` describes the same drawing."""
+    def _in_bands(self, other: SlotKey) -> bool:
+        offset = band_offset(other.options.min_score, self.options.min_score)
+        return offset is not None and (offset == 0 or not self.visible.paths)
+
+    def same(self, other: SlotKey | None, threshold: str = "same") -> bool:
+        """Whether ``other`` describes the same drawing (``threshold``: as :meth:`siblings`)."""
         if other is None or self.trace is not other.trace:
             return False
-        return self.variant == other.variant and self.siblings(other)
+        return self.variant == other.variant and self.siblings(other, threshold)
+
+    def reaches(self, other: SlotKey | None) -> bool:
+        """Whether the drawing ``other`` describes shows this one by a switch of visibility: the
+        same, or the same at another score threshold whose bands hold this one's."""
+        return self.same(other, "bands")
 
 
 def slot_key(
@@ -61,10 +80,12 @@ class SlotTable:
         self.shown = 0
 
     def holding(self, key: SlotKey | None) -> int | None:
-        """The slot that holds the drawing ``key`` describes, if any."""
+        """The slot that holds the drawing ``key`` describes, if any: one drawn at its threshold
+        first, else one whose score bands reach it (:meth:`SlotKey.reaches`)."""
         if key is None:
             return None
-        return next((s for s, held in enumerate(self.keys) if key.same(held)), None)
+        exact = next((s for s, held in enumerate(self.keys) if key.same(held)), None)
+        return exact if exact is not None else next((s for s, held in enumerate(self.keys) if key.reaches(held)), None)
 
     def choose(self, key: SlotKey | None, near: set[str], keep: int | None = None) -> int | None:
         """The slot to draw ``key``'s result into, any but ``keep``: an empty one, else one drawn
@@ -74,7 +95,7 @@ class SlotTable:
         empty = [s for s in slots if self.keys[s] is None]
         if empty or key is None:
             return (empty or slots)[0] if slots else None
-        stale = [s for s in slots if not key.siblings(self.keys[s])]
+        stale = [s for s in slots if not key.siblings(self.keys[s], "bands")]
         if stale:
             return stale[0]
         far = [s for s in slots if self.keys[s].variant not in near]
@@ -82,29 +103,35 @@ class SlotTable:
 
 
 class SlotImages:
-    """The view images (camera mosaic, BEV) drawn for what each slot holds, per decoder block, so
-    that showing a slot's result again, or another block of it, resends pictures already drawn:
-    at most ``blocks`` blocks a slot (the least recently used go first), only for the key the
-    slot holds."""
+    """The view images (camera mosaic, BEV) drawn for what each slot holds, per decoder block and
+    score threshold, so that showing a slot's result again, another block of it or another
+    threshold resends pictures already drawn: at most ``blocks`` of them a slot (the least
+    recently used go first), only for the drawing the slot holds (at any threshold)."""
 
-    def __init__(self, blocks: int = 4):
+    def __init__(self, blocks: int = 6):
         self.blocks = blocks
         self._held: dict[int, tuple[SlotKey, OrderedDict]] = {}
 
     def get(self, slot: int | None, key: SlotKey | None, block: int):
-        """The images of ``block`` of ``key``'s drawing in ``slot``, or None."""
+        """The images of ``block`` of ``key``'s drawing (at its threshold) in ``slot``, or None."""
         held = self._held.get(slot)
-        if key is None or held is None or not key.same(held[0]) or block not in held[1]:
+        index = (block, _threshold(key))
+        if key is None or held is None or not key.same(held[0], "any") or index not in held[1]:
             return None
-        held[1].move_to_end(block)
-        return held[1][block]
+        held[1].move_to_end(index)
+        return held[1][index]
 
     def put(self, slot: int, key: SlotKey, block: int, images) -> None:
-        """Keep ``images`` for ``block`` of ``key``'s drawing in ``slot`` (another key's go)."""
+        """Keep ``images`` for ``block`` of ``key``'s drawing in ``slot`` (another drawing's go)."""
         held = self._held.get(slot)
-        if held is None or not key.same(held[0]):
+        if held is None or not key.same(held[0], "any"):
             held = self._held[slot] = (key, OrderedDict())
-        held[1][block] = images
-        held[1].move_to_end(block)
+        index = (block, _threshold(key))
+        held[1][index] = images
+        held[1].move_to_end(index)
         while len(held[1]) > self.blocks:
             held[1].popitem(last=False)
+
+
+def _threshold(key: SlotKey | None) -> float | None:
+    return None if key is None else round(key.options.min_score, 6)

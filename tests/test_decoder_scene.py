@@ -288,3 +288,60 @@ def test_a_staged_result_stays_hidden_until_shown_and_showing_it_only_switches_v
     assert staged.blocks[1]["refs"].points is points  # shown as staged, not drawn again
     assert not any(n.visible for block in nodes._slots[0].blocks for n in block.values())
     assert staged.nodes["rays"].visible == (len(shown[1].rays) > 0)
+
+
+def _spread_scores(result, low: float, high: float):
+    """``result`` with the best predictions of every block (suppressed and raw) scored evenly from
+    ``low`` to ``high``: an untrained decoder scores them all about alike."""
+    import dataclasses
+
+    memo = {}
+    for layer in range(len(result.trace.layers)):
+        for nms in (True, False):
+            pred = dict(result.layer_predictions(layer, nms=nms))
+            pred["scores"] = np.linspace(low, high, len(pred["scores"])).astype(np.float32)
+            memo[(layer, nms)] = pred
+    spread = dataclasses.replace(result)
+    spread.layer_memo = memo
+    return spread
+
+
+def _shown_segments(nodes, block: int) -> np.ndarray:
+    """The predicted boxes' segments the shown slot shows for ``block``, rows sorted ``[S, 6]``."""
+    from inspector.scene_nodes import BAND_LAYERS
+
+    held = nodes._slots[nodes._shown[0]].blocks[block]
+    shown = [held[n].points.reshape(-1, 6) for n in ("pred",) + BAND_LAYERS if held[n].visible]
+    rows = np.concatenate(shown) if shown else np.zeros((0, 6))
+    return rows[np.lexsort(rows.T[::-1])]
+
+
+def test_a_threshold_within_the_score_bands_only_switches_visibility(two_slots):
+    import dataclasses
+
+    from inspector.decoder_scene import prediction_segments
+    from inspector.frame_view import SCORE_BANDS, SCORE_STEP, DrawOptions, result_drawables
+    from inspector.scene_nodes import BAND_LAYERS, Visible
+
+    _, nodes, frame, result = two_slots
+    result = _spread_scores(result, 0.1, 0.6)
+    options, visible = DrawOptions(layer=1, min_score=0.3), Visible()
+    blocks = [result_drawables(frame, result, dataclasses.replace(options, layer=k)) for k in range(2)]
+    nodes.show_result(frame, blocks[1], options, visible, blocks)
+    held = nodes._slots[0].blocks[1]
+    sent = {name: held[name].points for name in ("pred",) + BAND_LAYERS}
+    assert all(nodes._slots[0].wanted[1][name] for name in sent)  # every band holds some
+    for steps in range(-SCORE_BANDS, SCORE_BANDS + 1):
+        drawn = result_drawables(frame, result, dataclasses.replace(options, min_score=0.3 + steps * SCORE_STEP))
+        nodes.show_staged(frame, drawn, visible, 0)
+        pred = drawn.pred
+        expected = prediction_segments(pred["boxes"], pred["classes"], pred["scores"], 0.0)[0].reshape(-1, 6)
+        np.testing.assert_allclose(_shown_segments(nodes, 1), expected[np.lexsort(expected.T[::-1])], atol=1e-4)
+        assert all(held[name].points is points for name, points in sent.items())  # nothing sent again
+    nodes.show_block(0)  # another block shows at the same threshold
+    drawn = result_drawables(frame, result, DrawOptions(layer=0, min_score=0.3 + SCORE_BANDS * SCORE_STEP))
+    expected = prediction_segments(drawn.pred["boxes"], drawn.pred["classes"], drawn.pred["scores"], 0.0)[0]
+    assert len(_shown_segments(nodes, 0)) == len(expected.reshape(-1, 6)) > 0
+    outside = result_drawables(frame, result, dataclasses.replace(options, min_score=0.3 + 3 * SCORE_STEP))
+    with pytest.raises(ValueError, match="outside the score bands of slot 0"):
+        nodes.show_staged(frame, outside, visible, 0)

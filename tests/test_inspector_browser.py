@@ -246,6 +246,38 @@ def test_playback_sends_the_shown_block_alone_and_the_others_follow_once_stopped
             assert view.cameras.mosaic.image is mosaic and view.cameras.bev.image is bev
 
 
+def test_a_threshold_step_only_switches_visibility_and_resends_pictures_drawn_ahead(tiny_log, tmp_path):
+    import dataclasses
+
+    from inspector.frame_view import SCORE_STEP
+
+    zoo = write_small_zoo(tmp_path / "zoo", ("none", "feat"))
+    with inspector_in_chromium([str(tiny_log)], zoo) as (page, view):
+        expect(page.get_by_text(re.compile(r"\+feat, layer 3"))).to_be_visible(timeout=TIMEOUT_MS)
+        # An untrained decoder scores every box below one step: at threshold 0 all of them show,
+        # in the lowest band at or above it; one step up, none.
+        view.model_panel.score_slider.value = 0.0  # as dragging the slider there
+        blocks = len(view.result().trace.layers)
+        wait_until(lambda: view.slots.keys[view.slots.shown].options.min_score == 0.0)
+        wait_until(lambda: not view.scene.missing_blocks(view.slots.shown, blocks))
+        with view.shared.lock:
+            shown, key = view.slots.shown, view.slots.keys[view.slots.shown]
+            up = dataclasses.replace(key, options=dataclasses.replace(key.options, min_score=SCORE_STEP))
+        wait_until(lambda: view.slot_images.get(shown, up, blocks - 1) is not None)  # drawn ahead, not sent
+        with view.shared.lock:
+            band = view.scene._slots[shown].blocks[-1]["pred+0"]
+            assert band.visible and len(view.result().layer_predictions(-1)["scores"]) > 0
+            points = band.points
+            mosaic, bev = view.slot_images.get(shown, up, blocks - 1)
+        _slider_thumb(page, "Score threshold").focus()
+        _slider_thumb(page, "Score threshold").press("ArrowRight")
+        wait_until(lambda: view.state.min_score == SCORE_STEP and view.cameras.bev.image is bev)
+        with view.shared.lock:
+            assert view.slots.shown == shown and view.slots.keys[shown] is key  # not drawn again
+            assert not band.visible and band.points is points
+            assert view.cameras.mosaic.image is mosaic
+
+
 def test_each_tab_has_its_own_view_state(server):
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)

@@ -7,8 +7,8 @@ from inspector.scene_nodes import Visible
 from inspector.scene_slots import SlotImages, SlotKey, SlotTable
 
 
-def _key(trace, variant: str, frame: int = 0, min_score: float = 0.3) -> SlotKey:
-    return SlotKey(trace, variant, None, True, DrawOptions(min_score=min_score), Visible(), (0, frame, None))
+def _key(trace, variant: str, frame: int = 0, min_score: float = 0.3, visible: Visible = Visible()) -> SlotKey:
+    return SlotKey(trace, variant, None, True, DrawOptions(min_score=min_score), visible, (0, frame, None))
 
 
 def test_a_slot_is_found_again_by_its_trace_and_state_not_by_equal_looking_traces():
@@ -17,7 +17,7 @@ def test_a_slot_is_found_again_by_its_trace_and_state_not_by_equal_looking_trace
     table.keys[1] = _key(trace, "feat,loc")
     assert table.holding(_key(trace, "feat,loc")) == 1
     assert table.holding(_key(object(), "feat,loc")) is None  # another run's trace
-    assert table.holding(_key(trace, "feat,loc", min_score=0.5)) is None  # drawn under other options
+    assert table.holding(_key(trace, "feat,loc", min_score=0.5)) is None  # beyond the slot's score bands
     assert table.holding(None) is None
 
 
@@ -41,10 +41,44 @@ def test_view_images_are_kept_per_block_for_the_drawing_a_slot_holds_the_least_u
     images.put(1, key, 5, "block 6")
     assert images.get(1, _key(trace, "feat,loc"), 5) == "block 6"  # an equal key finds them
     assert images.get(1, key, 4) is None and images.get(0, key, 5) is None and images.get(1, None, 5) is None
-    assert images.get(1, _key(trace, "feat,loc", min_score=0.5), 5) is None  # drawn under other options
+    assert images.get(1, _key(trace, "feat,loc", min_score=0.5), 5) is None  # drawn at another threshold
     images.put(1, key, 4, "block 5")
     assert images.get(1, key, 5) == "block 6"  # used: block 5 is now the least recently used
     images.put(1, key, 3, "block 4")
     assert images.get(1, key, 4) is None and images.get(1, key, 5) == "block 6" and images.get(1, key, 3) == "block 4"
     images.put(1, _key(object(), "feat,loc"), 5, "another result")  # the slot holds another drawing now
     assert images.get(1, key, 5) is None and images.get(1, key, 3) is None
+
+
+def test_a_threshold_the_score_bands_show_reaches_the_slot_unless_the_query_paths_follow_it():
+    table = SlotTable(3)
+    trace = object()
+    table.keys[2] = _key(trace, "feat,loc", min_score=0.3)
+    for threshold in (0.2, 0.25, 0.3, 0.35, 0.4):  # two steps (0.05) either side
+        assert table.holding(_key(trace, "feat,loc", min_score=threshold)) == 2, threshold
+    for threshold in (0.15, 0.45, 0.33):  # beyond the bands, or between two steps
+        assert table.holding(_key(trace, "feat,loc", min_score=threshold)) is None, threshold
+    paths = Visible(paths=True)
+    table.keys[2] = _key(trace, "feat,loc", min_score=0.3, visible=paths)
+    assert table.holding(_key(trace, "feat,loc", min_score=0.3, visible=paths)) == 2
+    assert table.holding(_key(trace, "feat,loc", min_score=0.35, visible=paths)) is None
+    # A slot drawn at the threshold itself comes first.
+    table.keys[0] = _key(trace, "feat,loc", min_score=0.35)
+    table.keys[1] = _key(trace, "feat,loc", min_score=0.4)
+    assert table.holding(_key(trace, "feat,loc", min_score=0.4)) == 1
+    # A staged neighbour drawn at the threshold before stays a sibling, not a stale slot.
+    table.keys = [_key(object(), "feat,loc,query"), _key(object(), "feat", min_score=0.3), None]
+    table.keys[2] = _key(object(), "none", frame=3)
+    assert table.choose(_key(object(), "feat,loc", min_score=0.35), near={"feat", "feat,loc"}, keep=0) == 2
+
+
+def test_view_images_are_kept_per_threshold_beside_each_other_for_the_same_drawing():
+    images = SlotImages(blocks=3)
+    trace = object()
+    at = {t: _key(trace, "feat,loc", min_score=t) for t in (0.3, 0.35, 0.75)}
+    for t, key in at.items():
+        images.put(0, key, 5, f"block 6 at {t}")
+    assert [images.get(0, key, 5) for key in at.values()] == ["block 6 at 0.3", "block 6 at 0.35", "block 6 at 0.75"]
+    assert images.get(0, _key(trace, "feat,loc", min_score=0.4), 5) is None
+    images.put(0, _key(object(), "feat,loc", min_score=0.35), 5, "another result")
+    assert images.get(0, at[0.3], 5) is None and images.get(0, at[0.35], 5) is None

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+from inspector.frame_view import SCORE_STEP
 from model.detector.variants import PRIORS, Prior, name_of, prior_names, shown_priors
 from model.detector.variants import label as variant_label
 
@@ -109,7 +110,7 @@ class ModelPanel:
             layers = view.shared.inspection.model(view.state.variant).num_layers
             self.layer_slider = gui.add_slider("Decoder layer", min=1, max=layers, step=1, initial_value=layers)
             self.layer_slider.on_update(lambda _: view.set_layer(int(self.layer_slider.value) - 1))
-            self.score_slider = gui.add_slider("Score threshold", min=0.0, max=1.0, step=0.05, initial_value=0.3)
+            self.score_slider = gui.add_slider("Score threshold", min=0.0, max=1.0, step=SCORE_STEP, initial_value=0.3)
             self.score_slider.on_update(lambda _: view.set_min_score(float(self.score_slider.value)))
             self.nms_box = gui.add_checkbox(
                 "Suppress duplicates",
