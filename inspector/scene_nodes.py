@@ -177,7 +177,8 @@ class SceneNodes:
                     "paths": self._segments(f"{b}/query_paths", _SIZES["paths"]),
                     "selected": self._points(f"{b}/selected_query", _SIZES["selected"]),
                 }
-                | {name: self._segments(f"{b}/predictions/{name}", _SIZES[name]) for name in BAND_LAYERS}
+                # Beside the predictions' node, not under it: a hidden parent hides its children.
+                | {name: self._segments(f"{b}/{name}", _SIZES[name]) for name in BAND_LAYERS}
             )
             slot.wanted.append(dict.fromkeys(PER_BLOCK + BAND_LAYERS, False))
             slot.drawn.append(False)

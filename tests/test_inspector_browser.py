@@ -249,7 +249,7 @@ def test_playback_sends_the_shown_block_alone_and_the_others_follow_once_stopped
 def test_a_threshold_step_only_switches_visibility_and_resends_pictures_drawn_ahead(tiny_log, tmp_path):
     import dataclasses
 
-    from inspector.frame_view import SCORE_STEP
+    from inspector.frame_view import SCORE_STEP, DrawOptions
 
     zoo = write_small_zoo(tmp_path / "zoo", ("none", "feat"))
     with inspector_in_chromium([str(tiny_log)], zoo) as (page, view):
@@ -258,7 +258,7 @@ def test_a_threshold_step_only_switches_visibility_and_resends_pictures_drawn_ah
         # in the lowest band at or above it; one step up, none.
         view.model_panel.score_slider.value = 0.0  # as dragging the slider there
         blocks = len(view.result().trace.layers)
-        wait_until(lambda: view.slots.keys[view.slots.shown].options.min_score == 0.0)
+        wait_until(lambda: getattr(view.slots.keys[view.slots.shown], "options", DrawOptions()).min_score == 0.0)
         wait_until(lambda: not view.scene.missing_blocks(view.slots.shown, blocks))
         with view.shared.lock:
             shown, key = view.slots.shown, view.slots.keys[view.slots.shown]
@@ -269,6 +269,9 @@ def test_a_threshold_step_only_switches_visibility_and_resends_pictures_drawn_ah
             assert band.visible and len(view.result().layer_predictions(-1)["scores"]) > 0
             points = band.points
             mosaic, bev = view.slot_images.get(shown, up, blocks - 1)
+        # The page shows the band too (no predictions above the bands: their node is hidden).
+        shown_in_page = f"() => window.__viserSceneTree.getState()['{band.name}']?.effectiveVisibility ?? null"
+        wait_until(lambda: page.evaluate(shown_in_page) is True)
         _slider_thumb(page, "Score threshold").focus()
         _slider_thumb(page, "Score threshold").press("ArrowRight")
         wait_until(lambda: view.state.min_score == SCORE_STEP and view.cameras.bev.image is bev)
@@ -276,6 +279,7 @@ def test_a_threshold_step_only_switches_visibility_and_resends_pictures_drawn_ah
             assert view.slots.shown == shown and view.slots.keys[shown] is key  # not drawn again
             assert not band.visible and band.points is points
             assert view.cameras.mosaic.image is mosaic
+        wait_until(lambda: page.evaluate(shown_in_page) is False)
 
 
 def test_each_tab_has_its_own_view_state(server):
