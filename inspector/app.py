@@ -349,6 +349,7 @@ class ClientView:
             visible = self.visible()
             staged = 0
             with self.client.atomic():
+                staged += self._reband_shown(frame, compare, overlay, visible)
                 staged += self._fill_shown_blocks(frame, compare, overlay, visible)  # left out while playing
                 for variant in one_toggle_away(self.state.variant, inspection.variants):
                     result = inspection.peek(frame, variant, self.state.what)
@@ -374,6 +375,23 @@ class ClientView:
             return staged > 0
         finally:
             self.shared.lock.release()
+
+    def _reband_shown(self, frame, compare: FrameResult | None, overlay: bool, visible: Visible) -> bool:
+        """Draw the shown slot's score bands again around the threshold shown, when they were drawn
+        around another (a change of threshold within them leaves them where they were), so that a
+        step on from there is a switch of visibility too; whether it did."""
+        shown, held, options = self.slots.shown, self.slots.keys[self.slots.shown], self.options()
+        if held is None or round(held.options.min_score, 6) == round(options.min_score, 6):
+            return False
+        result = self._shown_result(frame, compare, overlay, options, visible)
+        if result is None:
+            return False
+        drawn = result_drawables(frame, result, options, compare if overlay else None)
+        count = len(result.trace.layers)
+        held_blocks = [k for k in range(count) if k not in self.scene.missing_blocks(shown, count)]
+        self.scene.reband(shown, {k: block_drawables(drawn, k, options) for k in held_blocks}, options, visible)
+        self.slots.keys[shown] = self._key(result, compare, overlay, options, visible)
+        return True
 
     def _fill_shown_blocks(self, frame, compare: FrameResult | None, overlay: bool, visible: Visible) -> bool:
         """Draw the blocks the shown slot lacks (a redraw during playback sends the shown block

@@ -316,6 +316,44 @@ class SceneNodes:
             slot.wanted[k] = self._show_block_layers(slot.blocks[k], block, options, visible, False, slot.drawn_at)
             slot.drawn[k] = True
 
+    def reband(self, s: int, blocks: dict[int, ResultDrawables], options: DrawOptions, visible: Visible) -> None:
+        """Draw the score bands of slot ``s`` again around ``options.min_score``, for the blocks
+        ``blocks`` (block -> drawables; the slot's other blocks are left for :meth:`fill_blocks`);
+        the other layers stay as they are. What the slot shows does not change, if it is shown:
+        the predictions at or above the threshold shown. Its nodes' contents move between bands."""
+        slot = self._slots[s]
+        slot.drawn_at = options.min_score
+        shown = s == self._shown[0]
+        for k, nodes in enumerate(slot.blocks):
+            if k in blocks:
+                on = shown and k == self._shown[1] and self._min_score == options.min_score
+                slot.wanted[k] |= self._pred_bands(nodes, blocks[k], options, visible, slot.drawn_at, on)
+            else:
+                slot.drawn[k], slot.wanted[k] = False, dict.fromkeys(slot.wanted[k], False)
+                for node in nodes.values():
+                    node.visible = False
+        if shown:
+            self.show_block(self._shown[1], s)
+
+    def _pred_bands(
+        self, nodes: dict, drawn: ResultDrawables, options: DrawOptions, visible: Visible, drawn_at: float, shown: bool
+    ) -> dict[str, bool]:
+        """A block's predictions into its score bands around ``drawn_at`` and the node above them
+        (visible when ``shown``: those at or above ``drawn_at``); which of them have any."""
+        near = dataclasses.replace(options, layer=drawn.layer, min_score=band_edge(drawn_at, BANDS[0]))
+        banded = shown_predictions(drawn.result, near)
+        scores = banded["scores"]
+        wanted = {}
+        for name, low, high in zip(
+            ("pred",) + BAND_LAYERS, (SCORE_BANDS,) + BANDS, (None,) + tuple(b + 1 for b in BANDS)
+        ):
+            keep = scores >= band_edge(drawn_at, low)
+            if high is not None:
+                keep &= scores < band_edge(drawn_at, high)
+            segments = ds.prediction_segments(banded["boxes"][keep], banded["classes"][keep], scores[keep], 0.0)
+            wanted[name] = self._assign(nodes[name], *segments, visible.pred, shown and low >= 0)
+        return wanted
+
     def _show_block_layers(
         self,
         nodes: dict,
@@ -331,22 +369,11 @@ class SceneNodes:
         (:data:`BAND_LAYERS`; when ``shown``, those at or above it: ``drawn_at`` is the shown threshold
         then)."""
         pred = drawn.pred
-        wanted = {}
         if drawn_at is None:
             segments = ds.prediction_segments(pred["boxes"], pred["classes"], pred["scores"], 0.0)
-            wanted["pred"] = self._assign(nodes["pred"], *segments, visible.pred, shown)
+            wanted = {"pred": self._assign(nodes["pred"], *segments, visible.pred, shown)}
         else:
-            near = dataclasses.replace(options, layer=drawn.layer, min_score=band_edge(drawn_at, BANDS[0]))
-            banded = shown_predictions(drawn.result, near)
-            scores = banded["scores"]
-            for name, low, high in zip(
-                ("pred",) + BAND_LAYERS, (SCORE_BANDS,) + BANDS, (None,) + tuple(b + 1 for b in BANDS)
-            ):
-                keep = scores >= band_edge(drawn_at, low)
-                if high is not None:
-                    keep &= scores < band_edge(drawn_at, high)
-                segments = ds.prediction_segments(banded["boxes"][keep], banded["classes"][keep], scores[keep], 0.0)
-                wanted[name] = self._assign(nodes[name], *segments, visible.pred, shown and low >= 0)
+            wanted = self._pred_bands(nodes, drawn, options, visible, drawn_at, shown)
         wanted["refs"] = self._assign(nodes["refs"], drawn.refs, drawn.ref_colors, visible.refs, shown)
         q = options.query
         selected = [q] if 0 <= q < len(drawn.refs) else []

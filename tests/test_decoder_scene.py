@@ -345,3 +345,18 @@ def test_a_threshold_within_the_score_bands_only_switches_visibility(two_slots):
     outside = result_drawables(frame, result, dataclasses.replace(options, min_score=0.3 + 3 * SCORE_STEP))
     with pytest.raises(ValueError, match="outside the score bands of slot 0"):
         nodes.show_staged(frame, outside, visible, 0)
+    # Drawn again around the threshold shown (0.4), the bands reach two steps either side of it; what shows
+    # does not change, the block left out waits for a fill.
+    at = dataclasses.replace(options, min_score=0.4)
+    nodes.show_staged(frame, result_drawables(frame, result, at), visible, 0)
+    before = _shown_segments(nodes, 1)
+    nodes.reband(0, {1: result_drawables(frame, result, at)}, at, visible)
+    np.testing.assert_array_equal(_shown_segments(nodes, 1), before)
+    assert nodes.missing_blocks(0, 2) == [0]
+    for threshold in (0.3, 0.45, 0.5):
+        drawn = result_drawables(frame, result, dataclasses.replace(options, min_score=threshold))
+        nodes.show_staged(frame, drawn, visible, 0)
+        pred = drawn.pred
+        expected = prediction_segments(pred["boxes"], pred["classes"], pred["scores"], 0.0)[0].reshape(-1, 6)
+        np.testing.assert_allclose(_shown_segments(nodes, 1), expected[np.lexsort(expected.T[::-1])], atol=1e-4)
+    assert not nodes.shows_threshold(0, 0.25) and not nodes.shows_threshold(0, 0.55)

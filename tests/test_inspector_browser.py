@@ -250,6 +250,7 @@ def test_a_threshold_step_only_switches_visibility_and_resends_pictures_drawn_ah
     import dataclasses
 
     from inspector.frame_view import SCORE_STEP, DrawOptions
+    from inspector.scene_nodes import BAND_LAYERS
 
     zoo = write_small_zoo(tmp_path / "zoo", ("none", "feat"))
     with inspector_in_chromium([str(tiny_log)], zoo) as (page, view):
@@ -280,6 +281,12 @@ def test_a_threshold_step_only_switches_visibility_and_resends_pictures_drawn_ah
             assert not band.visible and band.points is points
             assert view.cameras.mosaic.image is mosaic
         wait_until(lambda: page.evaluate(shown_in_page) is False)
+        # Left alone, the tab draws the bands again around the threshold shown, and shows the same.
+        wait_until(lambda: view.slots.keys[shown].options.min_score == SCORE_STEP)
+        with view.shared.lock:
+            assert view.slots.shown == shown
+            assert not any(view.scene._slots[shown].blocks[-1][name].visible for name in BAND_LAYERS)
+        assert not page.evaluate(shown_in_page)
 
 
 def test_each_tab_has_its_own_view_state(server):
