@@ -18,11 +18,25 @@ import json
 from pathlib import Path
 
 import numpy as np
-from browser_latency import PROBE, _click_slider, _press, _settle
+from browser_latency import PROBE, _click_slider, _settle, _wait_shown
 from common import inspector_tab
 
 STARTS = (0.1, 0.5)
 STEPS = 8
+#: How long to wait for a step to show: one whose view images do not change never does.
+TIMEOUT_S = 3.0
+
+
+def _step(page, click) -> float | None:
+    """Do ``click`` and return its latency (ms) as ``bench/browser_latency.py`` measures it."""
+    before = page.evaluate("() => window.__presses.length")
+    click()
+    since = None
+    for _ in range(200):
+        since = page.evaluate(f"() => window.__presses[{before}] ?? null")
+        if since is not None:
+            break
+    return _wait_shown(page, since, TIMEOUT_S) if since is not None else None
 
 
 def main() -> None:
@@ -45,7 +59,7 @@ def main() -> None:
             for _ in range(STEPS):
                 to = round(score.value + score.step, 2)
                 before = page.evaluate("() => window.__sceneMessages.length")
-                ms = _press(page, functools.partial(_click_slider, page, "Score threshold", to, score.min, score.max))
+                ms = _step(page, functools.partial(_click_slider, page, "Score threshold", to, score.min, score.max))
                 messages = page.evaluate("() => window.__sceneMessages.length") - before
                 steps.append({"to": to, "ms": ms, "scene_messages": messages})
                 print(f"{to:>5.2f} {'-' if ms is None else f'{ms:.1f}':>7} {messages:>15}", flush=True)
