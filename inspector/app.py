@@ -305,13 +305,15 @@ class ClientView:
             moved = dataclasses.replace(options, min_score=threshold)
             if 0.0 <= threshold <= 1.0 and self._key(result, compare, overlay, moved, visible).reaches(held):
                 near.append((layer, moved))
-        jobs = []
+        keyed = [(self._key(result, compare, overlay, at, visible), k, at) for k, at in near]
+        missing = [(key, k, at) for key, k, at in keyed if self.slot_images.get(shown, key, k) is None]
+        if not missing:
+            return held, []
         images, bases = self._frame_images(gt=options.gt)
-        for k, at in near:
-            key = self._key(result, compare, overlay, at, visible)
-            if self.slot_images.get(shown, key, k) is None:
-                drawn = result_drawables(frame, result, at, compare if overlay else None)
-                jobs.append((key, k, (frame, images, bases, block_drawables(drawn, k, at), at, compare, overlay)))
+        jobs = []
+        for key, k, at in missing:
+            drawn = result_drawables(frame, result, at, compare if overlay else None)
+            jobs.append((key, k, (frame, images, bases, block_drawables(drawn, k, at), at, compare, overlay)))
         return held, jobs
 
     def _quiet_for(self, seconds: float) -> bool:
