@@ -371,6 +371,7 @@ class ClientView:
                     self.slots.keys[slot] = key
                     images = self._view_images(frame, drawn, options, compare, overlay)
                     self.slot_images.put(slot, key, drawn.layer, images)
+                    result.outcomes(frame, options.min_score, options.nms)  # the panels' counts, kept
                     staged += 1
             if staged:
                 self.client.flush()

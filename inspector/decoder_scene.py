@@ -56,15 +56,16 @@ def source_rays(trace: DecoderTrace, T_ego_cam: np.ndarray) -> tuple[np.ndarray,
     """
     ids = ray_ids(trace.origins)
     initial = trace.initial_reference.numpy()
-    unique = np.unique(ids[ids >= 0])
-    segments = np.zeros((len(unique), 2, 3), np.float32)
-    for r, rid in enumerate(unique):
-        members = np.flatnonzero(ids == rid)
-        centre = T_ego_cam[rid // 100000][:3, 3]
-        far = members[np.argmax(np.linalg.norm(initial[members] - centre, axis=1))]
-        segments[r] = (centre, initial[far])
+    members = np.flatnonzero(ids >= 0)
+    unique, ray = np.unique(ids[members], return_inverse=True)  # each member's ray
+    centres = np.asarray(T_ego_cam)[unique // 100000, :3, 3]  # [R, 3]
+    distance = np.linalg.norm(initial[members] - centres[ray], axis=1)
+    # Per ray, its member farthest from the camera (the first of equals): by ray, then distance.
+    order = np.lexsort((-distance, ray))
+    _, first = np.unique(ray[order], return_index=True)
+    segments = np.stack([centres, initial[members[order[first]]]], axis=1).astype(np.float32)
     colors = np.repeat(ray_color(unique)[:, None], 2, axis=1)
-    return segments, colors, unique
+    return segments.reshape(-1, 2, 3), colors, unique
 
 
 def query_paths(trace: DecoderTrace, queries: np.ndarray, upto: int | None = None) -> tuple[np.ndarray, np.ndarray]:

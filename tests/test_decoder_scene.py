@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
+import torch
 
 from inspector.bev import BEV_RANGE, BEV_SIZE, bev_layers, bev_pixels, draw_bev
 from inspector.camera_views import CameraLayers, camera_layers, draw_camera, project_box_edges
@@ -18,6 +21,7 @@ from inspector.decoder_scene import (
 )
 from model.data.log import read_log
 from model.detector.inspection import Inspection, WhatIf
+from model.detector.queries import FROM_LIDAR, FROM_RAY, QueryOrigins
 from model.geometry import project_ego_points
 from model.priors.oracle import OracleKnobs
 from tests.conftest import write_small_zoo
@@ -62,6 +66,37 @@ def test_source_rays_start_at_the_camera_and_pass_through_the_box_centroid(run):
     np.testing.assert_allclose(uv, np.tile([(x0 + x1) / 2, (y0 + y1) / 2], (len(uv), 1)), atol=1e-3)
     np.testing.assert_allclose(np.diff(np.sort(depth)), 5.0, atol=1e-3)
     assert (colors[0] == query_colors(trace.origins)[ray_ids(trace.origins) == 0][0]).all()
+
+
+def test_source_rays_end_at_each_rays_farthest_reference_over_many_rays():
+    """Several cameras and detections, queries of a ray interleaved with others and in no order
+    of depth: each ray still runs from its camera to its farthest initial reference point."""
+    rng = np.random.default_rng(3)
+    q = 90
+    kind = np.where(rng.random(q) < 0.8, FROM_RAY, FROM_LIDAR)
+    camera, detection = rng.integers(0, 4, q), rng.integers(0, 5, q)
+    camera[kind != FROM_RAY] = -1
+    initial = rng.normal(0, 20, (q, 3)).astype(np.float32)
+    initial[7] = initial[8]  # two members at the same distance: the first is taken
+    camera[8], detection[8], kind[7:9] = camera[7], detection[7], FROM_RAY
+    T = np.tile(np.eye(4), (4, 1, 1))
+    T[:, :3, 3] = rng.normal(0, 2, (4, 3))
+    origins = QueryOrigins(
+        torch.as_tensor(kind), torch.as_tensor(camera), torch.as_tensor(detection),
+        torch.zeros(q, dtype=torch.long), torch.full((q,), -1, dtype=torch.long),
+    )  # fmt: skip
+    trace = SimpleNamespace(origins=origins, initial_reference=torch.as_tensor(initial))
+    segments, colors, ids = source_rays(trace, T)
+    every = ray_ids(origins)
+    assert ids.tolist() == sorted(set(every[every >= 0].tolist())) and len(ids) > 10
+    for segment, rid in zip(segments, ids):
+        members = np.flatnonzero(every == rid)
+        centre = T[rid // 100000][:3, 3]
+        far = members[np.argmax(np.linalg.norm(initial[members] - centre, axis=1))]
+        np.testing.assert_allclose(segment, [centre, initial[far]], atol=1e-6)
+    assert (colors[:, 0] == colors[:, 1]).all() and len(colors) == len(ids)
+    empty = SimpleNamespace(origins=QueryOrigins.learned(4), initial_reference=torch.zeros(4, 3))
+    assert [a.shape for a in source_rays(empty, T)] == [(0, 2, 3), (0, 2, 3), (0,)]
 
 
 def test_query_paths_run_from_the_first_reference_to_the_predicted_centre(run):

@@ -80,6 +80,22 @@ def test_peeking_hands_out_a_cached_result_and_computes_nothing(inspection, tiny
     assert inspection.peek(frame, "feat,loc", WhatIf(blank_depth=True)) is None  # another what-if
 
 
+def test_a_results_outcomes_are_computed_once_per_frame_and_threshold(inspection, tiny_log):
+    frames = read_log(tiny_log).frames
+    result = inspection.run(frames[0], "feat,loc")
+    first = result.outcomes(frames[0], 0.3)
+    p = result.predictions
+    expected = frame_outcomes(p["boxes"], p["scores"], p["classes"], frames[0].boxes, frames[0].classes, 0.3)
+    assert all(np.array_equal(first[k], expected[k]) for k in expected)
+    assert result.outcomes(frames[0], 0.3) is first  # a redraw asks again
+    assert inspection.run(frames[0], "feat,loc").outcomes(frames[0], 0.3) is first  # a cache hit shares them
+    with pytest.raises(ValueError, match="read-only"):
+        first["pred_match"][:] = 0
+    assert result.outcomes(frames[0], 0.0) is not first and result.outcomes(frames[0], 0.3, nms=False) is not first
+    other = result.outcomes(frames[1], 0.3)  # another frame's ground truth: computed for it
+    assert len(other["gt_match"]) == len(frames[1].boxes)
+
+
 def test_query_matches_are_the_training_matcher(inspection, tiny_log):
     frame = read_log(tiny_log).frames[0]
     result = inspection.run(frame, "none")

@@ -230,8 +230,9 @@ class FrameResult:
     match_cost: np.ndarray
     decoder_ms: float
     cached: bool = field(default=False)
-    #: (block, nms) -> :meth:`layer_predictions` of this trace (a copy made with another trace
-    #: starts empty; the copies a cache hit hands out share it).
+    #: What is derived from this trace, computed once: (block, nms) -> :meth:`layer_predictions`,
+    #: and :meth:`outcomes` per frame and threshold (a copy made with another trace starts empty;
+    #: the copies a cache hit hands out share it).
     layer_memo: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def layer_predictions(self, layer: int, nms: bool = True) -> dict[str, np.ndarray]:
@@ -252,9 +253,16 @@ class FrameResult:
 
     def outcomes(self, frame: Frame, min_score: float, nms: bool = True) -> dict[str, np.ndarray]:
         """True and false positives and misses at BEV IoU 0.1 (:func:`frame_outcomes`) of the
-        predictions, or without ``nms`` of the last block's raw best pairs."""
-        p = self.predictions if nms else self.layer_predictions(-1, nms=False)
-        return frame_outcomes(p["boxes"], p["scores"], p["classes"], frame.boxes, frame.classes, min_score)
+        predictions, or without ``nms`` of the last block's raw best pairs; computed once per
+        result, frame and threshold (a tab asks again at every redraw), as read-only arrays."""
+        key = ("outcomes", str(frame.log_dir), frame.index, float(min_score), nms)
+        if key not in self.layer_memo:
+            p = self.predictions if nms else self.layer_predictions(-1, nms=False)
+            found = frame_outcomes(p["boxes"], p["scores"], p["classes"], frame.boxes, frame.classes, min_score)
+            for array in found.values():
+                array.flags.writeable = False  # shared by every later call
+            self.layer_memo[key] = found
+        return self.layer_memo[key]
 
 
 @dataclass
