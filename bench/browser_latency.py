@@ -21,9 +21,9 @@ the new one; a change of visibility shows in the first (docs/performance.md). Me
 - a frame step to a frame not seen before (*next ▶*),
 - a what-if edit (*Blank the depth map*, on and off);
 
-then playback (*Play*) at 2 and 10 FPS over 30 frames: frames shown per second in the page and
-frames dropped to keep time (the server's count); and, with ``--long-log``, the server's RSS after
-playing a 200-frame log twice at 10 FPS.
+then playback (*Play*) at 2 and 10 FPS over 30 frames: frames shown per second in the page,
+and the server's counts of frames dropped to keep time and of frames drawn and sent per second;
+and, with ``--long-log``, the server's RSS after playing a 200-frame log twice at 10 FPS.
 
 usage: python bench/browser_latency.py [--log LOG] [--rounds N] [--long-log LOG] [--json OUT]
 """
@@ -193,6 +193,8 @@ def _play(page, view, fps: int, frames: int) -> dict:
         "frames_shown": playback.shown - shown,
         "dropped": playback.dropped - dropped,
         "shown_per_s_page": len(pictures) / seconds if seconds > 0 else float("nan"),
+        # The frames the server drew and sent a second: where it exceeds the page's, the page is the bound.
+        "sent_per_s_server": (playback.shown - shown) / seconds if seconds > 0 else float("nan"),
         "seconds": seconds,
     }
 
@@ -280,9 +282,12 @@ def main() -> None:
         budget = f"{r['budget_ms']:.0f}" if r["budget_ms"] else "-"
         server = f"{r['server_p50_ms']:>11.1f}"
         print(f"{name:<18} {r['p50_ms']:>8.1f} {r['p95_ms']:>8.1f} {budget:>8} {r['presses']:>8} {server}")
-    print(f"{'play':<18} {'asked':>8} {'shown/s':>8} {'dropped':>8} {'frames':>8}")
+    print(f"{'play':<18} {'asked':>8} {'shown/s':>8} {'dropped':>8} {'frames':>8} {'server sent/s':>14}")
     for r in playback:
-        print(f"{'':<18} {r['fps_asked']:>8} {r['shown_per_s_page']:>8.2f} {r['dropped']:>8} {r['frames_shown']:>8}")
+        print(
+            f"{'':<18} {r['fps_asked']:>8} {r['shown_per_s_page']:>8.2f} {r['dropped']:>8} {r['frames_shown']:>8} "
+            f"{r['sent_per_s_server']:>14.2f}"
+        )
     if memory:
         rss = memory["rss_mb_after_two_plays"]
         print(f"server RSS after playing a {memory['frames']}-frame log twice: {rss:.0f} MB")

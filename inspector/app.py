@@ -306,7 +306,7 @@ class ClientView:
             if 0.0 <= threshold <= 1.0 and self._key(result, compare, overlay, moved, visible).reaches(held):
                 near.append((layer, moved))
         keyed = [(self._key(result, compare, overlay, at, visible), k, at) for k, at in near]
-        missing = [(key, k, at) for key, k, at in keyed if self.slot_images.get(shown, key, k) is None]
+        missing = [(key, k, at) for key, k, at in keyed if not self.slot_images.holds(shown, key, k)]
         if not missing:
             return held, []
         images, bases = self._frame_images(gt=options.gt)

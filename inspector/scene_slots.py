@@ -113,13 +113,24 @@ class SlotImages:
         self._held: dict[int, tuple[SlotKey, OrderedDict]] = {}
 
     def get(self, slot: int | None, key: SlotKey | None, block: int):
-        """The images of ``block`` of ``key``'s drawing (at its threshold) in ``slot``, or None."""
-        held = self._held.get(slot)
+        """The images of ``block`` of ``key``'s drawing (at its threshold) in ``slot``, or None;
+        they become the most recently used."""
+        kept = self._kept(slot, key)
         index = (block, _threshold(key))
-        if key is None or held is None or not key.same(held[0], "any") or index not in held[1]:
+        if kept is None or index not in kept:
             return None
-        held[1].move_to_end(index)
-        return held[1][index]
+        kept.move_to_end(index)
+        return kept[index]
+
+    def holds(self, slot: int | None, key: SlotKey | None, block: int) -> bool:
+        """Whether :meth:`get` would find the images, leaving the order of use as it is (a check
+        for what to draw ahead must not keep old pictures from going first)."""
+        kept = self._kept(slot, key)
+        return kept is not None and (block, _threshold(key)) in kept
+
+    def _kept(self, slot: int | None, key: SlotKey | None) -> OrderedDict | None:
+        held = self._held.get(slot)
+        return None if key is None or held is None or not key.same(held[0], "any") else held[1]
 
     def put(self, slot: int, key: SlotKey, block: int, images) -> None:
         """Keep ``images`` for ``block`` of ``key``'s drawing in ``slot`` (another drawing's go)."""

@@ -50,6 +50,17 @@ def test_view_images_are_kept_per_block_for_the_drawing_a_slot_holds_the_least_u
     assert images.get(1, key, 5) is None and images.get(1, key, 3) is None
 
 
+def test_checking_for_view_images_leaves_their_order_of_use_alone():
+    images = SlotImages(blocks=2)
+    key = _key(object(), "feat,loc")
+    images.put(1, key, 4, "block 5")
+    images.put(1, key, 5, "block 6")
+    assert images.holds(1, key, 4) and not images.holds(1, key, 3) and not images.holds(0, key, 4)
+    assert not images.holds(1, None, 4) and not images.holds(1, _key(object(), "feat,loc"), 4)
+    images.put(1, key, 3, "block 4")  # block 5 was only checked for: still the least recently used
+    assert images.get(1, key, 4) is None and images.get(1, key, 5) == "block 6"
+
+
 def test_a_threshold_the_score_bands_show_reaches_the_slot_unless_the_query_paths_follow_it():
     table = SlotTable(3)
     trace = object()
