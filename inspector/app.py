@@ -28,7 +28,7 @@ from inspector.frame_view import SCORE_STEP, DrawOptions, block_drawables, camer
 from inspector.memory import MemoryReturner
 from inspector.panels import compare_summary, variant_label
 from inspector.prefetch import Prefetcher
-from inspector.scene import frame_summary
+from inspector.scene import frame_summary, frustum_image
 from inspector.scene_nodes import SceneNodes, Visible
 from inspector.scene_slots import SlotImages, SlotKey, SlotTable, slot_key
 from inspector.tabs.camera_panel import CameraPanel
@@ -436,18 +436,25 @@ class ClientView:
         full = self.state.query >= 0 and variant == self.state.variant
         return self.shared.inspection.run(frame, variant, self.state.what, full=full)
 
-    def _frame_images(self, gt: bool = False) -> tuple[list[np.ndarray], list[np.ndarray]]:
-        """The camera images of the current frame and their labelled, scaled view tiles, with
-        ``gt`` the ground truth drawn on them (each read or drawn once per frame)."""
+    def _camera_images(self) -> dict:
+        """The current frame's camera images (``images``) and their frustum pictures
+        (``frustum``: :func:`frustum_image`), read and scaled once per frame; the view tiles drawn
+        from them are kept beside them (:meth:`_frame_images`)."""
         key = (self.state.log, self.state.frame)
         if self._images is None or self._images[0] != key:
             frame = self.log.frames[self.state.frame]
             images = [frame.image(c.name) for c in self.log.rig.cameras]
-            self._images = (key, {"images": images})
-        cached = self._images[1]
+            self._images = (key, {"images": images, "frustum": [frustum_image(img) for img in images]})
+        return self._images[1]
+
+    def _frame_images(self, gt: bool = False) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """The camera images of the current frame and their labelled, scaled view tiles, with
+        ``gt`` the ground truth drawn on them (each read or drawn once per frame)."""
+        cached = self._camera_images()
         name = "gt tiles" if gt else "tiles"
         if name not in cached:
-            cached[name] = camera_tiles(self.log.frames[self.state.frame], cached["images"], gt=gt)
+            frame = self.log.frames[self.state.frame]
+            cached[name] = camera_tiles(frame, cached["images"], gt=gt, scaled=cached["frustum"])
         return cached["images"], cached[name]
 
     def visible(self) -> Visible:
@@ -466,7 +473,7 @@ class ClientView:
         with self.shared.lock:
             frame = self.log.frames[self.state.frame]
             with self.client.atomic():
-                self.scene.show_frame(frame, self._frame_images()[0], self.visible())
+                self.scene.show_frame(frame, self._camera_images()["frustum"], self.visible())
                 self.playback.info.content = frame_summary(
                     self.state.frame, len(self.log) - 1, frame.index, frame.timestamp, frame.classes
                 )

@@ -121,8 +121,11 @@ def _draw_segments(
 
 def camera_tile(image: np.ndarray, label: str, tile_width: int = 320) -> np.ndarray:
     """The camera image scaled to ``tile_width`` pixels wide, labelled: the base of a view."""
-    scale = tile_width / image.shape[1]
-    tile = cv2.resize(image, (tile_width, round(image.shape[0] * scale)), interpolation=cv2.INTER_AREA)
+    if image.shape[1] == tile_width:  # scaled already
+        tile = image.copy()
+    else:
+        scale = tile_width / image.shape[1]
+        tile = cv2.resize(image, (tile_width, round(image.shape[0] * scale)), interpolation=cv2.INTER_AREA)
     cv2.putText(tile, label, (4, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.4, LABEL_COLOR, 1, cv2.LINE_AA)
     return tile
 

@@ -127,11 +127,21 @@ def block_drawables(drawn: ResultDrawables, layer: int, options: DrawOptions) ->
 
 
 def camera_tiles(
-    frame: Frame, images: list[np.ndarray], tile_width: int = TILE_WIDTH, gt: bool = False
+    frame: Frame,
+    images: list[np.ndarray],
+    tile_width: int = TILE_WIDTH,
+    gt: bool = False,
+    scaled: list[np.ndarray] | None = None,
 ) -> list[np.ndarray]:
     """The labelled, scaled base tile of each camera (rig order), with ``gt`` the frame's ground
-    truth drawn on it already (:func:`camera_views` then leaves it out); cache them per frame."""
-    tiles = [camera_tile(img, c.name, tile_width) for img, c in zip(images, frame.rig.cameras)]
+    truth drawn on it already (:func:`camera_views` then leaves it out); cache them per frame.
+    ``scaled``: the same images made smaller already (the frustums' pictures), scaled from
+    instead of ``images`` where they are ``tile_width`` wide, so that a frame is resized once."""
+    sources = [
+        s if s is not None and s.shape[1] == tile_width else img
+        for img, s in zip(images, scaled or [None] * len(images))
+    ]
+    tiles = [camera_tile(src, c.name, tile_width) for src, c in zip(sources, frame.rig.cameras)]
     if not gt:
         return tiles
     none, colours = np.zeros((0, 7)), np.zeros((0, 3), np.uint8)

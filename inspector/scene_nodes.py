@@ -213,7 +213,8 @@ class SceneNodes:
         return 0 <= slot < len(self._slots) and band_offset(self._slots[slot].drawn_at, min_score) is not None
 
     def show_frame(self, frame: Frame, images: list[np.ndarray], visible: Visible) -> None:
-        """What depends on the frame alone and no drawing toggle of the model's: frustum images, lidar."""
+        """What depends on the frame alone and no drawing toggle of the model's: frustum images
+        (``images``: the camera images, or their :func:`frustum_image` pictures), lidar."""
         for frustum, image in zip(self.frustums, images):
             frustum.image = frustum_image(image) if visible.images else None
         points = frame.lidar() if visible.lidar else None

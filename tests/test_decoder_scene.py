@@ -232,6 +232,31 @@ def test_ground_truth_drawn_once_on_the_tiles_gives_the_same_views(run):
     )
 
 
+def test_tiles_scaled_from_the_frustum_pictures_are_the_tiles_and_resize_nothing_again(run, monkeypatch):
+    import cv2
+
+    from inspector.frame_view import camera_tiles
+    from inspector.scene import frustum_image
+
+    frame, _ = run
+    images = [frame.image(c.name) for c in frame.rig.cameras]
+    width = min(img.shape[1] for img in images) // 2
+    scaled = [frustum_image(img, max_width=width) for img in images]
+    resizes = []
+    resize = cv2.resize
+    monkeypatch.setattr(cv2, "resize", lambda *a, **k: (resizes.append(1), resize(*a, **k))[1])
+    for gt in (False, True):
+        resizes.clear()
+        again = camera_tiles(frame, images, width, gt=gt, scaled=scaled)
+        assert not resizes
+        for a, b in zip(again, camera_tiles(frame, images, width, gt=gt)):
+            assert np.array_equal(a, b)
+        assert len(resizes) == len(images)  # without them, each tile is scaled from its image
+    resizes.clear()
+    other = camera_tiles(frame, images, width + 8, scaled=scaled)  # another width: from the images
+    assert [t.shape[1] for t in other] == [width + 8] * len(images) and len(resizes) == len(images)
+
+
 @pytest.fixture
 def two_slots(run):
     """``(server, nodes, frame, result)``: a viser server whose scene has two result slots, and the
