@@ -73,7 +73,9 @@ class ResidualBlock(nn.Module):
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return F.relu(self.conv2(self.conv1(x)) + self.skip(x))
+        out = self.conv2(self.conv1(x))
+        out += self.skip(x)  # in place: no new tensor per block (autograd keeps the BN's input, not this)
+        return F.relu_(out)
 
 
 class MultiTaskBackbone(nn.Module):
