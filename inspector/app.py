@@ -195,6 +195,15 @@ class ClientView:
         jobs = [(self.log.frames[i], v) for i in frames for v in variants]
         self.shared.prefetch.request(self.client.client_id, jobs, self.state.what)
 
+    def ready(self, position: int) -> bool:
+        """Whether the frame at ``position`` (in the log) can be shown without computing: its
+        results under the shown and the compared variant and the what-ifs are cached."""
+        if self.shared.inspection is None or not self.state.variant:
+            return True
+        frame = self.log.frames[position]
+        variants = [v for v in (self.state.variant, self.state.compare) if v]
+        return all(self.shared.inspection.peek(frame, v, self.state.what) is not None for v in variants)
+
     def set_log_by_name(self, name: str) -> None:
         """Only the logs the server was started with can be opened: a name from the browser is
         looked up among them, never used as a path."""

@@ -58,9 +58,13 @@ class _View:
         self.shared = type("Shared", (), {"logs": [self.log], "names": ["log"]})()
         self.state = type("State", (), {"frame": 0})()
         self.asked: list[list[int]] = []
+        self.prepared: set[int] | None = None  # the frames whose results are cached; None: all
 
     def prefetch(self, frames):
         self.asked.append(frames)
+
+    def ready(self, position: int) -> bool:
+        return self.prepared is None or position in self.prepared
 
 
 def _playback(view: _View) -> Playback:
@@ -85,7 +89,7 @@ def test_playback_shows_the_frame_the_clock_is_at_and_counts_the_skipped_ones():
     assert view.state.frame == 1 and playback.dropped == 0
     playback.tick(0.45)  # 3.5 periods later: frame 4, two skipped to keep time
     assert view.state.frame == 4 and playback.dropped == 2 and playback.shown == 2
-    assert view.asked[-1] == [(4 + 3 * k) % 7 for k in (1, 2, 3)]  # ahead at the stride shown
+    assert view.asked[-1] == [5, 6, 0]  # the frames after the clock's
     playback.tick(0.9)  # round the end of the log: wraps, and keeps counting
     assert view.state.frame == 9 % 7 and playback.shown == 3 and playback.dropped == 6
     playback.fps.value = 2  # a new rate restarts the clock from where it is
@@ -97,6 +101,24 @@ def test_playback_shows_the_frame_the_clock_is_at_and_counts_the_skipped_ones():
     playback.playing.value = False
     playback.tick(5.0)
     assert view.state.frame == 3
+
+
+def test_playback_shows_the_newest_prepared_frame_and_waits_for_one_only_so_long():
+    view = _View(frames=20)
+    playback = _playback(view)
+    playback.playing.value, playback.fps.value = True, 10
+    view.prepared = set()
+    playback.tick(0.0)
+    playback.tick(0.1)  # frame 1 is due but not prepared: the tab waits for the worker
+    assert view.state.frame == 0 and playback.shown == 0 and view.asked[-1] == [2, 3, 4]
+    view.prepared = {1, 2}
+    playback.tick(0.35)  # the clock is at 3: the newest prepared up to it, one skipped
+    assert view.state.frame == 2 and playback.shown == 1 and playback.dropped == 1
+    assert view.asked[-1] == [4, 5, 6]  # past the clock's frame, not past the one shown
+    playback.tick(0.75)  # 5 frames behind, none prepared: still within half a second
+    assert view.state.frame == 2
+    playback.tick(0.85)  # 6 behind: the clock's frame, drawn by the tab itself
+    assert view.state.frame == 8 and playback.shown == 2 and playback.dropped == 6
 
 
 @pytest.fixture(scope="module")

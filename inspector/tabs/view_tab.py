@@ -25,6 +25,9 @@ LAYERS = {
     "images": "Images on frustums",
 }
 FRAME_LAYERS = ("lidar", "images")
+#: While playing, how far (seconds of frames) the shown frame may lag the clock while the frames
+#: past it are still being prepared, before the tab draws the clock's frame itself.
+MAX_LAG_S = 0.5
 
 
 class Playback:
@@ -59,28 +62,40 @@ class Playback:
     def tick(self, now: float) -> None:
         """While playing, show the frame the wall clock is at (``fps`` from where play started):
         when drawing cannot keep up, frames are skipped (counted in ``dropped``) rather than
-        playback falling behind; the frames ahead are prepared in the background."""
+        playback falling behind. The frames past the clock's are prepared in the background, and
+        the newest of those up to the clock's that is ready is shown: while none is, the tab waits
+        for them, up to :data:`MAX_LAG_S` behind the clock, rather than compute one beside the
+        worker (which would then prepare frames no longer shown)."""
         if not self.playing.value:
             self._clock = None
             return
         fps = float(self.fps.value)
         if self._clock is None or self._clock[1] != fps:
             self._clock, self._advanced = (now, fps), 0
-            self.view.prefetch(self._ahead(1))
+            self.view.prefetch(self._ahead(0))
             return
         behind = int((now - self._clock[0]) * fps) - self._advanced
         if behind < 1:
             return
-        self._advanced += behind
-        self.dropped += behind - 1
-        self.shown += 1
-        self.step(behind)
-        self.view.prefetch(self._ahead(behind))
-
-    def _ahead(self, stride: int) -> list[int]:
-        """The positions of the next frames playback will show, ``stride`` apart."""
         n = len(self.view.log)
-        return [(self.view.state.frame + k * stride) % n for k in range(1, 4)]
+        ready = [k for k in range(behind, 0, -1) if self.view.ready((self.view.state.frame + k) % n)]
+        if ready:
+            step = ready[0]
+        elif behind > max(1, int(fps * MAX_LAG_S)):
+            step = behind  # nothing prepared in time: the clock's frame, drawn here
+        else:
+            self.view.prefetch(self._ahead(behind))
+            return
+        self._advanced += step
+        self.dropped += step - 1
+        self.shown += 1
+        self.step(step)
+        self.view.prefetch(self._ahead(behind - step))
+
+    def _ahead(self, lag: int) -> list[int]:
+        """The positions of the three frames after the clock's, which is ``lag`` past the shown one."""
+        n = len(self.view.log)
+        return [(self.view.state.frame + lag + k) % n for k in range(1, 4)]
 
 
 class ModelPanel:
