@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 import platform
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -86,10 +87,41 @@ def this_machine(device: str = "cpu", processes: int = 1) -> dict:
     return entry
 
 
+#: How often the heartbeat thread looks at the clock, and how late a beat must come to count as
+#: time the process did not run (stopped by ``SIGSTOP`` or Ctrl-Z): a sleeping thread of a busy
+#: process wakes within milliseconds.
+HEARTBEAT_S = 0.5
+STOPPED_AFTER_S = 2.0
+_real_monotonic = time.monotonic  # the heartbeat's own clock, whatever a caller does to time.monotonic
+_stopped = {"seconds": 0.0, "thread": None}
+_stopped_lock = threading.Lock()
+
+
+def stopped_seconds() -> float:
+    """Seconds this process has not run since the first call (stopped, then continued), as a
+    heartbeat thread sees them: beats late by more than :data:`STOPPED_AFTER_S`."""
+    with _stopped_lock:
+        if _stopped["thread"] is None:
+            _stopped["thread"] = threading.Thread(target=_heartbeat, name="priorlens-heartbeat", daemon=True)
+            _stopped["thread"].start()
+        return _stopped["seconds"]
+
+
+def _heartbeat() -> None:
+    while True:
+        start = _real_monotonic()
+        time.sleep(HEARTBEAT_S)
+        late = _real_monotonic() - start - HEARTBEAT_S
+        if late > STOPPED_AFTER_S:
+            with _stopped_lock:
+                _stopped["seconds"] += late
+
+
 class TrainingClock:
     """How long a run has trained, summed over its resumes: ``history["seconds"]`` of wall time
     (what went into the checkpoints: the steps after the last one an interruption loses are not
-    counted, they are trained again), and ``history["machines"]``, each machine it ran on once
+    counted, they are trained again; nor is the time the process was stopped,
+    :func:`stopped_seconds`), and ``history["machines"]``, each machine it ran on once
     (:func:`this_machine`). Values a resumed history holds that are not of these types start over."""
 
     def __init__(self, history: dict, device: str = "cpu", processes: int = 1):
@@ -103,11 +135,11 @@ class TrainingClock:
             machines.append(here)
         history["machines"] = machines
         self.history = history
-        self._since = time.monotonic()
+        self._since, self._stopped = time.monotonic(), stopped_seconds()
 
     def lap(self) -> None:
-        """Add the time since the last lap (or the start) to ``history["seconds"]``: call it right
-        before the history is written."""
-        now = time.monotonic()
-        self.history["seconds"] += now - self._since
-        self._since = now
+        """Add the time since the last lap (or the start) to ``history["seconds"]``, less the time
+        the process was stopped meanwhile: call it right before the history is written."""
+        now, stopped = time.monotonic(), stopped_seconds()
+        self.history["seconds"] += max(0.0, now - self._since - (stopped - self._stopped))
+        self._since, self._stopped = now, stopped

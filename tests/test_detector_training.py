@@ -4,8 +4,13 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import socket
+import subprocess
+import sys
+import time
 from dataclasses import asdict
+from pathlib import Path
 
 import pytest
 import torch
@@ -283,6 +288,35 @@ def test_spare_radii_take_the_suppression_radii_by_default_and_refuse_a_wrong_co
     for bad in ("2.0", "2,0,1", "2,-1", "x,1", "2,,"):
         with pytest.raises(ValueError, match="expected 2 comma-separated metres"):
             spare_radii(bad, 2, (2.0, 0.7))
+
+
+@pytest.mark.skipif(not hasattr(signal, "SIGSTOP"), reason="needs SIGSTOP")
+def test_a_runs_clock_leaves_out_the_time_its_process_was_stopped():
+    """A training stopped (Ctrl-Z, SIGSTOP) for three seconds of four and then continued counts
+    about one second: the stop is not training time."""
+    code = (
+        "import time\n"
+        "from model.training_state import TrainingClock\n"
+        "history = {}\n"
+        "clock = TrainingClock(history)\n"
+        "print('ready', flush=True)\n"
+        "time.sleep(4.0)\n"
+        "clock.lap()\n"
+        "print(history['seconds'], flush=True)\n"
+    )
+    repo = Path(__file__).resolve().parents[1]
+    child = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True, cwd=repo)
+    try:
+        assert child.stdout.readline().strip() == "ready"
+        time.sleep(0.5)
+        os.kill(child.pid, signal.SIGSTOP)
+        time.sleep(3.0)
+        os.kill(child.pid, signal.SIGCONT)
+        out, _ = child.communicate(timeout=30)
+    finally:
+        child.kill()
+    seconds = float(out.strip())
+    assert 0.5 < seconds < 2.0, seconds  # about 4 s of wall time, 3 of them stopped
 
 
 def test_a_runs_clock_sums_its_resumes_and_names_each_machine_once(monkeypatch):
