@@ -137,11 +137,11 @@ def camera_tiles(
     truth drawn on it already (:func:`camera_views` then leaves it out); cache them per frame.
     ``scaled``: the same images made smaller already (the frustums' pictures), scaled from
     instead of ``images`` where they are ``tile_width`` wide, so that a frame is resized once."""
-    sources = [
-        s if s is not None and s.shape[1] == tile_width else img
-        for img, s in zip(images, scaled or [None] * len(images))
-    ]
-    tiles = [camera_tile(src, c.name, tile_width) for src, c in zip(sources, frame.rig.cameras)]
+    if scaled is not None:
+        images_or_scaled = [s if s.shape[1] == tile_width else img for img, s in zip(images, scaled)]
+    else:
+        images_or_scaled = images
+    tiles = [camera_tile(src, c.name, tile_width) for src, c in zip(images_or_scaled, frame.rig.cameras)]
     if not gt:
         return tiles
     none, colours = np.zeros((0, 7)), np.zeros((0, 3), np.uint8)
