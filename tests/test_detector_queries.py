@@ -56,6 +56,49 @@ def test_weighted_feature_sampling_agrees_with_a_brute_force_loop():
         assert np.allclose(out[q].numpy(), expected, atol=1e-5)
 
 
+def _dense_weighted_samples(features, uv, weights, image_size):
+    """Every camera sampled for every query, weighted and summed over the cameras level by level."""
+    import torch.nn.functional as F
+
+    b, n, q = uv.shape[:3]
+    grid = normalise_pixels(uv, image_size).reshape(b * n, q, 1, 2)
+    total = None
+    for level, feat in enumerate(features):
+        s = F.grid_sample(feat.reshape(b * n, *feat.shape[-3:]), grid, align_corners=False)
+        s = s.reshape(b, n, feat.shape[-3], q)
+        part = (s * weights[..., level].transpose(1, 2)[:, :, None, :]).sum(1)
+        total = part if total is None else total + part
+    return total.transpose(1, 2)
+
+
+def test_sampling_only_the_weighted_projections_is_the_dense_sum_bit_for_bit_and_its_gradients_within_rounding():
+    torch.manual_seed(1)
+    K, _, T_cam_ego, size = _rig(3)  # the third camera looks the first's way: points seen twice
+    b, q = 3, 60
+    features = [torch.randn(b, 3, 7, size[0] // s, size[1] // s, requires_grad=True) for s in (8, 16, 32)]
+    points = torch.randn(b, q, 3) * torch.tensor([8.0, 8.0, 1.0]) + torch.tensor([0.0, 0.0, 1.0])
+    uv, depth = project_points(points, K.expand(b, -1, -1, -1), T_cam_ego.expand(b, -1, -1, -1))
+    mask = visible(uv, depth, size)  # (b, n, q)
+    mask[1] = False  # a frame that sees none of its points
+    logits = torch.randn(b, q, 3, 3, requires_grad=True)
+    weights = torch.sigmoid(logits) * mask.transpose(1, 2)[..., None]
+    seen = mask.sum(1)
+    assert (seen[0] == 0).any() and (seen[0] == 1).any() and (seen[0] == 2).any()
+
+    sparse = weighted_samples(features, uv, weights, size)
+    dense = _dense_weighted_samples(features, uv, weights, size)
+    assert sparse.shape == (b, q, 7) and torch.equal(sparse, dense)
+    assert torch.equal(sparse[1], torch.zeros(q, 7))
+    upstream = torch.randn(b, q, 7)
+    grads = [
+        torch.autograd.grad((out * upstream).sum(), [logits, *features], retain_graph=True) for out in (sparse, dense)
+    ]
+    for g_sparse, g_dense in zip(*grads):
+        assert torch.allclose(g_sparse, g_dense, rtol=0, atol=1e-6)
+    none = weighted_samples(features, uv, torch.zeros_like(weights), size)
+    assert torch.equal(none, torch.zeros(b, q, 7))
+
+
 def test_projection_agrees_with_model_geometry():
     from model.geometry import project_ego_points
 

@@ -50,9 +50,14 @@ def weighted_samples(
     features: list[torch.Tensor], uv: torch.Tensor, weights: torch.Tensor, image_size: tuple[int, int]
 ) -> torch.Tensor:
     """The sum over cameras and levels of each projection's bilinear sample times its weight:
-    what the cross-attention reads of the images. The samples are summed level by level in
-    ``grid_sample``'s own layout: gathering all ``[B, Q, N_cam, L, C]`` of them first cost two
-    copies of that size, 5 % of a training step.
+    what the cross-attention reads of the images.
+
+    Only the projections with a weight are sampled: a reference point is seen by one or two of
+    the cameras, so sampling every camera for every query read about five times as many
+    features as count. Each camera's seen points are sampled in one padded grid, the samples
+    summed camera by camera into the query's row for each level and the levels added after:
+    the sum a dense ``(samples * weights).sum(cameras)`` makes, bit for bit, since the terms left
+    out are zeros.
 
     ``features``: per level ``[B, N_cam, C, h_l, w_l]``; ``uv`` [B, N_cam, Q, 2] pixels;
     ``weights`` [B, Q, N_cam, L], zero where a projection must not count (samples outside the
@@ -60,12 +65,22 @@ def weighted_samples(
     ``[B, Q, C]``.
     """
     b, n, q = uv.shape[:3]
-    grid = normalise_pixels(uv, image_size).reshape(b * n, q, 1, 2)  # (b * n, q, 1, 2)
+    c = features[0].shape[-3]
+    seen = (weights != 0).any(-1).transpose(1, 2).reshape(b * n, q)  # (b * n, q)
+    image, query = seen.nonzero(as_tuple=True)  # camera by camera, each in query order
+    if not len(image):
+        return uv.new_zeros(b, q, c)
+    counts = torch.bincount(image, minlength=b * n)
+    slot = torch.arange(len(image), device=uv.device) - (torch.cumsum(counts, 0) - counts)[image]
+    grid = uv.new_full((b * n, int(counts.max()), 1, 2), -2.0)  # padding: outside, never read back
+    grid[image, slot, 0] = normalise_pixels(uv.reshape(b * n, q, 2)[image, query], image_size)
+    rows = (image // n) * q + query  # each seen projection's query, (b, q) flattened
+    pair_weights = weights.transpose(1, 2).reshape(b * n, q, -1)[image, query]  # (k, l)
     total = None
     for level, feat in enumerate(features):
         flat = feat.reshape(b * n, *feat.shape[-3:])  # (b * n, c, h, w)
         s = F.grid_sample(flat, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
-        s = s.reshape(b, n, feat.shape[-3], q)  # (b, n, c, q)
-        part = (s * weights[..., level].transpose(1, 2)[:, :, None, :]).sum(1)  # (b, c, q)
+        picked = s[image, :, slot, 0] * pair_weights[:, level, None]  # (k, c)
+        part = uv.new_zeros(b * q, c).index_add_(0, rows, picked)
         total = part if total is None else total + part
-    return total.transpose(1, 2)
+    return total.reshape(b, q, c)
