@@ -31,6 +31,20 @@ def test_backbone_outputs_have_the_documented_shapes():
     assert priors.depth.min() >= 0 and priors.depth.max() <= 1 and len(priors.detections) == 2
 
 
+def test_the_backbone_normalises_in_place_only_tensors_it_made():
+    torch.manual_seed(0)
+    model = MultiTaskBackbone(SMALL).eval()
+    as_bytes = torch.randint(0, 255, (2, 3, 64, 96), dtype=torch.uint8)
+    images = as_bytes.float() / 255.0
+    kept_bytes, kept_images = as_bytes.clone(), images.clone()
+    from_bytes, from_floats = backbone_priors(model, as_bytes), backbone_priors(model, images)
+    with torch.no_grad():
+        model(images)
+    assert torch.equal(as_bytes, kept_bytes) and torch.equal(images, kept_images)  # the caller's, untouched
+    for a, b in zip(from_bytes.features + [from_bytes.depth], from_floats.features + [from_floats.depth]):
+        assert torch.equal(a, b)
+
+
 def test_the_inference_copy_folds_the_batch_norms_and_answers_as_the_trained_model():
     torch.manual_seed(0)
     model = MultiTaskBackbone(SMALL)

@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from model.classes import HUMAN, VEHICLE
-from model.priors.heatmap import decode_detections, draw_gaussian, encode_targets, gaussian_radius
+from model.priors.heatmap import decode_detections, draw_gaussian, encode_targets, gaussian_radius, neighbourhood_max
 
 H, W, S = 96, 160, 4
 
@@ -104,3 +104,17 @@ def test_decoded_boxes_are_clipped_to_the_image():
     size, offset = torch.full((1, 2, 24, 40), 20.0), torch.zeros(1, 2, 24, 40)
     (det,) = decode_detections(logits, size, offset, stride=S, threshold=0.5, image_size=(H, W))
     assert det.boxes.tolist() == [[-0.5, -0.5, 11.5, 11.5]]
+
+
+def test_the_neighbourhood_maximum_is_max_pooling_exactly_with_ties_edges_and_infinities():
+    torch.manual_seed(0)
+    maps = torch.rand(3, 2, 9, 13)
+    maps[0, 0, 4, 4:7] = 0.99  # a plateau: every cell of it is a peak of its neighbours
+    maps[1, 1, 0, 0] = float("inf")  # at a corner
+    maps[2, 0] = 0.0  # a flat map
+    maps[2, 1, :, 5] = -float("inf")
+    expected = torch.nn.functional.max_pool2d(maps, 3, stride=1, padding=1)
+    assert torch.equal(neighbourhood_max(maps), expected)
+    assert torch.equal(neighbourhood_max(maps[0, 0]), expected[0, 0])  # any leading dimensions
+    one = torch.tensor([[[[0.5]]]])
+    assert torch.equal(neighbourhood_max(one), one)

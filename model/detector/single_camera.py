@@ -34,7 +34,7 @@ from model.detector.metrics3d import bev_iou
 from model.detector.queries import FROM_PIXEL, QueryOrigins
 from model.errors import UserError
 from model.geometry import box_corners, wrap_yaw
-from model.priors.heatmap import draw_gaussian, gaussian_radius
+from model.priors.heatmap import draw_gaussian, gaussian_radius, neighbourhood_max
 from model.priors.interface import PriorOutputs
 from model.priors.losses import centernet_focal_loss, masked_l1
 
@@ -143,7 +143,7 @@ def decode_cameras(maps: dict, cameras: dict, image_size: tuple[int, int], confi
     heat = maps["heatmap"].sigmoid()
     n, c, h, w = heat.shape
     s = config.stride
-    peaks = heat * (heat == F.max_pool2d(heat, 3, stride=1, padding=1))
+    peaks = heat * (heat == neighbourhood_max(heat))
     scores, flat = peaks.flatten(1).topk(min(config.per_camera, c * h * w), dim=1)  # (n, k)
     classes, cell = flat // (h * w), flat % (h * w)
     reg = maps["regression"].flatten(2).gather(2, cell[:, None].expand(-1, len(REGRESSION), -1))  # (n, 8, k)

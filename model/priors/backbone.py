@@ -121,7 +121,9 @@ class MultiTaskBackbone(nn.Module):
 
     def pyramid(self, images: torch.Tensor) -> list[torch.Tensor]:
         """FPN levels at strides 4, 8, 16, 32: ``[B, fpn_channels, H / s, W / s]`` each."""
-        x = self.stem((images - self.pixel_mean) / self.pixel_std)
+        # In place where a new tensor is already made: a fresh image-sized tensor per operation cost
+        # the inference CNN 6 to 20 % of its time (docs/performance.md), for the same values.
+        x = self.stem((images - self.pixel_mean).div_(self.pixel_std))
         levels = []
         for stage in self.stages:
             x = stage(x)

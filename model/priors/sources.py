@@ -49,8 +49,9 @@ def _autocast(precision: str):
 
 
 def _stored(t: torch.Tensor) -> torch.Tensor:
-    """Float32, in the default (contiguous) order: what the priors keep of a head's output."""
-    return t.float().contiguous()
+    """Float32, in the default (contiguous) order: what the priors keep of a head's output (one
+    copy, where ``float().contiguous()`` made two of a channels-last bfloat16 map)."""
+    return t.to(torch.float32, memory_format=torch.contiguous_format)
 
 
 def backbone_priors(
@@ -65,7 +66,7 @@ def backbone_priors(
     ``precision`` ``bfloat16`` the CNN runs under bfloat16 autocast; the priors are float32 either
     way."""
     if images.dtype == torch.uint8:
-        images = images.float() / 255.0
+        images = images.float().div_(255.0)  # a new tensor: uint8 in
     with torch.no_grad(), _autocast(precision):
         out = model(images)
     # A model from for_inference answers in channels-last order; the priors are stored and sliced.
@@ -103,6 +104,6 @@ class BackboneSource:
     def features(self, images: torch.Tensor) -> list[torch.Tensor]:
         """Only the decoder's image features (the oracle pairs them with ground-truth priors)."""
         if images.dtype == torch.uint8:
-            images = images.float() / 255.0
+            images = images.float().div_(255.0)  # a new tensor: uint8 in
         with torch.no_grad(), _autocast(self.precision):
             return [_stored(f) for f in self.model.features(images)]
