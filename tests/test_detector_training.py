@@ -20,7 +20,7 @@ import torch.nn.functional as F
 from model.checkpoint import CheckpointError, checkpoint_paths
 from model.data.log import read_log
 from model.detector.box_coding import decode_boxes
-from model.detector.decoder import DetectorConfig, FrameInputs, PriorConfig, PriorDETR3D, camera_tensors
+from model.detector.decoder import DetectorConfig, FrameInputs, PriorConfig, PriorDETR3D, camera_tensors, self_attention
 from model.detector.losses import SetCriterion
 from model.detector.training import DetectorTrainConfig, frame_targets, load_detector, train_detector
 from model.priors.interface import FEATURE_STRIDES
@@ -345,3 +345,25 @@ def test_a_runs_clock_sums_its_resumes_and_names_each_machine_once(monkeypatch):
     assert trained_on({}) == ("-", "-")  # a checkpoint from before the clock
     assert ts.TrainingClock({"seconds": float("inf")}).history["seconds"] == 0.0
     assert trained_on({"seconds": 7200.0, "seconds_partial": True})[0] == ">= 2.00"  # a stage after one
+
+
+def test_the_decoders_self_attention_is_the_torch_modules_bit_for_bit_with_padding_and_gradients():
+    torch.manual_seed(0)
+    attn = torch.nn.MultiheadAttention(32, 4, batch_first=True)
+    for b, q, padded in ((1, 50, False), (3, 40, True)):
+        x, values = torch.randn(b, q, 32, requires_grad=True), torch.randn(b, q, 32)
+        padding = None
+        if padded:
+            padding = torch.zeros(b, q, dtype=torch.bool)
+            padding[1, 25:] = padding[2, 3:] = True
+        ours = self_attention(attn, x, values, padding)
+        theirs = attn(x, x, values, key_padding_mask=padding, need_weights=False)[0]
+        assert torch.equal(ours, theirs)
+        upstream = torch.randn_like(ours)
+        g_ours = torch.autograd.grad((ours * upstream).sum(), [x, attn.in_proj_weight], retain_graph=True)
+        g_theirs = torch.autograd.grad((theirs * upstream).sum(), [x, attn.in_proj_weight])
+        for a, c in zip(g_ours, g_theirs):
+            assert torch.allclose(a, c, rtol=0, atol=1e-5)
+    attn.eval()
+    x = torch.randn(2, 30, 32)
+    assert torch.equal(self_attention(attn, x, x, None), attn(x, x, x, need_weights=False)[0])

@@ -228,6 +228,31 @@ class CrossAttention(nn.Module):
         return out, extra
 
 
+def self_attention(
+    attn: nn.MultiheadAttention, x: torch.Tensor, values: torch.Tensor, padding: torch.Tensor | None
+) -> torch.Tensor:
+    """``attn`` (batch first) over the queries ``x`` [B, Q, D] as queries and keys and ``values``
+    [B, Q, D], padded slots (``padding`` [B, Q], None: none) never attended to: what
+    ``attn(x, x, values, key_padding_mask=padding, need_weights=False)`` answers, bit for bit, with
+    its weights, in the fused attention kernel, without the transposed copies its sequence-first
+    layout makes of every input and of the output (5 % of a training step)."""
+    b, q, d = x.shape
+    heads = attn.num_heads
+    w_q, w_k, w_v = attn.in_proj_weight.chunk(3)
+    b_q, b_k, b_v = attn.in_proj_bias.chunk(3)
+    split = (b, q, heads, d // heads)
+    queries = F.linear(x, w_q, b_q).view(split).transpose(1, 2)  # (b, heads, q, d / heads)
+    keys = F.linear(x, w_k, b_k).view(split).transpose(1, 2)
+    vals = F.linear(values, w_v, b_v).view(split).transpose(1, 2)
+    mask = None
+    if padding is not None:
+        mask = torch.zeros(padding.shape, dtype=x.dtype, device=x.device).masked_fill_(padding, -torch.inf)
+        mask = mask[:, None, None, :]  # (b, 1, 1, q): every head, every query
+    dropout = attn.dropout if attn.training else 0.0
+    out = F.scaled_dot_product_attention(queries, keys, vals, attn_mask=mask, dropout_p=dropout)
+    return F.linear(out.transpose(1, 2).reshape(b, q, d), attn.out_proj.weight, attn.out_proj.bias)
+
+
 class DecoderLayer(nn.Module):
     def __init__(self, config: DetectorConfig, in_channels: int):
         super().__init__()
@@ -246,9 +271,7 @@ class DecoderLayer(nn.Module):
     def forward(self, q, q_pos, padding, ref_norm, ref, features, cameras, image_size, trace=False):
         """``q``, ``q_pos`` [B, Q, D]; ``padding`` [B, Q] true for the padded query slots (None
         when there are none); the rest as :class:`CrossAttention`."""
-        x = q + q_pos
-        # need_weights=False takes the fused attention kernel; padded slots are never attended to.
-        attended = self.self_attn(x, x, q, key_padding_mask=padding, need_weights=False)[0]
+        attended = self_attention(self.self_attn, q + q_pos, q, padding)
         q = self.norms[0](q + self.dropout(attended))
         attended, extra = self.cross_attn(q, ref_norm, ref, features, cameras, image_size, trace)
         q = self.norms[1](q + attended)
