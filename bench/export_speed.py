@@ -3,9 +3,12 @@
 (DESIGN.md) is at least 10 frames/s to .rrd with inference on the CPU.
 
 The backbone runs in the precision ``priorlens export`` takes by default (``auto``: bfloat16 on
-CPUs with AMX), or ``--backbone-precision``.
+CPUs with AMX), or ``--backbone-precision``; the frames are computed in forked worker processes, as
+``priorlens export`` computes them, or on threads (``--frames-on threads``, as the inspector's
+Export tab does).
 
 usage: python bench/export_speed.py [--log LOG] [--checkpoints DIR] [--variant V] [--formats rrd,viser,mp4]
+                                    [--frames-on processes|threads]
 """
 
 from __future__ import annotations
@@ -38,15 +41,22 @@ def main() -> None:
     ap.add_argument("--variant", default="feat,loc,query")
     ap.add_argument("--formats", default="rrd,viser,mp4")
     ap.add_argument("--backbone-precision", default="auto", choices=PRECISIONS)
+    ap.add_argument("--frames-on", default="processes", choices=("processes", "threads"))
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
     log = read_log(a.log)
     rows = {}
     precision = resolve_precision(a.backbone_precision)
-    print(f"export of {a.log} ({len(log)} frames), variant {a.variant}, backbone ({precision}) and decoder per frame")
+    print(
+        f"export of {a.log} ({len(log)} frames), variant {a.variant}, backbone ({precision}) and decoder per frame,"
+        f" frames computed on {a.frames_on}"
+    )
     print(f"{'format':<7} {'frames/s':>9} {'KB/frame':>9}  budget")
     for fmt in a.formats.split(","):
-        inspection = Inspection(Path(a.checkpoints) / "backbone", a.checkpoints, precision=precision)  # nothing cached
+        processes = a.frames_on == "processes"
+        backbone = Path(a.checkpoints) / "backbone"
+        # A new inspection per format: nothing cached.
+        inspection = Inspection(backbone, a.checkpoints, precision=precision, frame_processes=processes)
         inspection.model(a.variant)  # loading the weights is not export time
         with tempfile.TemporaryDirectory() as tmp:
             start = time.perf_counter()

@@ -192,16 +192,18 @@ def test_the_export_runs_the_backbone_in_the_precision_asked_for(tiny_log, zoo, 
 def test_an_export_of_several_variants_runs_each_frames_backbone_once(tiny_log, zoo, tmp_path, monkeypatch, fmt):
     import model.detector.inspection as inspection
 
-    calls, real = [], inspection.BackboneSource
+    real, calls = inspection.BackboneSource, tmp_path / "calls"
 
     class Counted(real):
         def __call__(self, frame):
-            calls.append(frame.index)
+            with open(calls, "a") as f:  # the frames may be computed in worker processes
+                f.write(f"{frame.index}\n")
             return super().__call__(frame)
 
     monkeypatch.setattr(inspection, "BackboneSource", Counted)
     # Fewer frames than the log holds: a pass per variant would run the first frames' backbone again.
     monkeypatch.setattr(inspection, "PRIOR_FRAMES", 2)
     assert _export(tiny_log, zoo, fmt, tmp_path / "out", "--variants", "none;feat,loc,query") == 0
-    assert sorted(calls) == sorted(f.index for f in read_log(tiny_log).frames)
+    ran = sorted(int(line) for line in calls.read_text().split())
+    assert ran == sorted(f.index for f in read_log(tiny_log).frames)
     assert len(list((tmp_path / "out").glob(f"*.{fmt}"))) == 2

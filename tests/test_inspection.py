@@ -248,3 +248,74 @@ def test_each_blocks_predictions_are_chosen_once_per_result_as_the_last_blocks_a
     assert len(raw["scores"]) >= len(result.predictions["scores"])
     hit = inspection.run(frame, "feat,loc,query")
     assert hit.cached and hit.layer_predictions(0) is result.layer_predictions(0)  # a hit shares them
+
+
+FORKED_CHECK = """
+import multiprocessing, sys
+import numpy as np, torch
+from model.data.log import read_log
+from model.detector.inspection import Inspection
+from model.errors import UserError
+
+log_dir, broken_dir, zoo = sys.argv[1:4]
+variants = ["none", "feat,loc,query"]
+runs = {}
+for processes in (False, True):
+    ins = Inspection(zoo + "/backbone", zoo, frame_processes=processes)
+    frames = read_log(log_dir).frames
+    runs[processes] = [(r, len(multiprocessing.active_children())) for r in ins.ahead(frames, variants, layers=True)]
+assert all(children == 0 for _, children in runs[False])
+assert all(children == 2 for _, children in runs[True]), [c for _, c in runs[True]]
+assert not multiprocessing.active_children()  # the workers are gone once the frames are
+for ((f_t, on_threads), _), ((f_p, in_processes), _) in zip(runs[False], runs[True]):
+    assert f_t.index == f_p.index and set(on_threads) == set(in_processes) == set(variants)
+    for v in variants:
+        t, p = on_threads[v], in_processes[v]
+        assert p.priors.features == [] and len(t.priors.features) > 0
+        for a, b in zip(t.priors.detections, p.priors.detections):
+            assert torch.equal(a.boxes, b.boxes) and torch.equal(a.scores, b.scores)
+        assert torch.equal(t.priors.semantic, p.priors.semantic) and torch.equal(t.priors.depth, p.priors.depth)
+        for a, b in zip(t.trace.layers, p.trace.layers):
+            assert all(torch.equal(getattr(a, k), getattr(b, k)) for k in ("scores", "boxes", "reference"))
+        assert all(np.array_equal(t.predictions[k], p.predictions[k]) for k in t.predictions)
+        assert np.array_equal(t.match_gt, p.match_gt)
+        assert sorted(t.layer_memo) == sorted(p.layer_memo) == [(k, True) for k in range(len(p.trace.layers))]
+        for key in t.layer_memo:
+            assert all(np.array_equal(t.layer_memo[key][k], p.layer_memo[key][k]) for k in t.layer_memo[key])
+ins = Inspection(zoo + "/backbone", zoo, frame_processes=True)
+for _ in ins.ahead(read_log(log_dir).frames, variants):
+    break  # left early: the pending frames are cancelled and the workers stop
+assert not multiprocessing.active_children()
+try:
+    list(ins.ahead(read_log(broken_dir).frames, variants))
+except UserError as e:
+    assert "not a JPEG" in str(e) and broken_dir in str(e), e
+else:
+    raise AssertionError("a broken image in a worker was not reported")
+print("forked workers: the same results")
+"""
+
+
+def test_frames_computed_in_forked_workers_are_the_threads_results_bit_for_bit(tmp_path):
+    """Run in a fresh interpreter: this one may hold other tests' threads, and with threads
+    running the inspection computes on threads instead (``frame_processes``)."""
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from tests.conftest import write_tiny_log
+
+    log = write_tiny_log(tmp_path / "tiny", frames=4)
+    broken = tmp_path / "broken"
+    shutil.copytree(log, broken)
+    frame = read_log(broken).frames[2]
+    (broken / frame.image_files[frame.rig.camera_names[0]]).write_bytes(b"not a jpeg")
+    zoo = write_small_zoo(tmp_path / "zoo", ("none", "feat,loc,query"))
+    repo = Path(__file__).resolve().parents[1]
+    done = subprocess.run(
+        [sys.executable, "-c", FORKED_CHECK, str(log), str(broken), str(zoo)],
+        cwd=repo, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "forked workers: the same results" in done.stdout

@@ -47,7 +47,10 @@ def run_export(a: argparse.Namespace) -> int:
     found = list(available(a.checkpoints)) if Path(a.checkpoints).is_dir() else []
     variants = _variants(a.variants, found)
     backbone = a.backbone or Path(a.checkpoints) / "backbone"
-    inspection = Inspection(backbone, a.checkpoints, precision=a.backbone_precision) if variants else None
+    # This process runs nothing else while it exports: its frames may be computed in forked workers.
+    inspection = (
+        Inspection(backbone, a.checkpoints, precision=a.backbone_precision, frame_processes=True) if variants else None
+    )
     out = Path(a.out)
     if out.exists() and not out.is_dir():
         raise UserError(f"--out: {out} exists and is not a folder")
@@ -56,6 +59,7 @@ def run_export(a: argparse.Namespace) -> int:
         raise UserError(f"--out: {existing[0]} exists; pass --force to overwrite")
     frames = sum(len(log) for log in logs) * max(1, len(variants) if a.format != "rrd" else 1)
     exporter = {"rrd": export_rrd, "viser": export_viser, "mp4": export_mp4, "web": export_web}[a.format]
+    tqdm.monitor_interval = 0  # no monitor thread: the frames may be computed in forked workers
     with tqdm(total=frames, unit="frame", desc=f"export {a.format}") as bar:
         written = exporter(logs, inspection, variants, out, progress=lambda: bar.update(1))
     for path in written:

@@ -10,12 +10,15 @@ post-processed, matched to the ground truth and scored for the frame.
 from __future__ import annotations
 
 import dataclasses
+import multiprocessing
 import os
+import pickle
+import signal
 import sys
 import threading
 import time
 from collections import OrderedDict, deque
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -142,6 +145,30 @@ def _one_thread_per_op():
             if _threads_users[0] == 0:
                 torch.set_num_threads(_threads_users[1])
                 sys.setswitchinterval(_threads_users[2])
+
+
+#: Whether this system forks worker processes (``Inspection(frame_processes=True)``): Linux. Elsewhere
+#: the frames are computed on threads.
+FORKS = sys.platform.startswith("linux")
+#: What a forked worker computes from: (inspection, frames, variants, layers), set before the fork.
+_FORKED: tuple | None = None
+
+
+def _forked_start() -> None:
+    torch.set_num_threads(1)  # one core a worker, as the threads of Inspection.ahead
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle: it stops the workers
+
+
+def _forked_frame(i: int) -> bytes:
+    """In a worker: the results of frame ``i`` of the export, pickled for the parent (our own
+    objects, from process to process; never a file), their priors without the image features."""
+    inspection, frames, variants, layers = _FORKED
+    results = {v: inspection.run(frames[i], v, remember=False) for v in variants}
+    for result in results.values():
+        for k in range(len(result.trace.layers) if layers else 0):
+            result.layer_predictions(k)
+        result.priors = dataclasses.replace(result.priors, features=[])
+    return pickle.dumps(results, protocol=pickle.HIGHEST_PROTOCOL)
 
 
 @dataclass(frozen=True)
@@ -311,11 +338,16 @@ class Inspection:
         detectors: dict[str, Detector] | None = None,
         cache_bytes: int = CACHE_BYTES,
         precision: str = "float32",
+        frame_processes: bool = False,
     ):
         """``checkpoints``: a folder of shipped decoders or variant -> checkpoint; ``detectors``:
         further detectors by name (any :class:`Detector`), shown after the decoder variants;
         ``cache_bytes``: the memory budget of the two caches together (:data:`CACHE_BYTES`);
-        ``precision``: the backbone's arithmetic (``model.priors.sources.PRECISIONS``)."""
+        ``precision``: the backbone's arithmetic (``model.priors.sources.PRECISIONS``);
+        ``frame_processes``: :meth:`ahead` computes its frames in forked worker processes instead
+        of threads, where the system forks (:data:`FORKS`) and this process runs no other thread
+        then (as ``priorlens export``): a child inherits every lock another thread holds at the
+        fork, and a server's threads (the inspector's) may hold torch's. Elsewhere, threads."""
         if cache_bytes < 1:
             raise ValueError(f"cache_bytes: expected a positive number of bytes, got {cache_bytes}")
         self.source = BackboneSource(backbone, precision=precision)
@@ -329,6 +361,7 @@ class Inspection:
         self._matcher = HungarianMatcher()
         self._lock = threading.RLock()  # the caches, the models and the oracle's knobs
         self._computing: dict = {}  # key -> threading.Event, set when that computation ends
+        self.frame_processes = frame_processes
 
     @property
     def variants(self) -> list[str]:
@@ -412,11 +445,20 @@ class Inspection:
         restored afterwards): the work is split across frames instead of within operations, which
         pays for these small networks (an export's frames per second, docs/performance.md), and
         torch leaves Python's lock while it computes; the threads hand that lock over sooner
-        meanwhile (:data:`FRAMES_SWITCH_INTERVAL_S`)."""
+        meanwhile (:data:`FRAMES_SWITCH_INTERVAL_S`).
+
+        With ``frame_processes`` (the constructor), ``workers`` forked processes of one torch
+        thread each compute the frames instead, and this process only receives them: the same
+        results, bit for bit, but for their priors, which come without the image features (what
+        only the decoder reads). No Python lock is shared then (docs/performance.md)."""
         cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
         # Every frame in flight (the one being yielded and 2 * workers + 1 ahead) keeps its priors
         # in the LRU, so that each frame's backbone runs once for all the variants.
         workers = max(1, min(workers or cores or 1, (PRIOR_FRAMES - 2) // 2))
+        # Forked only with no other thread (whose locks a child would inherit) and no export forked already.
+        if self.frame_processes and FORKS and threading.active_count() == 1 and _FORKED is None:
+            yield from self._ahead_forked(frames, variants, workers, layers)
+            return
 
         def compute(frame: Frame) -> dict[str, FrameResult]:
             results = {v: self.run(frame, v, remember=False) for v in variants}
@@ -442,6 +484,33 @@ class Inspection:
             finally:
                 for _, job in pending:
                     job.cancel()
+
+    def _ahead_forked(self, frames: list[Frame], variants: list[str], workers: int, layers: bool):
+        """:meth:`ahead` in forked worker processes (its docstring)."""
+        global _FORKED
+        for variant in variants:
+            self.model(variant)  # loaded here once, for every worker
+        _FORKED = (self, frames, variants, layers)  # what the workers inherit
+        pool = None
+        pending: deque = deque()
+        try:
+            fork = multiprocessing.get_context("fork")
+            pool = ProcessPoolExecutor(workers, mp_context=fork, initializer=_forked_start)
+            upcoming = iter(range(len(frames)))
+            for i in upcoming:
+                pending.append((i, pool.submit(_forked_frame, i)))
+                if len(pending) > 2 * workers:
+                    break
+            while pending:
+                i, job = pending.popleft()
+                for more in upcoming:
+                    pending.append((more, pool.submit(_forked_frame, more)))
+                    break
+                yield frames[i], pickle.loads(job.result())
+        finally:
+            if pool is not None:
+                pool.shutdown(wait=True, cancel_futures=True)
+            _FORKED = None
 
     def priors(self, frame: Frame, what: WhatIf = WhatIf()) -> PriorOutputs:
         """The priors the decoder sees for ``frame`` under ``what``."""
