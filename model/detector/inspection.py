@@ -147,6 +147,28 @@ def _one_thread_per_op():
                 sys.setswitchinterval(_threads_users[2])
 
 
+def _in_order(submit, items, most: int):
+    """``(item, its result)`` for ``items`` in order, where ``submit(item)`` starts the work and
+    returns its future: at most ``most`` are started ahead of the one waited for, and those not
+    yet running are cancelled when the caller stops early."""
+    pending: deque = deque()
+    upcoming = iter(items)
+    try:
+        for item in upcoming:
+            pending.append((item, submit(item)))
+            if len(pending) >= most:
+                break
+        while pending:
+            item, job = pending.popleft()
+            for more in upcoming:
+                pending.append((more, submit(more)))
+                break
+            yield item, job.result()
+    finally:
+        for _, job in pending:
+            job.cancel()
+
+
 #: Whether this system forks worker processes (``Inspection(frame_processes=True)``): Linux. Elsewhere
 #: the frames are computed on threads.
 FORKS = sys.platform.startswith("linux")
@@ -468,22 +490,7 @@ class Inspection:
             return results
 
         with _one_thread_per_op(), ThreadPoolExecutor(workers, thread_name_prefix="priorlens-ahead") as pool:
-            pending: deque = deque()
-            upcoming = iter(frames)
-            try:
-                for frame in upcoming:
-                    pending.append((frame, pool.submit(compute, frame)))
-                    if len(pending) > 2 * workers:
-                        break
-                while pending:
-                    frame, job = pending.popleft()
-                    for more in upcoming:
-                        pending.append((more, pool.submit(compute, more)))
-                        break
-                    yield frame, job.result()
-            finally:
-                for _, job in pending:
-                    job.cancel()
+            yield from _in_order(lambda frame: pool.submit(compute, frame), frames, 2 * workers + 1)
 
     def _ahead_forked(self, frames: list[Frame], variants: list[str], workers: int, layers: bool):
         """:meth:`ahead` in forked worker processes (its docstring)."""
@@ -492,21 +499,11 @@ class Inspection:
             self.model(variant)  # loaded here once, for every worker
         _FORKED = (self, frames, variants, layers)  # what the workers inherit
         pool = None
-        pending: deque = deque()
         try:
             fork = multiprocessing.get_context("fork")
             pool = ProcessPoolExecutor(workers, mp_context=fork, initializer=_forked_start)
-            upcoming = iter(range(len(frames)))
-            for i in upcoming:
-                pending.append((i, pool.submit(_forked_frame, i)))
-                if len(pending) > 2 * workers:
-                    break
-            while pending:
-                i, job = pending.popleft()
-                for more in upcoming:
-                    pending.append((more, pool.submit(_forked_frame, more)))
-                    break
-                yield frames[i], pickle.loads(job.result())
+            for i, results in _in_order(lambda i: pool.submit(_forked_frame, i), range(len(frames)), 2 * workers + 1):
+                yield frames[i], pickle.loads(results)
         finally:
             if pool is not None:
                 pool.shutdown(wait=True, cancel_futures=True)
