@@ -77,8 +77,9 @@ def test_sampling_only_the_weighted_projections_is_the_dense_sum_bit_for_bit_and
     b, q = 3, 60
     features = [torch.randn(b, 3, 7, size[0] // s, size[1] // s, requires_grad=True) for s in (8, 16, 32)]
     points = torch.randn(b, q, 3) * torch.tensor([8.0, 8.0, 1.0]) + torch.tensor([0.0, 0.0, 1.0])
+    points.requires_grad_()  # learned reference points: the gradient reaches them through the pixels
     uv, depth = project_points(points, K.expand(b, -1, -1, -1), T_cam_ego.expand(b, -1, -1, -1))
-    mask = visible(uv, depth, size)  # (b, n, q)
+    mask = visible(uv.detach(), depth.detach(), size)  # (b, n, q)
     mask[1] = False  # a frame that sees none of its points
     logits = torch.randn(b, q, 3, 3, requires_grad=True)
     weights = torch.sigmoid(logits) * mask.transpose(1, 2)[..., None]
@@ -91,7 +92,8 @@ def test_sampling_only_the_weighted_projections_is_the_dense_sum_bit_for_bit_and
     assert torch.equal(sparse[1], torch.zeros(q, 7))
     upstream = torch.randn(b, q, 7)
     grads = [
-        torch.autograd.grad((out * upstream).sum(), [logits, *features], retain_graph=True) for out in (sparse, dense)
+        torch.autograd.grad((out * upstream).sum(), [logits, points, *features], retain_graph=True)
+        for out in (sparse, dense)
     ]
     for g_sparse, g_dense in zip(*grads):
         assert torch.allclose(g_sparse, g_dense, rtol=0, atol=1e-6)
