@@ -65,7 +65,7 @@ def source_rays(trace: DecoderTrace, T_ego_cam: np.ndarray) -> tuple[np.ndarray,
     _, first = np.unique(ray[order], return_index=True)
     segments = np.stack([centres, initial[members[order[first]]]], axis=1).astype(np.float32)
     colors = np.repeat(ray_color(unique)[:, None], 2, axis=1)
-    return segments.reshape(-1, 2, 3), colors, unique
+    return segments, colors, unique
 
 
 def query_paths(trace: DecoderTrace, queries: np.ndarray, upto: int | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -78,9 +78,9 @@ class Playback:
         if behind < 1:
             return
         n = len(self.view.log)
-        ready = [k for k in range(behind, 0, -1) if self.view.ready((self.view.state.frame + k) % n)]
-        if ready:
-            step = ready[0]
+        newest = next((k for k in range(behind, 0, -1) if self.view.ready((self.view.state.frame + k) % n)), None)
+        if newest is not None:
+            step = newest
         elif behind > max(1, int(fps * MAX_LAG_S)):
             step = behind  # nothing prepared in time: the clock's frame, drawn here
         else:
