@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 
 from model.errors import UserError
+from model.files import MAX_FILE_BYTES, read_regular
 
 if TYPE_CHECKING:
     from model.data.records import Camera
@@ -28,9 +29,6 @@ MANIFEST = "manifest.json"
 DEPTH_SCALE = 256.0
 
 
-#: Most bytes one file of a log may hold (an 8K RGB image uncompressed is 100 MB): a file that
-#: claims more is refused before it is read.
-MAX_FILE_BYTES = 256 * 2**20
 #: Most points one lidar sweep may hold (a 128-beam sweep has about 2.6 million).
 MAX_LIDAR_POINTS = 10_000_000
 
@@ -59,23 +57,9 @@ def log_file(log_dir: Path, name: str) -> Path:
 
 
 def read_bytes(path: Path, max_bytes: int = MAX_FILE_BYTES) -> bytes:
-    """The bytes of a regular file, at most ``max_bytes`` of them (more is an error)."""
-    try:
-        if not path.is_file():
-            raise LogFormatError(f"{path}: not a regular file" if path.exists() else f"{path}: file is missing")
-        if path.stat().st_size > max_bytes:
-            raise LogFormatError(f"{path}: larger than {max_bytes} bytes")
-        with open(path, "rb") as f:
-            data = f.read(max_bytes + 1)
-    except FileNotFoundError:
-        raise LogFormatError(f"{path}: file is missing") from None
-    except OSError as e:
-        raise LogFormatError(f"{path}: cannot be read ({e.strerror})") from None
-    except ValueError as e:  # a NUL byte in the path
-        raise LogFormatError(f"{path!r}: cannot be read ({e})") from None
-    if len(data) > max_bytes:
-        raise LogFormatError(f"{path}: larger than {max_bytes} bytes")
-    return data
+    """The bytes of a regular file, at most ``max_bytes`` of them (more is an error):
+    :func:`model.files.read_regular` with this format's error."""
+    return read_regular(path, max_bytes, LogFormatError)
 
 
 #: What libjpeg and libpng print when they decode damaged data anyway (C code writes these to
