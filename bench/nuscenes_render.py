@@ -30,7 +30,10 @@ import cv2  # noqa: E402
 
 from inspector.frame_view import DrawOptions, bev_view, camera_tiles, camera_views  # noqa: E402
 from model.data.log import read_log  # noqa: E402
-from model.data.nuscenes import EXPORT_VERSION, Dataset, export_logs, import_scene, sample_tokens  # noqa: E402
+from model.data.nuscenes.exporter import EXPORT_VERSION, export_logs  # noqa: E402
+from model.data.nuscenes.importer import import_scene  # noqa: E402
+from model.data.nuscenes.results import sample_tokens  # noqa: E402
+from model.data.nuscenes.tables import Dataset  # noqa: E402
 
 DEVKIT_PYTHON = REPO / ".venv-nuscenes" / "bin" / "python"
 TARGET = 20.0

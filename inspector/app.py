@@ -639,7 +639,7 @@ def serve(
         if checkpoints is None:
             flag = "--results" if results else "--traces"
             raise UserError(f"{flag}: the views need the backbone of --checkpoints; drop --no-model")
-        from model.data.nuscenes import read_results
+        from model.data.nuscenes.results import read_results
         from model.detector.results import ResultsDetector, TraceDetector
         from model.detector.trace_file import read_trace_file
 

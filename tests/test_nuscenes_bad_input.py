@@ -13,7 +13,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from model.data.log import read_log
-from model.data.nuscenes import read_results
+from model.data.nuscenes.results import read_results
 from model.errors import UserError
 from tests.test_bad_input import BAD_VALUES, SETTINGS, _draw_place, _paths
 from tests.test_nuscenes_results import _results
@@ -67,7 +67,7 @@ def test_a_mutated_results_file_is_read_or_fails_in_one_line(valid, tmp_path_fac
 @given(data=st.data())
 def test_a_mutated_nuscenes_table_imports_or_fails_in_one_line(tmp_path_factory, data):
     from inspector.cli import main
-    from model.data.nuscenes import READ
+    from model.data.nuscenes.tables import READ
     from tests.test_nuscenes_import import write_mini_nuscenes
 
     root = tmp_path_factory.mktemp("nus")

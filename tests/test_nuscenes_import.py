@@ -11,7 +11,8 @@ import pytest
 
 from inspector.cli import main
 from model.data.log import read_log
-from model.data.nuscenes import TABLES, sample_tokens
+from model.data.nuscenes.results import sample_tokens
+from model.data.nuscenes.tables import TABLES
 from model.geometry import make_transform, quaternion_wxyz, rotation_z
 
 R_FRONT = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # camera axes in the ego frame

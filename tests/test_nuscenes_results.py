@@ -11,7 +11,7 @@ import pytest
 
 from inspector.cli import main
 from model.data.log import read_log
-from model.data.nuscenes import sample_tokens
+from model.data.nuscenes.results import sample_tokens
 from model.detector.training import seen_by_a_camera
 from model.detector.zoo import detector_path
 from model.geometry import make_transform, quaternion_wxyz, rotation_z
@@ -118,7 +118,7 @@ def test_our_predictions_written_as_results_score_the_same_from_the_file(tmp_pat
 
 
 def test_a_results_file_is_one_more_detector_of_the_inspection(tiny_log, tmp_path):
-    from model.data.nuscenes import read_results
+    from model.data.nuscenes.results import read_results
     from model.detector.inspection import Inspection
     from model.detector.results import ResultsDetector
     from tests.conftest import write_small_zoo

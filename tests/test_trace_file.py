@@ -13,7 +13,7 @@ import torch
 from inspector.cli import main
 from model.classes import CLASS_NAMES
 from model.data.log import read_log
-from model.data.nuscenes import sample_tokens
+from model.data.nuscenes.results import sample_tokens
 from model.detector.decoder import camera_tensors
 from model.detector.inspection import Inspection, WhatIf
 from model.detector.results import TraceDetector

@@ -230,7 +230,7 @@ def run_eval(a: argparse.Namespace) -> int:
         write_decoder_traces(a.dump_traces, logs, traces, f"priorlens {model.variant}")
         print(f"wrote {a.dump_traces} ({len(traces)} frames)")
     if a.results_out:
-        from model.data.nuscenes import results_document
+        from model.data.nuscenes.results import results_document
 
         by_folder = {Path(log.path).name: log for log in logs}  # the dumps name the log folder
         found = {
@@ -248,7 +248,7 @@ def write_decoder_traces(path: str, logs, traces: list, detector: str) -> None:
     """Our decoder's full traces ``[(frame, DecoderTrace)]`` as a trace file, frames named by
     sample token and by log and index."""
     from model.classes import CLASS_NAMES
-    from model.data.nuscenes import sample_tokens
+    from model.data.nuscenes.results import sample_tokens
     from model.detector.trace_file import TraceHeader, frame_trace_of, write_traces
 
     tokens = {}
@@ -270,7 +270,7 @@ def _eval_results(a: argparse.Namespace, logs) -> int:
 
     from model.atomic import atomic_write_text
     from model.classes import CLASS_NAMES
-    from model.data.nuscenes import read_results
+    from model.data.nuscenes.results import read_results
     from model.detector.evaluation import nuscenes_truth
     from model.detector.metrics3d import nuscenes_aps, paper_aps
     from model.detector.training import seen_by_a_camera

@@ -71,7 +71,7 @@ def _export_nuscenes(logs, out: Path, force: bool) -> int:
     """The logs alone (no variants) as one nuScenes dataroot."""
     from tqdm import tqdm
 
-    from model.data.nuscenes import EXPORT_VERSION, export_logs
+    from model.data.nuscenes.exporter import EXPORT_VERSION, export_logs
 
     if out.exists() and not out.is_dir():
         raise UserError(f"--out: {out} exists and is not a folder")

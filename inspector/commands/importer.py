@@ -36,7 +36,8 @@ def _as_one_line(folder: Path, what: str):
 
 
 def run_nuscenes(a: argparse.Namespace) -> int:
-    from model.data.nuscenes import Dataset, Index, import_scene
+    from model.data.nuscenes.importer import import_scene
+    from model.data.nuscenes.tables import Dataset, Index
 
     out = Path(a.out)
     if out.exists() and not out.is_dir():

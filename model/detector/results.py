@@ -26,7 +26,7 @@ def _outputs(boxes: torch.Tensor, logits: torch.Tensor) -> dict:
 
 class ResultsDetector:
     """``found``: ``(log folder, frame index) -> (boxes [N, 7], scores [N], class ids [N])``, as
-    :func:`model.data.nuscenes.read_results` gives it; a frame it has no entry for has no boxes."""
+    :func:`model.data.nuscenes.results.read_results` gives it; a frame it has no entry for has no boxes."""
 
     num_layers = 1
     needs_lidar = False
@@ -59,7 +59,7 @@ class TraceDetector:
     reads_frame = True
 
     def __init__(self, file: TraceFile, logs: list):
-        from model.data.nuscenes import frames_by_token
+        from model.data.nuscenes.results import frames_by_token
 
         self.file = file
         self.num_layers = file.num_layers

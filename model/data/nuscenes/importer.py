@@ -1,0 +1,216 @@
+"""nuScenes in: a dataset in the devkit's on-disk layout becomes priorlens logs, one per scene
+(:func:`import_scene`).
+
+The tables are read as plain JSON (the devkit pins numpy<2 and is never imported here). A scene's
+keyframes (samples, 2 Hz) become the log's frames:
+
+- the rig is the scene's cameras (``calibrated_sensor``: camera to ego, intrinsics; the size from
+  ``sample_data``) and the lidar mount; cameras of any count and size;
+- a frame's ego pose is the ``ego_pose`` of its lidar sweep (of its first camera without lidar).
+  Each camera of a nuScenes sample has its own timestamp and ego pose; the rig keeps one mount
+  per camera, so the camera's own pose is not used (at 50 km/h the 0-50 ms offsets between a
+  sweep and a camera move the ego up to 0.7 m);
+- the images are copied byte for byte; the lidar sweep (``.pcd.bin``: float32 x, y, z,
+  intensity, ring in the lidar frame) is stored in the ego frame, intensity / 255;
+- the boxes (global frame, size w, l, h) are moved into the ego frame, sizes reordered to l, w, h;
+  classes by :data:`CLASS_OF_CATEGORY`, other categories are left out; the track id numbers the
+  scene's instances in order of appearance; ``visibility`` is the middle of nuScenes' bin
+  (:data:`VISIBILITY`); ``lidar_points`` is ``num_lidar_pts``;
+- each camera's 2D boxes are the projections of the 3D boxes, their edges clipped at the image
+  plane's near side and the result at the image border.
+
+Logs from nuScenes have no depth or instance maps.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from model.data.log import Camera, LogWriter, Rig
+from model.data.nuscenes.tables import CAMERA_ORDER, LIDAR, VISIBILITY, Dataset, Index, class_of, pose
+from model.errors import UserError
+from model.geometry import (
+    BOX_EDGES,
+    box_corners,
+    invert_transform,
+    project,
+    transform_points,
+    yaw_of_rotation,
+)
+
+#: Box corners nearer than this (metres of camera z) are clipped before projecting.
+NEAR = 0.1
+
+
+def _rig(ds: Dataset, index: Index, first: dict) -> Rig:
+    data = index.keyframes.get(first["token"], {})
+    cameras = []
+    for channel, sd in data.items():
+        if index.channel[sd["calibrated_sensor_token"]][1] != "camera":
+            continue
+        cs = ds.tables["calibrated_sensor"][sd["calibrated_sensor_token"]]
+        K = np.asarray(cs["camera_intrinsic"], float).reshape(3, 3)
+        width, height = int(sd["width"]), int(sd["height"])
+        if not (
+            np.isfinite(K).all() and K[0, 0] > 0 and K[1, 1] > 0 and np.allclose(K[2], [0, 0, 1])
+            and 0 < width < 1e5 and 0 < height < 1e5
+        ):  # fmt: skip
+            raise UserError(
+                f"{ds.root / ds.version}/calibrated_sensor.json: {cs['token']} ({channel}): camera_intrinsic, and "
+                "the sample_data width, height: expected a 3x3 matrix of positive focal lengths, last row 0 0 1, "
+                "and an image size"
+            )
+        cameras.append(Camera(channel, K, width, height, pose(cs)))
+    if not cameras:
+        raise UserError(f"{ds.root / ds.version}: sample {first['token']} has no camera keyframes")
+    rank = {name: i for i, name in enumerate(CAMERA_ORDER)}
+    cameras.sort(key=lambda c: (rank.get(c.name, len(rank)), c.name))
+    lidar = data.get(LIDAR)
+    T_ego_lidar = pose(ds.tables["calibrated_sensor"][lidar["calibrated_sensor_token"]]) if lidar else None
+    return Rig(tuple(cameras), T_ego_lidar)
+
+
+def boxes_2d(corners: np.ndarray, camera: Camera) -> np.ndarray | None:
+    """The image box ``[x0, y0, x1, y1]`` of a 3D box's corners ``[8, 3]`` (ego frame) in
+    ``camera``, or None where nothing of it is in front of the camera and inside the image."""
+    cam = transform_points(invert_transform(camera.T_ego_cam), corners)
+    points = [cam[cam[:, 2] >= NEAR]]
+    a, b = cam[BOX_EDGES[:, 0]], cam[BOX_EDGES[:, 1]]
+    crossing = (a[:, 2] >= NEAR) != (b[:, 2] >= NEAR)
+    if crossing.any():  # the edges through the near plane end on it
+        a, b = a[crossing], b[crossing]
+        s = (NEAR - a[:, 2]) / (b[:, 2] - a[:, 2])
+        points.append(a + s[:, None] * (b - a))
+    front = np.concatenate(points)
+    if not len(front):
+        return None
+    uv, _ = project(front, camera.K)
+    lo, hi = np.array([-0.5, -0.5]), np.array([camera.width - 0.5, camera.height - 0.5])
+    x0, y0 = np.maximum(uv.min(0), lo)
+    x1, y1 = np.minimum(uv.max(0), hi)
+    return np.array([x0, y0, x1, y1]) if x1 > x0 and y1 > y0 else None
+
+
+def import_scene(ds: Dataset, scene: dict, out: Path, index: Index | None = None, progress=None) -> Path:
+    """One scene as the log ``out / <scene name>``; ``progress()`` after each frame."""
+    index = index or Index(ds)
+    samples = ds.samples(scene)
+    rig = _rig(ds, index, samples[0])
+    track_ids: dict[str, int] = {}
+    path = Path(out) / scene["name"]
+    source = {
+        "kind": "nuscenes", "version": ds.version, "scene": scene["name"], "scene_token": scene["token"],
+        "sample_tokens": [sample["token"] for sample in samples],  # results files name frames by them
+    }  # fmt: skip
+    for sample in samples:
+        t = sample["timestamp"]
+        # Microseconds since 1970; 1e17 is past the year 5000.
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or not 0 <= t < 1e17:
+            raise UserError(
+                f"{ds.root / ds.version}/sample.json: {sample['token']}: timestamp: expected microseconds "
+                f"since 1970, got {t!r}"
+            )
+    with LogWriter(path, rig, name=scene["name"], source=source) as writer:
+        for i, sample in enumerate(samples):
+            data = index.keyframes.get(sample["token"], {})
+            missing = [c for c in rig.camera_names if c not in data]
+            if missing:
+                raise UserError(f"{scene['name']}: sample {sample['token']} has no keyframe of {', '.join(missing)}")
+            anchor = data.get(LIDAR) or data[rig.camera_names[0]]
+            T_world_ego = pose(ds.tables["ego_pose"][anchor["ego_pose_token"]])
+            images = {c: _camera_image(ds.root / data[c]["filename"], rig.camera(c)) for c in rig.camera_names}
+            lidar = None
+            if rig.T_ego_lidar is not None and LIDAR in data:
+                raw = np.frombuffer(_read(ds.root / data[LIDAR]["filename"]), np.float32)
+                if raw.size % 5:
+                    raise UserError(f"{ds.root / data[LIDAR]['filename']}: expected float32 x, y, z, intensity, ring")
+                raw = raw.reshape(-1, 5)
+                xyz = transform_points(rig.T_ego_lidar, raw[:, :3])
+                lidar = np.concatenate([xyz, np.clip(raw[:, 3:4] / 255.0, 0, 1)], 1).astype(np.float32)
+            boxes, flat = _boxes(ds, index.annotations.get(sample["token"], []), T_world_ego, track_ids)
+            planes = {}
+            for camera in rig.cameras:
+                planes[camera.name] = [
+                    {"track_id": b["track_id"], "class": b["class"], "xyxy": [round(float(v), 3) for v in xyxy]}
+                    for b, corners in zip(boxes, box_corners(flat) if len(flat) else [])
+                    if (xyxy := boxes_2d(corners, camera)) is not None
+                ]
+            writer.add_frame(
+                index=i,
+                timestamp=(sample["timestamp"] - samples[0]["timestamp"]) / 1e6,
+                T_world_ego=T_world_ego,
+                boxes=boxes,
+                images=None,
+                jpegs=images,
+                lidar=lidar,
+                boxes_2d=planes,
+            )
+            if progress:
+                progress()
+    return path
+
+
+def _camera_image(path: Path, camera: Camera) -> bytes:
+    """The JPEG file of ``camera``, checked: it decodes, at the size ``sample_data`` gives."""
+    from model.data.codecs import read_jpeg
+
+    data = _read(path)
+    shape = read_jpeg(path).shape[:2]
+    if shape != (camera.height, camera.width):
+        raise UserError(
+            f"{path}: image is {shape[1]}x{shape[0]}, sample_data says {camera.width}x{camera.height} for {camera.name}"
+        )
+    return data
+
+
+def _read(path: Path) -> bytes:
+    try:
+        return path.read_bytes()
+    except OSError as e:
+        raise UserError(f"{path}: cannot read ({e.strerror})") from None
+
+
+def _count(ann: dict, key: str) -> int:
+    """``ann[key]`` as a count (an integer >= 0); anything else is a one-line error naming it."""
+    n = ann[key]
+    if isinstance(n, float) and n.is_integer():
+        n = int(n)
+    if isinstance(n, bool) or not isinstance(n, int) or not 0 <= n < 2**63:
+        raise UserError(f"sample_annotation {ann.get('token')!r}: {key}: expected an integer >= 0, got {n!r}")
+    return n
+
+
+def _boxes(ds: Dataset, annotations: list[dict], T_world_ego: np.ndarray, track_ids: dict) -> tuple[list, np.ndarray]:
+    """The manifest boxes (ego frame) of a sample's annotations, and the same as ``[N, 7]``."""
+    T_ego_world = invert_transform(T_world_ego)
+    out, flat = [], []
+    for ann in sorted(annotations, key=lambda a: a["token"]):
+        instance = ds.tables["instance"][ann["instance_token"]]
+        category = ds.tables["category"][instance["category_token"]]["name"]
+        cls = class_of(category)
+        if cls is None:
+            continue
+        track = track_ids.setdefault(ann["instance_token"], len(track_ids) + 1)
+        T = T_ego_world @ pose(ann)
+        w, l, h = (float(v) for v in ann["size"])
+        if not all(0 < v < 1e4 for v in (w, l, h)):
+            raise UserError(f"sample_annotation {ann.get('token')!r}: size: expected three positive lengths (w, l, h)")
+        center, yaw = T[:3, 3], float(yaw_of_rotation(T[:3, :3]))
+        box = {
+            "track_id": track,
+            "class": cls,
+            "subtype": category.split(".")[-1],
+            "center": [round(float(v), 6) for v in center],
+            "size": [round(l, 6), round(w, 6), round(h, 6)],
+            "yaw": round(yaw, 6),
+        }
+        if ann.get("num_lidar_pts") is not None:
+            box["lidar_points"] = _count(ann, "num_lidar_pts")
+        visibility = VISIBILITY.get(str(ann.get("visibility_token", "")))
+        if visibility is not None:
+            box["visibility"] = visibility
+        out.append(box)
+        flat.append([*center, l, w, h, yaw])
+    return out, np.asarray(flat, float).reshape(-1, 7)
