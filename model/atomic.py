@@ -11,6 +11,8 @@ from __future__ import annotations
 import os
 import shutil
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 _UMASK = os.umask(0)
@@ -110,3 +112,25 @@ def replace_directory(staging: Path, final: Path) -> None:
         shutil.rmtree(aside, ignore_errors=True)
     else:
         os.replace(staging, final)
+
+
+@contextmanager
+def publishing(final: str | os.PathLike) -> Iterator[Path]:
+    """All or nothing for a writer of several outputs (an import's logs): they are built in a
+    scratch folder beside ``final``, and only when the block ends without an error are they moved
+    into ``final`` (the whole folder when it does not exist yet; else each entry, replacing one of
+    the same name, with :func:`replace_directory`). On an error nothing of them is left."""
+    final = Path(final)
+    staging = scratch_folder(final)
+    try:
+        yield staging
+        if not final.exists():
+            os.replace(staging, final)
+            return
+        for entry in sorted(staging.iterdir()):
+            if entry.is_dir() and not entry.is_symlink():
+                replace_directory(entry, final / entry.name)
+            else:
+                os.replace(entry, final / entry.name)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)

@@ -347,7 +347,8 @@ ANY_TEXT = st.text(st.characters(codec=None, exclude_categories=()), max_size=30
 @SETTINGS
 @given(name=st.one_of(ANY_TEXT, st.sampled_from(["..", "../../x", "/etc/passwd", "a/../../b", ".hidden", "\x00"])))
 def test_any_name_from_a_file_becomes_one_safe_component_inside_out(name):
-    from inspector.export.naming import EXPORTS, MAX_STEM, output_paths, safe_name
+    from inspector.export.naming import EXPORTS, output_paths
+    from model.naming import MAX_STEM, safe_name
 
     stem = safe_name(name)
     assert stem and len(stem) <= MAX_STEM and not stem.startswith(".") and stem.isascii() and stem.isprintable()

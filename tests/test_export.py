@@ -154,7 +154,8 @@ def test_the_static_site_plays_a_recording_from_a_plain_file_server(tiny_log, zo
 
 
 def test_output_names_from_manifests_never_become_paths():
-    from inspector.export.naming import output_name, safe_name
+    from inspector.export.naming import output_name
+    from model.naming import safe_name
 
     assert safe_name("test-000001") == "test-000001"
     for hostile in ("../../x", "/etc/passwd", "sub/dir", "a\\b", "..", "", "\x00\x1b[31m", "name\nline"):

@@ -111,8 +111,9 @@ def write_mini_nuscenes(root, version="v1.0-test") -> dict:
 
 def test_a_nuscenes_scene_becomes_a_log_in_the_ego_frame(tmp_path):
     files = write_mini_nuscenes(tmp_path / "nus")
-    assert main(["import", "nuscenes", str(tmp_path / "nus"), "--version", "v1.0-test", "--out", str(tmp_path)]) == 0
-    log = read_log(tmp_path / "scene-0001")
+    out = tmp_path / "logs"
+    assert main(["import", "nuscenes", str(tmp_path / "nus"), "--version", "v1.0-test", "--out", str(out)]) == 0
+    log = read_log(out / "scene-0001")
     assert log.rig.camera_names == ("CAM_FRONT", "CAM_BACK")
     front, back = log.rig.cameras
     assert (front.width, front.height, back.width, back.height) == (64, 48, 80, 40)
@@ -140,15 +141,15 @@ def test_a_nuscenes_scene_becomes_a_log_in_the_ego_frame(tmp_path):
     x0, y0, x1, y1 = first.boxes_2d["CAM_FRONT"].xyxy[0]
     assert -0.5 <= x0 < 31.5 < x1 <= 63.5 and y0 < 23.5 + 40 * 0.8 / 8.5 < y1  # around the centre's image
     # The images are the dataset's files, byte for byte.
-    assert (tmp_path / "scene-0001" / first.image_files["CAM_BACK"]).read_bytes() == files["samples/CAM_BACK/0.jpg"]
+    assert (out / "scene-0001" / first.image_files["CAM_BACK"]).read_bytes() == files["samples/CAM_BACK/0.jpg"]
 
 
 @pytest.mark.parametrize(
     "change, expected",
     [
         (lambda root: (root / "v1.0-test" / "sample.json").unlink(), "sample.json: missing"),
-        (lambda root: (root / "v1.0-test" / "scene.json").write_text("{not json"), "scene.json: expected a JSON"),
-        (lambda root: (root / "samples" / "CAM_FRONT" / "1.jpg").unlink(), "1.jpg: cannot read"),
+        (lambda root: (root / "v1.0-test" / "scene.json").write_text("{not json"), "scene.json: not valid JSON"),
+        (lambda root: (root / "samples" / "CAM_FRONT" / "1.jpg").unlink(), "1.jpg: file is missing"),
     ],
 )
 def test_a_broken_dataset_fails_in_one_line_and_writes_no_log(tmp_path, capsys, change, expected):
@@ -171,9 +172,10 @@ def test_an_unknown_scene_is_named_with_the_scenes_there_are(tmp_path, capsys):
 
 def test_the_inspector_names_a_rig_of_mixed_image_sizes_before_serving_a_model(tmp_path, capsys):
     write_mini_nuscenes(tmp_path / "nus")
-    assert main(["import", "nuscenes", str(tmp_path / "nus"), "--version", "v1.0-test", "--out", str(tmp_path)]) == 0
+    out = tmp_path / "logs"
+    assert main(["import", "nuscenes", str(tmp_path / "nus"), "--version", "v1.0-test", "--out", str(out)]) == 0
     capsys.readouterr()
-    assert main(["inspect", str(tmp_path / "scene-0001"), "--host", "127.0.0.1", "--port", "0"]) == 2
+    assert main(["inspect", str(out / "scene-0001"), "--host", "127.0.0.1", "--port", "0"]) == 2
     err = capsys.readouterr().err
     assert "CAM_FRONT 64x48, CAM_BACK 80x40" in err and "--no-model" in err and "Traceback" not in err
 

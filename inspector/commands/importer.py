@@ -9,7 +9,9 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from model.atomic import publishing
 from model.errors import UserError
+from model.naming import unique_names
 
 
 def add(sub: argparse._SubParsersAction) -> None:
@@ -20,7 +22,16 @@ def add(sub: argparse._SubParsersAction) -> None:
     n.add_argument("--version", default="v1.0-mini", help="the version folder (default v1.0-mini)")
     n.add_argument("--scenes", nargs="+", default=None, help="scene names (default: every scene)")
     n.add_argument("--out", required=True, help="folder that receives one log per scene")
+    n.add_argument("--force", action="store_true", help="replace logs of the same names in a non-empty --out")
     n.set_defaults(func=run_nuscenes)
+
+
+def check_out(out: Path, force: bool) -> None:
+    """``--out`` of an import: a folder or nothing yet; a non-empty one only with ``--force``."""
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out: {out} exists and is not a folder")
+    if out.is_dir() and any(not p.name.startswith(".") for p in out.iterdir()) and not force:
+        raise UserError(f"--out: {out} is not empty; pass --force to replace the logs of the same names there")
 
 
 @contextmanager
@@ -40,20 +51,21 @@ def run_nuscenes(a: argparse.Namespace) -> int:
     from model.data.nuscenes.tables import Dataset, Index
 
     out = Path(a.out)
-    if out.exists() and not out.is_dir():
-        raise UserError(f"--out: {out} exists and is not a folder")
+    check_out(out, a.force)
     ds = Dataset.open(a.dataroot, a.version)
     folder = Path(a.dataroot) / a.version
     with _as_one_line(folder, "the tables"):
         scenes = ds.scenes(a.scenes)
+        folders = unique_names([s["name"] for s in scenes], f"{ds.table('scene')}: name")
         index = Index(ds)
         total = sum(len(ds.samples(s)) for s in scenes)
     start = time.perf_counter()
-    with tqdm(total=total, unit="frame", desc=f"import {a.version}") as bar:
-        for scene in scenes:
+    with publishing(out) as staging, tqdm(total=total, unit="frame", desc=f"import {a.version}") as bar:
+        for scene, name in zip(scenes, folders):
             with _as_one_line(folder, f"scene {scene.get('name')!r}"):
-                path = import_scene(ds, scene, out, index, progress=bar.update)
-            bar.write(f"wrote {path}")
+                import_scene(ds, scene, name, staging, index, progress=bar.update)
+    for name in folders:
+        print(f"wrote {out / name}")
     seconds = time.perf_counter() - start
     print(
         f"imported {len(scenes)} scenes, {total} frames in {seconds:.1f} s ({total / max(seconds, 1e-9):.1f} frames/s)"

@@ -3,10 +3,10 @@ exporters and the overwrite check read."""
 
 from __future__ import annotations
 
-import re
 from pathlib import Path
 
 from model.detector.variants import slug
+from model.naming import safe_name
 
 #: format -> (file suffix, one file per variant?); ``web`` writes a whole site folder.
 EXPORTS: dict[str, tuple[str | None, bool]] = {
@@ -17,24 +17,11 @@ EXPORTS: dict[str, tuple[str | None, bool]] = {
 }
 
 
-#: Longest file-name stem we write (bytes of ASCII); file systems allow 255 with the suffix.
-MAX_STEM = 120
-
-
-def safe_name(text: str) -> str:
-    """A log's name (data from its manifest) made safe as one file-name component: every
-    character outside ``A-Z a-z 0-9 . _ -`` (separators, control characters, anything else)
-    becomes ``_``, leading dots go (no ``..``, no hidden files), and it is cut to
-    :data:`MAX_STEM`; an empty result is ``log``."""
-    name = re.sub(r"[^A-Za-z0-9._-]", "_", str(text)).lstrip(".")[:MAX_STEM]
-    return name or "log"
-
-
 def output_name(log_name: str, variant: str | None, suffix: str) -> str:
     """``<log>-<variant><suffix>`` (``<log><suffix>`` without a model), the log's name made safe
     by :func:`safe_name`: a name from a manifest never becomes a path."""
     stem = safe_name(log_name)
-    return f"{stem}-{slug(variant)}{suffix}" if variant else f"{stem}{suffix}"
+    return f"{stem}-{safe_name(slug(variant), 'variant')}{suffix}" if variant else f"{stem}{suffix}"
 
 
 def output_paths(fmt: str, log_names: list[str], variants: list[str], out: Path) -> list[Path]:

@@ -91,7 +91,7 @@ def log_frame(rec: rr.RecordingStream, log: Log, index: int, results: dict[str, 
     T = frame.T_world_ego
     rec.log("/world/ego", rr.Transform3D(translation=T[:3, 3], quaternion=quaternion_xyzw(T[:3, :3])))
     for cam in log.rig.cameras:
-        jpeg = (frame.log_dir / frame.image_files[cam.name]).read_bytes()
+        jpeg = frame.jpeg(cam.name)
         rec.log(f"/world/ego/{cam.name}", rr.EncodedImage(contents=jpeg, media_type="image/jpeg"))
     points = frame.lidar()
     if points is not None:

@@ -107,7 +107,11 @@ def _imdecode(path: Path, data: bytes, flags: int, what: str) -> np.ndarray:
 
 def read_jpeg(path: Path) -> np.ndarray:
     """Decode a JPEG to RGB ``[H, W, 3]`` uint8; a truncated or corrupt file is an error."""
-    data = read_bytes(path)
+    return decode_jpeg(path, read_bytes(path))
+
+
+def decode_jpeg(path: Path, data: bytes) -> np.ndarray:
+    """:func:`read_jpeg` of the bytes ``data`` already read from ``path``."""
     if len(data) < 4 or data[:2] != b"\xff\xd8":
         raise LogFormatError(f"{path}: not a JPEG (no start-of-image marker)")
     if data.rstrip(b"\x00")[-2:] != b"\xff\xd9":

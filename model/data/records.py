@@ -15,6 +15,7 @@ from model.data.codecs import (
     LogFormatError,
     check_image_size,
     log_file,
+    read_bytes,
     read_jpeg,
     read_lidar,
     read_png16,
@@ -111,6 +112,10 @@ class Frame:
         img = read_jpeg(path)
         check_image_size(path, img, self.rig.camera(camera))
         return img
+
+    def jpeg(self, camera: str) -> bytes:
+        """The JPEG file of one camera as it is on disk (a regular file inside the log)."""
+        return read_bytes(log_file(self.log_dir, self.image_files[camera]))
 
     def depth(self, camera: str) -> np.ndarray | None:
         """Camera z-depth ``[H, W]`` float32 metres, 0 where nothing was hit; None if not logged."""

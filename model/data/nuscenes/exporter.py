@@ -20,6 +20,7 @@ from model.geometry import (
     rotation_z,
     transform_points,
 )
+from model.naming import unique_names
 
 #: The category each of our (class, subtype) pairs is written as; a class's other subtypes take
 #: its first entry. An import gives the same classes back.
@@ -84,12 +85,16 @@ def _export_tables(logs: list, root: Path, progress) -> dict[str, list]:
     _, png = cv2.imencode(".png", np.zeros((1, 1), np.uint8))
     (root / "maps" / "blank.png").write_bytes(png.tobytes())
     t["map"] = [{"token": "blank", "log_tokens": [], "category": "semantic_prior", "filename": "maps/blank.png"}]
-    for log in logs:
+    stems = unique_names([log.name for log in logs], "the logs' names (each is a scene of the export)")
+    for log, stem in zip(logs, stems):
         log_token = stable_token(log.name, "log")
         t["map"][0]["log_tokens"].append(log_token)
         t["log"].append({"token": log_token, "logfile": log.name, "vehicle": "priorlens", "date_captured": "",
                          "location": "priorlens"})  # fmt: skip
         sensors = [(c.name, "camera", c.T_ego_cam, c.K.tolist()) for c in log.rig.cameras]
+        # The folder and file names of each channel: names from the log, made safe.
+        channels = [c.name for c in log.rig.cameras] + [LIDAR]
+        folders = dict(zip(channels, unique_names(channels, f"{log.name}: camera names", "camera")))
         has_lidar = any(f.lidar_file for f in log.frames)
         T_ego_lidar = log.rig.T_ego_lidar if log.rig.T_ego_lidar is not None else np.eye(4)
         if has_lidar:
@@ -119,8 +124,8 @@ def _export_tables(logs: list, root: Path, progress) -> dict[str, list]:
             t["ego_pose"].append({"token": ego_token, "timestamp": stamp, **_pose_record(frame.T_world_ego)})
             for channel, modality, _, _ in sensors:
                 if modality == "camera":
-                    name = f"samples/{channel}/{log.name}__{channel}__{frame.index:06d}.jpg"
-                    data = (Path(log.path) / frame.image_files[channel]).read_bytes()
+                    name = f"samples/{folders[channel]}/{stem}__{folders[channel]}__{frame.index:06d}.jpg"
+                    data = frame.jpeg(channel)
                     camera = log.rig.camera(channel)
                     size = (camera.width, camera.height)
                 else:
@@ -130,7 +135,7 @@ def _export_tables(logs: list, root: Path, progress) -> dict[str, list]:
                     xyz = transform_points(invert_transform(T_ego_lidar), points[:, :3])
                     ring = np.zeros((len(points), 1))
                     raw = np.concatenate([xyz, points[:, 3:4] * 255.0, ring], 1).astype(np.float32)
-                    name = f"samples/{channel}/{log.name}__{channel}__{frame.index:06d}.pcd.bin"
+                    name = f"samples/{folders[channel]}/{stem}__{folders[channel]}__{frame.index:06d}.pcd.bin"
                     data, size = raw.tobytes(), (0, 0)
                 path = root / name
                 path.parent.mkdir(parents=True, exist_ok=True)

@@ -28,9 +28,11 @@ from pathlib import Path
 
 import numpy as np
 
+from model.data.codecs import MAX_LIDAR_POINTS, decode_jpeg
 from model.data.log import Camera, LogWriter, Rig
-from model.data.nuscenes.tables import CAMERA_ORDER, LIDAR, VISIBILITY, Dataset, Index, class_of, pose
+from model.data.nuscenes.tables import CAMERA_ORDER, LIDAR, VISIBILITY, Dataset, Index, class_of, numbers
 from model.errors import UserError
+from model.files import read_regular
 from model.geometry import (
     BOX_EDGES,
     box_corners,
@@ -51,24 +53,26 @@ def _rig(ds: Dataset, index: Index, first: dict) -> Rig:
         if index.channel[sd["calibrated_sensor_token"]][1] != "camera":
             continue
         cs = ds.tables["calibrated_sensor"][sd["calibrated_sensor_token"]]
-        K = np.asarray(cs["camera_intrinsic"], float).reshape(3, 3)
-        width, height = int(sd["width"]), int(sd["height"])
-        if not (
-            np.isfinite(K).all() and K[0, 0] > 0 and K[1, 1] > 0 and np.allclose(K[2], [0, 0, 1])
-            and 0 < width < 1e5 and 0 < height < 1e5
-        ):  # fmt: skip
+        where = f"{ds.table('calibrated_sensor')}: record {cs['token']!r} ({channel}): camera_intrinsic"
+        rows = cs.get("camera_intrinsic")
+        if not isinstance(rows, list) or len(rows) != 3:
+            raise UserError(f"{where}: expected a 3x3 matrix (three rows of three numbers)")
+        K = np.stack([numbers(row, 3, where) for row in rows])
+        size = [sd.get("width"), sd.get("height")]
+        if not all(isinstance(v, int) and not isinstance(v, bool) and 0 < v < 100_000 for v in size):
             raise UserError(
-                f"{ds.root / ds.version}/calibrated_sensor.json: {cs['token']} ({channel}): camera_intrinsic, and "
-                "the sample_data width, height: expected a 3x3 matrix of positive focal lengths, last row 0 0 1, "
-                "and an image size"
+                f"{ds.table('sample_data')}: record {sd['token']!r}: width, height: expected an image size in "
+                f"pixels, got {size}"
             )
-        cameras.append(Camera(channel, K, width, height, pose(cs)))
+        if not (K[0, 0] > 0 and K[1, 1] > 0 and np.array_equal(K[2], [0, 0, 1])):
+            raise UserError(f"{where}: expected positive focal lengths and the last row 0 0 1")
+        cameras.append(Camera(channel, K, size[0], size[1], ds.pose("calibrated_sensor", cs["token"])))
     if not cameras:
-        raise UserError(f"{ds.root / ds.version}: sample {first['token']} has no camera keyframes")
+        raise UserError(f"{ds.table('sample_data')}: sample {first['token']!r} has no camera keyframes")
     rank = {name: i for i, name in enumerate(CAMERA_ORDER)}
     cameras.sort(key=lambda c: (rank.get(c.name, len(rank)), c.name))
     lidar = data.get(LIDAR)
-    T_ego_lidar = pose(ds.tables["calibrated_sensor"][lidar["calibrated_sensor_token"]]) if lidar else None
+    T_ego_lidar = ds.pose("calibrated_sensor", lidar["calibrated_sensor_token"]) if lidar else None
     return Rig(tuple(cameras), T_ego_lidar)
 
 
@@ -93,42 +97,40 @@ def boxes_2d(corners: np.ndarray, camera: Camera) -> np.ndarray | None:
     return np.array([x0, y0, x1, y1]) if x1 > x0 and y1 > y0 else None
 
 
-def import_scene(ds: Dataset, scene: dict, out: Path, index: Index | None = None, progress=None) -> Path:
-    """One scene as the log ``out / <scene name>``; ``progress()`` after each frame."""
+def import_scene(ds: Dataset, scene: dict, folder: str, out: Path, index: Index | None = None, progress=None) -> Path:
+    """One scene as the log ``out / folder`` (``folder`` made safe by the caller, from the scene's
+    name); ``progress()`` after each frame."""
     index = index or Index(ds)
     samples = ds.samples(scene)
     rig = _rig(ds, index, samples[0])
     track_ids: dict[str, int] = {}
-    path = Path(out) / scene["name"]
+    path = Path(out) / folder
     source = {
         "kind": "nuscenes", "version": ds.version, "scene": scene["name"], "scene_token": scene["token"],
         "sample_tokens": [sample["token"] for sample in samples],  # results files name frames by them
     }  # fmt: skip
     for sample in samples:
-        t = sample["timestamp"]
+        t = sample.get("timestamp")
         # Microseconds since 1970; 1e17 is past the year 5000.
         if isinstance(t, bool) or not isinstance(t, (int, float)) or not 0 <= t < 1e17:
             raise UserError(
-                f"{ds.root / ds.version}/sample.json: {sample['token']}: timestamp: expected microseconds "
-                f"since 1970, got {t!r}"
+                f"{ds.table('sample')}: {sample['token']}: timestamp: expected microseconds since 1970, got {t!r}"
             )
     with LogWriter(path, rig, name=scene["name"], source=source) as writer:
         for i, sample in enumerate(samples):
             data = index.keyframes.get(sample["token"], {})
             missing = [c for c in rig.camera_names if c not in data]
             if missing:
-                raise UserError(f"{scene['name']}: sample {sample['token']} has no keyframe of {', '.join(missing)}")
+                raise UserError(
+                    f"{ds.table('sample_data')}: scene {scene['name']!r}: sample {sample['token']!r} has no "
+                    f"keyframe of {', '.join(missing)}"
+                )
             anchor = data.get(LIDAR) or data[rig.camera_names[0]]
-            T_world_ego = pose(ds.tables["ego_pose"][anchor["ego_pose_token"]])
-            images = {c: _camera_image(ds.root / data[c]["filename"], rig.camera(c)) for c in rig.camera_names}
+            T_world_ego = ds.pose("ego_pose", anchor["ego_pose_token"])
+            images = {c: _camera_image(ds.file(data[c]), rig.camera(c)) for c in rig.camera_names}
             lidar = None
             if rig.T_ego_lidar is not None and LIDAR in data:
-                raw = np.frombuffer(_read(ds.root / data[LIDAR]["filename"]), np.float32)
-                if raw.size % 5:
-                    raise UserError(f"{ds.root / data[LIDAR]['filename']}: expected float32 x, y, z, intensity, ring")
-                raw = raw.reshape(-1, 5)
-                xyz = transform_points(rig.T_ego_lidar, raw[:, :3])
-                lidar = np.concatenate([xyz, np.clip(raw[:, 3:4] / 255.0, 0, 1)], 1).astype(np.float32)
+                lidar = _sweep(ds.file(data[LIDAR]), rig.T_ego_lidar)
             boxes, flat = _boxes(ds, index.annotations.get(sample["token"], []), T_world_ego, track_ids)
             planes = {}
             for camera in rig.cameras:
@@ -153,11 +155,10 @@ def import_scene(ds: Dataset, scene: dict, out: Path, index: Index | None = None
 
 
 def _camera_image(path: Path, camera: Camera) -> bytes:
-    """The JPEG file of ``camera``, checked: it decodes, at the size ``sample_data`` gives."""
-    from model.data.codecs import read_jpeg
-
-    data = _read(path)
-    shape = read_jpeg(path).shape[:2]
+    """The JPEG file of ``camera``, checked: a regular file that decodes, at the size
+    ``sample_data`` gives."""
+    data = read_regular(path)
+    shape = decode_jpeg(path, data).shape[:2]
     if shape != (camera.height, camera.width):
         raise UserError(
             f"{path}: image is {shape[1]}x{shape[0]}, sample_data says {camera.width}x{camera.height} for {camera.name}"
@@ -165,11 +166,17 @@ def _camera_image(path: Path, camera: Camera) -> bytes:
     return data
 
 
-def _read(path: Path) -> bytes:
-    try:
-        return path.read_bytes()
-    except OSError as e:
-        raise UserError(f"{path}: cannot read ({e.strerror})") from None
+def _sweep(path: Path, T_ego_lidar: np.ndarray) -> np.ndarray:
+    """A ``.pcd.bin`` sweep (float32 x, y, z, intensity, ring in the lidar frame) as the log's
+    lidar points ``[P, 4]`` in the ego frame, intensity / 255."""
+    raw = np.frombuffer(read_regular(path), np.float32)
+    if raw.size % 5 or raw.size // 5 > MAX_LIDAR_POINTS:
+        raise UserError(f"{path}: expected float32 x, y, z, intensity, ring (at most {MAX_LIDAR_POINTS} points)")
+    raw = raw.reshape(-1, 5)
+    if not np.isfinite(raw[:, :4]).all():
+        raise UserError(f"{path}: points that are not finite numbers")
+    xyz = transform_points(T_ego_lidar, raw[:, :3])
+    return np.concatenate([xyz, np.clip(raw[:, 3:4] / 255.0, 0, 1)], 1).astype(np.float32)
 
 
 def _count(ann: dict, key: str) -> int:
@@ -188,15 +195,18 @@ def _boxes(ds: Dataset, annotations: list[dict], T_world_ego: np.ndarray, track_
     out, flat = [], []
     for ann in sorted(annotations, key=lambda a: a["token"]):
         instance = ds.tables["instance"][ann["instance_token"]]
-        category = ds.tables["category"][instance["category_token"]]["name"]
+        category = ds.tables["category"][instance["category_token"]].get("name")
+        if not isinstance(category, str):
+            raise UserError(f"{ds.table('category')}: record {instance['category_token']!r}: name: expected text")
         cls = class_of(category)
         if cls is None:
             continue
         track = track_ids.setdefault(ann["instance_token"], len(track_ids) + 1)
-        T = T_ego_world @ pose(ann)
-        w, l, h = (float(v) for v in ann["size"])
+        T = T_ego_world @ ds.pose("sample_annotation", ann["token"])
+        where = f"{ds.table('sample_annotation')}: record {ann['token']!r}: size"
+        w, l, h = (float(v) for v in numbers(ann.get("size"), 3, where))
         if not all(0 < v < 1e4 for v in (w, l, h)):
-            raise UserError(f"sample_annotation {ann.get('token')!r}: size: expected three positive lengths (w, l, h)")
+            raise UserError(f"{where}: expected three positive lengths (w, l, h) under 10 km")
         center, yaw = T[:3, 3], float(yaw_of_rotation(T[:3, :3]))
         box = {
             "track_id": track,
