@@ -13,6 +13,7 @@ import numpy as np
 from model.atomic import atomic_write_text, replace_directory, scratch_folder
 from model.data.codecs import DEPTH_SCALE, FORMAT_NAME, FORMAT_VERSION, MANIFEST, encode_jpeg, encode_npy, encode_png16
 from model.data.records import Rig
+from model.naming import unique_names
 
 
 def _num(x: float, digits: int = 6) -> float:
@@ -37,6 +38,8 @@ class LogWriter:
         self.name = name
         self.source = source or {}
         self.jpeg_quality = jpeg_quality
+        # Each camera's folder: its name (data) made safe, one folder a camera.
+        self.folders = dict(zip(rig.camera_names, unique_names(list(rig.camera_names), "rig camera names", "camera")))
         self.staging = scratch_folder(self.path)
         self.frames: list[dict] = []
 
@@ -64,6 +67,7 @@ class LogWriter:
         themselves (copied as they are); ``lidar`` [P, 3|4] ego frame; ``depth`` z-depth metres per
         camera; ``instances`` track ids per camera; ``boxes_2d`` manifest dicts."""
         stem = f"{index:06d}"
+        folder = self.folders
 
         def jpeg(cam: str) -> bytes:
             return jpegs[cam] if jpegs is not None else encode_jpeg(images[cam], self.jpeg_quality)
@@ -72,7 +76,7 @@ class LogWriter:
             "index": int(index),
             "timestamp": _num(timestamp),
             "T_world_ego": _mat(T_world_ego),
-            "images": {cam: self._write(f"images/{cam}/{stem}.jpg", jpeg(cam)) for cam in self.rig.camera_names},
+            "images": {c: self._write(f"images/{folder[c]}/{stem}.jpg", jpeg(c)) for c in self.rig.camera_names},
         }
         if lidar is not None:
             buf = encode_npy(np.asarray(lidar))
@@ -80,14 +84,14 @@ class LogWriter:
         if depth:
             rec["depth"] = {
                 cam: self._write(
-                    f"depth/{cam}/{stem}.png",
+                    f"depth/{folder[cam]}/{stem}.png",
                     encode_png16(np.clip(np.round(d * DEPTH_SCALE), 0, 65535)),
                 )
                 for cam, d in depth.items()
             }
         if instances:
             rec["instances"] = {
-                cam: self._write(f"instances/{cam}/{stem}.png", encode_png16(ids)) for cam, ids in instances.items()
+                c: self._write(f"instances/{folder[c]}/{stem}.png", encode_png16(ids)) for c, ids in instances.items()
             }
         rec["boxes"] = boxes
         if boxes_2d is not None:
