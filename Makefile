@@ -47,7 +47,7 @@ check-nuscenes: bootstrap
 	$(BIN)/priorlens export sample_logs/test-000000 sample_logs/test-000001 --format nuscenes --out build/nuscenes-check
 	$(BIN)/priorlens eval --checkpoint sample_logs/checkpoints/detector-feat-loc-query \
 		--logs sample_logs/test-000000 sample_logs/test-000001 --cache build/nuscenes-check-cache \
-		--json build/nuscenes-check-ours.json --results-out build/nuscenes-check-results.json
+		--json build/nuscenes-check-ours.json --results-out build/nuscenes-check-results.json --force
 	.venv-nuscenes/bin/python scripts/nuscenes_devkit_check.py build/nuscenes-check \
 		sample_logs/test-000000 sample_logs/test-000001 \
 		--results build/nuscenes-check-results.json --ours build/nuscenes-check-ours.json

@@ -194,8 +194,30 @@ def add_eval(sub: argparse._SubParsersAction) -> None:
         "--dump-traces", default=None, help="write every frame's decoder trace as a trace file (docs/trace-format.md)"
     )
     p.add_argument("--oracle", action="store_true", help="ground-truth 2D priors instead of the backbone's")
-
+    p.add_argument("--force", action="store_true", help="overwrite existing output files")
     p.set_defaults(func=run_eval)
+
+
+#: The files ``eval`` writes, by flag.
+EVAL_OUTPUTS = ("json", "dump_predictions", "results_out", "dump_traces")
+
+
+def check_outputs(a: argparse.Namespace, flags=EVAL_OUTPUTS) -> None:
+    """Before any work: each output flag names a file (not a folder), no two the same, and none
+    that exists unless ``--force`` (an evaluation never replaces a file by surprise)."""
+    seen: dict[Path, str] = {}
+    for flag in flags:
+        value = getattr(a, flag, None)
+        if not value:
+            continue
+        name, path = "--" + flag.replace("_", "-"), Path(value)
+        if path.resolve() in seen:
+            raise UserError(f"{name}: {path} is also {seen[path.resolve()]}'s file; each output needs its own")
+        seen[path.resolve()] = name
+        if path.is_dir():
+            raise UserError(f"{name}: {path} is a folder; expected a file name")
+        if path.exists() and not a.force:
+            raise UserError(f"{name}: {path} exists; pass --force to overwrite")
 
 
 def run_eval(a: argparse.Namespace) -> int:
@@ -206,6 +228,7 @@ def run_eval(a: argparse.Namespace) -> int:
 
     if (a.checkpoint is None) == (a.results is None):
         raise UserError("eval: expected --checkpoint or --results (one of them)")
+    check_outputs(a)
     logs = open_logs(a.logs)
     if a.results:
         return _eval_results(a, logs)
