@@ -125,6 +125,14 @@ def import_scene(ds: Dataset, scene: dict, folder: str, out: Path, index: Index 
                     f"{ds.table('sample_data')}: scene {scene['name']!r}: sample {sample['token']!r} has no "
                     f"keyframe of {', '.join(missing)}"
                 )
+            for camera in rig.cameras:
+                sd = data[camera.name]
+                if [sd.get("width"), sd.get("height")] != [camera.width, camera.height]:
+                    raise UserError(
+                        f"{ds.table('sample_data')}: record {sd['token']!r}: width, height: expected "
+                        f"{camera.width}x{camera.height} as in the scene's first sample, got "
+                        f"{sd.get('width')!r}, {sd.get('height')!r}"
+                    )
             anchor = data.get(LIDAR) or data[rig.camera_names[0]]
             T_world_ego = ds.pose("ego_pose", anchor["ego_pose_token"])
             images = {c: _camera_image(ds.file(data[c]), rig.camera(c)) for c in rig.camera_names}
