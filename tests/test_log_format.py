@@ -225,7 +225,7 @@ def test_manifest_that_is_not_json_is_reported(tiny_log, capsys):
     assert_cli_error(tiny_log, capsys, str(tiny_log / MANIFEST), "not valid JSON")
 
 
-@pytest.mark.parametrize("version", [2, 0, "1", None])
+@pytest.mark.parametrize("version", [2, 0, "1", None, 1.0, True])
 def test_unknown_schema_version_is_reported(tiny_log, capsys, version):
     edit_manifest(tiny_log, lambda m: m.update(version=version))
     message = load_error(tiny_log)
@@ -595,4 +595,21 @@ def test_a_matrix_entry_that_is_not_a_json_number_is_refused(tiny_log, entry):
     edit_manifest(tiny_log, lambda m: m["rig"]["cameras"][0]["K"][0].__setitem__(0, entry))
     with pytest.raises(LogFormatError, match=r"rig.cameras\[0\].K: expected a 3x3 matrix of numbers") as e:
         read_log(tiny_log)
+    assert "\n" not in str(e.value)
+
+
+@pytest.mark.parametrize("path", ["images/CAM_FRONT/000000.jpg/", "images//CAM_FRONT/000000.jpg", "./x.jpg", "/x"])
+def test_a_file_path_with_a_trailing_slash_or_empty_parts_is_refused(tiny_log, path):
+    edit_manifest(tiny_log, lambda m: m["frames"][0]["images"].__setitem__("CAM_FRONT", path))
+    with pytest.raises(LogFormatError, match="a path inside the log folder") as e:
+        read_log(tiny_log)
+    assert "frames[0].images.CAM_FRONT" in str(e.value) and "\n" not in str(e.value)
+
+
+def test_a_manifest_linked_to_another_logs_manifest_is_refused(tmp_path):
+    a, b = write_tiny_log(tmp_path / "a"), write_tiny_log(tmp_path / "b")
+    (b / MANIFEST).unlink()
+    (b / MANIFEST).symlink_to(a / MANIFEST)
+    with pytest.raises(LogFormatError, match="outside the log folder") as e:
+        read_log(b)
     assert "\n" not in str(e.value)

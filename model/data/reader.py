@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from model.classes import CLASS_IDS, CLASS_NAMES
-from model.data.codecs import DEPTH_SCALE, FORMAT_NAME, FORMAT_VERSION, MANIFEST, LogFormatError, read_bytes
+from model.data.codecs import DEPTH_SCALE, FORMAT_NAME, FORMAT_VERSION, MANIFEST, LogFormatError, log_file, read_bytes
 from model.data.records import Boxes2D, Camera, Frame, Log, Rig
 from model.geometry import is_rotation
 from model.jsonio import parse_json
@@ -83,9 +83,8 @@ class _Fields:
             self.fail(where, "a file path relative to the log", value)
         if not value.isprintable():
             self.fail(where, "a file path of printable characters (no NUL or control characters)", value)
-        p = Path(value)
-        if p.is_absolute() or ".." in p.parts:
-            self.fail(where, "a path inside the log folder", value)
+        if value.startswith("/") or value.endswith("/") or any(part in ("", ".", "..") for part in value.split("/")):
+            self.fail(where, "a path inside the log folder (relative; no '..', '.', empty parts, trailing '/')", value)
         return value
 
 
@@ -236,14 +235,14 @@ def read_log(path: str | Path) -> Log:
         raise LogFormatError(f"{log_dir}: not a log folder (expected a folder with {MANIFEST})")
     if not manifest.is_file():
         raise LogFormatError(f"{manifest}: manifest is missing (not a priorlens log?)")
-    raw = parse_json(read_bytes(manifest), manifest, LogFormatError)
+    raw = parse_json(read_bytes(log_file(log_dir, MANIFEST)), manifest, LogFormatError)  # not a link out
     f = _Fields(manifest)
     if not isinstance(raw, dict):
         f.fail("(top level)", "a JSON object")
     if raw.get("format") != FORMAT_NAME:
         f.fail("format", f'"{FORMAT_NAME}"', raw.get("format"))
     version = raw.get("version")
-    if version != FORMAT_VERSION:
+    if isinstance(version, bool) or not isinstance(version, int) or version != FORMAT_VERSION:
         f.fail("version", f"schema version {FORMAT_VERSION} (this priorlens reads version 1 only)", version)
     # Version 1 fixes the depth encoding; a log that says otherwise would be read wrongly.
     if raw.get("depth_scale", DEPTH_SCALE) != DEPTH_SCALE:

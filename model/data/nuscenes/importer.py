@@ -44,6 +44,8 @@ from model.geometry import (
 
 #: Box corners nearer than this (metres of camera z) are clipped before projecting.
 NEAR = 0.1
+#: Farthest lidar return a sweep may hold (metres; real sensors reach a few hundred).
+MAX_RANGE_M = 10_000.0
 
 
 def _rig(ds: Dataset, index: Index, first: dict) -> Rig:
@@ -181,8 +183,8 @@ def _sweep(path: Path, T_ego_lidar: np.ndarray) -> np.ndarray:
     if raw.size % 5 or raw.size // 5 > MAX_LIDAR_POINTS:
         raise UserError(f"{path}: expected float32 x, y, z, intensity, ring (at most {MAX_LIDAR_POINTS} points)")
     raw = raw.reshape(-1, 5)
-    if not np.isfinite(raw[:, :4]).all():
-        raise UserError(f"{path}: points that are not finite numbers")
+    if not np.isfinite(raw[:, :4]).all() or (len(raw) and np.abs(raw[:, :3]).max() > MAX_RANGE_M):
+        raise UserError(f"{path}: points that are not finite numbers within {MAX_RANGE_M:g} m of the lidar")
     xyz = transform_points(T_ego_lidar, raw[:, :3])
     return np.concatenate([xyz, np.clip(raw[:, 3:4] / 255.0, 0, 1)], 1).astype(np.float32)
 
