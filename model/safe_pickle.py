@@ -6,7 +6,7 @@ reconstruction. :func:`load_pickle` unpickles with an allow-list: plain containe
 (the pickle machine builds those itself), numpy's array and scalar reconstruction of numeric
 dtypes, and ``_codecs.encode`` for the latin-1 bytes of protocol 2. Any other global is refused in
 one line before it is looked up, so nothing it names is imported or called. The result holds only
-dicts, lists, tuples, strings, bytes, numbers, booleans, ``None`` and numeric numpy arrays.
+dicts, lists, tuples, strings, bytes, numbers, booleans, ``None`` and numeric or fixed-width text arrays.
 """
 
 from __future__ import annotations
@@ -25,8 +25,9 @@ from model.files import read_regular
 MAX_PICKLE_BYTES = 2 * 2**30
 #: Deepest nesting of containers a result may have (an info file needs 6).
 MAX_DEPTH = 32
-#: dtype kinds an array or scalar may have: booleans, integers, floats, complex numbers.
-NUMERIC_KINDS = "biufc"
+#: dtype kinds an array or scalar may have: booleans, integers, floats, complex numbers, and
+#: fixed-width text and bytes (0.17 info files keep class names in such arrays).
+NUMERIC_KINDS = "biufcUS"
 
 
 def _dtype(*args):

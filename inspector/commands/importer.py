@@ -1,4 +1,5 @@
-"""``priorlens import``: datasets in other layouts as priorlens logs (nuScenes)."""
+"""``priorlens import``: datasets in other layouts as priorlens logs (nuScenes tables, mmdetection3d
+info files)."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from model.naming import unique_names
 
 
 def add(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("import", help="import a dataset as priorlens logs (nuScenes)")
+    p = sub.add_parser("import", help="import a dataset as priorlens logs (nuScenes, mmdetection3d info files)")
     kinds = p.add_subparsers(dest="kind", required=True)
     n = kinds.add_parser("nuscenes", help="a nuScenes dataroot: one log per scene (docs/log-format.md)")
     n.add_argument("dataroot", help="the folder that holds the version folder, samples/ and sweeps/")
@@ -24,6 +25,12 @@ def add(sub: argparse._SubParsersAction) -> None:
     n.add_argument("--out", required=True, help="folder that receives one log per scene")
     n.add_argument("--force", action="store_true", help="replace logs of the same names in a non-empty --out")
     n.set_defaults(func=run_nuscenes)
+    m = kinds.add_parser("mmdet3d", help="an mmdetection3d info .pkl (v1.x or 0.17): one log per scene")
+    m.add_argument("info", help="the info file, e.g. nuscenes_infos_val.pkl (read without running any of it)")
+    m.add_argument("--data-root", required=True, help="the folder its image and sweep paths are relative to")
+    m.add_argument("--out", required=True, help="folder that receives the logs")
+    m.add_argument("--force", action="store_true", help="replace logs of the same names in a non-empty --out")
+    m.set_defaults(func=run_mmdet3d)
 
 
 def check_out(out: Path, force: bool) -> None:
@@ -70,4 +77,20 @@ def run_nuscenes(a: argparse.Namespace) -> int:
     print(
         f"imported {len(scenes)} scenes, {total} frames in {seconds:.1f} s ({total / max(seconds, 1e-9):.1f} frames/s)"
     )
+    return 0
+
+
+def run_mmdet3d(a: argparse.Namespace) -> int:
+    from model.data.mmdet3d import import_info, read_info
+
+    out = Path(a.out)
+    check_out(out, a.force)
+    start = time.perf_counter()
+    total = len(read_info(a.info)[1])
+    with publishing(out) as staging, tqdm(total=total, unit="frame", desc="import mmdet3d") as bar:
+        written = import_info(a.info, a.data_root, staging, progress=bar.update)
+    for path in written:
+        print(f"wrote {out / path.name}")
+    seconds = time.perf_counter() - start
+    print(f"imported {len(written)} logs, {total} frames in {seconds:.1f} s")
     return 0

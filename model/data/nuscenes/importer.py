@@ -99,6 +99,20 @@ def boxes_2d(corners: np.ndarray, camera: Camera) -> np.ndarray | None:
     return np.array([x0, y0, x1, y1]) if x1 > x0 and y1 > y0 else None
 
 
+def planes_of(boxes: list[dict], flat: np.ndarray, rig: Rig) -> dict[str, list[dict]]:
+    """Each camera's 2D boxes (manifest dicts) of the 3D ``boxes`` (manifest dicts, and the same
+    as ``[N, 7]`` in the ego frame): the projections of those in view (:func:`boxes_2d`)."""
+    corners = box_corners(flat) if len(flat) else []
+    return {
+        camera.name: [
+            {"track_id": b["track_id"], "class": b["class"], "xyxy": [round(float(v), 3) for v in xyxy]}
+            for b, c in zip(boxes, corners)
+            if (xyxy := boxes_2d(c, camera)) is not None
+        ]
+        for camera in rig.cameras
+    }
+
+
 def import_scene(ds: Dataset, scene: dict, folder: str, out: Path, index: Index | None = None, progress=None) -> Path:
     """One scene as the log ``out / folder`` (``folder`` made safe by the caller, from the scene's
     name); ``progress()`` after each frame."""
@@ -137,18 +151,11 @@ def import_scene(ds: Dataset, scene: dict, folder: str, out: Path, index: Index 
                     )
             anchor = data.get(LIDAR) or data[rig.camera_names[0]]
             T_world_ego = ds.pose("ego_pose", anchor["ego_pose_token"])
-            images = {c: _camera_image(ds.file(data[c]), rig.camera(c)) for c in rig.camera_names}
+            images = {c: camera_image(ds.file(data[c]), rig.camera(c)) for c in rig.camera_names}
             lidar = None
             if rig.T_ego_lidar is not None and LIDAR in data:
-                lidar = _sweep(ds.file(data[LIDAR]), rig.T_ego_lidar)
+                lidar = sweep_points(ds.file(data[LIDAR]), rig.T_ego_lidar)
             boxes, flat = _boxes(ds, index.annotations.get(sample["token"], []), T_world_ego, track_ids)
-            planes = {}
-            for camera in rig.cameras:
-                planes[camera.name] = [
-                    {"track_id": b["track_id"], "class": b["class"], "xyxy": [round(float(v), 3) for v in xyxy]}
-                    for b, corners in zip(boxes, box_corners(flat) if len(flat) else [])
-                    if (xyxy := boxes_2d(corners, camera)) is not None
-                ]
             writer.add_frame(
                 index=i,
                 timestamp=(sample["timestamp"] - samples[0]["timestamp"]) / 1e6,
@@ -157,14 +164,14 @@ def import_scene(ds: Dataset, scene: dict, folder: str, out: Path, index: Index 
                 images=None,
                 jpegs=images,
                 lidar=lidar,
-                boxes_2d=planes,
+                boxes_2d=planes_of(boxes, flat, rig),
             )
             if progress:
                 progress()
     return path
 
 
-def _camera_image(path: Path, camera: Camera) -> bytes:
+def camera_image(path: Path, camera: Camera) -> bytes:
     """The JPEG file of ``camera``, checked: a regular file that decodes, at the size
     ``sample_data`` gives."""
     data = read_regular(path)
@@ -176,7 +183,7 @@ def _camera_image(path: Path, camera: Camera) -> bytes:
     return data
 
 
-def _sweep(path: Path, T_ego_lidar: np.ndarray) -> np.ndarray:
+def sweep_points(path: Path, T_ego_lidar: np.ndarray) -> np.ndarray:
     """A ``.pcd.bin`` sweep (float32 x, y, z, intensity, ring in the lidar frame) as the log's
     lidar points ``[P, 4]`` in the ego frame, intensity / 255."""
     raw = np.frombuffer(read_regular(path), np.float32)
