@@ -1,11 +1,14 @@
 """Markdown for the inspector's panels: the selected query, the frame's outcomes, the comparison
-of two variants and the per-log AP table. Pure: results in, text out (no viser here).
+of two variants and the per-log AP table. Pure: results in, text out (no viser here). Every name
+from an input (a camera, a log, a variant's NAME) enters the markdown through
+:func:`inspector.markup.literal`.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from inspector.markup import literal
 from model.classes import CLASS_NAMES
 from model.data.log import Frame
 from model.detector.evaluation import rescore_rays
@@ -26,7 +29,7 @@ def query_origin(result: FrameResult, q: int, cameras: tuple[str, ...], ray_step
     kind = int(o.kind[q])
     if kind == FROM_RAY and not result.trace.rays_from_priors:  # a trace file's own 2D sources
         cam, det, step = int(o.camera[q]), int(o.detection[q]), int(o.step[q])
-        name = cameras[cam] if 0 <= cam < len(cameras) else "an unnamed camera"
+        name = literal(cameras[cam]) if 0 <= cam < len(cameras) else "an unnamed camera"
         return f"ray of {name} 2D source {det} (as the trace file numbers them), step {step}"
     if kind == FROM_RAY:
         cam, det, step = int(o.camera[q]), int(o.detection[q]), int(o.step[q])
@@ -34,7 +37,7 @@ def query_origin(result: FrameResult, q: int, cameras: tuple[str, ...], ray_step
         x0, y0, x1, y1 = d.boxes[det].tolist()
         cls = CLASS_NAMES[int(d.classes[det])]
         return (
-            f"ray of {cameras[cam]} box {det} ({cls}, objectness {float(d.scores[det]):.2f}, "
+            f"ray of {literal(cameras[cam])} box {det} ({cls}, objectness {float(d.scores[det]):.2f}, "
             f"[{x0:.0f}, {y0:.0f}, {x1:.0f}, {y1:.0f}] px), step {step} at {ray_step * (step + 1):.0f} m depth"
         )
     if kind == FROM_LIDAR:
@@ -42,7 +45,8 @@ def query_origin(result: FrameResult, q: int, cameras: tuple[str, ...], ray_step
     if kind == FROM_PIXEL and o.pixel is not None:
         u, v = o.pixel[q].tolist()
         cam = int(o.camera[q])
-        return f"pixel ({u:.0f}, {v:.0f}) of {cameras[cam] if 0 <= cam < len(cameras) else 'an unnamed camera'}"
+        name = literal(cameras[cam]) if 0 <= cam < len(cameras) else "an unnamed camera"
+        return f"pixel ({u:.0f}, {v:.0f}) of {name}"
     return f"learned slot {q}"
 
 
@@ -80,7 +84,7 @@ def query_text(result: FrameResult, frame: Frame, q: int, layer: int, ray_step: 
         lines += ["", f"Attention weights at layer {layer + 1} (0 where the point is not in view):", ""]
         lines += ["| camera | " + " | ".join(levels) + " |", "|---|" + "---:|" * len(levels)]
         for c, name in enumerate(cameras):
-            lines.append(f"| {name} | " + " | ".join(f"{float(w):.2f}" for w in weights[q, c]) + " |")
+            lines.append(f"| {literal(name)} | " + " | ".join(f"{float(w):.2f}" for w in weights[q, c]) + " |")
     return "\n".join(lines)
 
 
@@ -116,10 +120,10 @@ def frame_metrics_text(frame: Frame, outcomes: dict[str, np.ndarray], min_score:
 def compare_summary(frame: Frame, a: str, found_a: dict, b: str, found_b: dict) -> str:
     """The ground-truth objects that only one of two variants finds (BEV IoU 0.1)."""
     hit_a, hit_b = found_a["gt_match"] >= 0, found_b["gt_match"] >= 0
-    lines = [f"**{variant_label(a)}** (score-shaded) vs **{variant_label(b)}** (green)", ""]
+    lines = [f"**{literal(variant_label(a))}** (score-shaded) vs **{literal(variant_label(b))}** (green)", ""]
     for name, only in ((a, hit_a & ~hit_b), (b, hit_b & ~hit_a)):
         objs = [_object(frame, j) for j in np.flatnonzero(only)]
-        lines.append(f"Only {variant_label(name)}: " + ("; ".join(objs) if objs else "none"))
+        lines.append(f"Only {literal(variant_label(name))}: " + ("; ".join(objs) if objs else "none"))
         lines.append("")
     lines.append(
         f"Both: {int((hit_a & hit_b).sum())} · neither: {int((~hit_a & ~hit_b & (found_a['gt_match'] != -2)).sum())}"
@@ -131,13 +135,13 @@ def ap_table(results: dict[str, dict], log_name: str) -> str:
     """Markdown table of AP at IoU 0.1, at 4 m and nuScenes' AP per variant
     (``Inspection.evaluate``'s output)."""
     lines = [
-        f"**{log_name}**: AP within 50 m (nuSc: nuScenes' AP, mean over 0.5 to 4 m)",
+        f"**{literal(log_name)}**: AP within 50 m (nuSc: nuScenes' AP, mean over 0.5 to 4 m)",
         "",
         "| variant | IoU 0.1 V | IoU 0.1 H | 4 m V | 4 m H | nuSc V | nuSc H |",
         "|---|---:|---:|---:|---:|---:|---:|",
     ]
     for v, r in results.items():
         a, b, n = r["ap_bev_iou_0.1"]["ap"], r["ap_centre_4m"]["ap"], r["ap_nuscenes"]["ap"]
-        row = f"| {variant_label(v)} | {a[0]:.3f} | {a[1]:.3f} | {b[0]:.3f} | {b[1]:.3f} | {n[0]:.3f} | {n[1]:.3f} |"
-        lines.append(row)
+        figures = " | ".join(f"{x:.3f}" for x in (a[0], a[1], b[0], b[1], n[0], n[1]))
+        lines.append(f"| {literal(variant_label(v))} | {figures} |")
     return "\n".join(lines)

@@ -14,6 +14,7 @@ import pytest
 from playwright.sync_api import expect, sync_playwright
 
 from inspector.app import serve
+from inspector.markup import literal
 from inspector.scene import ground_truth_segments
 from model.data.log import read_log
 from tests.conftest import (
@@ -476,7 +477,7 @@ def test_the_single_camera_baseline_is_a_variant_whose_boxes_name_their_camera_a
         q = view.state.query
         u, v = result.trace.origins.pixel[q].tolist()
         camera = read_log(tiny_log).rig.camera_names[int(result.trace.origins.camera[q])]
-        wait_until(lambda: f"pixel ({u:.0f}, {v:.0f}) of {camera}" in view.query_tab.info.content)
+        wait_until(lambda: f"pixel ({u:.0f}, {v:.0f}) of {literal(camera)}" in view.query_tab.info.content)
         page.get_by_role("tab", name="Query").click()
         expect(page.get_by_text(re.compile(rf"pixel \({u:.0f}, {v:.0f}\) of {camera}"))).to_be_visible(
             timeout=TIMEOUT_MS

@@ -128,6 +128,7 @@ def test_train_and_eval_a_single_camera_baseline_from_the_command_line(tmp_path,
 
 
 def test_the_inspector_shows_the_baseline_as_one_more_variant_with_each_boxs_pixel(tmp_path, tiny_log):
+    from inspector.markup import literal
     from inspector.panels import query_text
     from model.checkpoint import save_checkpoint
     from model.data.log import read_log
@@ -153,4 +154,4 @@ def test_the_inspector_shows_the_baseline_as_one_more_variant_with_each_boxs_pix
     assert bool(layer.valid[cam, q]) and int(layer.valid[:, q].sum()) == 1  # marked in its own camera only
     text = query_text(result, frame, q, 0)
     u, v = result.trace.origins.pixel[q].tolist()
-    assert f"pixel ({u:.0f}, {v:.0f}) of {frame.rig.camera_names[cam]}" in text
+    assert f"pixel ({u:.0f}, {v:.0f}) of {literal(frame.rig.camera_names[cam])}" in text  # the name as text

@@ -10,7 +10,8 @@ from typing import TYPE_CHECKING
 
 import viser
 
-from inspector.export.naming import safe_name
+from inspector.markup import literal
+from model.naming import safe_name
 
 if TYPE_CHECKING:
     from inspector.app import ClientView
@@ -52,6 +53,6 @@ class ExportTab:
                 else:
                     path = written[0]
                 view.client.send_file_download(path.name, path.read_bytes(), save_immediately=True)
-                self.note.content = f"Sent {path.name} ({path.stat().st_size / 1e6:.1f} MB)."
+                self.note.content = f"Sent {literal(path.name)} ({path.stat().st_size / 1e6:.1f} MB)."
         finally:
             bar.remove()

@@ -6,6 +6,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from inspector.frame_view import SCORE_STEP
+from inspector.markup import literal
 from model.detector.variants import PRIORS, Prior, name_of, prior_names, shown_priors
 from model.detector.variants import label as variant_label
 
@@ -150,11 +151,11 @@ class ModelPanel:
         try:
             variant = name_of(prior_names(name))
         except ValueError as e:
-            self.prior_note.content = f"{e}".replace("--priors: ", "")
+            self.prior_note.content = literal(f"{e}".replace("--priors: ", ""))
             return
         if variant not in view.shared.inspection.variants:
-            have = ", ".join(variant_label(v) for v in view.shared.inspection.variants)
-            self.prior_note.content = f"No checkpoint for **{variant}**; available: {have}."
+            have = ", ".join(literal(variant_label(v)) for v in view.shared.inspection.variants)
+            self.prior_note.content = f"No checkpoint for **{literal(variant)}**; available: {have}."
             return
         view.timed("prior toggle", lambda: view.set_variant(variant))
 
@@ -165,7 +166,7 @@ class ModelPanel:
             self.prior_boxes[prior.name].value = prior.name in shown
         if self.variant_dropdown.value != variant_label(variant):
             self.variant_dropdown.value = variant_label(variant)
-        self.prior_note.content = f"Showing **{variant_label(variant)}**."
+        self.prior_note.content = f"Showing **{literal(variant_label(variant))}**."
         layers = self.view.shared.inspection.model(variant).num_layers
         if self.layer_slider.max != layers:  # a detector of another depth (a results file has one block)
             at_last = self.layer_slider.value >= self.layer_slider.max

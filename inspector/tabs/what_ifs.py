@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 from typing import TYPE_CHECKING
 
+from inspector.markup import literal
 from model.classes import CLASS_NAMES
 from model.detector.inspection import ManualBox, source_index
 from model.priors.oracle import OracleKnobs
@@ -76,13 +77,13 @@ class WhatIfs:
             self.edit_note.content = "Box: expected x1 > x0 and y1 > y0."
             return
         box = ManualBox(self.edit_camera.value, (x0, y0, x1, y1), CLASS_NAMES.index(self.edit_class.value))
-        self.edit_note.content = f"Added a {self.edit_class.value} box to {box.camera}."
+        self.edit_note.content = f"Added a {literal(self.edit_class.value)} box to {literal(box.camera)}."
         what = self.view.state.what
         self.view.set_what(dataclasses.replace(what, added=(*what.added, box)))
 
     def delete_box(self) -> None:
         pair = (self.edit_camera.value, int(self.delete_index.value))
-        self.edit_note.content = f"Deleted box {pair[1]} of {pair[0]} (indices as in the camera view)."
+        self.edit_note.content = f"Deleted box {pair[1]} of {literal(pair[0])} (indices as in the camera view)."
         what = self.view.state.what
         self.view.set_what(dataclasses.replace(what, deleted=(*what.deleted, pair)))
 
@@ -101,6 +102,6 @@ class WhatIfs:
             return
         cam = view.log.rig.camera_names[int(result.trace.origins.camera[q])]
         index = source_index(view.state.what.deleted, cam, int(result.trace.origins.detection[q]))
-        self.edit_note.content = f"Deleted box {index} of {cam}."
+        self.edit_note.content = f"Deleted box {index} of {literal(cam)}."
         view.state.query = -1
         view.set_what(dataclasses.replace(view.state.what, deleted=(*view.state.what.deleted, (cam, index))))
