@@ -16,6 +16,7 @@ from inspector.colours import COMPARE_COLOR, FRUSTUM_COLOR, SELECTED_COLOR
 from inspector.frame_view import SCORE_BANDS, DrawOptions, ResultDrawables, band_edge, band_offset, shown_predictions
 from inspector.scene import camera_frustum_pose, ego_segments, frustum_image, ground_truth_segments, lidar_colors
 from model.data.log import Frame, Rig
+from model.naming import safe_name
 
 FRUSTUM_SCALE = 0.8  # viser normalises a frustum's volume to this size (about metres)
 JPEG_QUALITY = 80
@@ -121,15 +122,19 @@ class SceneNodes:
         )
 
     def set_rig(self, rig: Rig) -> None:
-        """One frustum per camera of the rig, named like the physical tree: /ego/cameras/NAME."""
+        """One frustum per camera of the rig, named like the physical tree: /ego/cameras/NAME (the
+        camera's name made safe as one node name: a ``/`` in it never nests nodes)."""
         for frustum in self.frustums:
             frustum.remove()
         self.frustums = []
-        for camera in rig.cameras:
+        names = [safe_name(n, "camera") for n in rig.camera_names]
+        if len(set(names)) < len(names):  # two names alike once made safe: numbered
+            names = [f"{k}-{n}" for k, n in enumerate(names)]
+        for camera, name in zip(rig.cameras, names):
             wxyz, position, fov_y, aspect = camera_frustum_pose(camera)
             self.frustums.append(
                 self.scene.add_camera_frustum(
-                    f"/ego/cameras/{camera.name}", fov=fov_y, aspect=aspect, scale=FRUSTUM_SCALE,
+                    f"/ego/cameras/{name}", fov=fov_y, aspect=aspect, scale=FRUSTUM_SCALE,
                     color=FRUSTUM_COLOR, thickness=1.5, thickness_units="screen", format="jpeg",
                     jpeg_quality=JPEG_QUALITY, wxyz=wxyz, position=position,
                 )

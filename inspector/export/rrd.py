@@ -44,7 +44,7 @@ BEV_JPEG_QUALITY = 85
 def blueprint(camera_names: tuple[str, ...], variants: list[str]) -> rrb.Blueprint:
     """The 3D view and the BEV side by side above the six cameras (front row, back row)."""
     order = [camera_names[i] for i in mosaic_order(camera_names)]
-    cams = [rrb.Spatial2DView(origin=f"/world/ego/{name}", name=name) for name in order]
+    cams = [rrb.Spatial2DView(origin=camera_path(name), name=name) for name in order]
     bevs = [rrb.Spatial2DView(origin=f"/bev/{slug(v)}", name=f"BEV {v}") for v in variants]
     top = rrb.Horizontal(
         rrb.Spatial3DView(origin="/world", name="3D"), *(bevs or []), column_shares=[2, *[1] * len(bevs)]
@@ -52,6 +52,12 @@ def blueprint(camera_names: tuple[str, ...], variants: list[str]) -> rrb.Bluepri
     rows = [rrb.Horizontal(*cams[i : i + 3]) for i in range(0, len(cams), 3)]
     metrics = rrb.TimeSeriesView(origin="/metrics", name="frame metrics")
     return rrb.Blueprint(rrb.Vertical(top, *rows, metrics, row_shares=[3, *[1] * len(rows), 1]), collapse_panels=True)
+
+
+def camera_path(name: str) -> str:
+    """The entity of camera ``name`` (data from the log): one part under ``/world/ego``, escaped,
+    so a ``/`` in a name never makes a path of its own."""
+    return f"/world/ego/{rr.escape_entity_path_part(name)}"
 
 
 def _boxes(boxes: np.ndarray, classes: np.ndarray, labels: list[str] | None = None, colors=None) -> rr.Boxes3D:
@@ -72,7 +78,7 @@ def log_static(rec: rr.RecordingStream, log: Log) -> None:
     )
     rec.log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     for cam in log.rig.cameras:
-        path = f"/world/ego/{cam.name}"
+        path = camera_path(cam.name)
         T = cam.T_ego_cam
         rec.log(path, rr.Transform3D(translation=T[:3, 3], quaternion=quaternion_xyzw(T[:3, :3])), static=True)
         rec.log(
@@ -92,7 +98,7 @@ def log_frame(rec: rr.RecordingStream, log: Log, index: int, results: dict[str, 
     rec.log("/world/ego", rr.Transform3D(translation=T[:3, 3], quaternion=quaternion_xyzw(T[:3, :3])))
     for cam in log.rig.cameras:
         jpeg = frame.jpeg(cam.name)
-        rec.log(f"/world/ego/{cam.name}", rr.EncodedImage(contents=jpeg, media_type="image/jpeg"))
+        rec.log(camera_path(cam.name), rr.EncodedImage(contents=jpeg, media_type="image/jpeg"))
     points = frame.lidar()
     if points is not None:
         rec.log("/world/ego/lidar", rr.Points3D(points[:, :3], colors=lidar_colors(points), radii=0.04))
