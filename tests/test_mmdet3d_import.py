@@ -248,3 +248,17 @@ def test_a_second_import_into_the_same_out_needs_force(tmp_path):
     rc, errors = import_info(*args)
     assert rc == 2 and "--force" in errors[0]
     shutil.rmtree(tmp_path / "out")
+
+
+@pytest.mark.parametrize("scene", [".", "..", "../../x", "/etc/x", "x" * 300, ".hidden", "a/b"])
+def test_a_hostile_scene_token_names_a_log_folder_inside_out(tmp_path, scene):
+    doc = mini_info(tmp_path / "root")
+    for sample in doc["data_list"]:
+        sample["scene_token"] = scene
+    (tmp_path / "info.pkl").write_bytes(pickle.dumps(doc))
+    out = tmp_path / "out"
+    before = snapshot(tmp_path, skip=out)
+    assert import_info(tmp_path / "info.pkl", tmp_path / "root", out) == (0, [])
+    assert snapshot(tmp_path, skip=out) == before
+    (log_dir,) = out.iterdir()
+    assert log_dir.parent == out and not log_dir.name.startswith(".") and read_log(log_dir).name == scene
