@@ -10,6 +10,7 @@ import io
 import math
 import pickle
 import shutil
+import warnings
 from pathlib import Path
 
 import cv2
@@ -31,11 +32,18 @@ needs_demo = pytest.mark.skipif(not INFO.is_file(), reason="the real keyframe is
 
 
 def run(argv: list[str]) -> tuple[int, list[str]]:
+    """``priorlens ARGV`` here: its status and error lines; no traceback, no numeric warning."""
     err = io.StringIO()
-    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+    with (
+        contextlib.redirect_stderr(err),
+        contextlib.redirect_stdout(io.StringIO()),
+        warnings.catch_warnings(record=True) as said,
+    ):
+        warnings.simplefilter("always")
         rc = main(argv)
     text = err.getvalue()
     assert "Traceback" not in text, text
+    assert not [w for w in said if issubclass(w.category, RuntimeWarning)], [str(w.message) for w in said]
     return rc, [line for line in text.replace("\r", "\n").splitlines() if "error" in line]
 
 

@@ -10,6 +10,7 @@ import json
 import os
 import signal
 import threading
+import warnings
 from pathlib import Path
 
 import pytest
@@ -223,8 +224,15 @@ def import_hostile(top: Path, attacks: list) -> None:
     out = top / "out"
     before = snapshot(top, skip=out)
     err = io.StringIO()
-    with deadline(LIMIT_S), contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+    with (
+        deadline(LIMIT_S),
+        contextlib.redirect_stderr(err),
+        contextlib.redirect_stdout(io.StringIO()),
+        warnings.catch_warnings(record=True) as said,
+    ):
+        warnings.simplefilter("always")
         rc = main(["import", "nuscenes", str(root), "--version", VERSION, "--out", str(out)])
+    assert not [w for w in said if issubclass(w.category, RuntimeWarning)], [str(w.message) for w in said]
     text = err.getvalue()
     lines = [line for line in text.replace("\r", "\n").splitlines() if "error" in line]
     assert "Traceback" not in text and (rc == 0 or (rc == 2 and len(lines) == 1)), text
