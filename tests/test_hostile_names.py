@@ -202,3 +202,18 @@ def test_an_import_into_a_non_empty_out_needs_force(tmp_path):
     rc, errors, _ = run(argv)
     assert rc == 2 and len(errors) == 1 and "--force" in errors[0] and log.stat().st_mtime_ns == stamp
     assert run([*argv, "--force"])[0] == 0 and read_log(out / "scene-0001").name == "scene-0001"
+
+
+def test_eval_never_replaces_an_output_file_without_force(tmp_path, pristine):
+    from tests.test_nuscenes_results import _results
+
+    results = tmp_path / "results.json"
+    results.write_text(json.dumps(_results(read_log(pristine))))
+    figures = tmp_path / "figures.json"
+    figures.write_text("the user's")
+    argv = ["eval", "--results", str(results), "--logs", str(pristine), "--json", str(figures)]
+    rc, errors, _ = run(argv)
+    assert rc == 2 and len(errors) == 1 and "--force" in errors[0] and figures.read_text() == "the user's"
+    rc, errors, _ = run([*argv, "--results-out", str(figures), "--force"])
+    assert rc == 2 and "also" in errors[0]  # two outputs on one path
+    assert run([*argv, "--force"])[0] == 0 and "ap_bev_iou_0.1" in json.loads(figures.read_text())
