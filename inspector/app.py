@@ -25,6 +25,7 @@ import viser
 
 from inspector import decoder_scene as ds
 from inspector.frame_view import SCORE_STEP, DrawOptions, block_drawables, camera_tiles, result_drawables, view_images
+from inspector.markup import literal
 from inspector.memory import MemoryReturner
 from inspector.panels import compare_summary, variant_label
 from inspector.prefetch import Prefetcher
@@ -61,6 +62,10 @@ IMAGES_FIRST_S = 0.002
 #: software-rendered browser every frame of one repaints and composites the whole page, and the
 #: 3D view's next frame waits behind them (docs/performance.md). State changes still show at once.
 STILL_PAGE = "<style>*, *::before, *::after { transition: none !important; animation: none !important; }</style>"
+#: Text breaks inside a word too long for its panel (a log's path, a name from an input) rather
+#: than running out of sight under the panel's edge; in a table only the first column, the names
+#: (the numbers beside them keep their width).
+WRAP_LONG_WORDS = "<style>p, li, td:first-child { overflow-wrap: anywhere; }</style>"
 
 
 @dataclass
@@ -134,7 +139,7 @@ class ClientView:
         gui.configure_theme(control_width="large", show_share_button=False, dark_mode=True)
         gui.main_panel.dock_left()
         gui.main_panel.set_width(360)
-        gui.add_html(STILL_PAGE)
+        gui.add_html(STILL_PAGE + WRAP_LONG_WORDS)
         tabs = gui.add_tab_group()
         with tabs.add_tab("View", viser.Icon.EYE):
             self.playback = Playback(gui, self)
@@ -149,7 +154,8 @@ class ClientView:
         with tabs.add_tab("Export", viser.Icon.DOWNLOAD):
             self.export_tab = ExportTab(gui, self)
         if shared.errors:
-            gui.add_markdown("**Logs that could not be opened**\n\n" + "\n".join(f"- {e}" for e in shared.errors))
+            listed = "\n".join(f"- {literal(e)}" for e in shared.errors)  # each line quotes its file
+            gui.add_markdown("**Logs that could not be opened**\n\n" + listed)
         self.cameras = CameraPanel(gui)
         self.draw_frame()
         self.prefetch_likely()
@@ -561,7 +567,7 @@ class ClientView:
             self.cameras.note.content = compare_summary(frame, self.state.variant, outcomes, self.state.compare, other)
         else:
             self.cameras.note.content = (
-                f"{variant_label(self.state.variant)}, layer {drawn.layer + 1}: circles are every query's "
+                f"{literal(variant_label(self.state.variant))}, layer {drawn.layer + 1}: circles are every query's "
                 f"predicted centre, coloured by score (dark low, yellow high); lines are the camera "
                 f"rays through the 2D box centroids. {result.decoder_ms:.0f} ms decoder"
                 f"{' (cached)' if result.cached else ''}."
@@ -581,6 +587,9 @@ def check_address(host: str, port: int) -> None:
     try:
         family = socket.AF_INET6 if ":" in host else socket.AF_INET
         with socket.socket(family, socket.SOCK_STREAM) as s:
+            # As the server binds (asyncio sets SO_REUSEADDR): a port whose last inspector has exited
+            # and left only TIME-WAIT connections is free; one another socket listens on is not.
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             s.bind((host, port))
     except socket.gaierror:
         raise UserError(f"--host: {host!r} is not an address of this machine") from None
@@ -588,6 +597,14 @@ def check_address(host: str, port: int) -> None:
         if e.errno == errno.EADDRINUSE:
             raise UserError(f"--port: {port} is in use on {host}; pick another, or --port 0 for any free one") from None
         raise UserError(f"--host/--port: cannot listen on {host}:{port} ({e.strerror})") from None
+
+
+def browser_url(host: str, port: int) -> str:
+    """The address a browser opens for ``host`` and ``port``: an IPv6 address in brackets
+    (``http://[::1]:8080``), its zone's ``%`` as ``%25``."""
+    if ":" in host:
+        host = "[" + host.replace("%", "%25") + "]"
+    return f"http://{host}:{port}"
 
 
 def is_loopback(host: str) -> bool:
@@ -691,7 +708,7 @@ def serve(
     variants = ", ".join(inspection.variants) if inspection else "none"
     arithmetic = f", backbone in {inspection.source.precision}" if inspection else ""
     print(
-        f"priorlens inspector: http://{host}:{server.get_port()}  ({len(opened)} logs, decoders: {variants}"
+        f"priorlens inspector: {browser_url(host, server.get_port())}  ({len(opened)} logs, decoders: {variants}"
         f"{arithmetic})",
         flush=True,
     )

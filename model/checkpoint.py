@@ -29,7 +29,10 @@ from safetensors.torch import save as save_safetensors
 
 from model.atomic import atomic_write_bytes, atomic_write_text
 from model.errors import UserError
-from model.jsonio import parse_json
+from model.files import read_json, read_regular
+
+#: Most bytes a checkpoint's weights may hold (our largest is under 20 MB; a ViT-L is 1.2 GB).
+MAX_WEIGHTS_BYTES = 4 * 2**30
 
 FORMAT_NAME = "priorlens-checkpoint"
 FORMAT_VERSION = 1
@@ -122,17 +125,18 @@ def read_checkpoint(path: str | Path, kind: str, config_cls: type) -> tuple[Any,
     """Read a checkpoint of ``kind``: returns ``(config, tensors, json document)``."""
     weights, meta = checkpoint_paths(path)
     for f in (meta, weights):
-        if not f.is_file():
+        if not f.exists():
             raise CheckpointError(f"{f}: checkpoint file is missing")
-    doc = parse_json(meta.read_bytes(), meta, CheckpointError)
+    doc = read_json(meta, error=CheckpointError)
     if not isinstance(doc, dict) or doc.get("format") != FORMAT_NAME:
         raise CheckpointError(f'{meta}: format: expected "{FORMAT_NAME}"')
-    if doc.get("version") != FORMAT_VERSION:
+    version = doc.get("version")
+    if isinstance(version, bool) or not isinstance(version, int) or version != FORMAT_VERSION:
         raise CheckpointError(f"{meta}: version: expected {FORMAT_VERSION}, got {json.dumps(doc.get('version'))}")
     if doc.get("kind") != kind:
         raise CheckpointError(f"{meta}: kind: expected a {kind} checkpoint, got {json.dumps(doc.get('kind'))}")
     config = config_from_json(config_cls, doc.get("config"), meta)
-    data = weights.read_bytes()
+    data = read_regular(weights, MAX_WEIGHTS_BYTES, CheckpointError)
     try:
         tensors = load_safetensors(data)
     except (SafetensorError, ValueError, OSError) as e:
@@ -208,8 +212,11 @@ def save_half_copy(source: str | Path, dest: str | Path) -> Path:
     """Copy a checkpoint with its floating-point tensors in float16 (half the bytes), keeping its
     kind, config and history; returns the new weights path."""
     weights, meta = checkpoint_paths(source)
-    doc = json.loads(meta.read_text())
-    tensors = load_safetensors(weights.read_bytes())
+    doc = read_json(meta, error=CheckpointError)
+    fields_ok = isinstance(doc, dict) and isinstance(doc.get("kind"), str) and "config" in doc
+    if not fields_ok or not isinstance(doc.get("history", {}), dict):
+        raise CheckpointError(f"{meta}: expected a checkpoint's JSON (a kind, a config, a history object)")
+    tensors = load_safetensors(read_regular(weights, MAX_WEIGHTS_BYTES, CheckpointError))
     half = {k: (v.half() if v.is_floating_point() else v) for k, v in tensors.items()}
     history = doc.get("history", {}) | {"shipped_as": "float16"}
     return save_checkpoint(dest, doc["kind"], doc["config"], half, history)

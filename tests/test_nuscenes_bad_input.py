@@ -7,16 +7,85 @@ import contextlib
 import copy
 import io
 import json
+import math
+import warnings
 
+import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
 from model.data.log import read_log
-from model.data.nuscenes.results import read_results
+from model.data.nuscenes.results import read_results, sample_tokens
 from model.errors import UserError
-from tests.test_bad_input import BAD_VALUES, SETTINGS, _draw_place, _paths
+from tests.test_bad_input import BAD_VALUES, HOSTILE_JSON, SETTINGS, _draw_place, _paths
 from tests.test_nuscenes_results import _results
+
+
+def _nested(depth: int):
+    value = 0
+    for _ in range(depth):
+        value = [value]
+    return value
+
+
+#: Values a hostile file puts where a number, a string, a list or an object belongs: booleans,
+#: numbers as text, nested or short lists, huge and tiny numbers, lone surrogates, line breaks,
+#: long text, nesting past jsonio's limit.
+HOSTILE_VALUES = st.one_of(
+    BAD_VALUES,
+    st.sampled_from([
+        False, "0.9", "NaN", "Infinity", 2, -1e-9, 0.5, 10**400, 1e-300, [[1.0, 2.0, 3.0]], [1.0, [2.0], 3.0],
+        [True, 0.0, 0.0], ["1", "2", "3"], [1e-300, 0.0, 0.0, 0.0], [None, None], "\ud800", {"\udc00": 1},
+        "a\nb\u2028c", "x" * 5000, list(range(2000)),
+    ]),
+    st.integers(33, 60).map(_nested),
+)  # fmt: skip
+
+
+def _hostile_text(doc, data, keys: list[str]) -> str:
+    """The JSON text of ``doc`` changed one to three times: a value replaced by a hostile one,
+    deleted or duplicated (in a list), a hostile value added to an object under one of ``keys``,
+    or hostile JSON text (:data:`HOSTILE_JSON`: 5,000-digit integers, nesting 3,000 deep) spliced
+    in where a value was."""
+    doc, splice = copy.deepcopy(doc), None
+    for _ in range(data.draw(st.integers(1, 3))):
+        action = data.draw(st.sampled_from(["replace", "delete", "duplicate", "add", "splice"]))
+        if action == "add":
+            target = data.draw(st.sampled_from([v for _, v in _paths(doc) if isinstance(v, dict)] or [{}]))
+            target[data.draw(st.sampled_from(keys))] = copy.deepcopy(data.draw(HOSTILE_VALUES))
+            continue
+        places = [p for p, _ in _paths(doc) if p]
+        if not places:
+            break
+        parent, path = _draw_place(data, doc, places)
+        if action == "delete":
+            del parent[path[-1]]
+        elif action == "duplicate" and isinstance(parent, list):
+            parent.append(copy.deepcopy(parent[path[-1]]))
+        elif action == "splice":
+            parent[path[-1]], splice = "@@HOSTILE@@", data.draw(HOSTILE_JSON)
+        else:
+            parent[path[-1]] = copy.deepcopy(data.draw(HOSTILE_VALUES))
+    text = json.dumps(doc)
+    return text if splice is None else text.replace('"@@HOSTILE@@"', splice)
+
+
+def _damaged(raw: bytes, data, focus: int | None = None) -> bytes:
+    """``raw`` cut short, or with one to eight bytes flipped (half of them in the first ``focus``
+    bytes, where a header is, when given)."""
+    if data.draw(st.booleans()):
+        return raw[: data.draw(st.integers(0, len(raw) - 1))]
+    out = bytearray(raw)
+    for _ in range(data.draw(st.integers(1, 8))):
+        top = len(raw) if focus is None or data.draw(st.booleans()) else min(focus, len(raw))
+        out[data.draw(st.integers(0, top - 1))] ^= data.draw(st.integers(1, 255))
+    return bytes(out)
+
+
+def _one_line(error: UserError, path) -> None:
+    message = str(error)
+    assert message.startswith(str(path)) and len(message.splitlines()) == 1 and "\n" not in message, message
 
 
 @pytest.fixture(scope="module")
@@ -48,19 +117,114 @@ def _mutate(doc, data, most: int) -> None:
             continue  # an earlier mutation removed this place
 
 
+#: Keys a hostile results file adds to its objects (a box's optional fields among them).
+RESULT_KEYS = ["sample_token", "velocity", "attribute_name", "meta", "results", "use_camera", "detection_score"]
+
+
 @SETTINGS
 @given(data=st.data())
-def test_a_mutated_results_file_is_read_or_fails_in_one_line(valid, tmp_path_factory, data):
+def test_a_hostile_or_damaged_results_file_is_read_or_fails_in_one_line(valid, tmp_path_factory, data):
+    log, pristine = valid
+    raw = _hostile_text(pristine, data, RESULT_KEYS).encode()
+    if data.draw(st.integers(0, 3)) == 0:
+        raw = _damaged(raw, data)
+    path = tmp_path_factory.mktemp("r") / "results.json"
+    path.write_bytes(raw)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # nothing, numpy's RuntimeWarnings included, may reach the terminal
+        try:
+            found = read_results(path, [log])
+        except UserError as e:
+            _one_line(e, path)
+            return
+    for boxes, scores, classes in found.values():  # what is read is what the benchmark allows
+        assert np.isfinite(boxes).all() and ((boxes[:, 3:6] > 0) & (boxes[:, 3:6] <= 1000)).all()
+        assert ((scores >= 0) & (scores <= 1)).all() and len(scores) == len(boxes) == len(classes)
+
+
+def _box_edit(field: str, value):
+    return lambda box: box.__setitem__(field, value)
+
+
+@pytest.mark.parametrize(
+    "edit, expected",
+    [
+        (_box_edit("detection_score", "0.9"), "[0].detection_score: expected a number"),
+        (_box_edit("detection_score", True), "[0].detection_score: expected a number"),
+        (_box_edit("detection_score", -1), "[0].detection_score: expected a number from 0 to 1"),
+        (_box_edit("detection_score", 2), "[0].detection_score: expected a number within +-1"),
+        (_box_edit("detection_score", [0.5]), "[0].detection_score: expected a number"),
+        (lambda box: box.pop("detection_score"), "[0].detection_score: expected a number"),
+        (_box_edit("translation", [[1.0, 2.0, 3.0]]), "[0].translation: expected a list of 3 numbers"),
+        (_box_edit("translation", [1.0, [2.0], 3.0]), "[0].translation: expected a list of 3 numbers"),
+        (_box_edit("translation", [1.0, True, 3.0]), "[0].translation: expected a list of 3 numbers"),
+        (_box_edit("translation", ["1", "2", "3"]), "[0].translation: expected a list of 3 numbers"),
+        (_box_edit("translation", [1.0, 2.0]), "[0].translation: expected a list of 3 numbers"),
+        (_box_edit("translation", [1.0, 2.0, 10**400]), "[0].translation: expected a list of 3 numbers"),
+        (_box_edit("size", [1.0, 2.0, math.nan]), "[0].size: expected a list of 3 numbers"),
+        (_box_edit("size", [0.0, 2.0, 1.0]), "[0].size: expected sizes w, l, h of more than 0 m"),
+        (_box_edit("size", [1e300, 2.0, 1.0]), "[0].size: expected a list of 3 numbers within +-1000"),
+        (_box_edit("rotation", [1e-300, 0.0, 0.0, 0.0]), "[0].rotation: expected a quaternion"),
+        (_box_edit("rotation", [0, 0, 0, 0]), "[0].rotation: expected a quaternion"),
+        (_box_edit("rotation", [1.0, 0.0, 0.0]), "[0].rotation: expected a list of 4 numbers"),
+        (_box_edit("rotation", [True, 0.0, 0.0, 0.0]), "[0].rotation: expected a list of 4 numbers"),
+        (_box_edit("velocity", ["0", 0.0]), "[0].velocity: expected a list of 2 numbers or nulls"),
+        (_box_edit("velocity", [0.0]), "[0].velocity: expected a list of 2 numbers or nulls"),
+        (_box_edit("sample_token", "another-sample"), "[0].sample_token: expected the token the box is listed"),
+        (_box_edit("sample_token", ["x"]), "[0].sample_token: expected the token the box is listed"),
+        (_box_edit("attribute_name", 3), "[0].attribute_name: expected a string"),
+        (_box_edit("detection_name", ["car"]), "[0].detection_name: expected one of car"),
+    ],
+)
+def test_a_results_box_field_of_the_wrong_kind_is_refused_by_name(valid, tmp_path, capfd, edit, expected):
     log, pristine = valid
     doc = copy.deepcopy(pristine)
-    _mutate(doc, data, 3)
-    path = tmp_path_factory.mktemp("r") / "results.json"
+    token = sample_tokens(log)[0]
+    edit(doc["results"][token][0])
+    path = tmp_path / "results.json"
     path.write_text(json.dumps(doc))
-    try:
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(UserError) as e:
+            read_results(path, [log])
+    _one_line(e.value, path)
+    assert f"results.{token}{expected}" in str(e.value), str(e.value)
+    assert capfd.readouterr() == ("", "")  # numpy printed nothing
+
+
+@pytest.mark.parametrize(
+    "edit, expected",
+    [
+        (lambda d: d.update(meta={"use_camera": "yes"}), "meta: expected an object of booleans"),
+        (lambda d: d.update(meta=[True]), "meta: expected an object of booleans"),
+        (lambda d: d.update(results=[]), "results: expected an object"),
+        (lambda d: d["results"].update({"a\nb": []}), "results.'a\\nb': a sample token of none of the logs"),
+        (lambda d: next(iter(d["results"].values())).append(3), "]: expected an object (a box), got 3"),
+    ],
+)
+def test_a_results_file_of_the_wrong_shape_is_refused_in_one_line(valid, tmp_path, edit, expected):
+    log, pristine = valid
+    doc = copy.deepcopy(pristine)
+    edit(doc)
+    path = tmp_path / "results.json"
+    path.write_text(json.dumps(doc))
+    with pytest.raises(UserError) as e:
         read_results(path, [log])
-    except UserError as e:
-        message = str(e)
-        assert message.startswith(str(path)) and "\n" not in message, message
+    _one_line(e.value, path)
+    assert expected in str(e.value), str(e.value)
+
+
+def test_the_benchmarks_optional_fields_are_read(valid, tmp_path):
+    log, pristine = valid
+    doc = copy.deepcopy(pristine)
+    for box in doc["results"][sample_tokens(log)[0]]:
+        box["velocity"] = [None, None]  # the benchmark's boxes may leave velocity unknown
+        del box["sample_token"], box["attribute_name"]
+    del doc["meta"]
+    path = tmp_path / "results.json"
+    path.write_text(json.dumps(doc))
+    found = read_results(path, [log])
+    assert sum(len(scores) for _, scores, _ in found.values()) == sum(len(b) for b in pristine["results"].values())
 
 
 @SETTINGS

@@ -52,7 +52,8 @@ def test_the_ground_truth_as_results_scores_ap_one(tiny_log, tmp_path, capsys):
         for box in boxes:
             box["translation"][0] += 1.0
     (tmp_path / "moved.json").write_text(json.dumps(doc))
-    assert main(["eval", "--results", str(tmp_path / "moved.json"), "--logs", str(tiny_log), "--json", str(out)]) == 0
+    argv = ["eval", "--results", str(tmp_path / "moved.json"), "--logs", str(tiny_log), "--json", str(out)]
+    assert main([*argv, "--force"]) == 0  # the same figures file again
     moved = json.loads(out.read_text())
     assert moved["ap_bev_iou_0.1"]["human"] < 0.1 and moved["ap_centre_4m"]["human"] == pytest.approx(1.0)
 
@@ -79,9 +80,9 @@ def _broken(log, kind):
     [
         ("unknown sample", "results.no-such-token: a sample token of none of the logs"),
         ("too many", "501 boxes, the benchmark allows at most 500"),
-        ("nan size", "[0]: expected finite numbers"),
+        ("nan size", "[0].size: expected a list of 3 numbers"),
         ("class", "[0].detection_name: expected one of car"),
-        ("not json", "not JSON"),
+        ("not json", "not valid JSON"),
     ],
 )
 def test_a_broken_results_file_fails_in_one_line_naming_the_field(tiny_log, tmp_path, capsys, kind, expected):

@@ -231,7 +231,7 @@ def test_inspect_refuses_a_trace_of_other_frames_or_cameras_in_one_line(tiny_log
     for path, expected in (
         (stranger, "frames[0]: sample_token 'nope' is a frame of none of the logs"),
         (other_cams, "cameras: CAM_SIDE is not a camera of the log"),
-        (tmp_path / "missing.safetensors", "cannot read"),
+        (tmp_path / "missing.safetensors", "file is missing"),
     ):
         assert main([*base, "--traces", f"t={path}"]) == 2
         err = capsys.readouterr().err.strip()

@@ -21,8 +21,10 @@ import numpy as np
 
 from model.atomic import atomic_write_bytes
 from model.classes import CLASS_IDS, CLASS_NAMES
-from model.errors import UserError
+from model.errors import UserError, shown, shown_name
+from model.files import read_regular
 from model.geometry import is_rotation, transform_points, wrap_yaw
+from model.jsonio import parse_json
 
 FORMAT = "priorlens-trace"
 VERSION = 1
@@ -44,8 +46,15 @@ NUSCENES_CLASSES = {
 ORIGIN_KINDS = {0: "learned or unknown", 1: "camera ray", 2: "lidar point", 3: "image pixel"}
 #: Ray sources a camera may number (``origin_source``): the inspector keys a ray by camera and source.
 MAX_SOURCES = 100000
-#: The most layers, queries, cameras and levels a file may hold per frame.
-LIMITS = {"layers": 64, "queries": 20000, "cameras": 32, "levels": 16, "frames": 100000}
+#: The most layers, queries, cameras and levels a file may hold per frame; classes and frames a file.
+LIMITS = {"layers": 64, "queries": 20000, "cameras": 32, "levels": 16, "classes": 1000, "frames": 100000}
+#: Most bytes a trace file may hold: about 1,700 frames of a DETR3D with 900 queries and every
+#: field (1.2 MB a frame), 4,000 of ours. The file is read into memory.
+MAX_TRACE_BYTES = 2 << 30
+#: Longest string (a camera, log or sample token, the ``detector`` text) a header may hold.
+MAX_TEXT = 1000
+#: Highest frame index a ``{log, frame}`` id may name.
+MAX_FRAME_INDEX = 2**31 - 1
 
 
 @dataclass
@@ -173,24 +182,20 @@ def read_trace_file(path: str | Path) -> TraceFile:
     from safetensors.numpy import load
 
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as e:
-        raise UserError(f"{path}: cannot read ({e.strerror})") from None
+    data = read_regular(path, MAX_TRACE_BYTES)
     meta = _metadata(data, path)
     try:
         tensors = load(data)
     except KeyError as e:  # a dtype numpy has not, such as bfloat16
-        raise UserError(f"{path}: tensor dtype {e}: expected F16, F32, F64, integers or BOOL") from None
-    except (SafetensorError, ValueError) as e:
-        raise UserError(f"{path}: not a safetensors file ({str(e).splitlines()[0][:80]})") from None
+        raise UserError(
+            f"{path}: tensor dtype {shown(e.args[0] if e.args else e)}: expected F16, F32, F64, integers or BOOL"
+        ) from None
+    except (SafetensorError, ValueError, TypeError) as e:
+        raise UserError(f"{path}: not a safetensors file ({shown(str(e).splitlines()[0] if str(e) else e)})") from None
     raw = meta.get(HEADER_KEY) if isinstance(meta, dict) else None
     if not isinstance(raw, str):
         raise UserError(f"{path}: metadata.{HEADER_KEY}: expected the JSON header of a trace (docs/trace-format.md)")
-    try:
-        doc = json.loads(raw)
-    except (ValueError, RecursionError) as e:
-        raise UserError(f"{path}: metadata.{HEADER_KEY}: not JSON ({str(e)[:80]})") from None
+    doc = parse_json(raw, f"{path}: metadata.{HEADER_KEY}")
     header, traces = _check_all(path, doc, tensors)
     return TraceFile(path, header, traces)
 
@@ -202,10 +207,7 @@ def _metadata(data: bytes, path: Path) -> dict | None:
     n = int.from_bytes(data[:8], "little")
     if n > len(data) - 8 or n > 100 << 20:
         raise UserError(f"{path}: not a safetensors file (header length {n} past the end)")
-    try:
-        head = json.loads(data[8 : 8 + n])
-    except (ValueError, RecursionError):
-        raise UserError(f"{path}: not a safetensors file (its header is not JSON)") from None
+    head = parse_json(data[8 : 8 + n], f"{path}: safetensors header")
     return head.get("__metadata__") if isinstance(head, dict) else None
 
 
@@ -215,9 +217,9 @@ def _check_all(path: Path, doc, tensors: dict[str, np.ndarray]) -> tuple[TraceHe
     for name, value in tensors.items():
         index, _, key = name.partition(".")
         if not re.fullmatch(r"0|[1-9][0-9]{0,8}", index) or key not in SHAPES:
-            raise UserError(f"{path}: tensor {name!r}: expected FRAME.FIELD with FIELD one of {', '.join(SHAPES)}")
+            raise UserError(f"{path}: tensor {shown(name)}: expected FRAME.FIELD with FIELD one of {', '.join(SHAPES)}")
         if int(index) >= len(header.frames):
-            raise UserError(f"{path}: tensor {name!r}: frame {index} is past the {len(header.frames)} frames listed")
+            raise UserError(f"{path}: tensor {name}: frame {index} is past the {len(header.frames)} frames listed")
         per_frame[int(index)][key] = value
     traces = [_check_frame(path, i, header, found) for i, found in enumerate(per_frame)]
     layers = {t.reference.shape[0] for t in traces}
@@ -232,45 +234,74 @@ def _check_header(path: Path, doc) -> TraceHeader:
     where = f"{path}: metadata.{HEADER_KEY}"
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise UserError(f"{where}.format: expected {FORMAT!r}")
-    if doc.get("version") != VERSION:
-        raise UserError(f"{where}.version: expected {VERSION}, got {doc.get('version')!r}")
+    version = doc.get("version")
+    if not _is_index(version) or version != VERSION:  # not true, not 1.0: the integer 1
+        raise UserError(f"{where}.version: expected {VERSION}, got {shown(version)}")
     conv = doc.get("conventions")
     if not isinstance(conv, dict):
         raise UserError(f"{where}.conventions: expected an object with frame and box_order")
-    if conv.get("frame") not in FRAMES:
-        raise UserError(f"{where}.conventions.frame: expected one of {', '.join(FRAMES)}, got {conv.get('frame')!r}")
-    if conv.get("box_order") not in BOX_ORDERS:
-        raise UserError(
-            f"{where}.conventions.box_order: expected one of {', '.join(BOX_ORDERS)}, got {conv.get('box_order')!r}"
-        )
+    for key, allowed in (("frame", FRAMES), ("box_order", BOX_ORDERS)):
+        if not isinstance(conv.get(key), str) or conv[key] not in allowed:
+            raise UserError(
+                f"{where}.conventions.{key}: expected one of {', '.join(allowed)}, got {shown(conv.get(key))}"
+            )
+    for key in ("units", "pixels", "scores"):  # free text for readers of the file
+        if key in conv and not _is_text(conv[key]):
+            raise UserError(f"{where}.conventions.{key}: expected a string of at most {MAX_TEXT} characters")
     classes = doc.get("classes")
     known = [*CLASS_NAMES, *NUSCENES_CLASSES]
-    if not isinstance(classes, list) or not classes or any(c not in known for c in classes):
-        raise UserError(f"{where}.classes: expected a list of class names, each one of {', '.join(known)}")
+    if (
+        not isinstance(classes, list)
+        or not 1 <= len(classes) <= LIMITS["classes"]
+        or any(not isinstance(c, str) or c not in known for c in classes)
+    ):
+        most, names = LIMITS["classes"], ", ".join(known)
+        raise UserError(f"{where}.classes: expected a list of class names (1 to {most}), each one of {names}")
     cameras = doc.get("cameras")
     if (
         not isinstance(cameras, list)
         or not 1 <= len(cameras) <= LIMITS["cameras"]
-        or any(not isinstance(c, str) for c in cameras)
+        or any(not _is_text(c) or not c for c in cameras)
         or len(set(cameras)) != len(cameras)
     ):
         raise UserError(f"{where}.cameras: expected a list of 1 to {LIMITS['cameras']} distinct camera names")
     frames = doc.get("frames")
     if not isinstance(frames, list) or len(frames) > LIMITS["frames"]:
-        raise UserError(f"{where}.frames: expected a list of frame ids")
+        raise UserError(f"{where}.frames: expected a list of at most {LIMITS['frames']} frame ids")
     for i, f in enumerate(frames):
-        token_ok = isinstance(f, dict) and isinstance(f.get("sample_token"), str)
-        log_ok = isinstance(f, dict) and isinstance(f.get("log"), str) and _is_index(f.get("frame"))
-        if not (token_ok or log_ok):
-            raise UserError(f"{where}.frames[{i}]: expected {{sample_token}} or {{log, frame}} (a frame index >= 0)")
+        _check_frame_id(f, f"{where}.frames[{i}]")
     detector = doc.get("detector", "")
-    return TraceHeader(
-        classes, cameras, frames, conv["frame"], conv["box_order"], detector if isinstance(detector, str) else ""
-    )
+    if not _is_text(detector):
+        raise UserError(f"{where}.detector: expected a string of at most {MAX_TEXT} characters, got {shown(detector)}")
+    return TraceHeader(classes, cameras, frames, conv["frame"], conv["box_order"], detector)
+
+
+def _check_frame_id(ident, where: str) -> None:
+    """A frame id: ``{"sample_token": TOKEN}``, ``{"log": NAME, "frame": INDEX}`` or both; each
+    field that is given must be of its kind (a sample token of the wrong kind is refused, not
+    passed over for the log and frame)."""
+    if not isinstance(ident, dict) or not ("sample_token" in ident or "log" in ident or "frame" in ident):
+        raise UserError(f"{where}: expected {{sample_token}} or {{log, frame}} (a frame index >= 0)")
+    if "sample_token" in ident and not (_is_text(ident["sample_token"]) and ident["sample_token"]):
+        raise UserError(f"{where}.sample_token: expected a token (a string), got {shown(ident['sample_token'])}")
+    if "log" in ident or "frame" in ident:
+        log, index = ident.get("log"), ident.get("frame")
+        if not _is_text(log) or not log:
+            raise UserError(f"{where}.log: expected a log name (a string) beside frame, got {shown(log)}")
+        if not _is_index(index) or index > MAX_FRAME_INDEX:
+            raise UserError(
+                f"{where}.frame: expected a frame index 0 to {MAX_FRAME_INDEX} beside log, got {shown(index)}"
+            )
 
 
 def _is_index(value) -> bool:
     return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+
+
+def _is_text(value) -> bool:
+    """``value`` is a string of at most :data:`MAX_TEXT` characters (shown in an error line only
+    through :func:`model.errors.shown`)."""
+    return isinstance(value, str) and len(value) <= MAX_TEXT
 
 
 def _check_frame(path: Path, i: int, header: TraceHeader, found: dict[str, np.ndarray]) -> FrameTrace:
@@ -408,7 +439,8 @@ def camera_order(header: TraceHeader, names: tuple[str, ...], where: str) -> np.
     file leaves out; a file camera the rig has not is a one-line error."""
     extra = [c for c in header.cameras if c not in names]
     if extra:
-        raise UserError(f"{where}: cameras: {extra[0]} is not a camera of the log (it has {', '.join(names)})")
+        has = ", ".join(map(shown_name, names))
+        raise UserError(f"{where}: cameras: {shown_name(extra[0])} is not a camera of the log (it has {has})")
     return np.array([header.cameras.index(n) if n in header.cameras else -1 for n in names], np.int64)
 
 

@@ -17,7 +17,7 @@ from model.atomic import atomic_write_text
 from model.checkpoint import checkpoint_paths, save_half_copy
 from model.detector.variants import ALL_VARIANTS, BASELINES, EXTENSIONS, OVERFIT, SHOWN_VARIANTS, slug
 from model.errors import UserError
-from model.jsonio import parse_json
+from model.files import read_json
 
 SHIPPED = Path("sample_logs/checkpoints")
 
@@ -59,7 +59,7 @@ def overfit_history(folder: str | Path, priors: str) -> dict | None:
     path = overfit_history_path(folder, priors)
     if not path.is_file():
         return None
-    doc = parse_json(path.read_bytes(), path)
+    doc = read_json(path)
     if not isinstance(doc, dict) or not isinstance(doc.get("history"), dict):
         raise UserError(f"{path}: expected a JSON object with a 'history' of training losses")
     return doc["history"]
@@ -81,7 +81,9 @@ def ship(runs: str | Path, dest: str | Path) -> list[Path]:
         meta = checkpoint_paths(run_folder(runs, priors, overfit=True) / "detector")[1]
         if not meta.is_file():
             raise UserError(f"{meta}: expected the finished overfitting run of --priors {priors}")
-        doc = json.loads(meta.read_text())
+        doc = read_json(meta)
+        if not isinstance(doc, dict) or not isinstance(doc.get("history"), dict):
+            raise UserError(f"{meta}: expected a JSON object with a 'history' of training losses")
         out = overfit_history_path(dest, priors)
         atomic_write_text(out, json.dumps({"priors": priors, "history": doc["history"]}, indent=1) + "\n")
         written.append(out)

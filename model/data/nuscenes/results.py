@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
-import json
+import math
 from pathlib import Path
 
 import numpy as np
 
 from model.classes import CLASS_NAMES
 from model.data.nuscenes.tables import stable_token
-from model.errors import UserError
+from model.errors import UserError, shown, shown_name
+from model.files import read_json
 from model.geometry import (
     invert_transform,
     make_transform,
@@ -27,6 +28,14 @@ RESULT_CLASSES = {
 }  # fmt: skip
 #: The benchmark's limit of boxes per sample.
 MAX_RESULT_BOXES = 500
+#: Most bytes a results file may hold: the benchmark's most, 500 boxes on each of nuScenes' 6,019
+#: validation samples, is about 1.1 GB of JSON.
+MAX_RESULTS_BYTES = 2 << 30
+#: Bounds of a box's numbers (global frame, metres; sizes metres; m/s), far beyond any map or
+#: object, so that nothing computed from them overflows.
+MAX_POSITION, MAX_SIZE, MAX_SPEED = 1e7, 1000.0, 1e4
+#: A rotation quaternion's norm must lie in this range (it is normalised before use).
+QUATERNION_NORM = (1e-6, 1e6)
 
 
 def sample_tokens(log) -> list[str]:
@@ -50,23 +59,25 @@ def read_results(path: str | Path, logs: list) -> dict[tuple[str, int], tuple[np
     from model.classes import CLASS_IDS
 
     path = Path(path)
-    try:
-        doc = json.loads(path.read_text())
-    except OSError as e:
-        raise UserError(f"{path}: cannot read ({e.strerror})") from None
-    except ValueError as e:
-        raise UserError(f"{path}: not JSON ({e})") from None
-    results = doc.get("results") if isinstance(doc, dict) else None
+    doc = read_json(path, MAX_RESULTS_BYTES)
+    if not isinstance(doc, dict):
+        raise UserError(f"{path}: expected an object with meta and results")
+    meta = doc.get("meta", {})
+    if not isinstance(meta, dict) or not all(isinstance(v, bool) for v in meta.values()):
+        raise UserError(f"{path}: meta: expected an object of booleans (use_camera, use_lidar, ...)")
+    results = doc.get("results")
     if not isinstance(results, dict):
         raise UserError(f"{path}: results: expected an object of sample token -> list of boxes")
     frames = frames_by_token(logs)
     unknown = [t for t in results if t not in frames]
     if unknown:
-        raise UserError(f"{path}: results.{unknown[0]}: a sample token of none of the logs ({len(unknown)} such)")
+        raise UserError(
+            f"{path}: results.{shown_name(unknown[0])}: a sample token of none of the logs ({len(unknown)} such)"
+        )
     out = {}
     for token, boxes in results.items():
         log, frame = frames[token]
-        where = f"{path}: results.{token}"
+        where = f"{path}: results.{shown_name(token)}"
         if not isinstance(boxes, list):
             raise UserError(f"{where}: expected a list of boxes")
         if len(boxes) > MAX_RESULT_BOXES:
@@ -74,26 +85,7 @@ def read_results(path: str | Path, logs: list) -> dict[tuple[str, int], tuple[np
         T_ego_world = invert_transform(frame.T_world_ego)
         rows, scores, classes = [], [], []
         for i, box in enumerate(boxes):
-            name = box.get("detection_name") if isinstance(box, dict) else None
-            if not isinstance(name, str) or name not in RESULT_CLASSES:
-                raise UserError(
-                    f"{where}[{i}].detection_name: expected one of {', '.join(RESULT_CLASSES)}, got {name!r}"
-                )
-            try:
-                t = np.asarray(box["translation"], float).reshape(3)
-                w, l, h = np.asarray(box["size"], float).reshape(3)
-                q = np.asarray(box["rotation"], float).reshape(4)
-                score = float(box["detection_score"])
-            except (KeyError, TypeError, ValueError):
-                raise UserError(
-                    f"{where}[{i}]: expected translation [3], size [3], rotation [4], detection_score"
-                ) from None
-            values = np.concatenate([t, [w, l, h], q, [score]])
-            if not np.isfinite(values).all() or min(w, l, h) <= 0 or not 0 < np.abs(q).max() < 1e6:
-                raise UserError(
-                    f"{where}[{i}]: expected finite numbers, positive sizes and a rotation quaternion of non-zero, "
-                    "moderate norm"
-                )
+            name, t, (w, l, h), q, score = _box(box, token, f"{where}[{i}]")
             if RESULT_CLASSES[name] is None:
                 continue
             T = T_ego_world @ make_transform(rotation_from_wxyz(q), t)
@@ -106,6 +98,53 @@ def read_results(path: str | Path, logs: list) -> dict[tuple[str, int], tuple[np
             np.asarray(classes, np.int64),
         )
     return out
+
+
+def _box(box, token: str, where: str) -> tuple[str, np.ndarray, list[float], np.ndarray, float]:
+    """``(detection_name, translation [3], size [w, l, h], rotation (w, x, y, z) [4], score)`` of one
+    box of a results file, each checked as the benchmark states it (numbers are JSON numbers:
+    no booleans, no strings, no nested lists); a one-line error naming ``where`` and the field."""
+    if not isinstance(box, dict):
+        raise UserError(f"{where}: expected an object (a box), got {shown(box)}")
+    name = box.get("detection_name")
+    if not isinstance(name, str) or name not in RESULT_CLASSES:
+        raise UserError(f"{where}.detection_name: expected one of {', '.join(RESULT_CLASSES)}, got {shown(name)}")
+    if "sample_token" in box and box["sample_token"] != token:
+        got = shown(box["sample_token"])
+        raise UserError(f"{where}.sample_token: expected the token the box is listed under, got {got}")
+    if not isinstance(box.get("attribute_name", ""), str):
+        raise UserError(f"{where}.attribute_name: expected a string, got {shown(box['attribute_name'])}")
+    t = _numbers(box.get("translation"), 3, MAX_POSITION, f"{where}.translation")
+    size = _numbers(box.get("size"), 3, MAX_SIZE, f"{where}.size")
+    if min(size) <= 0:
+        raise UserError(f"{where}.size: expected sizes w, l, h of more than 0 m, got {shown(size)}")
+    q = _numbers(box.get("rotation"), 4, 1e6, f"{where}.rotation")
+    low, high = QUATERNION_NORM
+    if not low <= math.hypot(*q) <= high:  # math.hypot neither overflows nor underflows
+        raise UserError(f"{where}.rotation: expected a quaternion (w, x, y, z) of norm {low:g} to {high:g}")
+    if "velocity" in box:
+        _numbers(box["velocity"], 2, MAX_SPEED, f"{where}.velocity", nulls=True)
+    (score,) = _numbers([box.get("detection_score")], 1, 1.0, f"{where}.detection_score")
+    if score < 0:
+        raise UserError(f"{where}.detection_score: expected a number from 0 to 1, got {score!r}")
+    return name, np.array(t), size, np.array(q), score
+
+
+def _numbers(value, n: int, bound: float, where: str, nulls: bool = False) -> list:
+    """``value``: a flat JSON list of ``n`` numbers within +-``bound`` (``None`` too where
+    ``nulls``), as floats; a one-line error naming ``where`` otherwise. The comparison runs before
+    any conversion: a 4,000-digit integer is refused, not overflowed."""
+
+    def ok(v) -> bool:
+        if v is None:
+            return nulls
+        return isinstance(v, int | float) and not isinstance(v, bool) and abs(v) <= bound  # NaN compares False
+
+    if not isinstance(value, list) or len(value) != n or not all(ok(v) for v in value):
+        got = shown(value[0] if n == 1 and isinstance(value, list) and value else value)
+        kind = f"a list of {n} numbers" + (" or nulls" if nulls else "") if n > 1 else "a number"
+        raise UserError(f"{where}: expected {kind} within +-{bound:g}, got {got}")
+    return [None if v is None else float(v) for v in value]
 
 
 #: The detection benchmark's name our classes are written as.
