@@ -23,7 +23,7 @@ from inspector.cli import main
 from model.data.log import read_log
 from model.geometry import quaternion_wxyz, rotation_z, transform_points
 from model.safe_pickle import load_pickle
-from tests.test_bad_input import SETTINGS
+from tests.test_bad_input import SETTINGS, _paths
 from tests.test_hostile_names import snapshot
 from tests.test_safe_pickle import INFO, _Call
 
@@ -194,16 +194,6 @@ def test_a_small_info_file_imports_as_expected(tmp_path):
     assert np.allclose(log.frames[0].lidar()[:, :3], [[5.9, 0, 1.8], [0.9, 5.0, 1.8]], atol=1e-5)
 
 
-def _places(obj, prefix=()):
-    yield prefix, obj
-    if isinstance(obj, dict):
-        for k, v in obj.items():
-            yield from _places(v, (*prefix, k))
-    elif isinstance(obj, list):
-        for i, v in enumerate(obj):
-            yield from _places(v, (*prefix, i))
-
-
 BAD = st.sampled_from([
     None, "", "x", -1, 0, 2**70, 1e308, math.nan, math.inf, True, [], {}, [1.0, 2.0], [[1.0]], "1.0",
     np.zeros((2, 2)), np.array(["a"]), np.array([1.0, np.nan]), "../../secret.jpg", "/etc/hostname",
@@ -219,7 +209,7 @@ def test_a_mutated_info_file_imports_or_fails_in_one_line_and_stays_inside(tmp_p
     doc = mini_info(root)
     (top / "secret.jpg").write_bytes((root / "log__CAM_FRONT__0.jpg").read_bytes())
     for _ in range(data.draw(st.integers(1, 3))):
-        places = [p for p, _ in _places(doc) if p]
+        places = [p for p, _ in _paths(doc) if p]
         path = data.draw(st.sampled_from(places))
         parent = doc
         for key in path[:-1]:
