@@ -12,7 +12,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from model.errors import UserError
+from model.errors import UserError, shown
 
 #: Deepest nesting of arrays and objects a priorlens JSON file may have (a manifest needs 6).
 MAX_DEPTH = 32
@@ -60,3 +60,21 @@ def _check_text(text: str, where: str, file: str | Path, error: type[UserError])
     except UnicodeEncodeError:
         shown = "".join(c if c.isprintable() and not "\ud800" <= c <= "\udfff" else "?" for c in where[:80])
         raise error(f"{file}: {shown}: not valid Unicode text (a lone surrogate)") from None
+
+
+def numbers(value: Any, n: int, bound: float, where: str, nulls: bool = False) -> list:
+    """``value`` from a JSON document as ``n`` floats: a flat list of ``n`` JSON numbers within
+    +-``bound`` (``None`` too where ``nulls``); no booleans, no strings such as ``"1.0"``, no
+    nested lists, no NaN or infinity. The comparison runs before any conversion, so a 4,000-digit
+    integer is refused, not overflowed. A one-line error naming ``where`` otherwise."""
+
+    def ok(v) -> bool:
+        if v is None:
+            return nulls
+        return isinstance(v, int | float) and not isinstance(v, bool) and abs(v) <= bound  # NaN compares False
+
+    if not isinstance(value, list) or len(value) != n or not all(ok(v) for v in value):
+        got = shown(value[0] if n == 1 and isinstance(value, list) and value else value)
+        kind = f"a list of {n} numbers" + (" or nulls" if nulls else "") if n > 1 else "a number"
+        raise UserError(f"{where}: expected {kind} within +-{bound:g}, got {got}")
+    return [None if v is None else float(v) for v in value]

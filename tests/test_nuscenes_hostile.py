@@ -39,7 +39,7 @@ def _write(root: Path, name: str, rows) -> None:
 def _edit(root: Path, name: str, fn) -> None:
     """``fn(rows)`` on a table, unless an earlier attack left it no list of records to edit."""
     path = root / VERSION / f"{name}.json"
-    if path.is_symlink() or not path.is_file():
+    if not _plain(path):
         return
     try:
         rows = _table(root, name)
@@ -49,6 +49,11 @@ def _edit(root: Path, name: str, fn) -> None:
         return
     fn(rows)
     _write(root, name, rows)
+
+
+def _plain(path: Path) -> bool:
+    """A regular file, not a link: what an attack may still read or write without blocking."""
+    return path.is_file() and not path.is_symlink()
 
 
 def _sample_file(root: Path, draw) -> Path:
@@ -140,6 +145,8 @@ def attack_deep(root, draw):
     depth = draw(st.sampled_from([40, 2_000, 20_000]))
     text = "[" * depth + "]" * depth
     name = draw(st.sampled_from(TABLES))
+    if not _plain(root / VERSION / f"{name}.json"):
+        return False  # an earlier attack made it a FIFO or a link (writing one would block the test)
     (root / VERSION / f"{name}.json").write_text(
         text if draw(st.booleans()) else f'[{{"token": "x", "v": {text}}}]'
     )  # fmt: skip
@@ -148,6 +155,8 @@ def attack_deep(root, draw):
 
 def attack_bytes(root, draw):
     path = root / VERSION / f"{draw(st.sampled_from(TABLES))}.json"
+    if not _plain(path):
+        return False
     data = path.read_bytes()
     cut = draw(st.integers(0, len(data)))
     tail = draw(st.sampled_from([b"", b"\xff\xfe", b"\x00", b'"\\ud800"', b"9" * 5000]))
@@ -216,6 +225,12 @@ def deadline(seconds: int):
 
 
 def import_hostile(top: Path, attacks: list) -> None:
+    """The attacks, the import and its checks, all under one deadline (a hang anywhere fails)."""
+    with deadline(LIMIT_S):
+        _import_hostile(top, attacks)
+
+
+def _import_hostile(top: Path, attacks: list) -> None:
     root = top / "nus"
     write_mini_nuscenes(root, VERSION)
     refused = False
@@ -225,7 +240,6 @@ def import_hostile(top: Path, attacks: list) -> None:
     before = snapshot(top, skip=out)
     err = io.StringIO()
     with (
-        deadline(LIMIT_S),
         contextlib.redirect_stderr(err),
         contextlib.redirect_stdout(io.StringIO()),
         warnings.catch_warnings(record=True) as said,

@@ -39,7 +39,7 @@ from model.data.log import Camera, LogWriter, Rig
 from model.data.nuscenes.importer import camera_image, planes_of, sweep_points
 from model.data.nuscenes.results import RESULT_CLASSES
 from model.data.nuscenes.tables import CAMERA_ORDER
-from model.errors import UserError
+from model.errors import UserError, shown
 from model.files import inside
 from model.geometry import make_transform, rotation_from_wxyz, transform_points
 from model.safe_pickle import load_pickle
@@ -83,8 +83,8 @@ class _Fields:
         self.path, self.where = path, where
 
     def fail(self, field: str, expected: str, got=None) -> None:
-        shown = "" if got is None else f", got {_shown(got)}"
-        raise UserError(f"{self.path}: {self.where}.{field}: expected {expected}{shown}")
+        said = "" if got is None else f", got {shown(got)}"
+        raise UserError(f"{self.path}: {self.where}.{field}: expected {expected}{said}")
 
     def get(self, record, key: str, field: str | None = None):
         if not isinstance(record, dict) or key not in record:
@@ -157,11 +157,6 @@ def _shape_of(value) -> tuple[int, ...] | None:
     if len(inner) > 1 or None in inner:
         return None
     return (len(value), *(inner.pop() if inner else ()))
-
-
-def _shown(value) -> str:
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def read_info(path: str | Path) -> tuple[str, list[InfoSample]]:
@@ -260,7 +255,7 @@ def _sample_017(path: Path, i: int, s) -> InfoSample:
     names = s.get("gt_names", [])
     names = names.tolist() if isinstance(names, np.ndarray) else names
     if not isinstance(names, list) or len(names) != n or not all(isinstance(x, str) for x in names):
-        f.fail("gt_names", f"{n} class names, one a box", _shown(names))
+        f.fail("gt_names", f"{n} class names, one a box", shown(names))
     points = s.get("num_lidar_pts")
     counts = (
         np.full(n, -1, np.int64)
@@ -285,7 +280,7 @@ def _sample_017(path: Path, i: int, s) -> InfoSample:
 def _as_list(f: _Fields, value, n: int, field: str) -> list:
     value = value.tolist() if isinstance(value, np.ndarray) else value
     if not isinstance(value, list) or len(value) != n:
-        f.fail(field, f"{n} values, one a box", _shown(value))
+        f.fail(field, f"{n} values, one a box", shown(value))
     return value
 
 

@@ -30,7 +30,7 @@ import numpy as np
 
 from model.data.codecs import MAX_LIDAR_POINTS, decode_jpeg
 from model.data.log import Camera, LogWriter, Rig
-from model.data.nuscenes.tables import CAMERA_ORDER, LIDAR, VISIBILITY, Dataset, Index, class_of, numbers
+from model.data.nuscenes.tables import CAMERA_ORDER, LIDAR, VISIBILITY, Dataset, Index, class_of, vector
 from model.errors import UserError
 from model.files import read_regular
 from model.geometry import (
@@ -59,7 +59,7 @@ def _rig(ds: Dataset, index: Index, first: dict) -> Rig:
         rows = cs.get("camera_intrinsic")
         if not isinstance(rows, list) or len(rows) != 3:
             raise UserError(f"{where}: expected a 3x3 matrix (three rows of three numbers)")
-        K = np.stack([numbers(row, 3, where) for row in rows])
+        K = np.stack([vector(row, 3, where) for row in rows])
         size = [sd.get("width"), sd.get("height")]
         if not all(isinstance(v, int) and not isinstance(v, bool) and 0 < v < 100_000 for v in size):
             raise UserError(
@@ -221,7 +221,7 @@ def _boxes(ds: Dataset, annotations: list[dict], T_world_ego: np.ndarray, track_
         track = track_ids.setdefault(ann["instance_token"], len(track_ids) + 1)
         T = T_ego_world @ ds.pose("sample_annotation", ann["token"])
         where = f"{ds.table('sample_annotation')}: record {ann['token']!r}: size"
-        w, l, h = (float(v) for v in numbers(ann.get("size"), 3, where))
+        w, l, h = vector(ann.get("size"), 3, where).tolist()
         if not all(0 < v < 1e4 for v in (w, l, h)):
             raise UserError(f"{where}: expected three positive lengths (w, l, h) under 10 km")
         center, yaw = T[:3, 3], float(yaw_of_rotation(T[:3, :3]))

@@ -19,6 +19,7 @@ from model.geometry import (
     rotation_z,
     yaw_of_rotation,
 )
+from model.jsonio import numbers
 
 #: The detection benchmark's class names and the class each becomes (the others are left out).
 RESULT_CLASSES = {
@@ -114,37 +115,20 @@ def _box(box, token: str, where: str) -> tuple[str, np.ndarray, list[float], np.
         raise UserError(f"{where}.sample_token: expected the token the box is listed under, got {got}")
     if not isinstance(box.get("attribute_name", ""), str):
         raise UserError(f"{where}.attribute_name: expected a string, got {shown(box['attribute_name'])}")
-    t = _numbers(box.get("translation"), 3, MAX_POSITION, f"{where}.translation")
-    size = _numbers(box.get("size"), 3, MAX_SIZE, f"{where}.size")
+    t = numbers(box.get("translation"), 3, MAX_POSITION, f"{where}.translation")
+    size = numbers(box.get("size"), 3, MAX_SIZE, f"{where}.size")
     if min(size) <= 0:
         raise UserError(f"{where}.size: expected sizes w, l, h of more than 0 m, got {shown(size)}")
-    q = _numbers(box.get("rotation"), 4, 1e6, f"{where}.rotation")
+    q = numbers(box.get("rotation"), 4, 1e6, f"{where}.rotation")
     low, high = QUATERNION_NORM
     if not low <= math.hypot(*q) <= high:  # math.hypot neither overflows nor underflows
         raise UserError(f"{where}.rotation: expected a quaternion (w, x, y, z) of norm {low:g} to {high:g}")
     if "velocity" in box:
-        _numbers(box["velocity"], 2, MAX_SPEED, f"{where}.velocity", nulls=True)
-    (score,) = _numbers([box.get("detection_score")], 1, 1.0, f"{where}.detection_score")
+        numbers(box["velocity"], 2, MAX_SPEED, f"{where}.velocity", nulls=True)
+    (score,) = numbers([box.get("detection_score")], 1, 1.0, f"{where}.detection_score")
     if score < 0:
         raise UserError(f"{where}.detection_score: expected a number from 0 to 1, got {score!r}")
     return name, np.array(t), size, np.array(q), score
-
-
-def _numbers(value, n: int, bound: float, where: str, nulls: bool = False) -> list:
-    """``value``: a flat JSON list of ``n`` numbers within +-``bound`` (``None`` too where
-    ``nulls``), as floats; a one-line error naming ``where`` otherwise. The comparison runs before
-    any conversion: a 4,000-digit integer is refused, not overflowed."""
-
-    def ok(v) -> bool:
-        if v is None:
-            return nulls
-        return isinstance(v, int | float) and not isinstance(v, bool) and abs(v) <= bound  # NaN compares False
-
-    if not isinstance(value, list) or len(value) != n or not all(ok(v) for v in value):
-        got = shown(value[0] if n == 1 and isinstance(value, list) and value else value)
-        kind = f"a list of {n} numbers" + (" or nulls" if nulls else "") if n > 1 else "a number"
-        raise UserError(f"{where}: expected {kind} within +-{bound:g}, got {got}")
-    return [None if v is None else float(v) for v in value]
 
 
 #: The detection benchmark's name our classes are written as.

@@ -12,15 +12,15 @@ channel. Each problem is one line naming the table, the record and the field.
 from __future__ import annotations
 
 import hashlib
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from model.errors import UserError
+from model.errors import UserError, shown
 from model.files import inside, read_json
 from model.geometry import make_transform, rotation_from_wxyz
+from model.jsonio import numbers
 from model.naming import safe_name
 
 #: The tables a version folder holds (the devkit needs all of them to open it).
@@ -77,19 +77,9 @@ def class_of(category: str) -> str | None:
     return None
 
 
-def numbers(value, n: int, where: str) -> np.ndarray:
-    """``value`` as ``[n]`` float64: a flat JSON list of ``n`` finite numbers (no booleans, no
-    strings, no nested lists); a one-line error naming ``where`` otherwise."""
-    ok = isinstance(value, list) and len(value) == n
-    ok = ok and all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in value)
-    if not ok or any(abs(v) >= 1e15 for v in value):
-        raise UserError(f"{where}: expected a list of {n} finite numbers, got {_shown(value)}")
-    return np.array(value, np.float64)
-
-
-def _shown(value) -> str:
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
+def vector(value, n: int, where: str, bound: float = 1e15) -> np.ndarray:
+    """:func:`model.jsonio.numbers` as ``[n]`` float64."""
+    return np.array(numbers(value, n, bound, where), np.float64)
 
 
 def pose(record: dict, where: str = "record") -> np.ndarray:
@@ -97,8 +87,8 @@ def pose(record: dict, where: str = "record") -> np.ndarray:
     (naming ``where`` and the record's token) unless both are flat lists of finite numbers,
     moderate in size, the quaternion's norm well away from 0."""
     name = f"{where} {record.get('token')!r}"
-    t = numbers(record.get("translation"), 3, f"{name}: translation")
-    q = numbers(record.get("rotation"), 4, f"{name}: rotation")
+    t = vector(record.get("translation"), 3, f"{name}: translation")
+    q = vector(record.get("rotation"), 4, f"{name}: rotation")
     if np.abs(t).max() >= 1e7 or not 1e-6 < np.abs(q).max() < 1e6:
         raise UserError(f"{name}: translation, rotation: expected moderate numbers and a non-zero quaternion")
     return make_transform(rotation_from_wxyz(q), t)
@@ -156,9 +146,9 @@ class Dataset:
                 if field not in r:
                     said = f"has no {field}"
                 elif not isinstance(value, str):
-                    said = f"{field}: expected a token, got {_shown(value)}"
+                    said = f"{field}: expected a token, got {shown(value)}"
                 else:
-                    said = f"{field} {_shown(value)} is not in {target}.json"
+                    said = f"{field} {shown(value)} is not in {target}.json"
                 raise UserError(f"{self.table(table)}: record {r['token']!r} {said}{count}")
 
     def scenes(self, names: list[str] | None = None) -> list[dict]:
@@ -169,7 +159,7 @@ class Dataset:
         for s in self.tables["scene"].values():
             name = s.get("name")
             if not isinstance(name, str) or not name.strip() or not name.isprintable():
-                raise UserError(f"{where}: record {s['token']!r}: name: expected a printable name, got {_shown(name)}")
+                raise UserError(f"{where}: record {s['token']!r}: name: expected a printable name, got {shown(name)}")
         scenes = sorted(self.tables["scene"].values(), key=lambda s: s["name"])
         if not scenes:
             raise UserError(f"{where}: no scenes")
@@ -190,7 +180,7 @@ class Dataset:
         token = scene.get("first_sample_token")
         while token != "":
             if not isinstance(token, str) or token not in samples:
-                raise UserError(f"{where}: sample {_shown(token)} is not in sample.json")
+                raise UserError(f"{where}: sample {shown(token)} is not in sample.json")
             if token in seen:
                 raise UserError(f"{where}: the samples' next tokens form a cycle at {token!r}")
             seen.add(token)
@@ -217,7 +207,7 @@ def _by_token(path: Path, rows) -> dict[str, dict]:
         if not isinstance(token, str) or not token:
             raise UserError(f"{path}: [{i}]: expected a record with a string 'token'")
         if token in out:
-            raise UserError(f"{path}: token {_shown(token)} names two records; each needs its own")
+            raise UserError(f"{path}: token {shown(token)} names two records; each needs its own")
         out[token] = r
     return out
 
@@ -231,19 +221,19 @@ class Index:
         for cs in t["calibrated_sensor"].values():
             sensor = t["sensor"][cs["sensor_token"]]
             channel = sensor.get("channel")
-            if not isinstance(channel, str) or safe_name(channel, "") != channel:
+            if not isinstance(channel, str) or not channel or safe_name(channel, "") != channel:
                 raise UserError(f"{ds.table('sensor')}: record {sensor['token']!r}: channel: expected a name such "
-                                f"as CAM_FRONT (letters, digits, . _ -), got {_shown(channel)}")  # fmt: skip
+                                f"as CAM_FRONT (letters, digits, . _ -), got {shown(channel)}")  # fmt: skip
             if sensor.get("modality") not in ("camera", "lidar", "radar"):
                 raise UserError(f"{ds.table('sensor')}: record {sensor['token']!r}: modality: expected camera, "
-                                f"lidar or radar, got {_shown(sensor.get('modality'))}")  # fmt: skip
+                                f"lidar or radar, got {shown(sensor.get('modality'))}")  # fmt: skip
             self.channel[cs["token"]] = (channel, sensor["modality"])
         self.keyframes: dict[str, dict[str, dict]] = {}
         for sd in t["sample_data"].values():
             key = sd.get("is_key_frame", True)
             if not isinstance(key, bool):
                 raise UserError(f"{ds.table('sample_data')}: record {sd['token']!r}: is_key_frame: expected true or "
-                                f"false, got {_shown(key)}")  # fmt: skip
+                                f"false, got {shown(key)}")  # fmt: skip
             if key:
                 channel, _ = self.channel[sd["calibrated_sensor_token"]]
                 frames = self.keyframes.setdefault(sd["sample_token"], {})
