@@ -319,3 +319,16 @@ def test_frames_computed_in_forked_workers_are_the_threads_results_bit_for_bit(t
     )  # fmt: skip
     assert done.returncode == 0, done.stderr[-3000:]
     assert "forked workers: the same results" in done.stdout
+
+
+def test_the_per_log_table_and_eval_score_the_same_predictions_alike(inspection, tiny_log):
+    """One evaluation of frames (model/detector/scoring.py): the inspector's *Evaluate this log*
+    and ``priorlens eval``'s figures of one decoder on one log are the same numbers."""
+    from model.detector.evaluation import evaluate_detector
+
+    log = read_log(tiny_log)
+    ours = inspection.evaluate(log, ["feat,loc"])["feat,loc"]
+    model = inspection.model("feat,loc")
+    theirs = evaluate_detector(model, [log], lambda frame: inspection.priors(frame))
+    for key in ("ap_bev_iou_0.1", "ap_centre_4m", "ap_nuscenes"):
+        assert [theirs[key][c] for c in ("vehicle", "human")] == pytest.approx(ours[key]["ap"].tolist(), abs=1e-9)

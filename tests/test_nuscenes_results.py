@@ -12,7 +12,7 @@ import pytest
 from inspector.cli import main
 from model.data.log import read_log
 from model.data.nuscenes.results import sample_tokens
-from model.detector.training import seen_by_a_camera
+from model.detector.scoring import seen_by_a_camera
 from model.detector.zoo import detector_path
 from model.geometry import make_transform, quaternion_wxyz, rotation_z
 

@@ -294,25 +294,19 @@ def _eval_results(a: argparse.Namespace, logs) -> int:
     from model.atomic import atomic_write_text
     from model.classes import CLASS_NAMES
     from model.data.nuscenes.results import read_results
-    from model.detector.evaluation import nuscenes_truth
-    from model.detector.metrics3d import nuscenes_aps, paper_aps
-    from model.detector.training import seen_by_a_camera
+    from model.detector.scoring import Scoring
 
     found = read_results(a.results, logs)
     empty = (np.zeros((0, 7)), np.zeros(0), np.zeros(0, np.int64))
-    predictions, truths, benchmark_truths = [], [], []
+    scoring = Scoring()
     for log in logs:
         for frame in log.frames:
-            seen = seen_by_a_camera(frame)
-            predictions.append(found.get((str(frame.log_dir), frame.index), empty))
-            truths.append((frame.boxes[seen], frame.classes[seen]))
-            benchmark_truths.append(nuscenes_truth(frame))
-    aps = paper_aps(predictions, truths)
-    aps["ap_nuscenes"] = nuscenes_aps(predictions, benchmark_truths)
+            scoring.add(frame, found.get((str(frame.log_dir), frame.index), empty))
+    aps = scoring.aps()
     per_class = {k: {c: float(v["ap"][i]) for i, c in enumerate(CLASS_NAMES)} for k, v in aps.items()}
-    figures = {"frames": len(truths), "frames_with_results": len(found), **per_class}
+    figures = {"frames": len(scoring.truths), "frames_with_results": len(found), **per_class}
     ap1, ap4 = per_class["ap_bev_iou_0.1"], per_class["ap_centre_4m"]
-    print(f"AP within 50 m of {a.results} on {len(truths)} frames ({len(found)} with results)")
+    print(f"AP within 50 m of {a.results} on {len(scoring.truths)} frames ({len(found)} with results)")
     print(f"{'':<16} {'IoU0.1 V':>8} {'IoU0.1 H':>8}  {'4m V':>8} {'4m H':>8}  {'nuSc V':>8} {'nuSc H':>8}")
     name, nus = Path(a.results).stem, per_class["ap_nuscenes"]
     print(

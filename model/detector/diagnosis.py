@@ -35,7 +35,7 @@ from model.detector.decoder import camera_tensors
 from model.detector.evaluation import postprocess
 from model.detector.interface import Detector, run_on_frame
 from model.detector.metrics3d import MAX_RANGE, ap_bev_iou
-from model.detector.training import seen_by_a_camera
+from model.detector.scoring import seen_by_a_camera
 
 #: Distance bands (BEV metres from the ego origin) of the tables.
 DISTANCE_BANDS: tuple[tuple[float, float], ...] = ((0.0, 10.0), (10.0, 20.0), (20.0, 30.0), (30.0, 50.0))

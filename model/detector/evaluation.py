@@ -12,9 +12,9 @@ from model.classes import CLASS_NAMES
 from model.data.log import Log
 from model.detector.decoder import camera_tensors
 from model.detector.interface import Detector, run_on_frame
-from model.detector.metrics3d import MAX_RANGE, nuscenes_aps, paper_aps
+from model.detector.metrics3d import MAX_RANGE
 from model.detector.queries import FROM_RAY, QueryOrigins
-from model.detector.training import seen_by_a_camera
+from model.detector.scoring import Scoring
 from model.geometry import bev_polygons
 
 #: Predictions kept per frame (best scores over queries and classes, as DETR3D does).
@@ -187,19 +187,11 @@ def coverage_distances(reference: np.ndarray, gt_boxes: np.ndarray) -> np.ndarra
     return d.min(axis=1)
 
 
-def nuscenes_truth(frame) -> tuple[np.ndarray, np.ndarray]:
-    """``(boxes [M, 7], classes [M])``: the frame's boxes nuScenes' detection benchmark evaluates,
-    those with lidar returns inside (the devkit's ``filter_eval_boxes``; we have no radar). A
-    frame whose boxes lack the count keeps the boxes a camera sees."""
-    keep = np.where(frame.lidar_points >= 0, frame.lidar_points > 0, seen_by_a_camera(frame))
-    return frame.boxes[keep], frame.classes[keep]
-
-
 def evaluate_detector(model: Detector, logs: list[Log], priors_of, progress: bool = False, on_trace=None) -> dict:
     """Figures of a decoder on every frame of ``logs``; ``priors_of(frame)`` gives its priors.
     ``on_trace(frame, trace)``, when given, receives each frame's full :class:`DecoderTrace`
     (sampling locations and weights too)."""
-    predictions, truths, benchmark_truths, dumps = [], [], [], []
+    scoring, dumps = Scoring(), []
     smeared = confident = 0
     smeared_queries = queries = 0
     coverage = {name: [] for name in CLASS_NAMES}
@@ -213,11 +205,8 @@ def evaluate_detector(model: Detector, logs: list[Log], priors_of, progress: boo
         if on_trace:
             on_trace(frame, trace)
         pred = postprocess(outputs[-1]["logits"], outputs[-1]["boxes"], trace.origins)
-        seen = seen_by_a_camera(frame)
-        gt_boxes, gt_classes = frame.boxes[seen], frame.classes[seen]
-        predictions.append((pred["boxes"], pred["scores"], pred["classes"]))
-        truths.append((gt_boxes, gt_classes))
-        benchmark_truths.append(nuscenes_truth(frame))
+        truth = scoring.add(frame, (pred["boxes"], pred["scores"], pred["classes"]))
+        gt_boxes, gt_classes = truth.boxes, truth.classes
         centres = cams["T_ego_cam"][:, :3, 3].numpy()
         s, c = smearing_count(pred, gt_boxes, gt_classes, centres)
         smeared, confident = smeared + s, confident + c
@@ -235,14 +224,14 @@ def evaluate_detector(model: Detector, logs: list[Log], priors_of, progress: boo
                 "ground_truth": {"boxes": gt_boxes.tolist(), "classes": gt_classes.tolist()},
             }
         )
-    num_gt = sum(int((np.hypot(b[:, 0], b[:, 1]) <= MAX_RANGE).sum()) for b, _ in truths)
-    aps = paper_aps(predictions, truths)
+    num_gt = sum(int((np.hypot(t.boxes[:, 0], t.boxes[:, 1]) <= MAX_RANGE).sum()) for t in scoring.truths)
+    aps = scoring.aps()
     ap_iou, ap_dist = aps["ap_bev_iou_0.1"], aps["ap_centre_4m"]
     return {
         "frames": len(frames),
         "ap_bev_iou_0.1": {n: float(ap_iou["ap"][c]) for c, n in enumerate(CLASS_NAMES)},
         "ap_centre_4m": {n: float(ap_dist["ap"][c]) for c, n in enumerate(CLASS_NAMES)},
-        "ap_nuscenes": {n: float(v) for n, v in zip(CLASS_NAMES, nuscenes_aps(predictions, benchmark_truths)["ap"])},
+        "ap_nuscenes": {n: float(v) for n, v in zip(CLASS_NAMES, aps["ap_nuscenes"]["ap"])},
         "pr_bev_iou_0.1": {
             n: {"recall": ap_iou["recall"][c].tolist(), "precision": ap_iou["precision"][c].tolist()}
             for c, n in enumerate(CLASS_NAMES)

@@ -29,11 +29,12 @@ import torch
 from model.checkpoint import CheckpointError
 from model.data.log import Frame, Log
 from model.detector.decoder import DecoderTrace
-from model.detector.evaluation import nuscenes_truth, postprocess, top_predictions
+from model.detector.evaluation import postprocess, top_predictions
 from model.detector.interface import Detector, run_on_frame
 from model.detector.matcher import HungarianMatcher, assign
-from model.detector.metrics3d import frame_outcomes, nuscenes_aps, paper_aps
-from model.detector.training import frame_targets, load_detector, seen_by_a_camera, target_rows
+from model.detector.metrics3d import frame_outcomes
+from model.detector.scoring import Scoring, frame_truth
+from model.detector.training import frame_targets, load_detector, target_rows
 from model.detector.variants import SHOWN_VARIANTS
 from model.detector.zoo import available
 from model.errors import UserError
@@ -563,21 +564,15 @@ class Inspection:
         (:func:`ap_bev_iou`, :func:`ap_centre_distance`: ``ap`` [C], PR curves), and nuScenes' AP
         (``ap_nuscenes``, :func:`nuscenes_aps`). ``progress(done,
         total)`` is called after each frame."""
-        found = {v: [] for v in variants}
-        truths, benchmark_truths = [], []  # the paper's (seen by a camera) and nuScenes' (lidar returns)
+        scorings = {v: Scoring() for v in variants}
         for i, frame in enumerate(log.frames):
-            seen = seen_by_a_camera(frame)
-            truths.append((frame.boxes[seen], frame.classes[seen]))
-            benchmark_truths.append(nuscenes_truth(frame))
+            truth = frame_truth(frame)  # one truth for every variant
             for v in variants:
                 p = self.run(frame, v, what, remember=False).predictions
-                found[v].append((p["boxes"], p["scores"], p["classes"]))
+                scorings[v].add(frame, (p["boxes"], p["scores"], p["classes"]), truth)
             if progress:
                 progress(i + 1, len(log))
-        return {
-            v: paper_aps(pred, truths) | {"ap_nuscenes": nuscenes_aps(pred, benchmark_truths)}
-            for v, pred in found.items()
-        }
+        return {v: scoring.aps() for v, scoring in scorings.items()}
 
     def _match(self, frame: Frame, last: dict) -> tuple[np.ndarray, np.ndarray]:
         """Per query: the frame box the training matcher pairs it with (-1: none) and the cost."""

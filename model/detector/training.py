@@ -27,6 +27,7 @@ from model.checkpoint import build_for_weights, checkpoint_paths, load_module_st
 from model.data.log import Log
 from model.detector.decoder import DetectorConfig, FrameInputs, PriorDETR3D, camera_tensors
 from model.detector.losses import SetCriterion
+from model.detector.scoring import seen_by_a_camera
 from model.errors import UserError
 from model.training_state import TrainingClock, resume_training_state, save_training_state, warmup_cosine_lr
 
@@ -86,12 +87,6 @@ def spare_radii(text: str, num_classes: int, default: tuple[float, ...]) -> tupl
     if len(radii) != num_classes or not all(0.0 <= r < 100.0 for r in radii):
         raise ValueError(f"expected {num_classes} comma-separated metres in [0, 100), got {text!r}")
     return radii
-
-
-def seen_by_a_camera(frame) -> np.ndarray:
-    """Mask ``[N]`` of the frame's boxes that some camera sees (an unknown visibility counts as
-    seen): the objects a camera-only detector is asked to find."""
-    return ~(frame.visibility <= 0)
 
 
 def target_rows(frame, max_range: float) -> np.ndarray:
