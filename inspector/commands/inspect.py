@@ -39,16 +39,13 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def run(a: argparse.Namespace) -> int:
-    from inspector.app import serve
-    from model.detector.inspection import CACHE_BYTES
+def named_runs(results: list[str], traces: list[str]) -> tuple[dict[str, str], dict[str, str]]:
+    """``--results NAME=FILE ...`` and ``--traces NAME=FILE ...`` as name -> file, each name one
+    run's own (not one of our variants', not another run's)."""
     from model.detector.variants import SHOWN_VARIANTS
 
-    if a.cache_mb is not None and a.cache_mb < 16:
-        raise UserError(f"--cache-mb: expected at least 16 (MB), got {a.cache_mb}")
-    cache = CACHE_BYTES if a.cache_mb is None else a.cache_mb << 20
     named = {}
-    for flag, items, suffix in (("--results", a.results, "json"), ("--traces", a.traces, "safetensors")):
+    for flag, items, suffix in (("--results", results, "json"), ("--traces", traces, "safetensors")):
         for item in items:
             name, sep, path = item.partition("=")
             if not sep or not name or not path:
@@ -56,8 +53,18 @@ def run(a: argparse.Namespace) -> int:
             if name in named or name in SHOWN_VARIANTS:
                 raise UserError(f"{flag}: the name {name!r} is taken; give each run its own name")
             named[name] = (flag, path)
-    results = {n: p for n, (flag, p) in named.items() if flag == "--results"}
-    traces = {n: p for n, (flag, p) in named.items() if flag == "--traces"}
+    pick = lambda which: {n: p for n, (flag, p) in named.items() if flag == which}  # noqa: E731
+    return pick("--results"), pick("--traces")
+
+
+def run(a: argparse.Namespace) -> int:
+    from inspector.app import serve
+    from model.detector.inspection import CACHE_BYTES
+
+    if a.cache_mb is not None and a.cache_mb < 16:
+        raise UserError(f"--cache-mb: expected at least 16 (MB), got {a.cache_mb}")
+    cache = CACHE_BYTES if a.cache_mb is None else a.cache_mb << 20
+    results, traces = named_runs(a.results, a.traces)
     checkpoints = None if a.no_model else a.checkpoints
     return serve(
         a.logs, checkpoints, a.backbone, host=a.host, port=a.port, cache_bytes=cache, results=results, traces=traces,

@@ -1,0 +1,94 @@
+"""``priorlens mine``: the failure index of decoders or results files over a set of logs
+(docs/failures.md)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from model.errors import UserError
+
+
+def add(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("mine", help="build the failure index: every object, prediction and frame, what went wrong")
+    p.add_argument("--logs", nargs="+", required=True, help="log folders, or folders that contain logs")
+    p.add_argument("--checkpoints", default=None, help="folder of decoders (with its backbone) to index")
+    p.add_argument("--variants", default="all", help="'all' (default) or a ';' list like 'none;feat,loc'")
+    p.add_argument("--results", nargs="+", default=[], metavar="NAME=FILE.json", help="nuScenes results files")
+    p.add_argument("--out", required=True, help="the index folder (Parquet tables, docs/failures.md)")
+    p.add_argument("--force", action="store_true", help="replace an existing index")
+    p.set_defaults(func=run)
+
+
+def run(a: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from inspector.commands.export import _variants
+    from inspector.commands.inspect import named_runs
+    from model.data.log import open_logs
+    from model.detector.failures import FP_KINDS
+    from model.failure_index import FailureIndex, build_index
+
+    out = Path(a.out)
+    if out.exists() and not a.force:
+        raise UserError(f"--out: {out} exists; pass --force to replace it")
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out: {out} exists and is not a folder")
+    if a.checkpoints is None and not a.results:
+        raise UserError("mine: expected --checkpoints or --results (what to index)")
+    logs = open_logs(a.logs)
+    results, _ = named_runs(a.results, [])
+    detectors = {}
+    if a.checkpoints is not None:
+        from model.detector.inspection import Inspection
+        from model.detector.zoo import available
+
+        variants = _variants(a.variants, list(available(a.checkpoints)))
+        inspection = Inspection(Path(a.checkpoints) / "backbone", a.checkpoints)
+        for v in variants:
+            detectors[v] = _decoder(inspection, v)
+    if results:
+        from model.data.nuscenes.results import read_results
+
+        empty = (np.zeros((0, 7)), np.zeros(0), np.zeros(0, np.int64))
+        for name, path in results.items():
+            found = read_results(path, logs)
+            detectors[name] = lambda frame, found=found: (
+                found.get((str(frame.log_dir), frame.index), empty),
+                None,
+                None,
+            )
+    total = sum(len(log) for log in logs) * len(detectors)
+    with tqdm(total=total, unit="frame", desc="mine") as bar:
+        build_index(logs, detectors, out, progress=bar.update)
+    index = FailureIndex.open(out)
+    print(f"wrote {out}: {len(detectors)} variants, {sum(len(log) for log in logs)} frames")
+    kinds = [f"fp_{k}" for k in FP_KINDS]
+    print(
+        f"{'variant':<20} {'class':<8} {'objects':>7} {'found':>6} {'4 m':>6}  " + "  ".join(f"{k:>15}" for k in kinds)
+    )
+    for r in index.breakdown():
+        fps = "  ".join(f"{r.get(k) or 0:>15}" for k in kinds)
+        print(f"{r['variant']:<20} {r['class']:<8} {r['objects']:>7} {r['found_iou']:>6} {r['found_4m']:>6}  {fps}")
+    return 0
+
+
+def _decoder(inspection, variant: str):
+    """Our decoder ``variant`` as the index runs it: the kept predictions, their queries, the
+    queries' origins."""
+
+    def detect(frame):
+        r = inspection.run(frame, variant, remember=False)
+        p = r.predictions
+        pred = tuple(np.asarray(p[k]) for k in ("boxes", "scores", "classes"))
+        return pred, np.asarray(p["queries"]), r.trace.origins
+
+    return detect
+
+
+def _results_file(found: dict):
+    """A results file's boxes (``read_results``' dict) as the index runs them: no queries."""
+    empty = (np.zeros((0, 7)), np.zeros(0), np.zeros(0, np.int64))
+    return lambda frame: (found.get((str(frame.log_dir), frame.index), empty), None, None)

@@ -1,0 +1,207 @@
+"""The failure index: where a detector fails across a set of logs, as three tables in Parquet that
+DuckDB (or Spark, Ray Data, pandas) reads as they are (docs/failures.md).
+
+::
+
+    INDEX/index.json                       what it was built from (logs, variants, their hashes)
+    INDEX/objects/<variant>/<log>.parquet  one row per ground-truth object, frame and variant
+    INDEX/predictions/<variant>/<log>.parquet   one row per kept prediction
+    INDEX/frames/<variant>/<log>.parquet   one row per frame and variant
+
+Each file is one log under one variant, so a build can be spread over machines by log and the
+files put together afterwards: the index is the union of its files. The rows are those of
+:mod:`model.detector.failures`. Names from inputs become folder and file names only through
+:func:`model.naming.safe_name`; the names themselves are columns. An index is written in a scratch
+folder and moved into place whole (:func:`model.atomic.publishing`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from model.atomic import replace_directory, scratch_folder
+from model.classes import CLASS_NAMES
+from model.data.log import Log
+from model.detector.failures import BANDS, FP_KINDS, frame_failures
+from model.detector.scoring import frame_truth
+from model.errors import UserError
+from model.files import read_json
+from model.naming import unique_names
+
+FORMAT = "priorlens-failure-index"
+VERSION = 1
+TABLES = ("objects", "predictions", "frames")
+
+#: A detector as the index runs it: ``frame -> (predictions (boxes [N, 7], scores [N], classes
+#: [N]), queries [N] or None, QueryOrigins or None)``.
+FrameDetector = Callable[[object], tuple[tuple, np.ndarray | None, object]]
+
+
+def log_hash(log: Log) -> str:
+    """The content key of a log: its manifest's SHA-256 (files are named and checked by it)."""
+    return hashlib.sha256((Path(log.path) / "manifest.json").read_bytes()).hexdigest()[:16]
+
+
+def _columns(rows: dict, keys: dict) -> pa.Table:
+    """A table of the row columns plus the key columns (repeated), with class and band names."""
+    n = len(next(iter(rows.values()))) if rows else 0
+    data = {k: pa.array([v] * n) for k, v in keys.items()}
+    for name, column in rows.items():
+        if name == "class":
+            data["class"] = pa.array([CLASS_NAMES[int(c)] for c in column], pa.string())
+        elif name == "band":
+            data["band"] = pa.array([BANDS[int(b)] for b in column], pa.string())
+        elif column.dtype == object:
+            data[name] = pa.array([str(v) for v in column], pa.string())
+        else:
+            data[name] = pa.array(column)
+    return pa.table(data)
+
+
+def _frame_row(keys: dict, objects: dict, predictions: dict) -> dict:
+    """Counts of one frame: objects in range, found, missed; false positives by kind; and its
+    failure score (misses plus the scores of its false positives: what a user fixes first)."""
+    in_range = objects["in_range"]
+    fp = ~predictions["tp"] & predictions["in_range"]
+    row = dict(keys)
+    row |= {
+        "objects": int(in_range.sum()),
+        "found": int((objects["found_iou"] & in_range).sum()),
+        "missed": int((~objects["found_iou"] & in_range).sum()),
+        "predictions": int(predictions["in_range"].sum()),
+        "tp": int((predictions["tp"] & predictions["in_range"]).sum()),
+    }
+    for kind in FP_KINDS:
+        row[f"fp_{kind}"] = int((fp & (predictions["fp_kind"] == kind)).sum())
+    row["failure_score"] = float(row["missed"] + predictions["score"][fp].sum())
+    return row
+
+
+def build_index(
+    logs: list[Log], detectors: dict[str, FrameDetector], out: str | Path, progress: Callable[[], None] | None = None
+) -> Path:
+    """The index of ``detectors`` (variant name -> :data:`FrameDetector`) on every frame of
+    ``logs``, written to ``out`` whole (built in a scratch folder beside it, then swapped in; the
+    caller decides about ``--force``)."""
+    out = Path(out)
+    log_folders = unique_names([log.name for log in logs], "the logs' names (each is a file of the index)")
+    variant_folders = unique_names(list(detectors), "the variants' names (each is a folder of the index)", "variant")
+    root = scratch_folder(out)
+    try:
+        for (variant, detect), vfolder in zip(detectors.items(), variant_folders):
+            for log, lfolder in zip(logs, log_folders):
+                tables = {t: [] for t in TABLES}
+                for frame in log.frames:
+                    keys = {"variant": variant, "log": log.name, "frame": int(frame.index)}
+                    pred, queries, origins = detect(frame)
+                    objects, predictions = frame_failures(frame, frame_truth(frame), pred, queries, origins)
+                    tables["objects"].append(_columns(objects, keys))
+                    tables["predictions"].append(_columns(predictions, keys))
+                    tables["frames"].append(pa.Table.from_pylist([_frame_row(keys, objects, predictions)]))
+                    if progress:
+                        progress()
+                for name, parts in tables.items():
+                    folder = root / name / vfolder
+                    folder.mkdir(parents=True, exist_ok=True)
+                    pq.write_table(pa.concat_tables(parts, promote_options="permissive"), folder / f"{lfolder}.parquet")
+        manifest = {
+            "format": FORMAT,
+            "version": VERSION,
+            "logs": [
+                {"name": log.name, "file": f, "manifest_sha256": log_hash(log)} for log, f in zip(logs, log_folders)
+            ],
+            "variants": [{"name": v, "folder": f} for v, f in zip(detectors, variant_folders)],
+        }
+        (root / "index.json").write_text(json.dumps(manifest, indent=1) + "\n")
+        replace_directory(root, out)
+    except BaseException:
+        shutil.rmtree(root, ignore_errors=True)
+        raise
+    return out
+
+
+@dataclass
+class FailureIndex:
+    """An index opened for queries: DuckDB views ``objects``, ``predictions`` and ``frames`` over
+    its Parquet files (nothing is loaded until a query reads it)."""
+
+    path: Path
+    manifest: dict
+    db: object  # duckdb connection
+
+    @classmethod
+    def open(cls, path: str | Path, logs: list[Log] | None = None) -> FailureIndex:
+        """Open ``path``; with ``logs``, refuse an index built from other contents of them (one
+        line: stale or foreign)."""
+        import duckdb
+
+        path = Path(path)
+        manifest = read_json(path / "index.json")
+        if not isinstance(manifest, dict) or manifest.get("format") != FORMAT or manifest.get("version") != VERSION:
+            raise UserError(f"{path}/index.json: expected a priorlens failure index of version {VERSION}")
+        if logs is not None:
+            built = {e.get("name"): e.get("manifest_sha256") for e in manifest.get("logs", []) if isinstance(e, dict)}
+            for log in logs:
+                if log.name not in built:
+                    raise UserError(f"{path}: the index was not built from log {log.name!r} (rebuild: priorlens mine)")
+                if built[log.name] != log_hash(log):
+                    raise UserError(f"{path}: stale: log {log.name!r} changed since the index was built")
+        db = duckdb.connect()
+        for table in TABLES:
+            files = sorted((path / table).glob("*/*.parquet"))
+            if not files:
+                raise UserError(f"{path}/{table}: no Parquet files (not an index, or a damaged one)")
+            listed = ", ".join("'" + str(f).replace("'", "''") + "'" for f in files)
+            try:
+                db.execute(f"CREATE VIEW {table} AS SELECT * FROM read_parquet([{listed}], union_by_name = true)")
+                db.execute(f"SELECT count(*) FROM {table}").fetchone()
+            except duckdb.Error as e:
+                raise UserError(f"{path}/{table}: not a readable index ({str(e).splitlines()[0][:100]})") from None
+        return cls(path, manifest, db)
+
+    def query(self, sql: str, params: list | None = None) -> list[dict]:
+        """Rows of a SQL query over the three views, as dicts."""
+        cursor = self.db.execute(sql, params or [])
+        names = [d[0] for d in cursor.description]
+        return [dict(zip(names, row)) for row in cursor.fetchall()]
+
+    def worst_objects(self, where: str = "TRUE", params: list | None = None, limit: int = 50) -> list[dict]:
+        """The objects in range that were missed (at IoU 0.1), nearest first within the worst
+        kind (no prediction of their class within 4 m, then those whose best near score is low)."""
+        return self.query(
+            f"SELECT * FROM objects WHERE in_range AND NOT found_iou AND ({where}) "
+            "ORDER BY best_score_4m ASC, distance ASC LIMIT ?",
+            [*(params or []), limit],
+        )
+
+    def breakdown(self) -> list[dict]:
+        """Per variant and class: objects, found and missed at IoU 0.1 and at 4 m, and false
+        positives by kind."""
+        fp = ", ".join(f"sum(CASE WHEN fp_kind = '{k}' THEN 1 ELSE 0 END) AS fp_{k}" for k in FP_KINDS)
+        objects = self.query(
+            "SELECT variant, class, count(*) AS objects, sum(found_iou::INT) AS found_iou, "
+            "sum(found_4m::INT) AS found_4m FROM objects WHERE in_range GROUP BY variant, class ORDER BY variant, class"
+        )
+        fps = {
+            (r["variant"], r["class"]): r
+            for r in self.query(
+                f"SELECT variant, class, {fp} FROM predictions WHERE in_range AND NOT tp GROUP BY variant, class"
+            )
+        }
+        for r in objects:
+            r |= {k: v for k, v in fps.get((r["variant"], r["class"]), {}).items() if k.startswith("fp_")}
+        return objects
+
+
+def iter_rows(index: FailureIndex, table: str) -> Iterator[dict]:
+    """Every row of ``table`` (for exports to CSV and the like)."""
+    yield from index.query(f"SELECT * FROM {table} ORDER BY variant, log, frame, row")
