@@ -1,0 +1,144 @@
+"""The failure index finds planted errors and nothing else: a results file of the ground truth has
+no failures; duplicated boxes are duplicates; boxes moved 10 m are background false positives
+plus misses; boxes moved 2 m along the ray are localisation errors along it; our decoders'
+rows carry their queries. The index is Parquet per variant and log, read by DuckDB, and a
+stale or damaged one opens with one line."""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import io
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from inspector.cli import main
+from model.data.log import read_log
+from model.detector.failures import FP_KINDS, frame_failures
+from model.detector.scoring import frame_truth
+from model.errors import UserError
+from model.failure_index import FailureIndex
+from tests.conftest import write_small_zoo
+from tests.test_nuscenes_results import _results
+
+
+def mine(argv: list[str]) -> int:
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+        return main(["mine", *argv])
+
+
+@pytest.fixture
+def planted(tmp_path, tiny_log):
+    """Results files of the tiny log's ground truth: as it is, every box twice, every box moved
+    10 m sideways."""
+    log = read_log(tiny_log)
+    truth = _results(log)
+    doubled, moved = copy.deepcopy(truth), copy.deepcopy(truth)
+    for boxes in doubled["results"].values():
+        boxes.extend([dict(b, detection_score=0.5) for b in boxes])
+    for boxes in moved["results"].values():
+        for b in boxes:
+            b["translation"][1] += 10.0
+    files = {}
+    for name, doc in (("truth", truth), ("doubled", doubled), ("moved", moved)):
+        files[name] = tmp_path / f"{name}.json"
+        files[name].write_text(json.dumps(doc))
+    return log, files
+
+
+def test_planted_errors_show_as_their_kind_and_nothing_else(tmp_path, tiny_log, planted):
+    log, files = planted
+    runs = [f"{name}={path}" for name, path in files.items()]
+    assert mine(["--logs", str(tiny_log), "--results", *runs, "--out", str(tmp_path / "index")]) == 0
+    index = FailureIndex.open(tmp_path / "index", [log])
+    rows = {(r["variant"], r["class"]): r for r in index.breakdown()}
+    objects = sum(rows[("truth", c)]["objects"] for c in ("vehicle", "human"))
+    assert objects == 6  # a car and a person in each of 3 frames
+    for c in ("vehicle", "human"):
+        t, d, m = rows[("truth", c)], rows[("doubled", c)], rows[("moved", c)]
+        assert t["found_iou"] == t["objects"] and all(not t.get(f"fp_{k}") for k in FP_KINDS)
+        assert d["found_iou"] == d["objects"] and d["fp_duplicate"] == d["objects"]
+        assert all(not d.get(f"fp_{k}") for k in FP_KINDS if k != "duplicate")
+        assert m["found_iou"] == 0 and m["found_4m"] == 0 and m["fp_background"] == m["objects"]
+        assert all(not m.get(f"fp_{k}") for k in FP_KINDS if k != "background")
+    missed = index.worst_objects("variant = ?", ["moved"])
+    assert len(missed) == 6 and all(r["nearest_distance"] == pytest.approx(10.0, abs=1e-3) for r in missed)
+    frames = index.query("SELECT variant, sum(missed) AS missed, sum(failure_score) AS s FROM frames GROUP BY variant")
+    by = {r["variant"]: r for r in frames}
+    assert by["truth"]["missed"] == 0 and by["truth"]["s"] == 0.0 and by["moved"]["missed"] == 6
+
+
+def test_an_error_along_the_ray_is_measured_along_it(tiny_log):
+    """A prediction 2 m beyond an object, on the line from the camera that sees it, is a
+    localisation error of +2 m along its ray and 0 across it."""
+    frame = read_log(tiny_log).frames[0]
+    truth = frame_truth(frame)
+    car = int(np.flatnonzero(truth.classes == 0)[0])
+    cam = frame.rig.camera("CAM_FRONT").T_ego_cam[:2, 3]  # the 2D box of the car is in CAM_FRONT
+    u = (truth.boxes[car, :2] - cam) / np.linalg.norm(truth.boxes[car, :2] - cam)
+    for step, kind in ((2.0, "localisation"), (5.0, "background")):
+        box = truth.boxes[car].copy()
+        box[:2] += step * u
+        box[3:5] = (0.5, 0.5)  # small enough that IoU stays under 0.1 at 2 m
+        objects, predictions = frame_failures(frame, truth, (box[None], np.array([0.9]), np.array([0])))
+        assert predictions["fp_kind"].tolist() == [kind]
+        assert objects["error_along_m"][car] == pytest.approx(step, abs=1e-6)
+        assert objects["error_across_m"][car] == pytest.approx(0.0, abs=1e-6)
+        assert not objects["found_iou"][car]
+
+
+def test_our_decoders_rows_name_their_queries_and_origins(tmp_path, tiny_log):
+    zoo = write_small_zoo(tmp_path / "zoo", variants=("none", "feat,loc"))
+    args = ["--logs", str(tiny_log), "--checkpoints", str(zoo), "--out", str(tmp_path / "index")]
+    assert mine(args) == 0
+    index = FailureIndex.open(tmp_path / "index")
+    sql = "SELECT variant, list(DISTINCT origin) AS o FROM predictions GROUP BY variant"
+    origins = {r["variant"]: r["o"] for r in index.query(sql)}
+    assert origins["none"] == ["learned"], origins  # (the untrained feat,loc has no 2D boxes, so no rays)
+    assert index.query("SELECT min(query) AS q FROM predictions")[0]["q"] >= 0
+    files = sorted(p.relative_to(tmp_path / "index").as_posix() for p in (tmp_path / "index").rglob("*.parquet"))
+    assert files == [
+        f"{t}/{v}/tiny.parquet" for t in ("frames", "objects", "predictions") for v in ("feat_loc", "none")
+    ]
+    assert mine(args) == 2  # an index is not replaced without --force
+    assert mine([*args, "--force"]) == 0
+
+
+def test_a_stale_foreign_or_damaged_index_opens_with_one_line(tmp_path, tiny_log, planted):
+    log, files = planted
+    assert mine(["--logs", str(tiny_log), "--results", f"truth={files['truth']}", "--out", str(tmp_path / "i")]) == 0
+    other = tmp_path / "other"
+    shutil.copytree(tiny_log, other)
+    manifest = json.loads((other / "manifest.json").read_text())
+    manifest["frames"] = manifest["frames"][:2]
+    (other / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(UserError, match="stale"):
+        FailureIndex.open(tmp_path / "i", [read_log(other)])
+    (tmp_path / "i" / "objects" / "truth" / "tiny.parquet").write_bytes(b"PAR1 not really")
+    with pytest.raises(UserError, match="not a readable index") as e:
+        FailureIndex.open(tmp_path / "i")
+    assert "\n" not in str(e.value)
+    (tmp_path / "i" / "index.json").write_text("{}")
+    with pytest.raises(UserError, match="failure index"):
+        FailureIndex.open(tmp_path / "i")
+
+
+def test_a_ray_querys_prediction_names_its_camera_and_step(tiny_log):
+    import torch
+
+    from model.detector.queries import FROM_LIDAR, FROM_RAY, QueryOrigins
+
+    frame = read_log(tiny_log).frames[0]
+    truth = frame_truth(frame)
+    t = lambda *v: torch.tensor(v, dtype=torch.long)  # noqa: E731
+    origins = QueryOrigins(t(FROM_RAY, FROM_LIDAR, FROM_RAY), t(1, -1, 0), t(0, -1, 2), t(3, -1, 7), t(-1, 40, -1))
+    boxes = truth.boxes[:2].copy()
+    _, predictions = frame_failures(
+        frame, truth, (boxes, np.array([0.9, 0.8]), truth.classes[:2]), np.array([2, 0]), origins
+    )
+    assert predictions["origin"].tolist() == ["ray", "ray"]
+    assert predictions["origin_camera"].tolist() == [frame.rig.camera_names[0], frame.rig.camera_names[1]]
+    assert predictions["origin_step"].tolist() == [7, 3] and predictions["query"].tolist() == [2, 0]
