@@ -131,15 +131,17 @@ def build_index(
 
 @dataclass
 class FailureIndex:
-    """An index opened for queries: DuckDB views ``objects``, ``predictions`` and ``frames`` over
-    its Parquet files (nothing is loaded until a query reads it)."""
+    """An index opened for queries: DuckDB tables ``objects``, ``predictions`` and ``frames``
+    of its Parquet files, read into DuckDB's memory once (a filter-and-sort over a million objects
+    then takes about 13 ms, against about 100 ms straight from 200 files: bench/failure_query.py),
+    or, with ``in_memory=False``, views that read the files at each query."""
 
     path: Path
     manifest: dict
     db: object  # duckdb connection
 
     @classmethod
-    def open(cls, path: str | Path, logs: list[Log] | None = None) -> FailureIndex:
+    def open(cls, path: str | Path, logs: list[Log] | None = None, in_memory: bool = True) -> FailureIndex:
         """Open ``path``; with ``logs``, refuse an index built from other contents of them (one
         line: stale or foreign)."""
         import duckdb
@@ -162,7 +164,8 @@ class FailureIndex:
                 raise UserError(f"{path}/{table}: no Parquet files (not an index, or a damaged one)")
             listed = ", ".join("'" + str(f).replace("'", "''") + "'" for f in files)
             try:
-                db.execute(f"CREATE VIEW {table} AS SELECT * FROM read_parquet([{listed}], union_by_name = true)")
+                kind = "TABLE" if in_memory else "VIEW"
+                db.execute(f"CREATE {kind} {table} AS SELECT * FROM read_parquet([{listed}], union_by_name = true)")
                 db.execute(f"SELECT count(*) FROM {table}").fetchone()
             except duckdb.Error as e:
                 raise UserError(f"{path}/{table}: not a readable index ({str(e).splitlines()[0][:100]})") from None
