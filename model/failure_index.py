@@ -31,6 +31,7 @@ import pyarrow.parquet as pq
 from model.atomic import replace_directory, scratch_folder
 from model.classes import CLASS_NAMES
 from model.data.log import Log
+from model.detector.error_breakdown import delta_aps
 from model.detector.failures import BANDS, FP_KINDS, frame_failures
 from model.detector.scoring import frame_truth
 from model.errors import UserError
@@ -97,13 +98,17 @@ def build_index(
     variant_folders = unique_names(list(detectors), "the variants' names (each is a folder of the index)", "variant")
     root = scratch_folder(out)
     try:
+        breakdown = {}
         for (variant, detect), vfolder in zip(detectors.items(), variant_folders):
+            scored = []  # (frame, truth, predictions) of every frame: the error breakdown's input
             for log, lfolder in zip(logs, log_folders):
                 tables = {t: [] for t in TABLES}
                 for frame in log.frames:
                     keys = {"variant": variant, "log": log.name, "frame": int(frame.index)}
                     pred, queries, origins = detect(frame)
-                    objects, predictions = frame_failures(frame, frame_truth(frame), pred, queries, origins)
+                    truth = frame_truth(frame)
+                    scored.append((frame, truth, pred))
+                    objects, predictions = frame_failures(frame, truth, pred, queries, origins)
                     tables["objects"].append(_columns(objects, keys))
                     tables["predictions"].append(_columns(predictions, keys))
                     tables["frames"].append(pa.Table.from_pylist([_frame_row(keys, objects, predictions)]))
@@ -113,6 +118,8 @@ def build_index(
                     folder = root / name / vfolder
                     folder.mkdir(parents=True, exist_ok=True)
                     pq.write_table(pa.concat_tables(parts, promote_options="permissive"), folder / f"{lfolder}.parquet")
+            daps = delta_aps(scored)
+            breakdown[variant] = {k: dict(zip(CLASS_NAMES, map(_number, v))) for k, v in daps.items()}
         manifest = {
             "format": FORMAT,
             "version": VERSION,
@@ -120,6 +127,8 @@ def build_index(
                 {"name": log.name, "file": f, "manifest_sha256": log_hash(log)} for log, f in zip(logs, log_folders)
             ],
             "variants": [{"name": v, "folder": f} for v, f in zip(detectors, variant_folders)],
+            # AP at BEV IoU 0.1 and each error kind's dAP (model/detector/error_breakdown.py)
+            "breakdown": breakdown,
         }
         (root / "index.json").write_text(json.dumps(manifest, indent=1) + "\n")
         replace_directory(root, out)
@@ -127,6 +136,11 @@ def build_index(
         shutil.rmtree(root, ignore_errors=True)
         raise
     return out
+
+
+def _number(value) -> float | None:
+    """A figure for JSON: NaN (a class without ground truth) as null."""
+    return None if not np.isfinite(value) else round(float(value), 6)
 
 
 @dataclass

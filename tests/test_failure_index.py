@@ -142,3 +142,39 @@ def test_a_ray_querys_prediction_names_its_camera_and_step(tiny_log):
     assert predictions["origin"].tolist() == ["ray", "ray"]
     assert predictions["origin_camera"].tolist() == [frame.rig.camera_names[0], frame.rig.camera_names[1]]
     assert predictions["origin_step"].tolist() == [7, 3] and predictions["query"].tolist() == [2, 0]
+
+
+def test_dap_of_each_kind_on_a_case_worked_by_hand(tiny_log):
+    """One frame, vehicles: a car found (0.9) behind a background box (0.95) and before its own
+    duplicate (0.8), a second car missed far from any box. AP = 0.25 (precision 1/2 at recall 1/2,
+    the envelope's area); fixing the background gives 0.5, the miss 0.5 (precision 1/2 at recall 1),
+    the duplicate nothing, everything 1."""
+    from model.detector.error_breakdown import delta_aps
+    from model.detector.scoring import FrameTruth
+
+    frame = read_log(tiny_log).frames[0]
+    car = frame.boxes[frame.classes == 0][0]
+    other = car.copy()
+    other[:2] = (-20.0, 15.0)
+    truth = FrameTruth(np.stack([car, other]), np.array([0, 0]), (np.zeros((0, 7)), np.zeros(0)))
+    far = car.copy()
+    far[:2] = (30.0, -20.0)
+    pred = (np.stack([far, car, car]), np.array([0.95, 0.9, 0.8]), np.array([0, 0, 0]))
+    d = delta_aps([(frame, truth, pred)])
+    vehicle = {k: float(v[0]) for k, v in d.items()}
+    assert vehicle["ap"] == pytest.approx(0.25)
+    assert vehicle["background"] == pytest.approx(0.25) and vehicle["miss"] == pytest.approx(0.25)
+    assert vehicle["duplicate"] == pytest.approx(0.0) and vehicle["localisation"] == pytest.approx(0.0)
+    assert vehicle["ap"] + vehicle["all"] == pytest.approx(1.0)
+
+
+def test_a_localisation_error_fixed_is_a_true_positive(tiny_log):
+    from model.detector.error_breakdown import delta_aps
+
+    frame = read_log(tiny_log).frames[0]
+    truth = frame_truth(frame)
+    car = truth.boxes[truth.classes == 0][0].copy()
+    car[0] += 2.0
+    car[3:5] = (0.5, 0.5)  # 2 m off and small: under IoU 0.1, within 4 m
+    d = delta_aps([(frame, truth, (car[None], np.array([0.9]), np.array([0])))])
+    assert d["ap"][0] == pytest.approx(0.0) and d["localisation"][0] == pytest.approx(1.0)

@@ -72,7 +72,18 @@ def run(a: argparse.Namespace) -> int:
     for r in index.breakdown():
         fps = "  ".join(f"{r.get(k) or 0:>15}" for k in kinds)
         print(f"{r['variant']:<20} {r['class']:<8} {r['objects']:>7} {r['found_iou']:>6} {r['found_4m']:>6}  {fps}")
+    print("AP at BEV IoU 0.1 and what each kind of error costs (dAP: the AP gained when an oracle fixes it)")
+    kinds = ("duplicate", "class", "localisation", "background", "miss")
+    print(f"{'variant':<20} {'class':<8} {'AP':>6}  " + "  ".join(f"{k:>12}" for k in kinds))
+    for variant, figures in index.manifest["breakdown"].items():
+        for c in figures["ap"]:
+            cells = "  ".join(_cell(figures[k][c], 12) for k in kinds)
+            print(f"{variant:<20} {c:<8} {_cell(figures['ap'][c], 6)}  {cells}")
     return 0
+
+
+def _cell(value, width: int) -> str:
+    return f"{value:>{width}.3f}" if value is not None else f"{'-':>{width}}"
 
 
 def _decoder(inspection, variant: str):
