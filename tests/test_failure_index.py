@@ -178,3 +178,30 @@ def test_a_localisation_error_fixed_is_a_true_positive(tiny_log):
     car[3:5] = (0.5, 0.5)  # 2 m off and small: under IoU 0.1, within 4 m
     d = delta_aps([(frame, truth, (car[None], np.array([0.9]), np.array([0])))])
     assert d["ap"][0] == pytest.approx(0.0) and d["localisation"][0] == pytest.approx(1.0)
+
+
+def test_a_trace_file_of_our_decoder_indexes_as_the_decoder_itself(tmp_path):
+    """Outside runs: the shipped decoder's traces on three frames, written as eval --dump-traces
+    writes them and indexed with --traces, give the decoder's own rows, queries and origins too."""
+    from inspector.commands.detector import write_decoder_traces
+    from model.detector.inspection import Inspection
+    from tests.test_trace_file import SAMPLE_LOG, SHIPPED
+
+    log_dir = tmp_path / "short"
+    shutil.copytree(SAMPLE_LOG, log_dir)
+    manifest = json.loads((log_dir / "manifest.json").read_text())
+    manifest["frames"] = manifest["frames"][:3]
+    (log_dir / "manifest.json").write_text(json.dumps(manifest))
+    log = read_log(log_dir)
+    inspection = Inspection(SHIPPED / "backbone", SHIPPED)
+    traces = [(f, inspection.run(f, "feat,loc,query").trace) for f in log.frames]
+    write_decoder_traces(tmp_path / "t.safetensors", [log], traces, "ours")
+    argv = ["--logs", str(log_dir), "--checkpoints", str(SHIPPED), "--variants", "feat,loc,query"]
+    assert mine([*argv, "--traces", f"file={tmp_path / 't.safetensors'}", "--out", str(tmp_path / "i")]) == 0
+    index = FailureIndex.open(tmp_path / "i", [log])
+    columns = "frame, row, found_iou, found_4m, query, nearest_query"
+    ours = index.query(f"SELECT {columns} FROM objects WHERE variant = 'feat,loc,query' ORDER BY frame, row")
+    theirs = index.query(f"SELECT {columns} FROM objects WHERE variant = 'file' ORDER BY frame, row")
+    assert ours == theirs and any(r["found_iou"] for r in ours)
+    sql = "SELECT origin, origin_camera, origin_step, fp_kind FROM predictions WHERE variant = ? ORDER BY frame, row"
+    assert index.query(sql, ["feat,loc,query"]) == index.query(sql, ["file"])

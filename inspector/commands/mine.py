@@ -17,6 +17,10 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--checkpoints", default=None, help="folder of decoders (with its backbone) to index")
     p.add_argument("--variants", default="all", help="'all' (default) or a ';' list like 'none;feat,loc'")
     p.add_argument("--results", nargs="+", default=[], metavar="NAME=FILE.json", help="nuScenes results files")
+    p.add_argument(
+        "--traces", nargs="+", default=[], metavar="NAME=FILE.safetensors",
+        help="trace files of other models (docs/trace-format.md; the backbone of --checkpoints gives the priors)",
+    )  # fmt: skip
     p.add_argument("--out", required=True, help="the index folder (Parquet tables, docs/failures.md)")
     p.add_argument("--force", action="store_true", help="replace an existing index")
     p.set_defaults(func=run)
@@ -38,16 +42,21 @@ def run(a: argparse.Namespace) -> int:
         raise UserError(f"--out: {out} exists and is not a folder")
     if a.checkpoints is None and not a.results:
         raise UserError("mine: expected --checkpoints or --results (what to index)")
+    if a.traces and a.checkpoints is None:
+        raise UserError("--traces: a trace file's views need the backbone of --checkpoints")
     logs = open_logs(a.logs)
-    results, _ = named_runs(a.results, [])
+    results, traces = named_runs(a.results, a.traces)
     detectors = {}
     if a.checkpoints is not None:
         from model.detector.inspection import Inspection
+        from model.detector.results import TraceDetector
+        from model.detector.trace_file import read_trace_file
         from model.detector.zoo import available
 
-        variants = _variants(a.variants, list(available(a.checkpoints)))
-        inspection = Inspection(Path(a.checkpoints) / "backbone", a.checkpoints)
-        for v in variants:
+        variants = _variants(a.variants, list(available(a.checkpoints))) if available(a.checkpoints) else []
+        plugged = {name: TraceDetector(read_trace_file(path), logs) for name, path in traces.items()}
+        inspection = Inspection(Path(a.checkpoints) / "backbone", a.checkpoints, plugged)
+        for v in [*variants, *plugged]:
             detectors[v] = _decoder(inspection, v)
     if results:
         from model.data.nuscenes.results import read_results
