@@ -218,6 +218,28 @@ class FailureIndex:
             r |= {k: v for k, v in fps.get((r["variant"], r["class"]), {}).items() if k.startswith("fp_")}
         return objects
 
+    def compare(self, a: str, b: str, min_score: float = 0.0) -> dict[str, list[dict]]:
+        """What variant ``b`` fixed and what it broke against ``a``, object by object over the
+        whole index: ``fixed`` the objects ``a`` missed and ``b`` found (at BEV IoU 0.1, by a
+        prediction of score >= ``min_score``), ``broke`` those ``a`` found and ``b`` missed. The
+        matching is greedy by score, so an object's match at a threshold is the one it has at 0
+        when its score reaches the threshold: exact, not an approximation."""
+        found = "({v}.found_iou AND {v}.prediction_score >= ?)"
+        fa, fb = found.format(v="a"), found.format(v="b")
+        params = [a, b, min_score, min_score]
+        return {
+            "fixed": self.query(_compare_sql(f"NOT {fa} AND {fb}"), params),
+            "broke": self.query(_compare_sql(f"{fa} AND NOT {fb}"), params),
+        }
+
+
+def _compare_sql(found: str) -> str:
+    return (
+        "SELECT a.log, a.frame, a.row, a.class, a.band, a.distance, a.cameras FROM objects a JOIN objects b "
+        "ON a.log = b.log AND a.frame = b.frame AND a.row = b.row "
+        f"WHERE a.variant = ? AND b.variant = ? AND a.in_range AND {found} ORDER BY a.log, a.frame, a.row"
+    )
+
 
 def iter_rows(index: FailureIndex, table: str) -> Iterator[dict]:
     """Every row of ``table`` (for exports to CSV and the like)."""

@@ -66,6 +66,8 @@ def test_planted_errors_show_as_their_kind_and_nothing_else(tmp_path, tiny_log, 
         assert all(not m.get(f"fp_{k}") for k in FP_KINDS if k != "background")
     missed = index.worst_objects("variant = ?", ["moved"])
     assert len(missed) == 6 and all(r["nearest_distance"] == pytest.approx(10.0, abs=1e-3) for r in missed)
+    changed = index.compare("truth", "moved")
+    assert len(changed["broke"]) == 6 and not changed["fixed"] and len(index.compare("moved", "truth")["fixed"]) == 6
     frames = index.query("SELECT variant, sum(missed) AS missed, sum(failure_score) AS s FROM frames GROUP BY variant")
     by = {r["variant"]: r for r in frames}
     assert by["truth"]["missed"] == 0 and by["truth"]["s"] == 0.0 and by["moved"]["missed"] == 6

@@ -23,6 +23,9 @@ def add(sub: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     p.add_argument("--out", required=True, help="the index folder (Parquet tables, docs/failures.md)")
     p.add_argument("--force", action="store_true", help="replace an existing index")
+    p.add_argument("--compare", nargs=2, metavar=("A", "B"), default=None,
+                   help="also print what variant B fixed and broke against A, object by object")  # fmt: skip
+    p.add_argument("--min-score", type=float, default=0.3, help="the score a find needs in --compare (default 0.3)")
     p.set_defaults(func=run)
 
 
@@ -69,6 +72,9 @@ def run(a: argparse.Namespace) -> int:
                 None,
                 None,
             )
+    missing = [v for v in a.compare or [] if v not in detectors]
+    if missing:
+        raise UserError(f"--compare: no variant {missing[0]!r} among those indexed ({', '.join(detectors)})")
     total = sum(len(log) for log in logs) * len(detectors)
     with tqdm(total=total, unit="frame", desc="mine") as bar:
         build_index(logs, detectors, out, progress=bar.update)
@@ -88,7 +94,20 @@ def run(a: argparse.Namespace) -> int:
         for c in figures["ap"]:
             cells = "  ".join(_cell(figures[k][c], 12) for k in kinds)
             print(f"{variant:<20} {c:<8} {_cell(figures['ap'][c], 6)}  {cells}")
+    if a.compare:
+        _print_changes(index, *a.compare, a.min_score)
     return 0
+
+
+def _print_changes(index, a: str, b: str, min_score: float, shown: int = 10) -> None:
+    """What ``b`` fixed and broke against ``a``: the counts, then the first few of each."""
+    changed = index.compare(a, b, min_score)
+    fixed, broke = len(changed["fixed"]), len(changed["broke"])
+    print(f"{b} against {a}, found by a score >= {min_score:g}: fixed {fixed} objects, broke {broke}")
+    for what in ("fixed", "broke"):
+        for r in changed[what][:shown]:
+            where = r["cameras"] or "no camera"
+            print(f"  {what} {r['class']} {r['distance']:.0f} m, {r['log']} frame {r['frame']}, {where}")
 
 
 def _cell(value, width: int) -> str:
