@@ -19,6 +19,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import viser
@@ -34,6 +35,7 @@ from inspector.scene_nodes import SceneNodes, Visible
 from inspector.scene_slots import SlotImages, SlotKey, SlotTable, slot_key
 from inspector.tabs.camera_panel import CameraPanel
 from inspector.tabs.export_tab import ExportTab
+from inspector.tabs.failures import FailuresTab
 from inspector.tabs.metrics import MetricsTab
 from inspector.tabs.query import QueryTab
 from inspector.tabs.view_tab import Layers, ModelPanel, Playback
@@ -44,6 +46,9 @@ from model.detector.variants import ALL_PRIORS, one_toggle_away
 from model.detector.zoo import SHIPPED, available
 from model.errors import UserError
 from model.priors.training import check_one_image_size
+
+if TYPE_CHECKING:
+    from model.failure_index import FailureIndex
 
 PICK_DISTANCE = 2.0  # metres: a click selects the nearest reference point within this of the click ray
 #: Decoder results a tab keeps drawn in its scene: the shown one and, staged hidden while the user
@@ -94,6 +99,7 @@ class Shared:
     inspection: Inspection | None
     lock: threading.RLock = field(default_factory=threading.RLock)
     prefetch: Prefetcher | None = None  # prepares the frames a playing tab shows next
+    index: FailureIndex | None = None  # the failure index of --index
 
 
 def open_logs_tolerantly(paths: list[str]) -> tuple[list[Log], list[str], list[str]]:
@@ -151,6 +157,8 @@ class ClientView:
             self.query_tab = QueryTab(gui, self)
         with tabs.add_tab("Metrics", viser.Icon.CHART_BAR):
             self.metrics_tab = MetricsTab(gui, self)
+        with tabs.add_tab("Failures", viser.Icon.BUG):
+            self.failures_tab = FailuresTab(gui, self, shared.index)
         with tabs.add_tab("Export", viser.Icon.DOWNLOAD):
             self.export_tab = ExportTab(gui, self)
         if shared.errors:
@@ -217,6 +225,9 @@ class ClientView:
             self.set_log(self.shared.names.index(name))
 
     def set_log(self, index: int) -> None:
+        if index == self.state.log:
+            return  # the widgets following a jump (or the same log picked again)
+
         def change() -> None:
             with self.shared.lock:
                 self.state.log, self.state.frame, self.state.query = index, 0, -1
@@ -261,8 +272,40 @@ class ClientView:
         self.timed("what-if", self.draw_model)
 
     def select(self, query: int) -> None:
+        if query == self.state.query:
+            return
         self.state.query = query
         self.timed("select", self.draw_model)
+
+    def jump(self, log_name: str, frame_index: int, variant: str, query: int) -> None:
+        """Show one place at once (the Failures tab's pick): the log named ``log_name`` (one this
+        inspector opened), its frame of index ``frame_index``, ``variant`` where it is served, the
+        query ``query`` selected; the state changes once, the widgets follow, one redraw."""
+        if log_name not in self.shared.names:
+            return
+        index = self.shared.names.index(log_name)
+        positions = {f.index: k for k, f in enumerate(self.shared.logs[index].frames)}
+        if frame_index not in positions:
+            return
+
+        def change() -> None:
+            with self.shared.lock:
+                new_log = index != self.state.log
+                self.state.log, self.state.frame, self.state.query = index, positions[frame_index], query
+                self.state.what = WhatIf()
+                if new_log:
+                    self.scene.set_rig(self.log.rig)
+                    self.playback.frame_slider.max = len(self.log) - 1
+                    if hasattr(self.playback, "log_dropdown"):
+                        self.playback.log_dropdown.value = log_name  # set_log sees its log: no redraw
+                self.playback.frame_slider.value = self.state.frame  # set_frame sees its frame
+                if self.shared.inspection is not None and variant in self.shared.inspection.variants:
+                    self.state.variant = variant
+                    self.model_panel.show_variant(variant)  # set_variant sees its variant
+                self.query_tab.number.value = query  # select sees its query
+                self.draw_frame()
+
+        self.timed("jump", change)
 
     def pick_query(self, origin: np.ndarray, direction: np.ndarray) -> None:
         """Select the reference point (of the shown layer) nearest to the click ray."""
@@ -627,6 +670,7 @@ def serve(
     results: dict[str, str] | None = None,
     traces: dict[str, str] | None = None,
     precision: str = "auto",
+    index: str | Path | None = None,
 ) -> viser.ViserServer | None:
     """Serve the inspector on the logs named by ``logs`` (see :func:`find_logs`) with the decoders
     in ``checkpoints`` (``None``: logs only); ``cache_bytes`` bounds the memory of the cached
@@ -673,7 +717,17 @@ def serve(
     if inspection is not None:
         for log in opened:
             check_one_image_size(log.rig, log.path)
-    shared = Shared(opened, names, errors, inspection, prefetch=Prefetcher(inspection) if inspection else None)
+    failure_index = None
+    if index is not None:
+        from model.failure_index import FailureIndex
+
+        failure_index = FailureIndex.open(index)
+        indexed = [log for log in opened if log.name in failure_index.log_names()]
+        if not indexed:
+            raise UserError(f"--index: {index} was built from other logs than these (rebuild: priorlens mine)")
+        failure_index.check(indexed)  # a stale index is one line
+    prefetch = Prefetcher(inspection) if inspection else None
+    shared = Shared(opened, names, errors, inspection, prefetch=prefetch, index=failure_index)
     if not is_loopback(host):
         print(
             f"priorlens: warning: serving on {host}: anyone who can reach this address can use the inspector",

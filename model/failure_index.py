@@ -164,13 +164,6 @@ class FailureIndex:
         manifest = read_json(path / "index.json")
         if not isinstance(manifest, dict) or manifest.get("format") != FORMAT or manifest.get("version") != VERSION:
             raise UserError(f"{path}/index.json: expected a priorlens failure index of version {VERSION}")
-        if logs is not None:
-            built = {e.get("name"): e.get("manifest_sha256") for e in manifest.get("logs", []) if isinstance(e, dict)}
-            for log in logs:
-                if log.name not in built:
-                    raise UserError(f"{path}: the index was not built from log {log.name!r} (rebuild: priorlens mine)")
-                if built[log.name] != log_hash(log):
-                    raise UserError(f"{path}: stale: log {log.name!r} changed since the index was built")
         db = duckdb.connect()
         for table in TABLES:
             files = sorted((path / table).glob("*/*.parquet"))
@@ -183,7 +176,23 @@ class FailureIndex:
                 db.execute(f"SELECT count(*) FROM {table}").fetchone()
             except duckdb.Error as e:
                 raise UserError(f"{path}/{table}: not a readable index ({str(e).splitlines()[0][:100]})") from None
-        return cls(path, manifest, db)
+        index = cls(path, manifest, db)
+        if logs is not None:
+            index.check(logs)
+        return index
+
+    def check(self, logs: list[Log]) -> None:
+        """One line unless the index was built from these logs as they are now (a log it does not
+        hold: foreign; a log whose manifest changed since: stale)."""
+        built = {e.get("name"): e.get("manifest_sha256") for e in self.manifest.get("logs", []) if isinstance(e, dict)}
+        for log in logs:
+            if log.name not in built:
+                raise UserError(f"{self.path}: the index was not built from log {log.name!r} (rebuild: priorlens mine)")
+            if built[log.name] != log_hash(log):
+                raise UserError(f"{self.path}: stale: log {log.name!r} changed since the index was built")
+
+    def log_names(self) -> list[str]:
+        return [e.get("name") for e in self.manifest.get("logs", []) if isinstance(e, dict)]
 
     def query(self, sql: str, params: list | None = None) -> list[dict]:
         """Rows of a SQL query over the three views, as dicts."""

@@ -27,6 +27,7 @@ def add(sub: argparse._SubParsersAction) -> None:
         "--traces", nargs="+", default=[], metavar="NAME=FILE.safetensors",
         help="decoder trace files of any DETR3D-family detector, each one more variant (docs/trace-format.md)",
     )  # fmt: skip
+    p.add_argument("--index", default=None, help="a failure index (priorlens mine) for the Failures tab")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1; others print a warning)")
     p.add_argument("--port", type=int, default=8080)
     p.add_argument(
@@ -68,5 +69,5 @@ def run(a: argparse.Namespace) -> int:
     checkpoints = None if a.no_model else a.checkpoints
     return serve(
         a.logs, checkpoints, a.backbone, host=a.host, port=a.port, cache_bytes=cache, results=results, traces=traces,
-        precision=a.backbone_precision,
+        precision=a.backbone_precision, index=a.index,
     )  # fmt: skip
