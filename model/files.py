@@ -4,8 +4,8 @@ trace file, a log's files.
 Every reader of an input goes through here, so each has the same three promises:
 
 - **regular files only.** A FIFO would block a read forever, a device (``/dev/zero``) would never
-  end: the file is opened without blocking and without following a final symlink where asked,
-  and refused unless ``fstat`` says it is a regular file, before one byte is read;
+  end: the file is refused unless ``stat`` says it is a regular file, before it is opened, and
+  checked again with ``fstat`` on the descriptor (opened without blocking), before one byte is read;
 - **bounded.** At most ``max_bytes`` and never more than the size ``fstat`` gave (a file that grows
   while it is read is refused);
 - **inside its root.** A name from an input (a ``filename`` of a table, a path in a manifest) is
@@ -34,7 +34,17 @@ def read_regular(path: str | os.PathLike, max_bytes: int = MAX_FILE_BYTES, error
     """The bytes of the regular file ``path``, at most ``max_bytes``; ``error`` (one line naming
     the file) for a missing file, a FIFO, a device, a folder or a larger file."""
     path = Path(path)
-    try:
+    try:  # refused before it is opened: opening some devices (a tape, a terminal) acts on them
+        mode = os.stat(path).st_mode
+    except FileNotFoundError:
+        raise error(f"{path}: file is missing") from None
+    except OSError as e:
+        raise error(f"{path}: cannot be read ({e.strerror})") from None
+    except ValueError as e:  # a NUL byte in the path
+        raise error(f"{path!r}: cannot be read ({e})") from None
+    if not stat.S_ISREG(mode):
+        raise error(f"{path}: not a regular file ({_kind(mode)})")
+    try:  # and checked again on the descriptor, should the path have changed in between
         fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
     except FileNotFoundError:
         raise error(f"{path}: file is missing") from None
