@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import os
 import stat
+from contextlib import contextmanager
 from pathlib import Path, PurePosixPath
 from typing import Any
 
@@ -30,22 +31,11 @@ from model.jsonio import parse_json
 MAX_FILE_BYTES = 256 * 2**20
 
 
-def read_regular(path: str | os.PathLike, max_bytes: int = MAX_FILE_BYTES, error: type[UserError] = UserError) -> bytes:
-    """The bytes of the regular file ``path``, at most ``max_bytes``; ``error`` (one line naming
-    the file) for a missing file, a FIFO, a device, a folder or a larger file."""
-    path = Path(path)
-    try:  # refused before it is opened: opening some devices (a tape, a terminal) acts on them
-        mode = os.stat(path).st_mode
-    except FileNotFoundError:
-        raise error(f"{path}: file is missing") from None
-    except OSError as e:
-        raise error(f"{path}: cannot be read ({e.strerror})") from None
-    except ValueError as e:  # a NUL byte in the path
-        raise error(f"{path!r}: cannot be read ({e})") from None
-    if not stat.S_ISREG(mode):
-        raise error(f"{path}: not a regular file ({_kind(mode)})")
-    try:  # and checked again on the descriptor, should the path have changed in between
-        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+@contextmanager
+def _as_one_line(path: Path, error: type[UserError]):
+    """What ``os.stat`` and ``os.open`` raise for ``path``, as one line naming it."""
+    try:
+        yield
     except FileNotFoundError:
         raise error(f"{path}: file is missing") from None
     except IsADirectoryError:
@@ -54,6 +44,18 @@ def read_regular(path: str | os.PathLike, max_bytes: int = MAX_FILE_BYTES, error
         raise error(f"{path}: cannot be read ({e.strerror})") from None
     except ValueError as e:  # a NUL byte in the path
         raise error(f"{path!r}: cannot be read ({e})") from None
+
+
+def read_regular(path: str | os.PathLike, max_bytes: int = MAX_FILE_BYTES, error: type[UserError] = UserError) -> bytes:
+    """The bytes of the regular file ``path``, at most ``max_bytes``; ``error`` (one line naming
+    the file) for a missing file, a FIFO, a device, a folder or a larger file."""
+    path = Path(path)
+    with _as_one_line(path, error):  # refused before it is opened: opening some devices acts on them
+        mode = os.stat(path).st_mode
+    if not stat.S_ISREG(mode):
+        raise error(f"{path}: not a regular file ({_kind(mode)})")
+    with _as_one_line(path, error):  # and checked again on the descriptor, should the path change
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
     try:
         info = os.fstat(fd)
         if not stat.S_ISREG(info.st_mode):

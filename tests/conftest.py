@@ -168,3 +168,26 @@ def open_inspector_page(opener, srv, last: int = 2, timeout_ms: int = TIMEOUT_MS
     expect(page.get_by_text(re.compile(rf"Frame 0 / {last} · index 0"))).to_be_visible(timeout=timeout_ms)
     (view_id,) = wait_until(lambda: set(srv.views) - before)  # client ids start at 0
     return page, srv.views[view_id]
+
+
+def run_cli(argv: list[str]) -> tuple[int, list[str], str]:
+    """``priorlens ARGV`` in this process: its exit status, the error lines of its stderr (not the
+    progress bars) and its stdout; it must print no traceback and raise no numeric warning."""
+    import contextlib
+    import io
+    import warnings
+
+    from inspector.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with (
+        contextlib.redirect_stdout(out),
+        contextlib.redirect_stderr(err),
+        warnings.catch_warnings(record=True) as said,
+    ):
+        warnings.simplefilter("always")
+        rc = main(argv)
+    text = err.getvalue()
+    assert "Traceback" not in text, text
+    assert not [w for w in said if issubclass(w.category, RuntimeWarning)], [str(w.message) for w in said]
+    return rc, [line for line in text.replace("\r", "\n").splitlines() if "error" in line], out.getvalue()

@@ -6,28 +6,24 @@ stale or damaged one opens with one line."""
 
 from __future__ import annotations
 
-import contextlib
 import copy
-import io
 import json
 import shutil
 
 import numpy as np
 import pytest
 
-from inspector.cli import main
 from model.data.log import read_log
 from model.detector.failures import FP_KINDS, frame_failures
 from model.detector.scoring import frame_truth
 from model.errors import UserError
 from model.failure_index import FailureIndex
-from tests.conftest import write_small_zoo
+from tests.conftest import run_cli, write_small_zoo
 from tests.test_nuscenes_results import _results
 
 
 def mine(argv: list[str]) -> int:
-    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
-        return main(["mine", *argv])
+    return run_cli(["mine", *argv])[0]
 
 
 @pytest.fixture

@@ -6,9 +6,7 @@ and each run ends in exit 0 (with outputs inside ``--out``) or exit 2 with one l
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
-import io
 import json
 import os
 import shutil
@@ -18,8 +16,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from inspector.cli import main
 from model.data.log import read_log
+from tests.conftest import run_cli as run
 from tests.conftest import write_tiny_log
 from tests.test_nuscenes_import import write_mini_nuscenes
 
@@ -67,16 +65,6 @@ def rename_log(log: Path, name: str, cameras: dict[str, str]) -> None:
             if key in frame:
                 frame[key] = {cameras.get(k, k): v for k, v in frame[key].items()}
     manifest.write_text(json.dumps(doc))
-
-
-def run(argv: list[str]) -> tuple[int, list[str], str]:
-    """``priorlens ARGV`` in this process: exit status, stderr's error lines, stdout."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        rc = main(argv)
-    text = err.getvalue()
-    assert "Traceback" not in text, text
-    return rc, [line for line in text.replace("\r", "\n").splitlines() if "error" in line], out.getvalue()
 
 
 @pytest.fixture(scope="module")

@@ -4,13 +4,10 @@ a small info file (500 cases) imports as a valid log or fails in one line, insid
 
 from __future__ import annotations
 
-import contextlib
 import copy
-import io
 import math
 import pickle
 import shutil
-import warnings
 from pathlib import Path
 
 import cv2
@@ -19,10 +16,10 @@ import pytest
 from hypothesis import event, given
 from hypothesis import strategies as st
 
-from inspector.cli import main
 from model.data.log import read_log
 from model.geometry import quaternion_wxyz, rotation_z, transform_points
 from model.safe_pickle import load_pickle
+from tests.conftest import run_cli
 from tests.test_bad_input import SETTINGS, _paths
 from tests.test_hostile_names import snapshot
 from tests.test_safe_pickle import INFO, _Call
@@ -32,19 +29,8 @@ needs_demo = pytest.mark.skipif(not INFO.is_file(), reason="the real keyframe is
 
 
 def run(argv: list[str]) -> tuple[int, list[str]]:
-    """``priorlens ARGV`` here: its status and error lines; no traceback, no numeric warning."""
-    err = io.StringIO()
-    with (
-        contextlib.redirect_stderr(err),
-        contextlib.redirect_stdout(io.StringIO()),
-        warnings.catch_warnings(record=True) as said,
-    ):
-        warnings.simplefilter("always")
-        rc = main(argv)
-    text = err.getvalue()
-    assert "Traceback" not in text, text
-    assert not [w for w in said if issubclass(w.category, RuntimeWarning)], [str(w.message) for w in said]
-    return rc, [line for line in text.replace("\r", "\n").splitlines() if "error" in line]
+    rc, errors, _ = run_cli(argv)
+    return rc, errors
 
 
 def import_info(info: Path, root: Path, out: Path) -> tuple[int, list[str]]:

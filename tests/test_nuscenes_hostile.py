@@ -5,20 +5,18 @@ nothing (property-based, 500 cases in ``make test``, each case one or two attack
 from __future__ import annotations
 
 import contextlib
-import io
 import json
 import os
 import signal
 import threading
-import warnings
 from pathlib import Path
 
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from inspector.cli import main
 from model.data.log import read_log
+from tests.conftest import run_cli
 from tests.test_bad_input import SETTINGS
 from tests.test_hostile_names import snapshot
 from tests.test_nuscenes_import import write_mini_nuscenes
@@ -238,18 +236,9 @@ def _import_hostile(top: Path, attacks: list) -> None:
         refused |= bool(attack(root, draw))
     out = top / "out"
     before = snapshot(top, skip=out)
-    err = io.StringIO()
-    with (
-        contextlib.redirect_stderr(err),
-        contextlib.redirect_stdout(io.StringIO()),
-        warnings.catch_warnings(record=True) as said,
-    ):
-        warnings.simplefilter("always")
-        rc = main(["import", "nuscenes", str(root), "--version", VERSION, "--out", str(out)])
-    assert not [w for w in said if issubclass(w.category, RuntimeWarning)], [str(w.message) for w in said]
-    text = err.getvalue()
-    lines = [line for line in text.replace("\r", "\n").splitlines() if "error" in line]
-    assert "Traceback" not in text and (rc == 0 or (rc == 2 and len(lines) == 1)), text
+    rc, lines, _ = run_cli(["import", "nuscenes", str(root), "--version", VERSION, "--out", str(out)])
+    assert rc == 0 or (rc == 2 and len(lines) == 1), lines
+    text = "\n".join(lines)
     assert "secret" not in text or "secret.bin" in text  # a file outside may be named, never read out
     assert snapshot(top, skip=out) == before  # nothing outside --out written or changed
     logs = [p for p in out.iterdir()] if out.exists() else []
