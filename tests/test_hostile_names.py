@@ -205,3 +205,25 @@ def test_eval_never_replaces_an_output_file_without_force(tmp_path, pristine):
     rc, errors, _ = run([*argv, "--results-out", str(figures), "--force"])
     assert rc == 2 and "also" in errors[0]  # two outputs on one path
     assert run([*argv, "--force"])[0] == 0 and "ap_bev_iou_0.1" in json.loads(figures.read_text())
+
+
+@pytest.mark.parametrize("name", HOSTILE[:10])
+def test_the_failure_index_keeps_hostile_log_and_run_names_inside_out(tmp_path, pristine, name):
+    from model.failure_index import FailureIndex
+    from tests.test_nuscenes_results import _results
+
+    log = tmp_path / "logs" / "tiny"
+    shutil.copytree(pristine, log)
+    rename_log(log, name, {})
+    results = tmp_path / "r.json"
+    results.write_text(json.dumps(_results(read_log(log))))
+    out = tmp_path / "out"
+    before = snapshot(tmp_path, skip=out)
+    run_name = name.replace("=", "_") or "x"  # NAME=FILE splits at the first '='
+    rc, errors, _ = run(["mine", "--logs", str(log), "--results", f"{run_name}={results}", "--out", str(out)])
+    assert rc == 0, errors
+    assert snapshot(tmp_path, skip=out) == before
+    for path in out.rglob("*"):
+        assert out in path.parents and path.name.isascii() and not path.name.startswith(".."), path
+    index = FailureIndex.open(out, [read_log(log)])
+    assert {r["log"] for r in index.query("SELECT DISTINCT log FROM objects")} == {name}  # names stay data
