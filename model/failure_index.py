@@ -32,7 +32,7 @@ from model.atomic import replace_directory, scratch_folder
 from model.classes import CLASS_NAMES
 from model.data.log import Log
 from model.detector.error_breakdown import delta_aps
-from model.detector.failures import BANDS, FP_KINDS, frame_failures
+from model.detector.failures import BANDS, FP_KINDS, MISSED, frame_failures
 from model.detector.scoring import frame_truth
 from model.errors import UserError
 from model.files import read_json
@@ -45,6 +45,26 @@ TABLES = ("objects", "predictions", "frames")
 #: A detector as the index runs it: ``frame -> (predictions (boxes [N, 7], scores [N], classes
 #: [N]), queries [N] or None, QueryOrigins or None)``.
 FrameDetector = Callable[[object], tuple[tuple, np.ndarray | None, object]]
+
+
+def decoder_detector(inspection, variant: str) -> FrameDetector:
+    """Our decoder ``variant`` of an :class:`model.detector.inspection.Inspection` as the index runs
+    it: the kept predictions, their queries, the queries' origins."""
+
+    def detect(frame):
+        r = inspection.run(frame, variant, remember=False)
+        p = r.predictions
+        pred = tuple(np.asarray(p[k]) for k in ("boxes", "scores", "classes"))
+        return pred, np.asarray(p["queries"]), r.trace.origins
+
+    return detect
+
+
+def results_detector(found: dict) -> FrameDetector:
+    """A results file's boxes (:func:`model.data.nuscenes.results.read_results`' dict, by log
+    folder and frame index) as the index runs them: no queries."""
+    empty = (np.zeros((0, 7)), np.zeros(0), np.zeros(0, np.int64))
+    return lambda frame: (found.get((str(frame.log_dir), frame.index), empty), None, None)
 
 
 def log_hash(log: Log) -> str:
@@ -205,9 +225,47 @@ class FailureIndex:
         kind (no prediction of their class within 4 m, then those whose best near score is low)."""
         return self.query(
             f"SELECT * FROM objects WHERE in_range AND NOT found_iou AND ({where}) "
-            "ORDER BY best_score_4m ASC, distance ASC LIMIT ?",
+            "ORDER BY best_score_4m ASC, distance ASC, log, frame, row LIMIT ?",
             [*(params or []), limit],
         )
+
+    def worst_failures(
+        self,
+        variant: str,
+        kind: str = MISSED,
+        logs: list[str] | None = None,
+        filters: dict[str, str] | None = None,
+        limit: int = 100,
+    ) -> list[dict]:
+        """The failures of ``variant`` in the order docs/failures.md defines (the Failures tab's list,
+        the failure reels): ``kind`` :data:`MISSED` gives the missed objects in range (no box of
+        their class within 4 m first, then by the best score near them, nearest first); a kind of
+        :data:`FP_KINDS` gives those false positives in range, highest score first. ``logs``
+        restricts to those log names; ``filters`` maps ``class``, ``band`` or ``camera`` to a
+        value (a camera: one of the object's cameras, or a ray query's camera)."""
+        where, params = ["variant = ?"], [variant]
+        if logs is not None:
+            where.append(f"log IN ({', '.join('?' * len(logs))})" if logs else "FALSE")
+            params += list(logs)
+        for column, value in (filters or {}).items():
+            if column == "camera":
+                where.append("list_contains(string_split(cameras, ','), ?)" if kind == MISSED else "origin_camera = ?")
+            elif column in ("class", "band"):
+                where.append(f"{column} = ?")
+            else:
+                raise ValueError(f"filters: no column {column!r} (class, band, camera)")
+            params.append(value)
+        if kind == MISSED:
+            return self.worst_objects(" AND ".join(where), params, limit=limit)
+        if kind not in FP_KINDS:
+            raise ValueError(f"kind: expected {MISSED!r} or one of {FP_KINDS}, not {kind!r}")
+        where.append("fp_kind = ?")
+        params.append(kind)
+        sql = (
+            f"SELECT * FROM predictions WHERE in_range AND NOT tp AND {' AND '.join(where)} "
+            "ORDER BY score DESC, log, frame, row LIMIT ?"
+        )
+        return self.query(sql, [*params, limit])
 
     def breakdown(self) -> list[dict]:
         """Per variant and class: objects, found and missed at IoU 0.1 and at 4 m, and false

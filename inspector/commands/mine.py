@@ -6,8 +6,6 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import numpy as np
-
 from model.errors import UserError
 
 
@@ -36,7 +34,7 @@ def run(a: argparse.Namespace) -> int:
     from inspector.commands.inspect import named_runs
     from model.data.log import open_logs
     from model.detector.failures import FP_KINDS
-    from model.failure_index import FailureIndex, build_index
+    from model.failure_index import FailureIndex, build_index, decoder_detector, results_detector
 
     out = Path(a.out)
     if out.exists() and not a.force:
@@ -60,18 +58,12 @@ def run(a: argparse.Namespace) -> int:
         plugged = {name: TraceDetector(read_trace_file(path), logs) for name, path in traces.items()}
         inspection = Inspection(Path(a.checkpoints) / "backbone", a.checkpoints, plugged)
         for v in [*variants, *plugged]:
-            detectors[v] = _decoder(inspection, v)
+            detectors[v] = decoder_detector(inspection, v)
     if results:
         from model.data.nuscenes.results import read_results
 
-        empty = (np.zeros((0, 7)), np.zeros(0), np.zeros(0, np.int64))
         for name, path in results.items():
-            found = read_results(path, logs)
-            detectors[name] = lambda frame, found=found: (
-                found.get((str(frame.log_dir), frame.index), empty),
-                None,
-                None,
-            )
+            detectors[name] = results_detector(read_results(path, logs))
     missing = [v for v in a.compare or [] if v not in detectors]
     if missing:
         raise UserError(f"--compare: no variant {missing[0]!r} among those indexed ({', '.join(detectors)})")
@@ -112,22 +104,3 @@ def _print_changes(index, a: str, b: str, min_score: float, shown: int = 10) -> 
 
 def _cell(value, width: int) -> str:
     return f"{value:>{width}.3f}" if value is not None else f"{'-':>{width}}"
-
-
-def _decoder(inspection, variant: str):
-    """Our decoder ``variant`` as the index runs it: the kept predictions, their queries, the
-    queries' origins."""
-
-    def detect(frame):
-        r = inspection.run(frame, variant, remember=False)
-        p = r.predictions
-        pred = tuple(np.asarray(p[k]) for k in ("boxes", "scores", "classes"))
-        return pred, np.asarray(p["queries"]), r.trace.origins
-
-    return detect
-
-
-def _results_file(found: dict):
-    """A results file's boxes (``read_results``' dict) as the index runs them: no queries."""
-    empty = (np.zeros((0, 7)), np.zeros(0), np.zeros(0, np.int64))
-    return lambda frame: (found.get((str(frame.log_dir), frame.index), empty), None, None)

@@ -8,14 +8,13 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from inspector.markup import literal
-from model.detector.failures import BANDS, FP_KINDS
+from model.detector.failures import BANDS, FP_KINDS, MISSED
 
 if TYPE_CHECKING:
     from inspector.app import ClientView
     from model.failure_index import FailureIndex
 
 ANY = "any"
-MISSED = "missed"
 #: The kinds a user filters by: a missed object, or a false positive of one kind.
 KINDS = (MISSED, *(f"false positive: {k}" for k in FP_KINDS))
 #: Rows the list holds at most.
@@ -79,19 +78,12 @@ class FailuresTab:
     def refresh(self) -> None:
         """The list for the filters: missed objects (none of their class near first) or false
         positives (highest score first), of the logs this inspector opened."""
-        names = self.view.shared.names
-        where, params = ["variant = ?", f"log IN ({', '.join('?' * len(names))})"], [self.variant.value, *names]
-        for column, control in (("class", self.cls), ("band", self.band)):
-            if control.value != ANY:
-                where.append(f"{column} = ?")
-                params.append(control.value)
-        if self.kind.value == MISSED:
-            self.rows = self.index.worst_objects(" AND ".join(where), params, limit=LIST_ROWS)
-        else:
-            where.append("fp_kind = ?")
-            params.append(self.kind.value.split(": ")[1])
-            sql = f"SELECT * FROM predictions WHERE in_range AND NOT tp AND {' AND '.join(where)} ORDER BY score DESC"
-            self.rows = self.index.query(sql + f" LIMIT {LIST_ROWS}", params)
+        controls = (("class", self.cls), ("band", self.band))
+        filters = {c: control.value for c, control in controls if control.value != ANY}
+        kind = MISSED if self.kind.value == MISSED else self.kind.value.split(": ")[1]
+        self.rows = self.index.worst_failures(
+            self.variant.value, kind, logs=self.view.shared.names, filters=filters, limit=LIST_ROWS
+        )
         labels = [PICK, *(f"{k + 1}. {describe(r)}" for k, r in enumerate(self.rows))]
         self.list.options = labels
         self.list.value = PICK

@@ -34,6 +34,8 @@ BANDS = ("0-20", "20-30", "30-40", "40-50")
 #: The centre distance of the 4 m AP, and of a localisation error.
 NEAR_M = 4.0
 FP_KINDS = ("duplicate", "class", "localisation", "background")
+#: The kind of failure of a missed object, beside the false positives' kinds.
+MISSED = "missed"
 #: Query origins (model.detector.queries FROM_*), as the index spells them.
 ORIGIN_NAMES = ("learned", "ray", "lidar", "pixel")
 

@@ -141,6 +141,41 @@ def _in_range(boxes: np.ndarray, max_range: float) -> np.ndarray:
     return np.hypot(boxes[:, 0], boxes[:, 1]) <= max_range
 
 
+def frame_matches(
+    prediction: tuple[np.ndarray, np.ndarray, np.ndarray],
+    gt: tuple[np.ndarray, ...],
+    criterion: str,
+    threshold: float,
+    classes: Sequence[int] = (VEHICLE, HUMAN),
+    max_range: float = MAX_RANGE,
+) -> list[tuple[np.ndarray, np.ndarray, int]]:
+    """One frame's part of :func:`ap_3d` (its arguments, for one frame): per class of ``classes``,
+    the scores [K] and true-positive flags [K] of the predictions not dropped, best score first
+    (stable), and the count of ground truth in range and not ignored. :func:`ap_3d` of many frames
+    is :func:`model.priors.metrics2d.curves_and_ap` of these, frame after frame."""
+    if criterion == "iou":
+        affinity_fn, min_affinity = bev_iou, threshold
+    elif criterion == "distance":
+        # Nearest centre first: the affinity is the negated distance.
+        affinity_fn, min_affinity = (lambda a, b: -centre_distance(a, b)), -threshold
+    else:
+        raise ValueError(f"criterion must be 'iou' or 'distance', not {criterion!r}")
+    boxes, pred_scores, pred_classes = prediction
+    gt_boxes, gt_classes = np.asarray(gt[0], np.float64).reshape(-1, 7), np.asarray(gt[1]).reshape(-1)
+    gt_ignore = np.asarray(gt[2], bool).reshape(-1) if len(gt) > 2 else np.zeros(len(gt_boxes), bool)
+    boxes = np.asarray(boxes, np.float64).reshape(-1, 7)
+    pred_scores = np.asarray(pred_scores, np.float64).reshape(-1)
+    pred_classes = np.asarray(pred_classes).reshape(-1)
+    keep, gt_keep = _in_range(boxes, max_range), _in_range(gt_boxes, max_range)
+    out = []
+    for c in classes:
+        p, g = keep & (pred_classes == int(c)), gt_keep & (gt_classes == int(c))
+        affinity = affinity_fn(boxes[p], gt_boxes[g])  # [N_c, M_c]
+        s, tp = _match_frame(affinity, pred_scores[p], gt_ignore[g], min_affinity)
+        out.append((s, tp, int(np.count_nonzero(~gt_ignore[g]))))
+    return out
+
+
 def ap_3d(
     predictions: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]],
     ground_truth: Sequence[tuple[np.ndarray, ...]],
@@ -161,36 +196,18 @@ def ap_3d(
     order of decreasing score), ``num_gt`` [C] (in range, not ignored) and ``num_tp`` [C]; and
     ``mean_ap`` over the classes with ground truth, and ``classes``.
     """
-    if criterion == "iou":
-        affinity_fn, min_affinity = bev_iou, threshold
-    elif criterion == "distance":
-        # Nearest centre first: the affinity is the negated distance.
-        affinity_fn, min_affinity = (lambda a, b: -centre_distance(a, b)), -threshold
-    else:
+    if criterion not in ("iou", "distance"):
         raise ValueError(f"criterion must be 'iou' or 'distance', not {criterion!r}")
-
     classes = tuple(int(c) for c in classes)
     C = len(classes)
     scores = [[] for _ in range(C)]
     tps = [[] for _ in range(C)]
     num_gt = np.zeros(C, np.int64)
-    for (boxes, pred_scores, pred_classes), gt in zip(predictions, ground_truth, strict=True):
-        gt_boxes, gt_classes = np.asarray(gt[0], np.float64).reshape(-1, 7), np.asarray(gt[1]).reshape(-1)
-        gt_ignore = np.asarray(gt[2], bool).reshape(-1) if len(gt) > 2 else np.zeros(len(gt_boxes), bool)
-        boxes = np.asarray(boxes, np.float64).reshape(-1, 7)
-        pred_scores, pred_classes = (
-            np.asarray(pred_scores, np.float64).reshape(-1),
-            np.asarray(pred_classes).reshape(-1),
-        )
-        keep, gt_keep = _in_range(boxes, max_range), _in_range(gt_boxes, max_range)
-        for ci, c in enumerate(classes):
-            p, g = keep & (pred_classes == c), gt_keep & (gt_classes == c)
-            num_gt[ci] += np.count_nonzero(~gt_ignore[g])
-            affinity = affinity_fn(boxes[p], gt_boxes[g])  # [N_c, M_c]
-            s, tp = _match_frame(affinity, pred_scores[p], gt_ignore[g], min_affinity)
+    for pred, gt in zip(predictions, ground_truth, strict=True):
+        for ci, (s, tp, n) in enumerate(frame_matches(pred, gt, criterion, threshold, classes, max_range)):
             scores[ci].append(s)
             tps[ci].append(tp)
-
+            num_gt[ci] += n
     return curves_and_ap(scores, tps, num_gt) | {"classes": classes}
 
 
