@@ -31,7 +31,7 @@ import pyarrow.parquet as pq
 from model.atomic import replace_directory, scratch_folder
 from model.classes import CLASS_NAMES
 from model.data.log import Log
-from model.detector.error_breakdown import delta_aps
+from model.detector.error_breakdown import breakdown_from_groups, frame_ap_rows
 from model.detector.failures import BANDS, FP_KINDS, MISSED, frame_failures
 from model.detector.scoring import frame_truth
 from model.errors import UserError
@@ -39,20 +39,28 @@ from model.files import read_json
 from model.naming import unique_names
 
 FORMAT = "priorlens-failure-index"
-VERSION = 1
-TABLES = ("objects", "predictions", "frames")
+VERSION = 2
+TABLES = ("objects", "predictions", "frames", "matches")
+#: The tables a user queries; ``matches`` is the error breakdown's input (docs/failures.md).
+QUERIED = TABLES[:3]
+#: The errors a bad frame raises: the frame is skipped (for every variant) and named.
+FRAME_ERRORS = (UserError, OSError, ValueError)
 
 #: A detector as the index runs it: ``frame -> (predictions (boxes [N, 7], scores [N], classes
 #: [N]), queries [N] or None, QueryOrigins or None)``.
 FrameDetector = Callable[[object], tuple[tuple, np.ndarray | None, object]]
 
 
-def decoder_detector(inspection, variant: str) -> FrameDetector:
+def decoder_detector(inspection, variant: str, what=None) -> FrameDetector:
     """Our decoder ``variant`` of an :class:`model.detector.inspection.Inspection` as the index runs
-    it: the kept predictions, their queries, the queries' origins."""
+    it, under the what-ifs ``what`` (a :class:`model.detector.inspection.WhatIf`; None: none):
+    the kept predictions, their queries, the queries' origins."""
+    from model.detector.inspection import WhatIf
+
+    what = what or WhatIf()
 
     def detect(frame):
-        r = inspection.run(frame, variant, remember=False)
+        r = inspection.run(frame, variant, what, remember=False)
         p = r.predictions
         pred = tuple(np.asarray(p[k]) for k in ("boxes", "scores", "classes"))
         return pred, np.asarray(p["queries"]), r.trace.origins
@@ -67,9 +75,83 @@ def results_detector(found: dict) -> FrameDetector:
     return lambda frame: (found.get((str(frame.log_dir), frame.index), empty), None, None)
 
 
+@dataclass(frozen=True)
+class DetectorSpec:
+    """A detector named by its files, so that a worker process opens it itself and a rebuild knows
+    what changed: ``kind`` ``decoder`` (the variant ``variant`` of the decoders in the folder
+    ``path``), ``trace`` (the trace file ``path``; its views' priors from ``backbone``) or
+    ``results`` (the results file ``path``). ``backbone``: the backbone checkpoint NAME (path
+    without suffix) of a decoder or trace; ``what``: a decoder's what-ifs (a :class:`WhatIf`)."""
+
+    kind: str
+    path: str
+    variant: str | None = None
+    backbone: str | None = None
+    what: object = None
+
+    def key(self) -> str:
+        """The content key: a hash of every file the detector's output depends on, and of the
+        what-ifs (an index built with another key is stale)."""
+        from model.detector.zoo import checkpoint_paths, detector_path
+
+        h = hashlib.sha256(f"{self.kind}\0{self.variant}\0{self.what!r}".encode())
+        files = [Path(self.path)]
+        if self.kind == "decoder":
+            files = list(checkpoint_paths(detector_path(self.path, self.variant)))
+        if self.backbone is not None:
+            files += list(checkpoint_paths(self.backbone))
+        for f in files:
+            h.update(_file_sha256(f).encode())
+        return h.hexdigest()[:16]
+
+
+def _file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def open_detectors(specs: dict[str, DetectorSpec], logs: list[Log]) -> dict[str, FrameDetector]:
+    """The :data:`FrameDetector` of each spec; decoders and traces of one backbone share one
+    :class:`model.detector.inspection.Inspection` (the backbone runs once per frame)."""
+    from model.detector.inspection import Inspection
+
+    out, inspections = {}, {}
+    for backbone in dict.fromkeys(s.backbone for s in specs.values() if s.kind != "results"):
+        mine = {n: s for n, s in specs.items() if s.kind != "results" and s.backbone == backbone}
+        plugged = {}
+        for name, spec in mine.items():
+            if spec.kind == "trace":
+                from model.detector.results import TraceDetector
+                from model.detector.trace_file import read_trace_file
+
+                plugged[name] = TraceDetector(read_trace_file(spec.path), logs)
+        folder = next((s.path for s in mine.values() if s.kind == "decoder"), None)
+        inspections[backbone] = Inspection(backbone, folder if folder is not None else {}, plugged)
+    for name, spec in specs.items():
+        if spec.kind == "results":
+            from model.data.nuscenes.results import read_results
+
+            out[name] = results_detector(read_results(spec.path, logs))
+        elif spec.kind == "trace":
+            out[name] = decoder_detector(inspections[spec.backbone], name)
+        else:
+            out[name] = decoder_detector(inspections[spec.backbone], spec.variant, spec.what)
+    return out
+
+
 def log_hash(log: Log) -> str:
     """The content key of a log: its manifest's SHA-256 (files are named and checked by it)."""
     return hashlib.sha256((Path(log.path) / "manifest.json").read_bytes()).hexdigest()[:16]
+
+
+def unit_key(detector_key: str | None, log: Log) -> str | None:
+    """The key of one log under one variant: what its four files were computed from."""
+    if detector_key is None:
+        return None
+    return hashlib.sha256(f"{VERSION}\0{detector_key}\0{log_hash(log)}".encode()).hexdigest()[:16]
 
 
 def _columns(rows: dict, keys: dict) -> pa.Table:
@@ -107,55 +189,289 @@ def _frame_row(keys: dict, objects: dict, predictions: dict) -> dict:
     return row
 
 
+@dataclass
+class _Unit:
+    """Where one log's files go: the scratch root, the log's file name, each variant's folder."""
+
+    root: Path
+    log_file: str
+    folders: dict[str, str]
+
+
+def _index_log(log: Log, detectors: dict[str, FrameDetector], unit: _Unit, progress=None) -> list[dict]:
+    """Write the four tables of ``log`` under each of ``detectors``; frame after frame, every
+    variant on a frame before the next (the backbone runs once per frame). A frame that raises one
+    of :data:`FRAME_ERRORS` is skipped for every variant; returns those, ``{frame, error}``."""
+    tables = {(v, t): [] for v in detectors for t in TABLES}
+    skipped = []
+    for position, frame in enumerate(log.frames):
+        try:
+            truth = frame_truth(frame)
+            rows = {}
+            for variant, detect in detectors.items():
+                pred, queries, origins = detect(frame)
+                objects, predictions = frame_failures(frame, truth, pred, queries, origins)
+                rows[variant] = (objects, predictions, frame_ap_rows(truth, pred, objects, predictions))
+        except FRAME_ERRORS as e:
+            skipped.append({"frame": int(frame.index), "error": str(e).splitlines()[0][:300] if str(e) else repr(e)})
+            rows = {}
+        for variant, (objects, predictions, matches) in rows.items():
+            keys = {"variant": variant, "log": log.name, "frame": int(frame.index)}
+            tables[variant, "objects"].append(_columns(objects, keys))
+            tables[variant, "predictions"].append(_columns(predictions, keys))
+            tables[variant, "frames"].append(pa.Table.from_pylist([_frame_row(keys, objects, predictions)]))
+            tables[variant, "matches"].append(_columns(matches, keys | {"position": position}))
+        for _ in detectors if progress else ():
+            progress()
+    for (variant, name), parts in tables.items():
+        if parts:
+            folder = unit.root / name / unit.folders[variant]
+            folder.mkdir(parents=True, exist_ok=True)
+            table = pa.concat_tables(parts, promote_options="permissive")
+            pq.write_table(table, folder / f"{unit.log_file}.parquet")
+    return skipped
+
+
+#: A worker process's opened logs and detectors, by what it was asked to open (one per process).
+_WORKER: dict = {}
+
+
+def _worker_log(specs: dict[str, DetectorSpec], log_paths: list[str], k: int, names: list[str], unit: _Unit):
+    """One log in a worker process: open the logs and ``specs`` once per process, index log ``k``
+    under the variants ``names``."""
+    import torch
+
+    from model.data.log import read_log
+
+    torch.set_num_threads(1)
+    key = (tuple(sorted(specs.items(), key=lambda kv: kv[0])), tuple(log_paths))
+    if key not in _WORKER:
+        _WORKER.clear()
+        logs = [read_log(p) for p in log_paths]
+        _WORKER[key] = (logs, open_detectors(specs, logs))
+    logs, detectors = _WORKER[key]
+    return _index_log(logs[k], {n: detectors[n] for n in names}, unit)
+
+
+def read_manifest(path: str | Path) -> dict:
+    """``path``/index.json of an index of this version, or a one-line error."""
+    path = Path(path)
+    manifest = read_json(path / "index.json")
+    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT or manifest.get("version") != VERSION:
+        raise UserError(f"{path}/index.json: expected a priorlens failure index of version {VERSION}")
+    return manifest
+
+
+def _place(source: Path, target: Path) -> None:
+    """``target`` as a copy of ``source`` (a hard link where the file system allows)."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        target.hardlink_to(source)
+    except OSError:
+        shutil.copyfile(source, target)
+
+
 def build_index(
-    logs: list[Log], detectors: dict[str, FrameDetector], out: str | Path, progress: Callable[[], None] | None = None
-) -> Path:
-    """The index of ``detectors`` (variant name -> :data:`FrameDetector`) on every frame of
+    logs: list[Log],
+    detectors: dict[str, FrameDetector | DetectorSpec],
+    out: str | Path,
+    progress: Callable[[], None] | None = None,
+    workers: int = 1,
+    reuse: str | Path | None = None,
+    ordinals: list[int] | None = None,
+) -> dict:
+    """The index of ``detectors`` (variant name -> :data:`FrameDetector`, or a
+    :class:`DetectorSpec` that can be cached and run in worker processes) on every frame of
     ``logs``, written to ``out`` whole (built in a scratch folder beside it, then swapped in; the
-    caller decides about ``--force``)."""
+    caller decides about ``--force``). ``progress()`` is called once per frame and variant.
+
+    ``workers`` > 1 (every detector a spec): the logs are indexed in that many processes, one log
+    at a time each. ``reuse``: an earlier index whose files of a (variant, log) with the same
+    content key are taken as they are. ``ordinals``: the logs' places in a larger build of which
+    this is a shard (:func:`merge_indexes`). Returns the manifest, with ``reused`` and
+    ``computed`` counts of (variant, log) units and ``skipped`` frames."""
     out = Path(out)
-    log_folders = unique_names([log.name for log in logs], "the logs' names (each is a file of the index)")
+    specs = {n: d for n, d in detectors.items() if isinstance(d, DetectorSpec)}
+    if workers > 1 and len(specs) < len(detectors):
+        raise ValueError("workers > 1 needs every detector as a DetectorSpec (a worker opens its own)")
+    log_files = unique_names([log.name for log in logs], "the logs' names (each is a file of the index)")
     variant_folders = unique_names(list(detectors), "the variants' names (each is a folder of the index)", "variant")
+    folders = dict(zip(detectors, variant_folders))
+    keys = {n: specs[n].key() if n in specs else None for n in detectors}
+    ordinals = list(range(len(logs))) if ordinals is None else list(ordinals)
+    previous = _reusable(reuse)
     root = scratch_folder(out)
     try:
-        breakdown = {}
-        for (variant, detect), vfolder in zip(detectors.items(), variant_folders):
-            scored = []  # (frame, truth, predictions) of every frame: the error breakdown's input
-            for log, lfolder in zip(logs, log_folders):
-                tables = {t: [] for t in TABLES}
-                for frame in log.frames:
-                    keys = {"variant": variant, "log": log.name, "frame": int(frame.index)}
-                    pred, queries, origins = detect(frame)
-                    truth = frame_truth(frame)
-                    scored.append((frame, truth, pred))
-                    objects, predictions = frame_failures(frame, truth, pred, queries, origins)
-                    tables["objects"].append(_columns(objects, keys))
-                    tables["predictions"].append(_columns(predictions, keys))
-                    tables["frames"].append(pa.Table.from_pylist([_frame_row(keys, objects, predictions)]))
-                    if progress:
+        units, jobs, reused = [], [], 0
+        for k, (log, log_file) in enumerate(zip(logs, log_files)):
+            todo = []
+            for name in detectors:
+                entry = {"variant": name, "log": log.name, "key": unit_key(keys[name], log)}
+                old = previous.get((name, log.name))
+                if entry["key"] is not None and old is not None and old[0]["key"] == entry["key"]:
+                    for table in TABLES:
+                        source = old[1] / table / old[0]["folder"] / f"{old[0]['file']}.parquet"
+                        if source.is_file():
+                            _place(source, root / table / folders[name] / f"{log_file}.parquet")
+                    entry["skipped"] = old[0].get("skipped", [])
+                    reused += 1
+                    for _ in range(len(log) if progress else 0):
                         progress()
-                for name, parts in tables.items():
-                    folder = root / name / vfolder
-                    folder.mkdir(parents=True, exist_ok=True)
-                    pq.write_table(pa.concat_tables(parts, promote_options="permissive"), folder / f"{lfolder}.parquet")
-            daps = delta_aps(scored)
-            breakdown[variant] = {k: dict(zip(CLASS_NAMES, map(_number, v))) for k, v in daps.items()}
+                else:
+                    todo.append(name)
+                units.append(entry | {"folder": folders[name], "file": log_file})
+            if todo:
+                jobs.append((k, todo, _Unit(root, log_file, folders)))
+        skipped = _run_jobs(logs, detectors, specs, jobs, workers, progress)
+        for entry in units:
+            found = skipped.get((entry["variant"], entry["log"]))
+            if found is not None:
+                entry["skipped"] = found
         manifest = {
             "format": FORMAT,
             "version": VERSION,
             "logs": [
-                {"name": log.name, "file": f, "manifest_sha256": log_hash(log)} for log, f in zip(logs, log_folders)
+                {"name": log.name, "file": f, "manifest_sha256": log_hash(log), "ordinal": o}
+                for log, f, o in zip(logs, log_files, ordinals)
             ],
-            "variants": [{"name": v, "folder": f} for v, f in zip(detectors, variant_folders)],
-            # AP at BEV IoU 0.1 and each error kind's dAP (model/detector/error_breakdown.py)
-            "breakdown": breakdown,
+            "variants": [{"name": v, "folder": folders[v], "key": keys[v]} for v in detectors],
+            "units": units,
         }
+        manifest["breakdown"] = compute_breakdown(root, manifest)
         (root / "index.json").write_text(json.dumps(manifest, indent=1) + "\n")
         replace_directory(root, out)
     except BaseException:
         shutil.rmtree(root, ignore_errors=True)
         raise
+    return manifest | {"reused": reused, "computed": len(units) - reused}
+
+
+def _reusable(reuse) -> dict:
+    """(variant, log) -> (unit entry, index folder) of an earlier index (none when it is not one)."""
+    if reuse is None or not (Path(reuse) / "index.json").is_file():
+        return {}
+    try:
+        manifest = read_manifest(reuse)
+    except UserError:
+        return {}
+    units = [u for u in manifest.get("units", []) if isinstance(u, dict) and isinstance(u.get("key"), str)]
+    return {(u.get("variant"), u.get("log")): (u, Path(reuse)) for u in units if isinstance(u.get("folder"), str)}
+
+
+def _run_jobs(logs, detectors, specs, jobs, workers: int, progress) -> dict:
+    """Index each job's log (in this process, or in ``workers`` processes); (variant, log name) ->
+    its skipped frames."""
+    skipped = {}
+
+    def record(k, names, found):
+        for name in names:
+            skipped[name, logs[k].name] = found
+
+    if workers <= 1 or len(jobs) <= 1:
+        opened = {n: d for n, d in detectors.items() if not isinstance(d, DetectorSpec)}
+        if len(opened) < len(detectors) and jobs:
+            opened |= open_detectors(specs, logs)
+        for k, names, unit in jobs:
+            record(k, names, _index_log(logs[k], {n: opened[n] for n in names}, unit, progress))
+        return skipped
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    paths = [str(log.path) for log in logs]
+    context = multiprocessing.get_context("spawn")  # torch and threads: never fork
+    with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=context) as pool:
+        futures = {pool.submit(_worker_log, specs, paths, k, names, unit): (k, names) for k, names, unit in jobs}
+        for future in as_completed(futures):
+            k, names = futures[future]
+            record(k, names, future.result())
+            for _ in range(len(logs[k]) * len(names) if progress else 0):
+                progress()
+    return skipped
+
+
+def compute_breakdown(root: Path, manifest: dict) -> dict:
+    """The error breakdown of every variant from the ``matches`` files under ``root``: ``{variant:
+    {split: {"ap" or kind: {class: AP or dAP}}}}`` (:mod:`model.detector.error_breakdown`), the
+    predictions ranked as :func:`model.detector.metrics3d.ap_3d` ranks them across the logs (by
+    score, ties in the logs' order, then the frames', then within the frame)."""
+    import duckdb
+
+    order = [(e["name"], e["ordinal"]) for e in manifest["logs"]]
+    db = duckdb.connect()
+    db.execute("CREATE TABLE ordinal (log VARCHAR, ordinal BIGINT)")
+    if order:
+        db.executemany("INSERT INTO ordinal VALUES (?, ?)", order)
+    out = {}
+    for v in manifest["variants"]:
+        files = sorted((root / "matches" / v["folder"]).glob("*.parquet"))
+        if not files:
+            out[v["name"]] = None
+            continue
+        sql = (
+            "SELECT m.fix, m.split, m.class, "
+            "list(m.tp ORDER BY m.score DESC, o.ordinal, m.position, m.seq) FILTER (WHERE m.seq >= 0), "
+            "sum(m.num_gt) FROM read_parquet(?) m JOIN ordinal o ON m.log = o.log GROUP BY m.fix, m.split, m.class"
+        )
+        rows = db.execute(sql, [[str(f) for f in files]]).fetchall()
+        groups = [(f, s, CLASS_NAMES.index(c), np.array(tp or [], bool), int(n)) for f, s, c, tp, n in rows]
+        figures = breakdown_from_groups(groups)
+        out[v["name"]] = {
+            split: {k: dict(zip(CLASS_NAMES, map(_number, values))) for k, values in by_kind.items()}
+            for split, by_kind in figures.items()
+        }
     return out
+
+
+def merge_indexes(parts: list[str | Path], out: str | Path) -> dict:
+    """One index of the shards ``parts`` (built apart with the same variants and content keys, on
+    disjoint logs: ``priorlens mine --shard``), written to ``out`` whole; the breakdown is
+    computed again over the union. A part of other variants or keys, or a log in two parts, is a
+    one-line error."""
+    out = Path(out)
+    manifests = [read_manifest(p) for p in parts]
+    if not manifests:
+        raise UserError("--merge: expected at least one index")
+    variants = [(v.get("name"), v.get("key")) for v in manifests[0]["variants"]]
+    for part, m in zip(parts[1:], manifests[1:]):
+        if [(v.get("name"), v.get("key")) for v in m["variants"]] != variants:
+            raise UserError(f"{part}: other variants or checkpoints than {parts[0]}; merge one build's shards")
+    logs = sorted(
+        ((e, Path(p)) for p, m in zip(parts, manifests) for e in m["logs"]), key=lambda item: item[0]["ordinal"]
+    )
+    names = [e["name"] for e, _ in logs]
+    twice = next((n for n in names if names.count(n) > 1), None)
+    if twice is not None:
+        raise UserError(f"--merge: log {twice!r} is in two of the indexes; shards hold disjoint logs")
+    files = unique_names(names, "the logs' names (each is a file of the index)")
+    folders = {v["name"]: v["folder"] for v in manifests[0]["variants"]}
+    units = {(u["variant"], u["log"]): u for m in manifests for u in m.get("units", [])}
+    root = scratch_folder(out)
+    try:
+        manifest_units = []
+        for (entry, part), file in zip(logs, files):
+            for name, _key in variants:
+                unit = units.get((name, entry["name"]))
+                if unit is None:
+                    continue
+                for table in TABLES:
+                    source = part / table / unit["folder"] / f"{unit['file']}.parquet"
+                    if source.is_file():
+                        _place(source, root / table / folders[name] / f"{file}.parquet")
+                manifest_units.append(unit | {"folder": folders[name], "file": file})
+        manifest = {
+            "format": FORMAT,
+            "version": VERSION,
+            "logs": [entry | {"file": file} for (entry, _), file in zip(logs, files)],
+            "variants": manifests[0]["variants"],
+            "units": manifest_units,
+        }
+        manifest["breakdown"] = compute_breakdown(root, manifest)
+        (root / "index.json").write_text(json.dumps(manifest, indent=1) + "\n")
+        replace_directory(root, out)
+    except BaseException:
+        shutil.rmtree(root, ignore_errors=True)
+        raise
+    return manifest
 
 
 def _number(value) -> float | None:
@@ -175,15 +491,20 @@ class FailureIndex:
     db: object  # duckdb connection
 
     @classmethod
-    def open(cls, path: str | Path, logs: list[Log] | None = None, in_memory: bool = True) -> FailureIndex:
-        """Open ``path``; with ``logs``, refuse an index built from other contents of them (one
-        line: stale or foreign)."""
+    def open(
+        cls,
+        path: str | Path,
+        logs: list[Log] | None = None,
+        in_memory: bool = True,
+        keys: dict[str, str] | None = None,
+    ) -> FailureIndex:
+        """Open ``path``; with ``logs``, refuse an index built from other contents of them, and
+        with ``keys`` (variant -> :meth:`DetectorSpec.key`), one built from other checkpoints or
+        files of those variants (one line: stale or foreign). ``matches`` is always a view."""
         import duckdb
 
         path = Path(path)
-        manifest = read_json(path / "index.json")
-        if not isinstance(manifest, dict) or manifest.get("format") != FORMAT or manifest.get("version") != VERSION:
-            raise UserError(f"{path}/index.json: expected a priorlens failure index of version {VERSION}")
+        manifest = read_manifest(path)
         db = duckdb.connect()
         for table in TABLES:
             files = sorted((path / table).glob("*/*.parquet"))
@@ -191,7 +512,7 @@ class FailureIndex:
                 raise UserError(f"{path}/{table}: no Parquet files (not an index, or a damaged one)")
             listed = ", ".join("'" + str(f).replace("'", "''") + "'" for f in files)
             try:
-                kind = "TABLE" if in_memory else "VIEW"
+                kind = "TABLE" if in_memory and table in QUERIED else "VIEW"
                 db.execute(f"CREATE {kind} {table} AS SELECT * FROM read_parquet([{listed}], union_by_name = true)")
                 db.execute(f"SELECT count(*) FROM {table}").fetchone()
             except duckdb.Error as e:
@@ -199,6 +520,8 @@ class FailureIndex:
         index = cls(path, manifest, db)
         if logs is not None:
             index.check(logs)
+        if keys is not None:
+            index.check_keys(keys)
         return index
 
     def check(self, logs: list[Log]) -> None:
@@ -210,6 +533,17 @@ class FailureIndex:
                 raise UserError(f"{self.path}: the index was not built from log {log.name!r} (rebuild: priorlens mine)")
             if built[log.name] != log_hash(log):
                 raise UserError(f"{self.path}: stale: log {log.name!r} changed since the index was built")
+
+    def check_keys(self, keys: dict[str, str]) -> None:
+        """One line when a variant of ``keys`` that the index holds was built from other files
+        (a retrained checkpoint, another results file): stale."""
+        built = {v.get("name"): v.get("key") for v in self.manifest.get("variants", []) if isinstance(v, dict)}
+        for name, key in keys.items():
+            if name in built and built[name] != key:
+                raise UserError(
+                    f"{self.path}: stale: variant {name!r} was built from other checkpoints or files "
+                    "(rebuild: priorlens mine)"
+                )
 
     def log_names(self) -> list[str]:
         return [e.get("name") for e in self.manifest.get("logs", []) if isinstance(e, dict)]

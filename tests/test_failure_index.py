@@ -99,10 +99,41 @@ def test_our_decoders_rows_name_their_queries_and_origins(tmp_path, tiny_log):
     assert index.query("SELECT min(query) AS q FROM predictions")[0]["q"] >= 0
     files = sorted(p.relative_to(tmp_path / "index").as_posix() for p in (tmp_path / "index").rglob("*.parquet"))
     assert files == [
-        f"{t}/{v}/tiny.parquet" for t in ("frames", "objects", "predictions") for v in ("feat_loc", "none")
+        f"{t}/{v}/tiny.parquet" for t in ("frames", "matches", "objects", "predictions") for v in ("feat_loc", "none")
     ]
-    assert mine(args) == 2  # an index is not replaced without --force
-    assert mine([*args, "--force"]) == 0
+
+
+def test_a_rebuild_computes_only_what_changed(tmp_path, tiny_log):
+    """Mining again into an index keeps the files of each unchanged (variant, log); a checkpoint
+    that changed is computed again, and an index opened against the new checkpoints is stale
+    until then; --force computes everything; a folder that is no index is not replaced."""
+    from model.detector.zoo import checkpoint_paths, detector_path
+    from model.failure_index import DetectorSpec
+
+    zoo = write_small_zoo(tmp_path / "zoo", variants=("none", "feat,loc"))
+    out = tmp_path / "index"
+    args = ["--logs", str(tiny_log), "--checkpoints", str(zoo), "--out", str(out)]
+    assert mine(args) == 0
+    before = {p: p.stat().st_ino for p in out.rglob("*.parquet")}
+    rc, _, said = run_cli(["mine", *args])
+    assert rc == 0 and "0 log files computed, 2 unchanged and kept" in said
+    assert {p: p.stat().st_ino for p in out.rglob("*.parquet")} == before  # the same files, linked
+    config = checkpoint_paths(detector_path(zoo, "none"))[1]
+    doc = json.loads(config.read_text())
+    doc["note"] = "retrained"
+    config.write_text(json.dumps(doc))
+    key = DetectorSpec("decoder", str(zoo), "none", str(zoo / "backbone")).key()
+    with pytest.raises(UserError, match="stale: variant 'none'"):
+        FailureIndex.open(out, keys={"none": key})
+    rc, _, said = run_cli(["mine", *args])
+    assert rc == 0 and "1 log files computed, 1 unchanged and kept" in said
+    FailureIndex.open(out, [read_log(tiny_log)], keys={"none": key})
+    rc, _, said = run_cli(["mine", *args, "--force"])
+    assert rc == 0 and "2 log files computed, 0 unchanged" in said
+    (tmp_path / "notes").mkdir()
+    (tmp_path / "notes" / "mine.txt").write_text("keep")
+    rc, errors, _ = run_cli(["mine", *args[:-1], str(tmp_path / "notes")])
+    assert rc == 2 and "not a failure index" in errors[0] and (tmp_path / "notes" / "mine.txt").exists()
 
 
 def test_a_stale_foreign_or_damaged_index_opens_with_one_line(tmp_path, tiny_log, planted):
@@ -203,3 +234,99 @@ def test_a_trace_file_of_our_decoder_indexes_as_the_decoder_itself(tmp_path):
     assert ours == theirs and any(r["found_iou"] for r in ours)
     sql = "SELECT origin, origin_camera, origin_step, fp_kind FROM predictions WHERE variant = ? ORDER BY frame, row"
     assert index.query(sql, ["feat,loc,query"]) == index.query(sql, ["file"])
+
+
+def _same_rows(a: list[dict], b: list[dict]) -> bool:
+    """Rows equal, floats to 1e-5 (a worker runs torch on one thread, whose sums may round apart)."""
+    import math
+
+    def same(x, y):
+        if isinstance(x, float) and isinstance(y, float):
+            return (math.isnan(x) and math.isnan(y)) or math.isclose(x, y, rel_tol=1e-5, abs_tol=1e-5)
+        return x == y
+
+    return len(a) == len(b) and all(r.keys() == s.keys() and all(same(r[k], s[k]) for k in r) for r, s in zip(a, b))
+
+
+def test_shards_built_apart_merge_into_the_one_build(tmp_path):
+    """Two logs indexed in two worker processes, and the same two logs as two shards built apart
+    (--shard K/N, '{rank}' in --out) and merged: the same rows in every table and the same
+    breakdown, the logs in their places."""
+    from tests.conftest import write_tiny_log
+
+    logs = [write_tiny_log(tmp_path / name) for name in ("alpha", "beta")]
+    zoo = write_small_zoo(tmp_path / "zoo", variants=("none",))
+    common = ["--logs", *map(str, logs), "--checkpoints", str(zoo)]
+    assert mine([*common, "--workers", "2", "--out", str(tmp_path / "whole")]) == 0
+    for k in (0, 1):
+        assert mine([*common, "--shard", f"{k}/2", "--out", str(tmp_path / "part{rank}")]) == 0
+    assert [e["name"] for e in json.loads((tmp_path / "part1" / "index.json").read_text())["logs"]] == ["beta"]
+    assert mine(["--merge", str(tmp_path / "part0"), str(tmp_path / "part1"), "--out", str(tmp_path / "merged")]) == 0
+    whole, merged = FailureIndex.open(tmp_path / "whole"), FailureIndex.open(tmp_path / "merged")
+    for table in ("objects", "predictions", "frames", "matches"):
+        keys = "variant, log, frame" + (", row" if table in ("objects", "predictions") else "")
+        keys += ", fix, split, class, seq" if table == "matches" else ""
+        sql = f"SELECT * FROM {table} ORDER BY {keys}"
+        assert _same_rows(whole.query(sql), merged.query(sql)), table
+    assert [(e["name"], e["ordinal"]) for e in merged.manifest["logs"]] == [("alpha", 0), ("beta", 1)]
+
+    def figures(m):
+        return [(s, k, c, v) for s, by in m["breakdown"]["none"].items() for k, cs in by.items() for c, v in cs.items()]
+
+    assert _same_rows(
+        [dict(zip("skcv", f)) for f in figures(whole.manifest)],
+        [dict(zip("skcv", f)) for f in figures(merged.manifest)],
+    )
+    rc, errors, _ = run_cli(
+        ["mine", "--merge", str(tmp_path / "part0"), str(tmp_path / "whole"), "--out", str(tmp_path / "m2")]
+    )
+    assert rc == 2 and "'alpha' is in two of the indexes" in errors[0]
+
+
+def test_a_bad_frame_is_skipped_and_named(tmp_path, tiny_log):
+    """A frame whose image is damaged is left out of the index, for every variant, and named; the
+    other frames are indexed."""
+    image = sorted((tiny_log / "images" / "CAM_FRONT").iterdir())[1]
+    image.write_bytes(b"not an image")
+    zoo = write_small_zoo(tmp_path / "zoo", variants=("none", "feat,loc"))
+    rc, _, said = run_cli(["mine", "--logs", str(tiny_log), "--checkpoints", str(zoo), "--out", str(tmp_path / "i")])
+    assert rc == 0 and "skipped: log 'tiny' frame 1:" in said and said.count("skipped:") == 1
+    index = FailureIndex.open(tmp_path / "i")
+    frames = index.query(
+        "SELECT variant, list(frame ORDER BY frame) AS f FROM frames GROUP BY variant ORDER BY variant"
+    )
+    assert [r["f"] for r in frames] == [[0, 2], [0, 2]]
+
+
+def test_the_breakdown_ranks_as_the_ap_does(tmp_path, tiny_log, planted):
+    """The index's breakdown, computed in DuckDB from the matches of every frame, equals the one
+    computed in memory (delta_aps), and its AP equals the AP of the evaluation, ties of score
+    across frames included (every box, and its double, scores 0.5)."""
+    from model.data.nuscenes.results import read_results
+    from model.detector.error_breakdown import delta_aps
+    from model.detector.metrics3d import ap_bev_iou
+    from model.failure_index import build_index, results_detector
+
+    log, files = planted
+    doc = json.loads(files["doubled"].read_text())
+    for boxes in doc["results"].values():
+        for b in boxes:
+            b["detection_score"] = 0.5
+    (tmp_path / "tied.json").write_text(json.dumps(doc))
+    found = read_results(tmp_path / "tied.json", [log])
+    built = build_index([log], {"doubled": results_detector(found)}, tmp_path / "i")
+    frames = []
+    for frame in log.frames:
+        pred = found[(str(frame.log_dir), frame.index)]
+        frames.append((frame, frame_truth(frame), pred))
+    memory = delta_aps(frames, split=None)
+    ap = ap_bev_iou([p for _, _, p in frames], [(t.boxes, t.classes) for _, t, _ in frames])["ap"]
+    stored = built["breakdown"]["doubled"]
+    for split, by_kind in memory.items():
+        for kind, values in by_kind.items():
+            for c, value in zip(("vehicle", "human"), values):
+                want = None if not np.isfinite(value) else pytest.approx(value, abs=1e-6)
+                assert stored[split][kind][c] == want, (split, kind, c)
+    assert [stored["all"]["ap"][c] for c in ("vehicle", "human")] == pytest.approx(ap.tolist())
+    assert stored["all"]["duplicate"]["vehicle"] > 0  # the duplicates cost AP, and fixing them gives it back
+    assert stored["all"]["ap"]["vehicle"] + stored["all"]["duplicate"]["vehicle"] == pytest.approx(1.0)

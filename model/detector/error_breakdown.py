@@ -16,27 +16,43 @@ kind's dAP is the AP gained. The fixes, as TIDE makes them, on the rows of
 
 The kinds are fixed one at a time, so their dAPs do not sum to ``1 - AP`` (TIDE: errors interact),
 but fixing every kind at once does give an AP of 1 (tested). Each kind's dAP is >= 0.
+
+The breakdown is split by class and by distance band: a band's AP counts the predictions and the
+objects whose BEV centre distance lies in it. It is computed in two steps, so that a build spread
+over processes or machines gives the same figures as one: :func:`frame_ap_rows` turns one frame
+into its matched predictions and object counts under each fix and split (the failure index's
+``matches`` table), and :func:`breakdown_from_groups` turns those rows of every frame, ordered as
+:func:`model.detector.metrics3d.ap_3d` orders them, into the APs.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 import numpy as np
 
-from model.detector.failures import FP_KINDS, NEAR_M, frame_failures
-from model.detector.metrics3d import BEV_IOU_THRESHOLD, ap_bev_iou, bev_iou, centre_distance
+from model.detector.failures import BANDS, FP_KINDS, NEAR_M, band_of, frame_failures
+from model.detector.metrics3d import BEV_IOU_THRESHOLD, MAX_RANGE, bev_iou, centre_distance, frame_matches
 from model.detector.scoring import FrameTruth, Predictions
+from model.priors.metrics2d import average_precision
 
 KINDS = (*FP_KINDS, "miss")
+#: The oracle's fixes: none (the AP itself), each kind alone, every kind at once.
+FIXES = ("none", *KINDS, "all")
+#: The splits of the breakdown: every distance, then each band.
+SPLITS = ("all", *BANDS)
+CLASSES = (0, 1)  # vehicle, human: the classes the APs score
 
 
-def _fixed(frame, truth: FrameTruth, pred: Predictions, kinds: set[str]) -> tuple[Predictions, tuple]:
-    """One frame's predictions and truth with the errors of ``kinds`` fixed."""
+def _fixed(truth: FrameTruth, pred: Predictions, objects: dict, rows: dict, kinds: set[str]) -> tuple:
+    """One frame's predictions and truth with the errors of ``kinds`` fixed; ``objects`` and
+    ``rows`` are the frame's :func:`frame_failures` rows of ``pred``."""
     boxes, scores, classes = (np.array(x, copy=True) for x in pred)
     boxes = boxes.reshape(-1, 7).astype(np.float64)
+    scores, classes = scores.reshape(-1).astype(np.float64), classes.reshape(-1).astype(np.int64)
     gt, gt_cls = truth.boxes, truth.classes
-    objects, rows = frame_failures(frame, truth, (boxes, scores, classes))
     keep = np.ones(len(boxes), bool)
-    found = objects["found_iou"].copy()
+    found = np.asarray(objects["found_iou"], bool).copy()
     if len(boxes) and len(gt):
         iou, dist = bev_iou(boxes, gt), centre_distance(boxes, gt)
     for i in np.argsort(-scores, kind="stable"):  # better predictions claim their object first
@@ -70,16 +86,89 @@ def _fixed(frame, truth: FrameTruth, pred: Predictions, kinds: set[str]) -> tupl
     return (boxes[keep], scores[keep], classes[keep]), (gt[gt_keep], gt_cls[gt_keep])
 
 
-def delta_aps(frames: list[tuple[object, FrameTruth, Predictions]]) -> dict[str, np.ndarray]:
+def frame_ap_rows(truth: FrameTruth, pred: Predictions, objects: dict, rows: dict) -> dict[str, np.ndarray]:
+    """One frame's share of the breakdown: for each fix of :data:`FIXES`, split of :data:`SPLITS`
+    and class, one row per prediction the AP at BEV IoU 0.1 scores (``score``, ``tp``; ``seq`` its
+    place in the frame's best-first order) and one row of the objects it counts (``seq`` -1,
+    ``num_gt``). ``objects``/``rows``: the frame's :func:`frame_failures` rows of ``pred``."""
+    out = {k: [] for k in ("fix", "split", "class", "seq", "score", "tp", "num_gt")}
+
+    def add(fix, split, c, seq, score, tp, num_gt):
+        n = len(seq)
+        for key, value in (("fix", fix), ("split", split), ("class", c)):
+            out[key].append(np.full(n, value, dtype=object if key != "class" else np.int64))
+        out["seq"].append(seq)
+        out["score"].append(score)
+        out["tp"].append(tp)
+        out["num_gt"].append(num_gt)
+
+    for fix in FIXES:
+        kinds = set() if fix == "none" else set(KINDS) if fix == "all" else {fix}
+        (boxes, scores, classes), (gt, gt_cls) = _fixed(truth, pred, objects, rows, kinds)
+        pred_band = band_of(np.hypot(boxes[:, 0], boxes[:, 1]))
+        gt_band = band_of(np.hypot(gt[:, 0], gt[:, 1]))
+        for split in SPLITS:
+            p = np.ones(len(boxes), bool) if split == "all" else pred_band == BANDS.index(split)
+            g = np.ones(len(gt), bool) if split == "all" else gt_band == BANDS.index(split)
+            matched = frame_matches(
+                (boxes[p], scores[p], classes[p]), (gt[g], gt_cls[g]), "iou", BEV_IOU_THRESHOLD, CLASSES, MAX_RANGE
+            )
+            for c, (s, tp, num_gt) in zip(CLASSES, matched):
+                k = len(s)
+                add(fix, split, c, np.arange(k), s, np.asarray(tp, bool), np.zeros(k, np.int64))
+                add(fix, split, c, np.array([-1]), np.array([np.nan]), np.array([False]), np.array([num_gt]))
+    return {k: np.concatenate(v) for k, v in out.items()}
+
+
+def breakdown_from_groups(groups: Iterable[tuple[str, str, int, np.ndarray, int]]) -> dict:
+    """The breakdown of ``groups``: (fix, split, class, the true-positive flags of every frame's
+    predictions in the order :func:`model.detector.metrics3d.ap_3d` ranks them (score descending,
+    ties in frame order, then by ``seq``), the count of objects). Returns ``{split: {"ap": [C],
+    kind: [C] (its dAP), "all": [C]}}``, NaN for a class without objects."""
+    ap = {}
+    for fix, split, c, tp, num_gt in groups:
+        tp = np.asarray(tp, bool)
+        recall = np.cumsum(tp) / max(num_gt, 1)
+        precision = np.cumsum(tp) / np.arange(1, len(tp) + 1)
+        ap[(fix, split, int(c))] = average_precision(recall, precision) if num_gt else np.nan
+    out = {}
+    for split in SPLITS:
+        base = np.array([ap.get(("none", split, c), np.nan) for c in CLASSES])
+        out[split] = {"ap": base} | {
+            fix: np.array([ap.get((fix, split, c), np.nan) for c in CLASSES]) - base for fix in FIXES[1:]
+        }
+    return out
+
+
+def ordered_groups(rows: dict[str, np.ndarray], order: np.ndarray) -> list[tuple[str, str, int, np.ndarray, int]]:
+    """:func:`breakdown_from_groups`' input from :func:`frame_ap_rows` rows of many frames
+    concatenated, ``order`` [R] each row's frame's place in the evaluation (in memory; the failure
+    index does the same in DuckDB)."""
+    groups = []
+    is_gt = rows["seq"] < 0
+    key = np.array([f"{f}|{s}|{c}" for f, s, c in zip(rows["fix"], rows["split"], rows["class"])])
+    for k in dict.fromkeys(key.tolist()):
+        fix, split, c = k.split("|")
+        mine = key == k
+        p = mine & ~is_gt
+        ranked = np.lexsort((rows["seq"][p], order[p], -rows["score"][p]))
+        groups.append((fix, split, int(c), rows["tp"][p][ranked], int(rows["num_gt"][mine & is_gt].sum())))
+    return groups
+
+
+def delta_aps(frames: list[tuple[object, FrameTruth, Predictions]], split: str | None = "all") -> dict:
     """``ap`` [C] (vehicle, human: the AP at BEV IoU 0.1) and each kind's dAP [C] (:data:`KINDS`)
     over ``frames``, a list of ``(frame, truth, predictions)``; ``all``: the AP gained by fixing
-    every kind at once."""
-    preds = [p for _, _, p in frames]
-    truths = [(t.boxes, t.classes) for _, t, _ in frames]
-    base = ap_bev_iou(preds, truths)["ap"]
-    out = {"ap": base}
-    for kinds in [{k} for k in KINDS] + [set(KINDS)]:
-        fixed = [_fixed(frame, truth, pred, kinds) for frame, truth, pred in frames]
-        ap = ap_bev_iou([f[0] for f in fixed], [f[1] for f in fixed])["ap"]
-        out["all" if len(kinds) > 1 else next(iter(kinds))] = ap - base
-    return out
+    every kind at once. ``split`` a band of :data:`BANDS` for that band alone; None: every split,
+    ``{split: ...}``."""
+    parts, order = [], []
+    for k, (frame, truth, pred) in enumerate(frames):
+        objects, rows = frame_failures(frame, truth, pred)
+        parts.append(frame_ap_rows(truth, pred, objects, rows))
+        order.append(np.full(len(parts[-1]["seq"]), k))
+    rows = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]} if parts else None
+    if rows is None:
+        out = {s: {k: np.full(len(CLASSES), np.nan) for k in ("ap", *FIXES[1:])} for s in SPLITS}
+    else:
+        out = breakdown_from_groups(ordered_groups(rows, np.concatenate(order)))
+    return out if split is None else out[split]
