@@ -17,8 +17,10 @@ kind's dAP is the AP gained. The fixes, as TIDE makes them, on the rows of
 The kinds are fixed one at a time, so their dAPs do not sum to ``1 - AP`` (TIDE: errors interact),
 but fixing every kind at once does give an AP of 1 (tested). Each kind's dAP is >= 0.
 
-The breakdown is split by class and by distance band: a band's AP counts the predictions and the
-objects whose BEV centre distance lies in it. It is computed in two steps, so that a build spread
+The breakdown is split by class and by distance band. A band's AP counts the objects whose BEV
+centre distance lies in it, the true positives of those objects (matched as the AP over every
+distance matches them, so a band never rematches a prediction to another object) and the false
+positives whose own centre lies in it. It is computed in two steps, so that a build spread
 over processes or machines gives the same figures as one: :func:`frame_ap_rows` turns one frame
 into its matched predictions and object counts under each fix and split (the failure index's
 ``matches`` table), and :func:`breakdown_from_groups` turns those rows of every frame, ordered as
@@ -104,18 +106,15 @@ def frame_ap_rows(truth: FrameTruth, pred: Predictions, objects: dict, rows: dic
 
     for fix in FIXES:
         kinds = set() if fix == "none" else set(KINDS) if fix == "all" else {fix}
-        (boxes, scores, classes), (gt, gt_cls) = _fixed(truth, pred, objects, rows, kinds)
-        pred_band = band_of(np.hypot(boxes[:, 0], boxes[:, 1]))
-        gt_band = band_of(np.hypot(gt[:, 0], gt[:, 1]))
-        for split in SPLITS:
-            p = np.ones(len(boxes), bool) if split == "all" else pred_band == BANDS.index(split)
-            g = np.ones(len(gt), bool) if split == "all" else gt_band == BANDS.index(split)
-            matched = frame_matches(
-                (boxes[p], scores[p], classes[p]), (gt[g], gt_cls[g]), "iou", BEV_IOU_THRESHOLD, CLASSES, MAX_RANGE
-            )
-            for c, (s, tp, num_gt) in zip(CLASSES, matched):
-                k = len(s)
-                add(fix, split, c, np.arange(k), s, np.asarray(tp, bool), np.zeros(k, np.int64))
+        fixed_pred, fixed_gt = _fixed(truth, pred, objects, rows, kinds)
+        matched = frame_matches(fixed_pred, fixed_gt, "iou", BEV_IOU_THRESHOLD, CLASSES, MAX_RANGE)
+        for c, m in zip(CLASSES, matched):
+            band, gt_band = band_of(m.distance), band_of(m.gt_distance)
+            for split in SPLITS:
+                p = np.ones(len(band), bool) if split == "all" else band == BANDS.index(split)
+                num_gt = m.num_gt if split == "all" else int(np.count_nonzero(gt_band == BANDS.index(split)))
+                k = int(p.sum())
+                add(fix, split, c, np.flatnonzero(p), m.scores[p], np.asarray(m.tp, bool)[p], np.zeros(k, np.int64))
                 add(fix, split, c, np.array([-1]), np.array([np.nan]), np.array([False]), np.array([num_gt]))
     return {k: np.concatenate(v) for k, v in out.items()}
 

@@ -20,6 +20,7 @@ evaluation.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 
@@ -122,23 +123,39 @@ def centre_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def _match_frame(affinity: np.ndarray, scores: np.ndarray, gt_ignore: np.ndarray, min_affinity: float):
     """Greedy matching of one frame and class: ``affinity`` [N, M] (higher is better), ``scores``
     [N], ``gt_ignore`` [M]. Returns the scores [K] and true-positive flags [K] of the predictions
-    that are not dropped."""
+    that are not dropped, and the indices [K] of those and of the ground truth each matched (-1:
+    none)."""
     order = np.argsort(-scores, kind="stable")
     matched = np.zeros(affinity.shape[1], bool)
     is_tp = np.zeros(len(order), bool)
     dropped = np.zeros(len(order), bool)
+    match = np.full(len(order), -1)
     for k, row in enumerate(affinity[order]):
         free = np.where(matched | gt_ignore, -np.inf, row)
         if len(free) and free.max() >= min_affinity:
-            matched[free.argmax()] = is_tp[k] = True
+            match[k] = free.argmax()
+            matched[match[k]] = is_tp[k] = True
         else:
             dropped[k] = (row[gt_ignore] >= min_affinity).any()
-    return scores[order][~dropped], is_tp[~dropped]
+    return scores[order][~dropped], is_tp[~dropped], order[~dropped], match[~dropped]
 
 
 def _in_range(boxes: np.ndarray, max_range: float) -> np.ndarray:
     """[N] bool: box centres within ``max_range`` metres of the ego origin in BEV."""
     return np.hypot(boxes[:, 0], boxes[:, 1]) <= max_range
+
+
+class FrameMatch(NamedTuple):
+    """One frame and class as the AP counts it: the ``scores`` [K] and true-positive flags ``tp``
+    [K] of the predictions not dropped, best score first (stable); ``num_gt`` the ground truth in
+    range and not ignored; ``distance`` [K] each prediction's BEV distance, or its object's where it
+    is a true positive; ``gt_distance`` [num_gt] the distances of the ground truth counted."""
+
+    scores: np.ndarray
+    tp: np.ndarray
+    num_gt: int
+    distance: np.ndarray
+    gt_distance: np.ndarray
 
 
 def frame_matches(
@@ -148,11 +165,10 @@ def frame_matches(
     threshold: float,
     classes: Sequence[int] = (VEHICLE, HUMAN),
     max_range: float = MAX_RANGE,
-) -> list[tuple[np.ndarray, np.ndarray, int]]:
-    """One frame's part of :func:`ap_3d` (its arguments, for one frame): per class of ``classes``,
-    the scores [K] and true-positive flags [K] of the predictions not dropped, best score first
-    (stable), and the count of ground truth in range and not ignored. :func:`ap_3d` of many frames
-    is :func:`model.priors.metrics2d.curves_and_ap` of these, frame after frame."""
+) -> list[FrameMatch]:
+    """One frame's part of :func:`ap_3d` (its arguments, for one frame): a :class:`FrameMatch`
+    per class of ``classes``. :func:`ap_3d` of many frames is
+    :func:`model.priors.metrics2d.curves_and_ap` of these, frame after frame."""
     if criterion == "iou":
         affinity_fn, min_affinity = bev_iou, threshold
     elif criterion == "distance":
@@ -171,8 +187,10 @@ def frame_matches(
     for c in classes:
         p, g = keep & (pred_classes == int(c)), gt_keep & (gt_classes == int(c))
         affinity = affinity_fn(boxes[p], gt_boxes[g])  # [N_c, M_c]
-        s, tp = _match_frame(affinity, pred_scores[p], gt_ignore[g], min_affinity)
-        out.append((s, tp, int(np.count_nonzero(~gt_ignore[g]))))
+        s, tp, kept, match = _match_frame(affinity, pred_scores[p], gt_ignore[g], min_affinity)
+        pred_d, gt_d = np.hypot(*boxes[p][:, :2].T), np.hypot(*gt_boxes[g][:, :2].T)
+        distance = np.where(tp, gt_d[np.maximum(match, 0)] if len(gt_d) else 0.0, pred_d[kept])
+        out.append(FrameMatch(s, tp, int(np.count_nonzero(~gt_ignore[g])), distance, gt_d[~gt_ignore[g]]))
     return out
 
 
@@ -204,10 +222,10 @@ def ap_3d(
     tps = [[] for _ in range(C)]
     num_gt = np.zeros(C, np.int64)
     for pred, gt in zip(predictions, ground_truth, strict=True):
-        for ci, (s, tp, n) in enumerate(frame_matches(pred, gt, criterion, threshold, classes, max_range)):
-            scores[ci].append(s)
-            tps[ci].append(tp)
-            num_gt[ci] += n
+        for ci, m in enumerate(frame_matches(pred, gt, criterion, threshold, classes, max_range)):
+            scores[ci].append(m.scores)
+            tps[ci].append(m.tp)
+            num_gt[ci] += m.num_gt
     return curves_and_ap(scores, tps, num_gt) | {"classes": classes}
 
 
