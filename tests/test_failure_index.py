@@ -330,3 +330,91 @@ def test_the_breakdown_ranks_as_the_ap_does(tmp_path, tiny_log, planted):
     assert [stored["all"]["ap"][c] for c in ("vehicle", "human")] == pytest.approx(ap.tolist())
     assert stored["all"]["duplicate"]["vehicle"] > 0  # the duplicates cost AP, and fixing them gives it back
     assert stored["all"]["ap"]["vehicle"] + stored["all"]["duplicate"]["vehicle"] == pytest.approx(1.0)
+
+
+@pytest.fixture
+def short_sample(tmp_path):
+    """The first frames of a shipped sample log (real scenes: many cars and people, six cameras)."""
+    from tests.test_trace_file import SAMPLE_LOG
+
+    log_dir = tmp_path / "short"
+    shutil.copytree(SAMPLE_LOG, log_dir)
+    manifest = json.loads((log_dir / "manifest.json").read_text())
+    manifest["frames"] = manifest["frames"][:10]
+    (log_dir / "manifest.json").write_text(json.dumps(manifest))
+    return read_log(log_dir)
+
+
+def test_dropping_one_cameras_boxes_shows_misses_in_its_view(tmp_path, short_sample):
+    """The shipped all-priors decoder, and the same without CAM_FRONT's 2D boxes (a what-if): the
+    objects the second loses are the ones CAM_FRONT sees, far beyond that camera's share."""
+    from model.detector.inspection import WhatIf
+    from model.failure_index import DetectorSpec, build_index
+    from tests.test_trace_file import SHIPPED
+
+    backbone = str(SHIPPED / "backbone")
+    specs = {
+        "all": DetectorSpec("decoder", str(SHIPPED), "feat,loc,query", backbone),
+        "dropped": DetectorSpec("decoder", str(SHIPPED), "feat,loc,query", backbone, WhatIf(drop_camera="CAM_FRONT")),
+    }
+    build_index([short_sample], specs, tmp_path / "i")
+    index = FailureIndex.open(tmp_path / "i", [short_sample])
+    broke = index.compare("all", "dropped", min_score=0.3)["broke"]
+    seen = [("CAM_FRONT" in r["cameras"].split(",")) for r in broke]
+    sql = "SELECT avg(list_contains(string_split(cameras, ','), 'CAM_FRONT')::INT) AS f FROM objects WHERE in_range"
+    share = index.query(sql + " AND variant = 'all'")[0]["f"]
+    assert len(broke) >= 10 and np.mean(seen) >= 0.7 and np.mean(seen) >= 1.5 * share, (
+        len(broke),
+        np.mean(seen),
+        share,
+    )
+
+
+def test_oracle_noise_along_the_ray_shows_as_localisation_errors_along_it(tmp_path, short_sample):
+    """The ground truth with each box moved 2.5-3.5 m along the ray it is seen along (nearer or
+    farther; not into 5 m of another object or moved box, nor past 48 m): the objects
+    missed are moved ones (a long car moved along its length may still overlap itself), each
+    one's nearest box is its own, off along its ray as planted and not across it; every false
+    positive is a localisation error, one per object missed; nothing else is wrong, and fixing
+    the localisation errors gives an AP of 1."""
+    from model.detector.failures import object_rays
+    from tests.test_nuscenes_results import _results
+
+    doc, rng = _results(short_sample), np.random.default_rng(0)
+    planted = {}
+    for frame, boxes in zip(short_sample.frames, doc["results"].values()):
+        truth = frame_truth(frame)
+        origins, _ = object_rays(frame, truth)
+        ray = truth.boxes[:, :2] - origins
+        shift = rng.choice([-1.0, 1.0], len(ray)) * rng.uniform(2.5, 3.5, len(ray))
+        moved = truth.boxes[:, :2] + shift[:, None] * ray / np.linalg.norm(ray, axis=1, keepdims=True)
+        for row, b in enumerate(boxes):
+            near = np.hypot(*(np.concatenate([truth.boxes[:, :2], moved]) - moved[row]).T)
+            near[[row, len(ray) + row]] = np.inf
+            if near.min() < 5.0 or max(np.hypot(*truth.boxes[row, :2]), np.hypot(*moved[row])) > 48.0:
+                continue  # into a crowd (another's duplicate or find) or across the 50 m edge: left alone
+            world = frame.T_world_ego[:2, :2] @ (moved[row] - truth.boxes[row, :2])
+            b["translation"][0] += float(world[0])
+            b["translation"][1] += float(world[1])
+            planted[frame.index, row] = shift[row]
+    (tmp_path / "along.json").write_text(json.dumps(doc))
+    argv = ["--logs", str(short_sample.path), "--results", f"along={tmp_path / 'along.json'}"]
+    assert mine([*argv, "--out", str(tmp_path / "i")]) == 0
+    index = FailureIndex.open(tmp_path / "i", [short_sample])
+    missed = index.query("SELECT * FROM objects WHERE in_range AND NOT found_iou")
+    assert len(missed) >= 20
+    assert {(r["frame"], r["row"]) for r in missed} <= set(planted)
+    rows = {(r["frame"], r["row"]): r for r in index.query("SELECT * FROM objects WHERE in_range")}
+    for key in set(planted) & set(rows) - {(r["frame"], r["row"]) for r in missed}:  # still over its object
+        assert rows[key]["class"] == "vehicle" and rows[key]["prediction"] == key[1]
+    for r in missed:
+        shift = planted[r["frame"], r["row"]]
+        assert r["nearest_prediction"] == r["row"]  # its own box (the results file keeps the truth's order)
+        assert r["nearest_distance"] == pytest.approx(abs(shift), abs=0.05)
+        assert r["error_along_m"] == pytest.approx(shift, abs=0.05) and r["error_across_m"] < 0.05
+    kinds = index.query("SELECT fp_kind, count(*) AS n FROM predictions WHERE in_range AND NOT tp GROUP BY fp_kind")
+    assert {r["fp_kind"]: r["n"] for r in kinds} == {"localisation": len(missed)}
+    figures = index.manifest["breakdown"]["along"]["all"]
+    for c in ("vehicle", "human"):
+        assert figures["ap"][c] + figures["localisation"][c] == pytest.approx(1.0)
+        assert all(figures[k][c] == pytest.approx(0.0) for k in ("duplicate", "class", "background", "miss"))

@@ -133,6 +133,7 @@ def frame_failures(frame, truth: FrameTruth, pred: Predictions, queries=None, or
         "prediction": matched,  # -1: missed at IoU 0.1
         "prediction_score": np.where(matched >= 0, scores[np.maximum(matched, 0)] if len(scores) else np.nan, np.nan),
         "query": _query_of(matched, queries),
+        "nearest_prediction": np.where(has_near, nearest, -1),  # the nearest box of its class (-1: none)
         "nearest_query": _query_of(np.where(has_near, nearest, -1), queries),
         "nearest_distance": np.where(has_near, d_same.min(0) if len(boxes) else np.nan, np.nan),
         "error_along_m": along,
