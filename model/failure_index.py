@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import resource
 import shutil
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -250,7 +251,8 @@ def _worker_log(specs: dict[str, DetectorSpec], log_paths: list[str], k: int, na
         logs = [read_log(p) for p in log_paths]
         _WORKER[key] = (logs, open_detectors(specs, logs))
     logs, detectors = _WORKER[key]
-    return _index_log(logs[k], {n: detectors[n] for n in names}, unit)
+    skipped = _index_log(logs[k], {n: detectors[n] for n in names}, unit)
+    return skipped, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # and this worker's peak RSS, MB
 
 
 def read_manifest(path: str | Path) -> dict:
@@ -289,7 +291,8 @@ def build_index(
     at a time each. ``reuse``: an earlier index whose files of a (variant, log) with the same
     content key are taken as they are. ``ordinals``: the logs' places in a larger build of which
     this is a shard (:func:`merge_indexes`). Returns the manifest, with ``reused`` and
-    ``computed`` counts of (variant, log) units and ``skipped`` frames."""
+    ``computed`` counts of (variant, log) units and ``worker_peak_rss_mb`` (the largest worker's
+    peak RSS, MB; None without workers)."""
     out = Path(out)
     specs = {n: d for n, d in detectors.items() if isinstance(d, DetectorSpec)}
     if workers > 1 and len(specs) < len(detectors):
@@ -323,6 +326,7 @@ def build_index(
             if todo:
                 jobs.append((k, todo, _Unit(root, log_file, folders)))
         skipped = _run_jobs(logs, detectors, specs, jobs, workers, progress)
+        worker_peak = skipped.pop("peak_rss_mb")
         for entry in units:
             found = skipped.get((entry["variant"], entry["log"]))
             if found is not None:
@@ -343,7 +347,7 @@ def build_index(
     except BaseException:
         shutil.rmtree(root, ignore_errors=True)
         raise
-    return manifest | {"reused": reused, "computed": len(units) - reused}
+    return manifest | {"reused": reused, "computed": len(units) - reused, "worker_peak_rss_mb": worker_peak}
 
 
 def _reusable(reuse) -> dict:
@@ -360,8 +364,8 @@ def _reusable(reuse) -> dict:
 
 def _run_jobs(logs, detectors, specs, jobs, workers: int, progress) -> dict:
     """Index each job's log (in this process, or in ``workers`` processes); (variant, log name) ->
-    its skipped frames."""
-    skipped = {}
+    its skipped frames, and ``peak_rss_mb`` the largest worker's peak RSS (None: no workers)."""
+    skipped = {"peak_rss_mb": None}
 
     def record(k, names, found):
         for name in names:
@@ -383,7 +387,9 @@ def _run_jobs(logs, detectors, specs, jobs, workers: int, progress) -> dict:
         futures = {pool.submit(_worker_log, specs, paths, k, names, unit): (k, names) for k, names, unit in jobs}
         for future in as_completed(futures):
             k, names = futures[future]
-            record(k, names, future.result())
+            found, peak = future.result()
+            record(k, names, found)
+            skipped["peak_rss_mb"] = max(skipped["peak_rss_mb"] or 0.0, peak)
             for _ in range(len(logs[k]) * len(names) if progress else 0):
                 progress()
     return skipped
