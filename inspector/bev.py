@@ -17,7 +17,7 @@ import numpy as np
 
 from inspector.colours import BEV_BACKGROUND, BEV_EGO_COLOR, RANGE_RING_COLOR, RING_COLOR
 from inspector.decoder_scene import score_colormap
-from inspector.scene import EGO_BOX, class_colors
+from inspector.scene import EGO_BOX, Highlight, class_colors
 from model.detector.metrics3d import MAX_RANGE
 from model.geometry import bev_polygons
 
@@ -26,6 +26,8 @@ BEV_RANGE = 55.0
 BEV_SIZE = 600
 SUBPIXEL = 4  # cv2 fixed-point bits for sub-pixel drawing
 RAY_OPACITY = 0.4
+#: The ring around a highlighted box (pixels): a person is a few pixels wide in the BEV.
+HIGHLIGHT_RING = 12
 
 
 def bev_pixels(xy: np.ndarray, size: int = BEV_SIZE, half_range: float = BEV_RANGE) -> np.ndarray:
@@ -126,3 +128,19 @@ def draw_bev(layers: BevLayers, size: int = BEV_SIZE, query_radius: int = 3) -> 
     for (x, y), color in zip(centres, _colours(score_colormap(layers.query_scores[order]))):
         cv2.circle(img, (x, y), query_radius, color, 1, cv2.LINE_AA)
     return img
+
+
+def draw_highlight(image: np.ndarray, highlight: Highlight, size: int = BEV_SIZE) -> np.ndarray:
+    """A copy of a BEV ``image`` (or of several side by side, each ``size`` wide) with the
+    ``highlight`` boxes outlined thick in its colours, each inside a ring, over everything else."""
+    image = image.copy()
+    boxes, colours = highlight.array(), _colours(highlight.colors())
+    polygons = _fixed(bev_pixels(bev_polygons(boxes), size))  # [K, 4, 2]
+    centres = _fixed(bev_pixels(boxes[:, :2], size))  # [K, 2]
+    for left in range(0, image.shape[1] - size + 1, size):
+        shift = np.array([left << SUBPIXEL, 0], np.int32)
+        for poly, centre, color in zip(polygons, centres, colours):
+            cv2.polylines(image, [poly + shift], True, color, 2, cv2.LINE_AA, SUBPIXEL)
+            ring = HIGHLIGHT_RING << SUBPIXEL
+            cv2.circle(image, tuple((centre + shift).tolist()), ring, color, 1, cv2.LINE_AA, SUBPIXEL)
+    return image

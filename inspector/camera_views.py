@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 
 from inspector.colours import LABEL_COLOR, SAMPLE_COLOR
-from inspector.scene import class_colors
+from inspector.scene import Highlight, class_colors
 from model.data.log import Camera
 from model.geometry import BOX_EDGES, box_corners, invert_transform, project, transform_points
 
@@ -159,6 +159,21 @@ def draw_overlays(tile: np.ndarray, layers: CameraLayers, scale: float) -> np.nd
     for x, y in _to_tile(layers.samples, scale):
         cv2.circle(tile, (int(x), int(y)), 5 << SUBPIXEL, SAMPLE_COLOR, 1, cv2.LINE_AA, SUBPIXEL)
     return tile
+
+
+def highlight_tiles(
+    cameras: tuple[Camera, ...], images: list[np.ndarray], tiles: list[np.ndarray], highlight: Highlight
+) -> list[np.ndarray]:
+    """Copies of the view ``tiles`` of ``cameras`` (rig order; ``images`` the camera images they
+    were scaled from) with the ``highlight`` boxes drawn thick in its colours on each camera that
+    sees them (the parts behind a camera are clipped, those outside its image fall off the tile)."""
+    out = []
+    for camera, image, tile in zip(cameras, images, tiles):
+        edges, owner = project_box_edges(highlight.array(), camera)
+        tile = tile.copy()
+        _draw_segments(tile, _to_tile(edges, tile.shape[1] / image.shape[1]), highlight.colors()[owner], 3)
+        out.append(tile)
+    return out
 
 
 def draw_camera(image: np.ndarray, label: str, layers: CameraLayers, tile_width: int = 320) -> np.ndarray:

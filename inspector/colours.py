@@ -35,6 +35,10 @@ FADED = np.array([90, 90, 90], dtype=np.float64)
 COMPARE_COLOR = np.array([40, 230, 120], np.uint8)
 #: The selected query's reference point.
 SELECTED_COLOR = np.array([[255, 255, 255]], np.uint8)
+#: The failure a Failures-tab pick marks (3D, camera views, BEV): magenta, a hue no class, score or
+#: compare colour uses; the object a false positive is near in a paler magenta.
+HIGHLIGHT_COLOR = np.array([255, 0, 255], np.uint8)
+HIGHLIGHT_NEAR_COLOR = np.array([255, 150, 255], np.uint8)
 #: Camera frustums in the 3D scene; the selected query's sampling location in the camera views.
 FRUSTUM_COLOR = (60, 60, 60)
 SAMPLE_COLOR = (255, 255, 255)

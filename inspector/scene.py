@@ -6,10 +6,12 @@ view follows the vehicle. Colours are RGB uint8.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import cv2
 import numpy as np
 
-from inspector.colours import CLASS_COLORS, EGO_COLOR, UNKNOWN_COLOR
+from inspector.colours import CLASS_COLORS, EGO_COLOR, HIGHLIGHT_COLOR, HIGHLIGHT_NEAR_COLOR, UNKNOWN_COLOR
 from model.classes import CLASS_NAMES
 from model.data.log import Camera
 from model.geometry import BOX_EDGES, box_corners, quaternion_wxyz
@@ -70,6 +72,32 @@ def ground_truth_segments(boxes: np.ndarray, classes: np.ndarray) -> tuple[np.nd
 def ego_segments() -> tuple[np.ndarray, np.ndarray]:
     """The nominal ego vehicle (:data:`EGO_BOX`) with its heading: ``[13, 2, 3]`` and colours."""
     return object_segments(EGO_BOX[None], EGO_COLOR[None])
+
+
+@dataclass(frozen=True)
+class Highlight:
+    """What a Failures-tab pick marks in every view: ``boxes``, each (x, y, z, l, w, h, yaw) in the
+    ego frame (metres, radians), the failing one first (a missed object, or a false positive), then
+    the object a false positive is near; ``names`` says each in words. Frozen and made of tuples, so
+    that it can be part of what a drawing is keyed by (:class:`inspector.scene_slots.SlotKey`)."""
+
+    boxes: tuple[tuple[float, ...], ...]
+    names: tuple[str, ...]
+
+    def array(self) -> np.ndarray:
+        """The boxes ``[K, 7]``."""
+        return np.array(self.boxes, np.float64).reshape(-1, 7)
+
+    def colors(self) -> np.ndarray:
+        """Their colours ``[K, 3]`` uint8: :data:`HIGHLIGHT_COLOR` the first, the paler one the others."""
+        return np.array([HIGHLIGHT_COLOR] + [HIGHLIGHT_NEAR_COLOR] * (len(self.boxes) - 1), np.uint8).reshape(-1, 3)
+
+
+def highlight_of(boxes: list[np.ndarray], names: list[str]) -> Highlight | None:
+    """A :class:`Highlight` of boxes ``[7]`` and their names (None for none)."""
+    if not boxes:
+        return None
+    return Highlight(tuple(tuple(float(v) for v in np.asarray(b).reshape(7)) for b in boxes), tuple(names))
 
 
 def lidar_colors(points: np.ndarray) -> np.ndarray:

@@ -14,7 +14,15 @@ import viser
 from inspector import decoder_scene as ds
 from inspector.colours import COMPARE_COLOR, FRUSTUM_COLOR, SELECTED_COLOR
 from inspector.frame_view import SCORE_BANDS, DrawOptions, ResultDrawables, band_edge, band_offset, shown_predictions
-from inspector.scene import camera_frustum_pose, ego_segments, frustum_image, ground_truth_segments, lidar_colors
+from inspector.scene import (
+    Highlight,
+    camera_frustum_pose,
+    ego_segments,
+    frustum_image,
+    ground_truth_segments,
+    lidar_colors,
+    object_segments,
+)
 from model.data.log import Frame, Rig
 from model.naming import safe_name
 
@@ -108,6 +116,7 @@ class SceneNodes:
             "refs": self._points("/ego/reference_points", _SIZES["refs"]),
             "selected": self._points("/ego/selected_query", _SIZES["selected"]),
             "lidar": self._points("/ego/lidar", 0.06),
+            "highlight": self._segments("/ego/highlight", 5.0),
         }
 
     def _segments(self, name: str, thickness: float) -> viser.LineSegmentsHandle:
@@ -227,6 +236,13 @@ class SceneNodes:
             self.set("lidar", points[:, :3], lidar_colors(points), True)
         else:
             self.nodes["lidar"].visible = False
+
+    def show_highlight(self, highlight: Highlight | None) -> None:
+        """The boxes of a Failures-tab pick, thick, in the highlight colours; hidden for None."""
+        if highlight is None:
+            self.nodes["highlight"].visible = False
+        else:
+            self.set("highlight", *object_segments(highlight.array(), highlight.colors()), True)
 
     def show_result(
         self,
