@@ -146,6 +146,7 @@ def build_report(folder: Path, logs: list, cache: FeatureCache, out: Path) -> st
     lines += _data_scale(out.parent)
     histories = {p: h for p in OVERFIT if (h := overfit_history(folder, p)) is not None}
     lines += _paper_checks(figures, histories)
+    lines += _error_breakdown(figures, out.parent)
     lines += [
         "## Smearing and reference-point coverage",
         "",
@@ -197,6 +198,66 @@ def build_report(folder: Path, logs: list, cache: FeatureCache, out: Path) -> st
     text = "\n".join(lines) + "\n"
     atomic_write_text(out, text)
     return text
+
+
+#: The error kinds of the breakdown, in its tables' order (model/detector/error_breakdown.py).
+DAP_KINDS = ("miss", "localisation", "background", "duplicate", "class")
+#: Band midpoints (m), the x of the breakdown's plots.
+BAND_MIDDLES = {"0-20": 10.0, "20-30": 25.0, "30-40": 35.0, "40-50": 45.0}
+
+
+def _error_breakdown(figures: dict, folder: Path) -> list[str]:
+    """Each kind of error's dAP (TIDE) per variant and class, then by distance band for vanilla
+    against all priors, with a plot per class (results-dap-<class>.png)."""
+    have = [p for p, f in figures.items() if f.get("error_breakdown")]
+    if not have:
+        return []
+    cell = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
+    lines = [
+        "## Error breakdown: what each kind of error costs",
+        "",
+        "TIDE's dAP at BEV IoU 0.1: the AP gained when an oracle fixes every error of one kind and",
+        "nothing else (`docs/failures.md`): a miss (no box of its class near the object), a",
+        "localisation error (a box of its class within 4 m, under the IoU), a background false",
+        "positive (nothing near it), a duplicate, a class confusion. The kinds interact, so their",
+        "dAPs do not add up to 1 - AP; fixing all of them does give AP 1. The same figures come from",
+        "`priorlens mine` and the Metrics tab.",
+        "",
+        "| variant | class | AP | " + " | ".join(f"d {k}" for k in DAP_KINDS) + " |",
+        "|---|---|---:|" + "---:|" * len(DAP_KINDS),
+    ]
+    for priors in have:
+        b = figures[priors]["error_breakdown"]["all"]
+        for c in ("vehicle", "human"):
+            cells = " | ".join(cell(b[k][c]) for k in DAP_KINDS)
+            lines.append(f"| {priors} | {c} | {cell(b['ap'][c])} | {cells} |")
+    pair = [p for p in (VANILLA, ALL_PRIORS) if p in have]
+    lines += [
+        "",
+        "By distance band (an object's band; a false positive's own), " + " against ".join(pair) + ":",
+        "",
+        "| variant | class | band | AP | " + " | ".join(f"d {k}" for k in DAP_KINDS) + " |",
+        "|---|---|---|---:|" + "---:|" * len(DAP_KINDS),
+    ]
+    for priors in pair:
+        for c in ("vehicle", "human"):
+            for band in BAND_MIDDLES:
+                b = figures[priors]["error_breakdown"][band]
+                cells = " | ".join(cell(b[k][c]) for k in DAP_KINDS)
+                lines.append(f"| {priors} | {c} | {band} | {cell(b['ap'][c])} | {cells} |")
+    lines.append("")
+    x = np.array(list(BAND_MIDDLES.values()))
+    for c in ("vehicle", "human"):
+        series = {}
+        for priors in pair:
+            for kind in ("miss", "localisation", "background"):
+                values = [figures[priors]["error_breakdown"][band][kind][c] for band in BAND_MIDDLES]
+                series[f"{label(priors)}: {kind}"] = (x, np.array([np.nan if v is None else v for v in values]))
+        name = f"results-dap-{c}.png"
+        title = f"dAP by distance (m), {c}"
+        atomic_write_bytes(folder / name, png_bytes(line_plot(series, title, log_y=False, size=(640, 360))))
+        lines += [f"![dAP by distance band, {c}]({name})", ""]
+    return lines
 
 
 #: The paper's Table 3 (its 20x larger training set), AP at BEV IoU 0.1 in points: vehicle, human.

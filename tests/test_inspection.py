@@ -321,10 +321,12 @@ def test_frames_computed_in_forked_workers_are_the_threads_results_bit_for_bit(t
     assert "forked workers: the same results" in done.stdout
 
 
-def test_the_per_log_table_and_eval_score_the_same_predictions_alike(inspection, tiny_log):
-    """One evaluation of frames (model/detector/scoring.py): the inspector's *Evaluate this log*
-    and ``priorlens eval``'s figures of one decoder on one log are the same numbers."""
+def test_the_per_log_table_and_eval_score_the_same_predictions_alike(inspection, tiny_log, tmp_path):
+    """One evaluation of frames (model/detector/scoring.py): the inspector's *Evaluate this log*,
+    ``priorlens eval``'s figures and the failure index of one decoder on one log are the same
+    numbers, APs and error breakdown alike."""
     from model.detector.evaluation import evaluate_detector
+    from model.failure_index import build_index, decoder_detector
 
     log = read_log(tiny_log)
     ours = inspection.evaluate(log, ["feat,loc"])["feat,loc"]
@@ -332,3 +334,11 @@ def test_the_per_log_table_and_eval_score_the_same_predictions_alike(inspection,
     theirs = evaluate_detector(model, [log], lambda frame: inspection.priors(frame))
     for key in ("ap_bev_iou_0.1", "ap_centre_4m", "ap_nuscenes"):
         assert [theirs[key][c] for c in ("vehicle", "human")] == pytest.approx(ours[key]["ap"].tolist(), abs=1e-9)
+    indexed = build_index([log], {"feat,loc": decoder_detector(inspection, "feat,loc")}, tmp_path / "i")
+    figures = indexed["breakdown"]["feat,loc"]
+    for split, by_kind in ours["error_breakdown"].items():
+        for kind, values in by_kind.items():
+            for c, name in enumerate(("vehicle", "human")):
+                want = None if not np.isfinite(values[c]) else pytest.approx(float(values[c]), abs=1e-6)
+                assert theirs["error_breakdown"][split][kind][name] == want, (split, kind, name)
+                assert figures[split][kind][name] == want, (split, kind, name)

@@ -70,7 +70,14 @@ def test_report_writes_the_tables_the_checks_and_the_figures(tiny_log, tmp_path)
     assert "All priors minus the single-camera baseline at IoU 0.1:" in table_3
     assert "+feat +loc (depth-guided) +query: with" in depth and "of the 5 m sampling's vehicle AP" in depth
     assert "depth" not in text.split("## Table 1")[1].split("## Table 3")[0]  # a table of its own
-    for png in ("results-pr-vehicle.png", "results-pr-human.png", "results-learning-curves.png"):
+    dap = text.split("## Error breakdown")[1].split("\n## ")[0]
+    assert "| feat,loc,query | human |" in dap and "| none | vehicle | 40-50 |" in dap
+    for png in (
+        "results-pr-vehicle.png",
+        "results-pr-human.png",
+        "results-learning-curves.png",
+        "results-dap-human.png",
+    ):
         assert (tmp_path / "docs" / png).read_bytes()[:4] == b"\x89PNG"
 
 

@@ -187,6 +187,11 @@ def coverage_distances(reference: np.ndarray, gt_boxes: np.ndarray) -> np.ndarra
     return d.min(axis=1)
 
 
+def _finite(value) -> float | None:
+    """A figure for JSON: NaN (a class without ground truth in that band) as None."""
+    return float(value) if np.isfinite(value) else None
+
+
 def evaluate_detector(model: Detector, logs: list[Log], priors_of, progress: bool = False, on_trace=None) -> dict:
     """Figures of a decoder on every frame of ``logs``; ``priors_of(frame)`` gives its priors.
     ``on_trace(frame, trace)``, when given, receives each frame's full :class:`DecoderTrace`
@@ -232,6 +237,11 @@ def evaluate_detector(model: Detector, logs: list[Log], priors_of, progress: boo
         "ap_bev_iou_0.1": {n: float(ap_iou["ap"][c]) for c, n in enumerate(CLASS_NAMES)},
         "ap_centre_4m": {n: float(ap_dist["ap"][c]) for c, n in enumerate(CLASS_NAMES)},
         "ap_nuscenes": {n: float(v) for n, v in zip(CLASS_NAMES, aps["ap_nuscenes"]["ap"])},
+        # each kind of error's dAP at BEV IoU 0.1, by distance band (model/detector/error_breakdown.py)
+        "error_breakdown": {
+            split: {k: {n: _finite(v[c]) for c, n in enumerate(CLASS_NAMES)} for k, v in by_kind.items()}
+            for split, by_kind in scoring.breakdown().items()
+        },
         "pr_bev_iou_0.1": {
             n: {"recall": ap_iou["recall"][c].tolist(), "precision": ap_iou["precision"][c].tolist()}
             for c, n in enumerate(CLASS_NAMES)

@@ -562,7 +562,8 @@ class Inspection:
     def evaluate(self, log: Log, variants: list[str], what: WhatIf = WhatIf(), progress=None) -> dict[str, dict]:
         """AP at BEV IoU 0.1 and at 4 m of each variant over every frame of ``log`` under ``what``
         (:func:`ap_bev_iou`, :func:`ap_centre_distance`: ``ap`` [C], PR curves), and nuScenes' AP
-        (``ap_nuscenes``, :func:`nuscenes_aps`). ``progress(done,
+        (``ap_nuscenes``, :func:`nuscenes_aps`), and ``error_breakdown``
+        (:meth:`Scoring.breakdown`: each kind of error's dAP, by distance band). ``progress(done,
         total)`` is called after each frame."""
         scorings = {v: Scoring() for v in variants}
         for i, frame in enumerate(log.frames):
@@ -572,7 +573,7 @@ class Inspection:
                 scorings[v].add(frame, (p["boxes"], p["scores"], p["classes"]), truth)
             if progress:
                 progress(i + 1, len(log))
-        return {v: scoring.aps() for v, scoring in scorings.items()}
+        return {v: scoring.aps() | {"error_breakdown": scoring.breakdown()} for v, scoring in scorings.items()}
 
     def _match(self, frame: Frame, last: dict) -> tuple[np.ndarray, np.ndarray]:
         """Per query: the frame box the training matcher pairs it with (-1: none) and the cost."""

@@ -59,6 +59,7 @@ class Scoring:
 
     predictions: list[Predictions] = field(default_factory=list)
     truths: list[FrameTruth] = field(default_factory=list)
+    frames: list = field(default_factory=list)
 
     def add(self, frame, predictions: Predictions, truth: FrameTruth | None = None) -> FrameTruth:
         """Add one frame's predictions; ``truth`` when the caller already has the frame's (one
@@ -66,7 +67,15 @@ class Scoring:
         truth = truth or frame_truth(frame)
         self.predictions.append(tuple(predictions))
         self.truths.append(truth)
+        self.frames.append(frame)
         return truth
+
+    def breakdown(self) -> dict[str, dict[str, np.ndarray]]:
+        """What each kind of error costs, by distance band: :func:`model.detector.error_breakdown.delta_aps`
+        of these frames, ``{split: {"ap" or kind: [C]}}`` (the failure index's figures)."""
+        from model.detector.error_breakdown import delta_aps
+
+        return delta_aps(list(zip(self.frames, self.truths, self.predictions)), split=None)
 
     def aps(self) -> dict[str, dict]:
         """``ap_bev_iou_0.1`` and ``ap_centre_4m`` (:func:`ap_3d`'s dicts: ``ap`` [C], PR curves)
