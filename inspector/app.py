@@ -19,23 +19,24 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 import viser
 
 from inspector import decoder_scene as ds
+from inspector.bev import draw_highlight
+from inspector.camera_views import highlight_tiles
 from inspector.frame_view import SCORE_STEP, DrawOptions, block_drawables, camera_tiles, result_drawables, view_images
 from inspector.markup import literal
 from inspector.memory import MemoryReturner
 from inspector.panels import compare_summary, variant_label
 from inspector.prefetch import Prefetcher
-from inspector.scene import frame_summary, frustum_image
+from inspector.scene import Highlight, frame_summary, frustum_image
 from inspector.scene_nodes import SceneNodes, Visible
 from inspector.scene_slots import SlotImages, SlotKey, SlotTable, slot_key
 from inspector.tabs.camera_panel import CameraPanel
 from inspector.tabs.export_tab import ExportTab
-from inspector.tabs.failures import FailuresTab
+from inspector.tabs.failures import FailuresTab, IndexBuild, default_index_folder, failure_highlight
 from inspector.tabs.metrics import MetricsTab
 from inspector.tabs.query import QueryTab
 from inspector.tabs.view_tab import Layers, ModelPanel, Playback
@@ -45,10 +46,8 @@ from model.detector.inspection import CACHE_BYTES, FrameResult, Inspection, What
 from model.detector.variants import ALL_PRIORS, one_toggle_away
 from model.detector.zoo import SHIPPED, available
 from model.errors import UserError
+from model.failure_index import FailureIndex, decoder_detector
 from model.priors.training import check_one_image_size
-
-if TYPE_CHECKING:
-    from model.failure_index import FailureIndex
 
 PICK_DISTANCE = 2.0  # metres: a click selects the nearest reference point within this of the click ray
 #: Decoder results a tab keeps drawn in its scene: the shown one and, staged hidden while the user
@@ -87,6 +86,7 @@ class ViewState:
     compare: str = ""  # second variant, "" for none
     compare_mode: str = "overlay"
     query: int = -1  # selected query, -1 for none
+    highlight: Highlight | None = None  # a Failures-tab pick's boxes, until the next pick or a frame change
 
 
 @dataclass
@@ -99,7 +99,8 @@ class Shared:
     inspection: Inspection | None
     lock: threading.RLock = field(default_factory=threading.RLock)
     prefetch: Prefetcher | None = None  # prepares the frames a playing tab shows next
-    index: FailureIndex | None = None  # the failure index of --index
+    index: FailureIndex | None = None  # the failure index of --index, or the one the Failures tab built
+    index_build: IndexBuild | None = None  # without --index: the Failures tab's build of one
 
 
 def open_logs_tolerantly(paths: list[str]) -> tuple[list[Log], list[str], list[str]]:
@@ -158,7 +159,7 @@ class ClientView:
         with tabs.add_tab("Metrics", viser.Icon.CHART_BAR):
             self.metrics_tab = MetricsTab(gui, self)
         with tabs.add_tab("Failures", viser.Icon.BUG):
-            self.failures_tab = FailuresTab(gui, self, shared.index)
+            self.failures_tab = FailuresTab(gui, self)
         with tabs.add_tab("Export", viser.Icon.DOWNLOAD):
             self.export_tab = ExportTab(gui, self)
         if shared.errors:
@@ -231,7 +232,7 @@ class ClientView:
         def change() -> None:
             with self.shared.lock:
                 self.state.log, self.state.frame, self.state.query = index, 0, -1
-                self.state.what = WhatIf()
+                self.state.what, self.state.highlight = WhatIf(), None
                 self.scene.set_rig(self.log.rig)  # the rig may differ
                 self.playback.new_log()
                 self.draw_frame()
@@ -242,6 +243,7 @@ class ClientView:
         if position != self.state.frame:
             self.state.frame = min(position, len(self.log) - 1)
             self.state.what = dataclasses.replace(self.state.what, added=(), deleted=())  # edits are per frame
+            self.state.highlight = None  # a pick's highlight lasts until the user moves on
             self.timed("frame", self.draw_frame)
 
     def set_variant(self, variant: str) -> None:
@@ -277,10 +279,12 @@ class ClientView:
         self.state.query = query
         self.timed("select", self.draw_model)
 
-    def jump(self, log_name: str, frame_index: int, variant: str, query: int) -> None:
+    def jump(self, log_name: str, frame_index: int, variant: str, query: int, failure: dict | None = None) -> None:
         """Show one place at once (the Failures tab's pick): the log named ``log_name`` (one this
         inspector opened), its frame of index ``frame_index``, ``variant`` where it is served, the
-        query ``query`` selected; the state changes once, the widgets follow, one redraw."""
+        query ``query`` selected, and the failure index's row ``failure`` highlighted
+        (:func:`failure_highlight`) until the next pick or a change of frame; the state changes
+        once, the widgets follow, one redraw."""
         if log_name not in self.shared.names:
             return
         index = self.shared.names.index(log_name)
@@ -303,6 +307,10 @@ class ClientView:
                     self.state.variant = variant
                     self.model_panel.show_variant(variant)  # set_variant sees its variant
                 self.query_tab.number.value = query  # select sees its query
+                shown = self.result() if failure is not None and self.state.variant == variant else None
+                frame = self.log.frames[self.state.frame]
+                predictions = shown.predictions if shown is not None else None
+                self.state.highlight = failure_highlight(failure, frame, predictions) if failure else None
                 self.draw_frame()
 
         self.timed("jump", change)
@@ -336,7 +344,7 @@ class ClientView:
             self.shared.lock.release()
         if not jobs:
             return False
-        drawn = [(key, block, view_images(*args)) for key, block, args in jobs]
+        drawn = [(key, block, highlighted(view_images(*args), mark)) for key, block, args, mark in jobs]
         with self.shared.lock:
             for key, block, images in drawn:
                 if held is self.slots.keys[self.slots.shown]:  # still the shown drawing
@@ -371,7 +379,8 @@ class ClientView:
         jobs = []
         for key, k, at in missing:
             drawn = result_drawables(frame, result, at, compare if overlay else None)
-            jobs.append((key, k, (frame, images, bases, block_drawables(drawn, k, at), at, compare, overlay)))
+            args = (frame, images, bases, block_drawables(drawn, k, at), at, compare, overlay)
+            jobs.append((key, k, args, self.state.highlight))
         return held, jobs
 
     def _quiet_for(self, seconds: float) -> bool:
@@ -478,8 +487,9 @@ class ClientView:
         return result
 
     def _key(self, result: FrameResult, compare, overlay: bool, options: DrawOptions, visible: Visible) -> SlotKey:
-        """:func:`slot_key` of ``result`` in this tab's current place (log, frame, what-ifs)."""
-        return slot_key(result, compare, overlay, options, visible, (self.state.log, self.state.frame, self.state.what))
+        """:func:`slot_key` of ``result`` in this tab's current place (log, frame, what-ifs, highlight)."""
+        place = (self.state.log, self.state.frame, self.state.what, self.state.highlight)
+        return slot_key(result, compare, overlay, options, visible, place)
 
     def _near(self) -> set[str]:
         """The variants one prior's checkbox away from the tab's."""
@@ -507,13 +517,19 @@ class ClientView:
 
     def _frame_images(self, gt: bool = False) -> tuple[list[np.ndarray], list[np.ndarray]]:
         """The camera images of the current frame and their labelled, scaled view tiles, with
-        ``gt`` the ground truth drawn on them (each read or drawn once per frame)."""
+        ``gt`` the ground truth drawn on them and over it the highlight of a Failures-tab pick
+        (each read or drawn once per frame and highlight)."""
         cached = self._camera_images()
         name = "gt tiles" if gt else "tiles"
+        frame = self.log.frames[self.state.frame]
         if name not in cached:
-            frame = self.log.frames[self.state.frame]
             cached[name] = camera_tiles(frame, cached["images"], gt=gt, scaled=cached["frustum"])
-        return cached["images"], cached[name]
+        highlight = self.state.highlight
+        if highlight is None:
+            return cached["images"], cached[name]
+        if (name, highlight) not in cached:
+            cached[name, highlight] = highlight_tiles(frame.rig.cameras, cached["images"], cached[name], highlight)
+        return cached["images"], cached[name, highlight]
 
     def visible(self) -> Visible:
         show = self.layers.show
@@ -532,6 +548,7 @@ class ClientView:
             frame = self.log.frames[self.state.frame]
             with self.client.atomic():
                 self.scene.show_frame(frame, self._camera_images()["frustum"], self.visible())
+                self.scene.show_highlight(self.state.highlight)
                 self.playback.info.content = frame_summary(
                     self.state.frame, len(self.log) - 1, frame.index, frame.timestamp, frame.classes
                 )
@@ -598,8 +615,9 @@ class ClientView:
                 self.client.flush()
 
     def _view_images(self, frame, drawn, options: DrawOptions, compare: FrameResult | None, overlay: bool):
-        """:func:`view_images` of ``drawn`` on this tab's current frame."""
-        return view_images(frame, *self._frame_images(gt=options.gt), drawn, options, compare, overlay)
+        """:func:`view_images` of ``drawn`` on this tab's current frame, with its highlight."""
+        images = view_images(frame, *self._frame_images(gt=options.gt), drawn, options, compare, overlay)
+        return highlighted(images, self.state.highlight)
 
     def _refresh_panels(self, frame, result: FrameResult, compare: FrameResult | None, drawn) -> None:
         """The Metrics tab, the note under the views and the Query tab, for the shown result."""
@@ -616,6 +634,13 @@ class ClientView:
                 f"{' (cached)' if result.cached else ''}."
             )
         self.query_tab.refresh(frame, drawn, self.state.query)
+
+
+def highlighted(images: tuple[np.ndarray, np.ndarray], highlight: Highlight | None) -> tuple[np.ndarray, np.ndarray]:
+    """A redraw's view images (camera mosaic, BEV; the mosaic's tiles carry the highlight already,
+    :meth:`ClientView._frame_images`) with ``highlight`` drawn over the BEV."""
+    mosaic, bev = images
+    return (mosaic, bev) if highlight is None else (mosaic, draw_highlight(bev, highlight))
 
 
 def check_address(host: str, port: int) -> None:
@@ -719,8 +744,6 @@ def serve(
             check_one_image_size(log.rig, log.path)
     failure_index = None
     if index is not None:
-        from model.failure_index import FailureIndex
-
         failure_index = FailureIndex.open(index)
         indexed = [log for log in opened if log.name in failure_index.log_names()]
         if not indexed:
@@ -728,6 +751,9 @@ def serve(
         failure_index.check(indexed)  # a stale index is one line
     prefetch = Prefetcher(inspection) if inspection else None
     shared = Shared(opened, names, errors, inspection, prefetch=prefetch, index=failure_index)
+    if failure_index is None and inspection is not None:  # the Failures tab offers to build one
+        detectors = {v: decoder_detector(inspection, v) for v in inspection.variants}
+        shared.index_build = IndexBuild(opened, detectors, default_index_folder(opened, list(detectors)))
     if not is_loopback(host):
         print(
             f"priorlens: warning: serving on {host}: anyone who can reach this address can use the inspector",
@@ -736,6 +762,7 @@ def serve(
     server = viser.ViserServer(host=host, port=port, label="priorlens", verbose=False)
     views: dict[int, ClientView] = {}
     server.views = views  # type: ignore[attr-defined]
+    server.shared = shared  # type: ignore[attr-defined]
 
     @server.on_client_connect
     def _(client: viser.ClientHandle) -> None:

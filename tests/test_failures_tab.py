@@ -1,101 +1,232 @@
-"""The Failures tab in Chromium: an index of planted failures opens with ``--index``, the list
-names them in words, *next failure* jumps to each one's frame and variant and selects its query,
-and a stale index is refused before the server starts."""
+"""The Failures tab without a browser: a pick highlights the failing object in the 3D scene, the
+camera views and the BEV until the next pick or a change of frame; the camera filter; the list
+of what one variant fixed and broke against another; and the index built in the background when
+none is given. The tab runs in a :class:`ClientView` drawn into the server's own scene and GUI."""
 
 from __future__ import annotations
 
-import contextlib
 import copy
-import io
+import html
 import json
-import re
-import shutil
+from types import SimpleNamespace
 
+import numpy as np
 import pytest
-from playwright.sync_api import expect, sync_playwright
 
-from inspector.app import serve
-from inspector.cli import main
+from inspector.app import ClientView, serve
+from inspector.bev import BEV_SIZE, draw_highlight
+from inspector.camera_views import highlight_tiles
+from inspector.colours import HIGHLIGHT_COLOR, HIGHLIGHT_NEAR_COLOR
+from inspector.scene import highlight_of
+from inspector.tabs.failures import NONE, near_object
 from model.data.log import read_log
-from model.errors import UserError
-from tests.conftest import (
-    CHROMIUM,
-    CHROMIUM_ARGS,
-    TIMEOUT_MS,
-    free_port,
-    open_inspector_page,
-    wait_until,
-    write_small_zoo,
-)
+from model.data.nuscenes.results import read_results
+from model.detector.inspection import Inspection
+from model.detector.scoring import frame_truth
+from model.failure_index import build_index, decoder_detector, results_detector
+from tests.conftest import free_port, write_small_zoo
 from tests.test_nuscenes_results import _results
 
-pytestmark = [
-    pytest.mark.browser,
-    pytest.mark.skipif(not CHROMIUM.exists(), reason="Debian's /usr/bin/chromium is not installed"),
-]
+
+def _shifted(log, metres: float, path) -> str:
+    """A results file of the log's ground truth moved ``metres`` to the left (score 1)."""
+    doc = copy.deepcopy(_results(log))
+    for boxes in doc["results"].values():
+        for b in boxes:
+            b["translation"][1] += metres
+    path.write_text(json.dumps(doc))
+    return str(path)
 
 
 @pytest.fixture
-def indexed(tmp_path, tiny_log):
-    """The tiny log, a zoo with vanilla, a results file of its boxes moved 10 m, and their index."""
+def runs(tmp_path, tiny_log, monkeypatch):
+    """A zoo with vanilla, two results files (the truth moved 2 m: a localisation error and a miss
+    each object; the truth itself) and the user's cache under tmp_path."""
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    log = read_log(tiny_log)
     zoo = write_small_zoo(tmp_path / "zoo", ("none",))
-    moved = copy.deepcopy(_results(read_log(tiny_log)))
-    for boxes in moved["results"].values():
-        for b in boxes:
-            b["translation"][1] += 10.0
-    (tmp_path / "moved.json").write_text(json.dumps(moved))
-    argv = ["mine", "--logs", str(tiny_log), "--checkpoints", str(zoo), "--results", f"moved={tmp_path / 'moved.json'}"]
-    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
-        assert main([*argv, "--out", str(tmp_path / "index")]) == 0
-    return zoo, tmp_path / "moved.json", tmp_path / "index"
+    results = {"near": _shifted(log, 2.0, tmp_path / "near.json"), "exact": _shifted(log, 0.0, tmp_path / "exact.json")}
+    return zoo, results
 
 
-def test_next_failure_jumps_to_its_frame_and_selects_its_query(tiny_log, indexed):
-    zoo, moved, index = indexed
-    srv = serve([str(tiny_log)], zoo, host="127.0.0.1", port=free_port(), block=False,
-                results={"moved": str(moved)}, index=index)  # fmt: skip
+@pytest.fixture
+def index(tmp_path, tiny_log, runs):
+    """The failure index of the runs, as ``priorlens mine`` builds it."""
+    zoo, results = runs
+    logs = [read_log(tiny_log)]
+    detectors = {"none": decoder_detector(Inspection(zoo / "backbone", zoo), "none")}
+    detectors |= {name: results_detector(read_results(path, logs)) for name, path in results.items()}
+    build_index(logs, detectors, tmp_path / "index")
+    return tmp_path / "index"
+
+
+def _client(server) -> SimpleNamespace:
+    """The server's own scene and GUI in place of a browser tab's."""
+    return SimpleNamespace(
+        scene=server.scene, gui=server.gui, atomic=server.atomic, flush=server.flush,
+        camera=SimpleNamespace(), client_id=-1,
+    )  # fmt: skip
+
+
+@pytest.fixture
+def serving(tiny_log, runs, request):
+    """``serve`` on the tiny log and the runs (with ``index`` when the test asks for it) and a
+    tab's view of it."""
+    zoo, results = runs
+    index = request.getfixturevalue("index") if "index" in request.fixturenames else None
+    srv = serve([str(tiny_log)], zoo, host="127.0.0.1", port=free_port(), block=False, results=results, index=index)
     try:
-        with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
-            page, view = open_inspector_page(browser, srv)
-            page.get_by_text("Failures", exact=True).click()
-            tab = view.failures_tab
-            expect(page.get_by_text("next failure ▶")).to_be_visible(timeout=TIMEOUT_MS)
-            # The results file's misses: every car and person, each 10 m from its box.
-            wait_until(lambda: tab.variant.value == "moved" and len(tab.rows) == 6)
-            frames_seen = set()
-            for k in range(6):
-                page.get_by_text("next failure ▶").click()
-                row = wait_until(lambda k=k: tab._current() == k and tab.rows[k])
-                position = [f.index for f in view.log.frames].index(row["frame"])
-                wait_until(lambda position=position: view.state.frame == position and view.state.variant == "moved")
-                wait_until(lambda position=position: f"**Frame {position}** / 2" in view.playback.info.content)
-                said = re.compile(rf"tiny, frame {row['frame']}: .* missed: the nearest")
-                expect(page.get_by_text(said)).to_be_visible(timeout=TIMEOUT_MS)
-                expect(page.get_by_text(re.compile(r"^moved, layer 1: circles"))).to_be_visible(timeout=TIMEOUT_MS)
-                frames_seen.add(row["frame"])
-            assert frames_seen == {0, 1, 2}
-            # Vanilla's false positives come from learned queries: the jump selects the query.
-            tab.variant.value = "none"
-            tab.kind.value = "false positive: background"
-            wait_until(lambda: tab.rows and tab.rows[0]["variant"] == "none")
-            page.get_by_text("next failure ▶").click()
-            query = tab.rows[0]["query"]
-            wait_until(lambda: view.state.variant == "none" and view.state.query == query >= 0)
-            wait_until(lambda: view.query_tab.number.value == query)  # the Query tab shows it
-            note = re.compile(r"^tiny, frame \d+: background false positive: .* from a learned query")
-            expect(page.get_by_text(note)).to_be_visible(timeout=TIMEOUT_MS)
-            browser.close()
+        yield srv, ClientView(_client(srv), srv.shared)
     finally:
         srv.stop()
 
 
-def test_a_stale_index_is_refused_before_the_server_starts(tmp_path, tiny_log, indexed):
-    zoo, moved, index = indexed
-    changed = tmp_path / "changed" / "tiny"
-    shutil.copytree(tiny_log, changed)
-    manifest = json.loads((changed / "manifest.json").read_text())
-    manifest["frames"] = manifest["frames"][:2]
-    (changed / "manifest.json").write_text(json.dumps(manifest))
-    with pytest.raises(UserError, match="stale"):
-        serve([str(changed)], zoo, host="127.0.0.1", port=free_port(), block=False, index=index)
+def _said(markdown) -> str:
+    """A markdown element's text as the page shows it (input text comes as character references)."""
+    return html.unescape(markdown.content)
+
+
+def _pick(tab, k: int) -> dict:
+    tab.list.value = tab.list.options[k + 1]  # calls jump
+    return tab.rows[k]
+
+
+# --- the highlight, pure ----------------------------------------------------------------------------
+
+
+def test_a_false_positive_is_near_the_object_its_kind_names(tiny_log):
+    truth = frame_truth(read_log(tiny_log).frames[0])
+    car, person = truth.boxes  # the car ahead, the person behind
+    beside = car + np.array([0, 2.0, 0, 0, 0, 0, 0])
+    assert near_object(truth, beside, 0, "localisation") == 0
+    assert near_object(truth, car, 1, "class") == 0  # a person's box on the car
+    assert near_object(truth, car + np.array([0.3, 0, 0, 0, 0, 0, 0]), 0, "duplicate") == 0
+    assert near_object(truth, person + np.array([0, 2.0, 0, 0, 0, 0, 0]), 1, "localisation") == 1
+    assert near_object(truth, car + np.array([0, 10.0, 0, 0, 0, 0, 0]), 0, "localisation") == -1
+    assert near_object(truth, beside, 0, "background") == -1
+
+
+def test_the_highlight_is_drawn_on_the_cameras_that_see_it_and_in_the_bev(tiny_log):
+    log = read_log(tiny_log)
+    frame = log.frames[0]
+    car = frame_truth(frame).boxes[0]  # ahead: the front camera sees it, the back one does not
+    mark = highlight_of([car, car + np.array([0, 3.0, 0, 0, 0, 0, 0])], ["the car", "beside it"])
+    images = [frame.image(c.name) for c in log.rig.cameras]
+    tiles = [np.zeros((48, 64, 3), np.uint8) for _ in images]
+    front, back = highlight_tiles(log.rig.cameras, images, tiles, mark)
+    has = lambda img, colour: bool((img.reshape(-1, 3) == colour).all(1).any())  # noqa: E731
+    assert has(front, HIGHLIGHT_COLOR) and has(front, HIGHLIGHT_NEAR_COLOR)
+    assert not back.any()
+    blank = np.zeros((BEV_SIZE, 2 * BEV_SIZE, 3), np.uint8)  # side by side: both halves
+    marked = draw_highlight(blank, mark)
+    assert has(marked[:, :BEV_SIZE], HIGHLIGHT_COLOR) and has(marked[:, BEV_SIZE:], HIGHLIGHT_COLOR)
+    assert not blank.any()  # a copy
+
+
+# --- the highlight in a tab --------------------------------------------------------------------------
+
+
+def test_a_pick_highlights_its_object_in_every_view_until_the_frame_changes(serving, index):
+    srv, view = serving
+    tab = view.failures_tab
+    tab.variant.value = "near"
+    misses = list(tab.rows)
+    assert len(misses) == 6  # every car and person, each 2 m from its box, on three frames
+    row = _pick(tab, 0)
+    frame = view.log.frames[view.state.frame]
+    assert frame.index == row["frame"] and view.state.variant == "near"
+    truth = frame_truth(frame).boxes[row["row"]]
+    assert np.allclose(view.state.highlight.array(), truth[None])
+    node = view.scene.nodes["highlight"]
+    assert node.visible and np.allclose(node.points.reshape(-1, 3).mean(0), truth[:3], atol=0.3)
+    assert "Highlighted: the " in _said(tab.note)
+    has = lambda img: bool((img.reshape(-1, 3) == HIGHLIGHT_COLOR).all(1).any())  # noqa: E731
+    assert has(view.cameras.bev.image)
+    assert has(view.cameras.mosaic.image)  # on the camera that sees it (front: the car, back: the person)
+    # Another pick moves the highlight; a change of frame by hand ends it.
+    other = next(k for k, r in enumerate(misses) if r["class"] != row["class"])
+    _pick(tab, other)
+    assert not np.allclose(view.state.highlight.array(), truth[None])
+    view.playback.step(1)
+    assert view.state.highlight is None and not view.scene.nodes["highlight"].visible
+    assert not has(view.cameras.bev.image) and not has(view.cameras.mosaic.image)
+
+
+def test_a_localisation_error_highlights_its_box_and_the_object_it_is_near(serving, index):
+    srv, view = serving
+    tab = view.failures_tab
+    tab.variant.value = "near"
+    tab.kind.value = "false positive: localisation"
+    assert len(tab.rows) == 6
+    row = _pick(tab, 0)
+    box, near = view.state.highlight.array()
+    truth = frame_truth(view.log.frames[view.state.frame]).boxes
+    assert np.allclose(near, truth[np.argmin(np.abs(truth[:, 0] - box[0]))])
+    assert np.allclose(box[:2], near[:2] + [0, 2.0], atol=1e-3)  # the prediction, 2 m to the left
+    assert "it is near" in _said(tab.note) and row["fp_kind"] == "localisation"
+
+
+def test_the_camera_filter_keeps_the_failures_that_camera_sees(serving, index):
+    srv, view = serving
+    tab = view.failures_tab
+    tab.variant.value = "near"
+    assert {r["cameras"] for r in tab.rows} == {"CAM_FRONT", ""}
+    tab.camera.value = "CAM_FRONT"
+    assert len(tab.rows) == 3 and all(r["cameras"] == "CAM_FRONT" for r in tab.rows)
+    tab.camera.value = "CAM_BACK"  # the person behind has no 2D box in the tiny log
+    assert tab.rows == [] and _said(tab.note).startswith("0 failures")
+
+
+def test_against_a_second_variant_the_list_is_what_it_fixed_and_broke(serving, index):
+    srv, view = serving
+    tab = view.failures_tab
+    tab.variant.value = "exact"
+    tab.against.value = "near"
+    assert "**exact** fixed 6 objects and broke 0 against **near**" in _said(tab.note)
+    assert [r["change"] for r in tab.rows] == ["fixed"] * 6 and tab.kind.disabled
+    assert all(label.split(". ", 1)[1].startswith("fixed: ") for label in tab.list.options[1:])
+    row = _pick(tab, 0)  # to the variant that missed it, the object highlighted
+    assert view.state.variant == "near" and view.log.frames[view.state.frame].index == row["frame"]
+    assert np.allclose(
+        view.state.highlight.array()[0], frame_truth(view.log.frames[view.state.frame]).boxes[row["row"]]
+    )
+    assert "exact fixed it against near; under near:" in _said(tab.note)
+    tab.variant.value, tab.against.value = "near", "exact"
+    assert "**near** fixed 0 objects and broke 6 against **exact**" in _said(tab.note)
+    tab.cls.value = "human"
+    assert [r["class"] for r in tab.rows] == ["human"] * 3
+    tab.against.value = NONE  # back to the failures
+    assert not tab.kind.disabled and len(tab.rows) == 3
+
+
+# --- no index: built in the background -----------------------------------------------------------
+
+
+def test_without_an_index_the_tab_builds_one_in_the_background_and_opens_it(serving, tmp_path):
+    srv, view = serving
+    tab, build = view.failures_tab, srv.shared.index_build
+    assert tab.index is None and tab.build_button.visible and not tab.list.visible
+    assert build.out.is_relative_to(tmp_path / "cache" / "priorlens")
+    seen = []
+    build.watch(lambda b: seen.append(b.done))
+    assert build.start() and not build.start()  # one build at a time
+    assert build.finished.wait(120) and build.error is None, build.error
+    assert build.total == 3 * 3 and seen[-1] == build.total  # three frames, three variants
+    assert tab.index is build.index is srv.shared.index and tab.progress.value == 100.0
+    assert tab.list.visible and not tab.build_button.visible and "Built in" in _said(tab.status)
+    tab.variant.value = "near"
+    assert len(tab.rows) == 6
+    # A tab opened later has the index at once.
+    later = ClientView(_client(srv), srv.shared).failures_tab
+    assert later.index is build.index and not later.build_button.visible
+
+
+def test_a_build_that_fails_says_why_in_one_line(serving):
+    srv, view = serving
+    tab, build = view.failures_tab, srv.shared.index_build
+    build.out.mkdir(parents=True)
+    (build.out / "notes.txt").write_text("mine")  # not an index: never replaced
+    assert build.start() and build.finished.wait(60)
+    assert tab.index is None and (build.out / "notes.txt").exists()
+    assert _said(tab.status).startswith("Building the failure index failed: ") and "\n" not in _said(tab.status)
+    assert tab.build_button.visible and not tab.build_button.disabled  # it can be tried again

@@ -27,7 +27,11 @@ def add(sub: argparse._SubParsersAction) -> None:
         "--traces", nargs="+", default=[], metavar="NAME=FILE.safetensors",
         help="decoder trace files of any DETR3D-family detector, each one more variant (docs/trace-format.md)",
     )  # fmt: skip
-    p.add_argument("--index", default=None, help="a failure index (priorlens mine) for the Failures tab")
+    p.add_argument(
+        "--index", default=None,
+        help="a failure index (priorlens mine) for the Failures tab; without one, the tab builds one on request, "
+        "in the background, into ~/.cache/priorlens (XDG_CACHE_HOME)",
+    )  # fmt: skip
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1; others print a warning)")
     p.add_argument("--port", type=int, default=8080)
     p.add_argument(
