@@ -145,3 +145,23 @@ def ap_table(results: dict[str, dict], log_name: str) -> str:
         figures = " | ".join(f"{x:.3f}" for x in (a[0], a[1], b[0], b[1], n[0], n[1]))
         lines.append(f"| {literal(variant_label(v))} | {figures} |")
     return "\n".join(lines)
+
+
+def dap_table(results: dict[str, dict]) -> str:
+    """Markdown table of each kind of error's dAP at BEV IoU 0.1, all distances, per variant and
+    class (``Inspection.evaluate``'s ``error_breakdown``)."""
+    from model.detector.error_breakdown import SHOWN_KINDS
+
+    cell = lambda v: "-" if v != v else f"{v:.3f}"  # noqa: E731  (NaN: no object of the class)
+    lines = [
+        "What each kind of error costs: the AP at IoU 0.1 gained when an oracle fixes it (TIDE's dAP)",
+        "",
+        "| variant | class | AP | " + " | ".join(SHOWN_KINDS) + " |",
+        "|---|---|---:|" + "---:|" * len(SHOWN_KINDS),
+    ]
+    for v, r in results.items():
+        b = r["error_breakdown"]["all"]
+        for c, name in enumerate(CLASS_NAMES):
+            cells = " | ".join(cell(float(b[k][c])) for k in SHOWN_KINDS)
+            lines.append(f"| {literal(variant_label(v))} | {name} | {cell(float(b['ap'][c]))} | {cells} |")
+    return "\n".join(lines)

@@ -17,6 +17,7 @@ import torch
 from inspector.plots import line_plot, png_bytes
 from model.atomic import atomic_write_bytes, atomic_write_text
 from model.detector.decoder import camera_tensors
+from model.detector.error_breakdown import BAND_MIDDLES, SHOWN_KINDS
 from model.detector.evaluation import evaluate_detector
 from model.detector.interface import run_on_frame
 from model.detector.training import load_detector
@@ -200,12 +201,6 @@ def build_report(folder: Path, logs: list, cache: FeatureCache, out: Path) -> st
     return text
 
 
-#: The error kinds of the breakdown, in its tables' order (model/detector/error_breakdown.py).
-DAP_KINDS = ("miss", "localisation", "background", "duplicate", "class")
-#: Band midpoints (m), the x of the breakdown's plots.
-BAND_MIDDLES = {"0-20": 10.0, "20-30": 25.0, "30-40": 35.0, "40-50": 45.0}
-
-
 def _error_breakdown(figures: dict, folder: Path) -> list[str]:
     """Each kind of error's dAP (TIDE) per variant and class, then by distance band for vanilla
     against all priors, with a plot per class (results-dap-<class>.png)."""
@@ -223,27 +218,27 @@ def _error_breakdown(figures: dict, folder: Path) -> list[str]:
         "dAPs do not add up to 1 - AP; fixing all of them does give AP 1. The same figures come from",
         "`priorlens mine` and the Metrics tab.",
         "",
-        "| variant | class | AP | " + " | ".join(f"d {k}" for k in DAP_KINDS) + " |",
-        "|---|---|---:|" + "---:|" * len(DAP_KINDS),
+        "| variant | class | AP | " + " | ".join(f"d {k}" for k in SHOWN_KINDS) + " |",
+        "|---|---|---:|" + "---:|" * len(SHOWN_KINDS),
     ]
     for priors in have:
         b = figures[priors]["error_breakdown"]["all"]
         for c in ("vehicle", "human"):
-            cells = " | ".join(cell(b[k][c]) for k in DAP_KINDS)
+            cells = " | ".join(cell(b[k][c]) for k in SHOWN_KINDS)
             lines.append(f"| {priors} | {c} | {cell(b['ap'][c])} | {cells} |")
     pair = [p for p in (VANILLA, ALL_PRIORS) if p in have]
     lines += [
         "",
         "By distance band (an object's band; a false positive's own), " + " against ".join(pair) + ":",
         "",
-        "| variant | class | band | AP | " + " | ".join(f"d {k}" for k in DAP_KINDS) + " |",
-        "|---|---|---|---:|" + "---:|" * len(DAP_KINDS),
+        "| variant | class | band | AP | " + " | ".join(f"d {k}" for k in SHOWN_KINDS) + " |",
+        "|---|---|---|---:|" + "---:|" * len(SHOWN_KINDS),
     ]
     for priors in pair:
         for c in ("vehicle", "human"):
             for band in BAND_MIDDLES:
                 b = figures[priors]["error_breakdown"][band]
-                cells = " | ".join(cell(b[k][c]) for k in DAP_KINDS)
+                cells = " | ".join(cell(b[k][c]) for k in SHOWN_KINDS)
                 lines.append(f"| {priors} | {c} | {band} | {cell(b['ap'][c])} | {cells} |")
     lines.append("")
     x = np.array(list(BAND_MIDDLES.values()))

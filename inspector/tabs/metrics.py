@@ -9,8 +9,9 @@ from typing import TYPE_CHECKING
 import viser
 
 from inspector.charts import RECALL_GRID, Chart, learning_curve, on_shared_range, precision_envelope
-from inspector.panels import ap_table, frame_metrics_text
+from inspector.panels import ap_table, dap_table, frame_metrics_text
 from model.classes import CLASS_NAMES
+from model.detector.error_breakdown import BAND_MIDDLES, SHOWN_KINDS
 from model.detector.variants import label as variant_label
 
 if TYPE_CHECKING:
@@ -29,6 +30,17 @@ class MetricsTab:
         labels = [variant_label(v) for v in variants]
         self.pr_charts = [
             Chart(gui, f"PR at BEV IoU 0.1, {name}", "recall", "precision", labels, y_range=(0.0, 1.0))
+            for name in CLASS_NAMES
+        ]
+        # What each kind of error costs, by distance band, for the variant picked (after an evaluation).
+        self.results: dict[str, dict] = {}
+        self.dap_table = gui.add_markdown("")
+        self.dap_variant = gui.add_dropdown(
+            "Error breakdown of", options=labels or ["-"], initial_value=(labels or ["-"])[0], visible=False
+        )
+        self.dap_variant.on_update(lambda _: self.show_breakdown())
+        self.dap_charts = [
+            Chart(gui, f"dAP by distance band, {name}", "distance (m)", "dAP", list(SHOWN_KINDS), y_range=(0.0, 1.0))
             for name in CLASS_NAMES
         ]
         # Runs of different lengths share one axis: the fraction of each run's epochs (its cosine
@@ -67,6 +79,23 @@ class MetricsTab:
                     RECALL_GRID,
                     {variant_label(v): precision_envelope(p["recall"][c], p["precision"][c]) for v, p in pr.items()},
                 )
+            self.results = results
+            self.dap_table.content = dap_table(results)
+            self.dap_variant.visible = True
+            self.show_breakdown()
         finally:
             bar.remove()
             self.log_button.disabled = False
+
+    def show_breakdown(self) -> None:
+        """The dAP of each kind of error by distance band, per class, of the variant picked."""
+        by_label = {variant_label(v): r for v, r in self.results.items()}
+        result = by_label.get(self.dap_variant.value)
+        if result is None:
+            return
+        x = list(BAND_MIDDLES.values())
+        for c, chart in enumerate(self.dap_charts):
+            lines = {
+                kind: [float(result["error_breakdown"][band][kind][c]) for band in BAND_MIDDLES] for kind in SHOWN_KINDS
+            }
+            chart.show(x, lines)

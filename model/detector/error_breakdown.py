@@ -44,6 +44,10 @@ FIXES = ("none", *KINDS, "all")
 #: The splits of the breakdown: every distance, then each band.
 SPLITS = ("all", *BANDS)
 CLASSES = (0, 1)  # vehicle, human: the classes the APs score
+#: The kinds as tables and charts show them, the costliest first in most runs.
+SHOWN_KINDS = ("miss", "localisation", "background", "duplicate", "class")
+#: Each band's middle (m): where a chart of the bands puts it.
+BAND_MIDDLES = {"0-20": 10.0, "20-30": 25.0, "30-40": 35.0, "40-50": 45.0}
 
 
 def _fixed(truth: FrameTruth, pred: Predictions, objects: dict, rows: dict, kinds: set[str]) -> tuple:

@@ -1,0 +1,40 @@
+"""The Metrics tab's error breakdown: after *Evaluate this log*, a table of each kind of error's
+dAP per variant and class, and a chart per class of the dAP by distance band of the variant
+picked, the same figures as the evaluation's (Inspection.evaluate, one evaluation of frames)."""
+
+from __future__ import annotations
+
+import html
+
+import numpy as np
+
+from inspector.app import ClientView, serve
+from model.detector.error_breakdown import BAND_MIDDLES, SHOWN_KINDS
+from model.detector.variants import label
+from tests.conftest import free_port, write_small_zoo
+from tests.test_failures_tab import _client
+
+
+def test_evaluating_a_log_shows_the_breakdown_of_the_variant_picked(tmp_path, tiny_log):
+    zoo = write_small_zoo(tmp_path / "zoo", ("none", "feat,loc"))
+    srv = serve([str(tiny_log)], zoo, host="127.0.0.1", port=free_port(), block=False)
+    try:
+        view = ClientView(_client(srv), srv.shared)
+        tab = view.metrics_tab
+        assert not tab.dap_variant.visible and all(not c.handle.visible for c in tab.dap_charts)
+        tab.evaluate_log()
+        text = html.unescape(tab.dap_table.content)
+        assert text.count("| vehicle |") == 2 and all(k in text for k in SHOWN_KINDS)
+        assert tab.dap_variant.visible
+        for variant in ("none", "feat,loc"):
+            tab.dap_variant.value = label(variant)  # on_update redraws the charts
+            tab.show_breakdown()
+            figures = tab.results[variant]["error_breakdown"]
+            for c, chart in enumerate(tab.dap_charts):
+                x, *lines = chart.handle.data
+                assert list(x) == list(BAND_MIDDLES.values()) and chart.handle.visible
+                for kind, line in zip(SHOWN_KINDS, lines):
+                    want = [float(figures[band][kind][c]) for band in BAND_MIDDLES]
+                    np.testing.assert_allclose(line, want, equal_nan=True)
+    finally:
+        srv.stop()
