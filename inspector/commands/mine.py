@@ -11,7 +11,8 @@ from model.errors import UserError
 
 def add(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("mine", help="build the failure index: every object, prediction and frame, what went wrong")
-    p.add_argument("--logs", nargs="+", default=None, help="log folders, or folders that contain logs")
+    p.add_argument("positional_logs", nargs="*", metavar="LOGS", help="log folders, or folders that contain logs")
+    p.add_argument("--logs", nargs="+", default=None, help="the same, as a flag (either, or both)")
     p.add_argument("--checkpoints", default=None, help="folder of decoders (with its backbone) to index")
     p.add_argument("--variants", default="all", help="'all' (default) or a ';' list like 'none;feat,loc'")
     p.add_argument("--results", nargs="+", default=[], metavar="NAME=FILE.json", help="nuScenes results files")
@@ -99,6 +100,7 @@ def run(a: argparse.Namespace) -> int:
     is_index = (out / "index.json").is_file()
     if out.exists() and not is_index and not a.force:
         raise UserError(f"--out: {out} exists and is not a failure index; pass --force to replace it")
+    a.logs = [*(a.logs or []), *a.positional_logs]
     if a.merge is not None:
         if a.logs or a.checkpoints or a.results or a.traces:
             raise UserError("--merge: takes the indexes to merge and --out, nothing to index")
