@@ -42,6 +42,12 @@ def run_export(a: argparse.Namespace) -> int:
     from model.detector.zoo import available
 
     logs = open_logs(a.logs)
+    if a.failures is not None or a.format == "csv":
+        return _export_failures(a, logs)
+    given = (("--top", a.top), ("--variant", a.variant), ("--kind", a.kind), ("--results", a.results or None))
+    reel_flags = [flag for flag, value in given if value is not None]
+    if reel_flags:
+        raise UserError(f"{reel_flags[0]}: only with --failures INDEX (a reel of its worst failures)")
     if a.format == "nuscenes":
         return _export_nuscenes(logs, Path(a.out), a.force)
     found = list(available(a.checkpoints)) if Path(a.checkpoints).is_dir() else []
@@ -83,12 +89,117 @@ def _export_nuscenes(logs, out: Path, force: bool) -> int:
     return 0
 
 
+def _export_failures(a: argparse.Namespace, logs) -> int:
+    """``--failures INDEX``: a reel of its worst failures (rrd, mp4), or its tables as CSV."""
+    from tqdm import tqdm
+
+    from inspector.export.failure_csv import csv_paths, write_csv
+    from inspector.export.failure_reel import REEL_WRITERS, failure_steps, reel_name
+    from model.detector.failures import FP_KINDS, MISSED
+    from model.failure_index import FailureIndex
+
+    if a.failures is None:
+        raise UserError("--format csv: writes the tables of a failure index; pass --failures INDEX")
+    if a.format not in (*REEL_WRITERS, "csv"):
+        raise UserError(f"--failures: a reel is rrd or mp4 and the tables csv, not {a.format}")
+    try:
+        index = FailureIndex.open(a.failures, logs)
+    except UserError as e:
+        raise UserError(f"--failures: {e}") from None
+    out = Path(a.out)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out: {out} exists and is not a folder")
+    if a.format == "csv":
+        _refuse_existing(csv_paths(out), a.force)
+        for path in write_csv(index, out):
+            print(f"wrote {path}")
+        return 0
+    variants = [v.get("name") for v in index.manifest.get("variants", []) if isinstance(v, dict)]
+    variant = a.variant if a.variant is not None else (variants[0] if variants else None)
+    if variant not in variants:
+        raise UserError(f"--variant: {variant!r} is not a variant of the index ({', '.join(map(repr, variants))})")
+    kind = a.kind if a.kind is not None else MISSED
+    if kind not in (MISSED, *FP_KINDS):
+        raise UserError(f"--kind: expected {MISSED} or one of {', '.join(FP_KINDS)}, not {kind!r}")
+    top = 10 if a.top is None else a.top
+    if top < 1:
+        raise UserError(f"--top: expected at least 1 failure, got {top}")
+    suffix, write = REEL_WRITERS[a.format]
+    path = out / reel_name(variant, kind, suffix)
+    _refuse_existing([path], a.force)
+    run = _frame_run(a, logs, variant, index)
+    rows = index.worst_failures(variant, kind, logs=[log.name for log in logs], limit=top)
+    if not rows:
+        raise UserError(f"--kind: variant {variant!r} has no {kind} failures in these logs")
+    out.mkdir(parents=True, exist_ok=True)
+    with tqdm(total=len(rows), unit="failure", desc=f"export {a.format} failures") as bar:
+        write(failure_steps(rows, logs, run, str(index.path)), path, progress=lambda: bar.update(1))
+    print(f"wrote {path} ({len(rows)} {kind} failures of {variant}, the worst first)")
+    return 0
+
+
+def _frame_run(a: argparse.Namespace, logs, variant: str, index):
+    """How a reel runs ``variant`` on a failure's frame as the index did: its ``--results`` file,
+    or its decoder under ``--checkpoints`` (the backbone in float32, as ``mine`` runs it); one
+    line when the index was built from other files (``FailureIndex.check_keys``)."""
+    from inspector.commands.inspect import named_runs
+    from model.failure_index import DetectorSpec, decoder_detector, results_detector
+
+    variants = [v.get("name") for v in index.manifest.get("variants", []) if isinstance(v, dict)]
+    results, _ = named_runs(a.results or [], [])
+    foreign = next((name for name in results if name not in variants), None)
+    if foreign is not None:
+        raise UserError(f"--results: {foreign!r} is not a variant of the index ({', '.join(map(repr, variants))})")
+    if variant in results:
+        from model.data.nuscenes.results import read_results
+
+        detect = results_detector(read_results(results[variant], logs))
+        _check_key(index, variant, DetectorSpec("results", str(results[variant])))
+        return lambda frame: (*detect(frame), None)
+    from model.detector.zoo import available
+
+    if not Path(a.checkpoints).is_dir() or variant not in available(a.checkpoints):
+        raise UserError(
+            f"--variant: the reel runs {variant!r} again and finds no decoder of it in {a.checkpoints}; "
+            f"pass --checkpoints, or --results {variant}=FILE.json for a results file's variant"
+        )
+    from model.detector.inspection import Inspection
+
+    backbone = str(a.backbone or Path(a.checkpoints) / "backbone")
+    inspection = Inspection(backbone, a.checkpoints, precision="float32")
+    _check_key(index, variant, DetectorSpec("decoder", str(a.checkpoints), variant, backbone))
+    detect = decoder_detector(inspection, variant)
+
+    def run(frame):
+        result = inspection.run(frame, variant, full=True)  # cached: detect reads the same run
+        return (*detect(frame), result)
+
+    return run
+
+
+def _check_key(index, variant: str, spec) -> None:
+    """One line when ``variant`` of ``index`` was built from other files than ``spec``'s (an index
+    whose variant has no key, built from detectors in memory, is left to the reel's row check)."""
+    built = {v.get("name"): v.get("key") for v in index.manifest.get("variants", []) if isinstance(v, dict)}
+    if isinstance(built.get(variant), str):
+        try:
+            index.check_keys({variant: spec.key()})
+        except UserError as e:
+            raise UserError(f"--failures: {e}") from None
+
+
+def _refuse_existing(paths: list[Path], force: bool) -> None:
+    existing = next((p for p in paths if p.exists()), None)
+    if existing is not None and not force:
+        raise UserError(f"--out: {existing} exists; pass --force to overwrite")
+
+
 def add(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "export", help="write .rrd or .viser recordings, .mp4 video, the static web site or a nuScenes dataroot"
     )
     p.add_argument("logs", nargs="+", help="log folders, or folders that contain logs")
-    p.add_argument("--format", choices=[*sorted(EXPORTS), "nuscenes"], required=True)
+    p.add_argument("--format", choices=[*sorted(EXPORTS), "nuscenes", "csv"], required=True)
     p.add_argument("--out", required=True, help="output folder (one file per log and variant; the site for web)")
     p.add_argument(
         "--variants", default="all", help="'all' (default), '' for the logs alone, or a ';' list like 'none;feat,loc'"
@@ -97,4 +208,14 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--backbone", default=None, help="backbone checkpoint (default: CHECKPOINTS/backbone)")
     add_precision(p, "auto")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
+    reels = p.add_argument_group("failure reels and CSV (docs/failures.md)")
+    reels.add_argument("--failures", default=None, metavar="INDEX",
+                       help="a failure index: rrd or mp4 of its worst failures, or csv of its tables")  # fmt: skip
+    reels.add_argument(
+        "--top", type=int, default=None, metavar="N", help="how many failures, the worst first (default 10)"
+    )
+    reels.add_argument("--variant", default=None, help="whose failures (default: the index's first variant)")
+    reels.add_argument("--kind", default=None, help="missed (default), duplicate, class, localisation or background")
+    reels.add_argument("--results", nargs="+", default=[], metavar="NAME=FILE.json",
+                       help="the results file a variant of the index was built from (its boxes are drawn)")  # fmt: skip
     p.set_defaults(func=run_export)
