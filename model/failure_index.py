@@ -32,7 +32,7 @@ import pyarrow.parquet as pq
 from model.atomic import replace_directory, scratch_folder
 from model.classes import CLASS_NAMES
 from model.data.log import Log
-from model.detector.error_breakdown import breakdown_from_groups, frame_ap_rows
+from model.detector.error_breakdown import breakdown_from_groups, frame_ap_gains, frame_ap_rows
 from model.detector.failures import BANDS, FP_KINDS, MISSED, frame_failures
 from model.detector.scoring import frame_truth
 from model.errors import UserError
@@ -44,6 +44,9 @@ VERSION = 2
 TABLES = ("objects", "predictions", "frames", "matches")
 #: The tables a user queries; ``matches`` is the error breakdown's input (docs/failures.md).
 QUERIED = TABLES[:3]
+#: The frames' share of the AP lost, one file per variant over every log (computed with the
+#: breakdown, again after a merge; joined onto ``frames`` at open).
+SHARES = "ap_lost"
 #: The errors a bad frame raises: the frame is skipped (for every variant) and named.
 FRAME_ERRORS = (UserError, OSError, ValueError)
 
@@ -421,11 +424,52 @@ def compute_breakdown(root: Path, manifest: dict) -> dict:
         rows = db.execute(sql, [[str(f) for f in files]]).fetchall()
         groups = [(f, s, CLASS_NAMES.index(c), np.array(tp or [], bool), int(n)) for f, s, c, tp, n in rows]
         figures = breakdown_from_groups(groups)
+        _write_frame_gains(db, files, figures["all"]["ap"], root / SHARES / f"{v['folder']}.parquet", v["name"])
         out[v["name"]] = {
             split: {k: dict(zip(CLASS_NAMES, map(_number, values))) for k, values in by_kind.items()}
             for split, by_kind in figures.items()
         }
     return out
+
+
+def _write_frame_gains(db, files: list[Path], ap: np.ndarray, out: Path, variant: str) -> None:
+    """The frames' share of the AP lost (:func:`model.detector.error_breakdown.frame_ap_gains`)
+    of one variant, per class, as one Parquet file: ``ap_gain_<class>`` the AP gained when the
+    frame's errors are all fixed, ``ap_lost_share_<class>`` that gain over 1 - AP."""
+    sql = (
+        "SELECT m.fix, m.score, m.tp, m.seq, m.num_gt, o.ordinal, m.position, m.log, m.frame "
+        "FROM read_parquet(?) m JOIN ordinal o ON m.log = o.log "
+        "WHERE m.split = 'all' AND m.class = ? AND m.fix IN ('none', 'all') "
+        "ORDER BY m.score DESC, o.ordinal, m.position, m.seq"
+    )
+    columns, names = {}, {}
+    for c, name in enumerate(CLASS_NAMES):
+        got = db.execute(sql, [[str(f) for f in files], name]).fetchnumpy()
+        key = (got["ordinal"].astype(np.int64) << 32) | got["position"].astype(np.int64)
+        for k, log, frame in zip(key, got["log"], got["frame"]):
+            names[int(k)] = (str(log), int(frame))
+        parts = {}
+        for fix in ("none", "all"):
+            mine, is_gt = got["fix"] == fix, got["seq"] < 0
+            p, g = mine & ~is_gt, mine & is_gt
+            parts[fix] = {
+                "frame": key[p], "score": got["score"][p].astype(np.float64), "seq": got["seq"][p],
+                "tp": got["tp"][p].astype(bool), "gt_frame": key[g], "gt_count": got["num_gt"][g],
+            }  # fmt: skip
+        gains = frame_ap_gains(parts["none"], parts["all"])
+        lost = 1.0 - ap[c] if np.isfinite(ap[c]) else np.nan
+        columns[name] = {k: (g, g / lost if lost > 0 else np.nan) for k, g in gains.items()}
+    keys = sorted(names)
+    table = {
+        "variant": [variant] * len(keys),
+        "log": [names[k][0] for k in keys],
+        "frame": [names[k][1] for k in keys],
+    }
+    for name in CLASS_NAMES:
+        table[f"ap_gain_{name}"] = [columns[name].get(k, (np.nan, np.nan))[0] for k in keys]
+        table[f"ap_lost_share_{name}"] = [columns[name].get(k, (np.nan, np.nan))[1] for k in keys]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    pq.write_table(pa.table(table), out)
 
 
 def merge_indexes(parts: list[str | Path], out: str | Path) -> dict:
@@ -523,6 +567,19 @@ class FailureIndex:
                 db.execute(f"SELECT count(*) FROM {table}").fetchone()
             except duckdb.Error as e:
                 raise UserError(f"{path}/{table}: not a readable index ({str(e).splitlines()[0][:100]})") from None
+        shares = sorted((path / SHARES).glob("*.parquet"))
+        if shares and in_memory:
+            listed = ", ".join("'" + str(f).replace("'", "''") + "'" for f in shares)
+            try:
+                db.execute(
+                    "CREATE TABLE frames_ AS SELECT f.*, "
+                    + ", ".join(f"s.ap_gain_{c}, s.ap_lost_share_{c}" for c in CLASS_NAMES)
+                    + f" FROM frames f LEFT JOIN read_parquet([{listed}]) s USING (variant, log, frame)"
+                )
+                db.execute("DROP TABLE frames")
+                db.execute("ALTER TABLE frames_ RENAME TO frames")
+            except duckdb.Error as e:
+                raise UserError(f"{path}/{SHARES}: not a readable index ({str(e).splitlines()[0][:100]})") from None
         index = cls(path, manifest, db)
         if logs is not None:
             index.check(logs)

@@ -98,7 +98,7 @@ def test_our_decoders_rows_name_their_queries_and_origins(tmp_path, tiny_log):
     assert origins["none"] == ["learned"], origins  # (the untrained feat,loc has no 2D boxes, so no rays)
     assert index.query("SELECT min(query) AS q FROM predictions")[0]["q"] >= 0
     files = sorted(p.relative_to(tmp_path / "index").as_posix() for p in (tmp_path / "index").rglob("*.parquet"))
-    assert files == [
+    assert files == ["ap_lost/feat_loc.parquet", "ap_lost/none.parquet"] + [
         f"{t}/{v}/tiny.parquet" for t in ("frames", "matches", "objects", "predictions") for v in ("feat_loc", "none")
     ]
 
@@ -114,10 +114,11 @@ def test_a_rebuild_computes_only_what_changed(tmp_path, tiny_log):
     out = tmp_path / "index"
     args = ["--logs", str(tiny_log), "--checkpoints", str(zoo), "--out", str(out)]
     assert mine(args) == 0
-    before = {p: p.stat().st_ino for p in out.rglob("*.parquet")}
+    units = lambda: {p: p.stat().st_ino for p in out.glob("*/*/*.parquet")}  # noqa: E731  (not ap_lost/*: computed)
+    before = units()
     rc, _, said = run_cli(["mine", *args])
     assert rc == 0 and "0 log files computed, 2 unchanged and kept" in said
-    assert {p: p.stat().st_ino for p in out.rglob("*.parquet")} == before  # the same files, linked
+    assert units() == before  # the same files, linked
     config = checkpoint_paths(detector_path(zoo, "none"))[1]
     doc = json.loads(config.read_text())
     doc["note"] = "retrained"
@@ -330,6 +331,44 @@ def test_the_breakdown_ranks_as_the_ap_does(tmp_path, tiny_log, planted):
     assert [stored["all"]["ap"][c] for c in ("vehicle", "human")] == pytest.approx(ap.tolist())
     assert stored["all"]["duplicate"]["vehicle"] > 0  # the duplicates cost AP, and fixing them gives it back
     assert stored["all"]["ap"]["vehicle"] + stored["all"]["duplicate"]["vehicle"] == pytest.approx(1.0)
+    gains = _check_frame_gains(FailureIndex.open(tmp_path / "i"), "doubled", frames)
+    assert max(gains) > 0 and min(gains) == 0  # (the last frame's duplicates rank after every find)
+    rng = np.random.default_rng(1)  # scores of their own, a third of the boxes 10 m off
+    for boxes in doc["results"].values():
+        for b in boxes:
+            b["detection_score"] = float(rng.uniform(0.1, 1.0))
+            b["translation"][1] += 10.0 * (rng.random() < 0.33)
+    (tmp_path / "mixed.json").write_text(json.dumps(doc))
+    found = read_results(tmp_path / "mixed.json", [log])
+    build_index([log], {"mixed": results_detector(found)}, tmp_path / "j")
+    frames = [(f, frame_truth(f), found[(str(f.log_dir), f.index)]) for f in log.frames]
+    assert max(_check_frame_gains(FailureIndex.open(tmp_path / "j"), "mixed", frames)) > 0
+
+
+def _check_frame_gains(index, variant: str, frames: list) -> None:
+    """Each frame's AP gain in the index equals the AP recomputed with that frame's errors fixed
+    (every kind, as the breakdown fixes them) and the other frames as they are."""
+    from model.detector.error_breakdown import KINDS, _fixed
+    from model.detector.failures import frame_failures
+    from model.detector.metrics3d import ap_bev_iou
+
+    def ap(items):
+        return ap_bev_iou([p for p, _ in items], [t for _, t in items])["ap"]
+
+    plain = [(p, (t.boxes, t.classes)) for _, t, p in frames]
+    base = ap(plain)
+    rows = {r["frame"]: r for r in index.query("SELECT * FROM frames WHERE variant = ?", [variant])}
+    gains = []
+    for k, (frame, truth, pred) in enumerate(frames):
+        objects, predictions = frame_failures(frame, truth, pred)
+        fixed = _fixed(truth, pred, objects, predictions, set(KINDS))
+        want = ap(plain[:k] + [fixed] + plain[k + 1 :]) - base
+        got = [rows[frame.index]["ap_gain_vehicle"], rows[frame.index]["ap_gain_human"]]
+        assert got == pytest.approx(want.tolist(), abs=1e-9, nan_ok=True), frame.index
+        lost = rows[frame.index]["ap_lost_share_vehicle"]
+        assert lost == pytest.approx(want[0] / (1 - base[0]), abs=1e-9) if base[0] < 1 else lost != lost
+        gains.append(want[0])
+    return gains
 
 
 @pytest.fixture

@@ -175,3 +175,60 @@ def delta_aps(frames: list[tuple[object, FrameTruth, Predictions]], split: str |
     else:
         out = breakdown_from_groups(ordered_groups(rows, np.concatenate(order)))
     return out if split is None else out[split]
+
+
+def _ap_of(tp: np.ndarray, num_gt: int) -> float:
+    """The AP of true-positive flags [K] in rank order and ``num_gt`` objects (NaN: none)."""
+    if num_gt <= 0:
+        return float("nan")
+    hits = np.cumsum(tp)
+    return average_precision(hits / num_gt, hits / np.arange(1, len(tp) + 1))
+
+
+def frame_ap_gains(none: dict[str, np.ndarray], fixed: dict[str, np.ndarray]) -> dict[int, float]:
+    """Per frame, the AP gained when that frame's errors, every kind, are fixed and no other
+    frame's: the AP of the ranking with the frame's rows under fix ``none`` replaced by its rows
+    under fix ``all`` (and its objects counted as that fix counts them), minus the AP.
+
+    ``none``/``fixed``: one class's :func:`frame_ap_rows` rows under the two fixes (split
+    ``all``), the predictions' rows ranked as the AP ranks them: ``frame`` an int64 frame key in
+    the evaluation's order, ``score``, ``seq``, ``tp``; and ``gt_frame``/``gt_count`` the frames'
+    object counts. Each frame costs one pass over the ranking: about a millisecond per 100,000
+    predictions."""
+    neg, key, tp = -none["score"], none["frame"], np.asarray(none["tp"], bool)
+    total = {k: 0 for k in np.unique(np.concatenate([none["gt_frame"], fixed["gt_frame"]]))}
+    count_none, count_all = dict(total), dict(total)
+    for k, n in zip(none["gt_frame"], none["gt_count"]):
+        count_none[k] += int(n)
+    for k, n in zip(fixed["gt_frame"], fixed["gt_count"]):
+        count_all[k] += int(n)
+    num_gt = sum(count_none.values())
+    base = _ap_of(tp, num_gt)
+    rows_of = _rows_by_frame(key)
+    fixed_rows = _rows_by_frame(fixed["frame"])
+    gains = {}
+    for f in set(rows_of) | set(fixed_rows) | set(total):
+        mine = rows_of.get(f, np.zeros(0, np.int64))
+        theirs = fixed_rows.get(f, np.zeros(0, np.int64))
+        same_rows = len(mine) == len(theirs) and bool(np.all(tp[mine])) and bool(np.all(fixed["tp"][theirs]))
+        if same_rows and count_none.get(f, 0) == count_all.get(f, 0):
+            gains[int(f)] = 0.0  # nothing to fix on this frame
+            continue
+        s = -fixed["score"][theirs]
+        before = np.searchsorted(neg, s, "left")  # rows ranked above on score alone
+        pos = before - np.searchsorted(neg[mine], s, "left")  # ... less this frame's own
+        ties = np.searchsorted(neg, s, "right") - before
+        for i in np.flatnonzero(ties):  # equal scores: the earlier frames rank first
+            block = key[before[i] : before[i] + ties[i]]
+            pos[i] += int(np.searchsorted(block, f, "left"))
+        ranked = np.insert(np.delete(tp, mine), pos, np.asarray(fixed["tp"][theirs], bool))
+        n = num_gt - count_none.get(f, 0) + count_all.get(f, 0)
+        gains[int(f)] = _ap_of(ranked, n) - base
+    return gains
+
+
+def _rows_by_frame(key: np.ndarray) -> dict[int, np.ndarray]:
+    """Frame key -> the rows of ``key`` [R] that hold it, in order."""
+    order = np.argsort(key, kind="stable")
+    values, starts = np.unique(key[order], return_index=True)
+    return {int(v): rows for v, rows in zip(values, np.split(order, starts[1:]))}
