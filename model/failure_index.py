@@ -21,7 +21,7 @@ import hashlib
 import json
 import resource
 import shutil
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -703,8 +703,3 @@ def _compare_sql(found: str) -> str:
         "ON a.log = b.log AND a.frame = b.frame AND a.row = b.row "
         f"WHERE a.variant = ? AND b.variant = ? AND a.in_range AND {found} ORDER BY a.log, a.frame, a.row"
     )
-
-
-def iter_rows(index: FailureIndex, table: str) -> Iterator[dict]:
-    """Every row of ``table`` (for exports to CSV and the like)."""
-    yield from index.query(f"SELECT * FROM {table} ORDER BY variant, log, frame, row")
