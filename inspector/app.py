@@ -684,6 +684,20 @@ def is_loopback(host: str) -> bool:
         return False
 
 
+def _served_keys(inspection, checkpoints, backbone, results, traces) -> dict[str, str]:
+    """The content key (:meth:`DetectorSpec.key`) of each variant served: an index built from other
+    checkpoints or files of one of them is stale."""
+    from model.failure_index import DetectorSpec
+
+    if inspection is None:
+        return {}
+    backbone = str(backbone or Path(checkpoints) / "backbone")
+    keys = {v: DetectorSpec("decoder", str(checkpoints), v, backbone).key() for v in inspection.checkpoints}
+    keys |= {n: DetectorSpec("results", str(p)).key() for n, p in (results or {}).items()}
+    keys |= {n: DetectorSpec("trace", str(p), backbone=backbone).key() for n, p in (traces or {}).items()}
+    return keys
+
+
 def serve(
     logs: list[str],
     checkpoints: str | Path | None = SHIPPED,
@@ -749,6 +763,7 @@ def serve(
         if not indexed:
             raise UserError(f"--index: {index} was built from other logs than these (rebuild: priorlens mine)")
         failure_index.check(indexed)  # a stale index is one line
+        failure_index.check_keys(_served_keys(inspection, checkpoints, backbone, results, traces))
     prefetch = Prefetcher(inspection) if inspection else None
     shared = Shared(opened, names, errors, inspection, prefetch=prefetch, index=failure_index)
     if failure_index is None and inspection is not None:  # the Failures tab offers to build one

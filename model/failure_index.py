@@ -599,10 +599,11 @@ class FailureIndex:
 
     def check_keys(self, keys: dict[str, str]) -> None:
         """One line when a variant of ``keys`` that the index holds was built from other files
-        (a retrained checkpoint, another results file): stale."""
+        (a retrained checkpoint, another results file): stale. A variant built from a detector
+        in process (the inspector's own build, :func:`build_index` with callables) has no key."""
         built = {v.get("name"): v.get("key") for v in self.manifest.get("variants", []) if isinstance(v, dict)}
         for name, key in keys.items():
-            if name in built and built[name] != key:
+            if built.get(name) is not None and built[name] != key:  # None: built in process, no key kept
                 raise UserError(
                     f"{self.path}: stale: variant {name!r} was built from other checkpoints or files "
                     "(rebuild: priorlens mine)"

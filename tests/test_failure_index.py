@@ -457,3 +457,21 @@ def test_oracle_noise_along_the_ray_shows_as_localisation_errors_along_it(tmp_pa
     for c in ("vehicle", "human"):
         assert figures["ap"][c] + figures["localisation"][c] == pytest.approx(1.0)
         assert all(figures[k][c] == pytest.approx(0.0) for k in ("duplicate", "class", "background", "miss"))
+
+
+def test_the_inspector_refuses_an_index_of_other_checkpoints(tmp_path, tiny_log):
+    """inspect --index: an index mined from a decoder whose checkpoint changed since is stale, in
+    one line, before the server starts; mined again, it serves."""
+    from inspector.app import serve
+    from model.detector.zoo import checkpoint_paths, detector_path
+    from tests.conftest import free_port
+
+    zoo = write_small_zoo(tmp_path / "zoo", variants=("none",))
+    assert mine(["--logs", str(tiny_log), "--checkpoints", str(zoo), "--out", str(tmp_path / "i")]) == 0
+    config = checkpoint_paths(detector_path(zoo, "none"))[1]
+    config.write_text(json.dumps(json.loads(config.read_text()) | {"note": "retrained"}))
+    with pytest.raises(UserError, match="stale: variant 'none'"):
+        serve([str(tiny_log)], zoo, host="127.0.0.1", port=free_port(), block=False, index=tmp_path / "i")
+    assert mine(["--logs", str(tiny_log), "--checkpoints", str(zoo), "--out", str(tmp_path / "i")]) == 0
+    srv = serve([str(tiny_log)], zoo, host="127.0.0.1", port=free_port(), block=False, index=tmp_path / "i")
+    srv.stop()
