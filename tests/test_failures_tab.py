@@ -174,7 +174,7 @@ def test_the_camera_filter_keeps_the_failures_that_camera_sees(serving, index):
     tab.camera.value = "CAM_FRONT"
     assert len(tab.rows) == 3 and all(r["cameras"] == "CAM_FRONT" for r in tab.rows)
     tab.camera.value = "CAM_BACK"  # the person behind has no 2D box in the tiny log
-    assert tab.rows == [] and _said(tab.note).startswith("0 failures")
+    assert tab.rows == [] and _said(tab.summary).startswith("0 failures")
 
 
 def test_against_a_second_variant_the_list_is_what_it_fixed_and_broke(serving, index):
@@ -182,7 +182,7 @@ def test_against_a_second_variant_the_list_is_what_it_fixed_and_broke(serving, i
     tab = view.failures_tab
     tab.variant.value = "exact"
     tab.against.value = "near"
-    assert "**exact** fixed 6 objects and broke 0 against **near**" in _said(tab.note)
+    assert "**exact** fixed 6 objects and broke 0 against **near**" in _said(tab.summary)
     assert [r["change"] for r in tab.rows] == ["fixed"] * 6 and tab.kind.disabled
     assert all(label.split(". ", 1)[1].startswith("fixed: ") for label in tab.list.options[1:])
     row = _pick(tab, 0)  # to the variant that missed it, the object highlighted
@@ -192,7 +192,7 @@ def test_against_a_second_variant_the_list_is_what_it_fixed_and_broke(serving, i
     )
     assert "exact fixed it against near; under near:" in _said(tab.note)
     tab.variant.value, tab.against.value = "near", "exact"
-    assert "**near** fixed 0 objects and broke 6 against **exact**" in _said(tab.note)
+    assert "**near** fixed 0 objects and broke 6 against **exact**" in _said(tab.summary)
     tab.cls.value = "human"
     assert [r["class"] for r in tab.rows] == ["human"] * 3
     tab.against.value = NONE  # back to the failures

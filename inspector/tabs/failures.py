@@ -246,12 +246,13 @@ class FailuresTab:
             self.build_button.on_click(lambda _: build.start())
         self.progress = gui.add_progress_bar(0.0, visible=False)
         filters = self._filter_widgets(gui)
+        self.summary = gui.add_markdown("")  # how many the list holds, or what one variant fixed and broke
         self.list = gui.add_dropdown("Failure", (PICK,), initial_value=PICK, visible=False)
         self.list.on_update(lambda _: self.jump())
         self.steps = gui.add_button_group("Step", ("◀ previous failure", "next failure ▶"), visible=False)
         self.steps.on_click(lambda e: self.step(-1 if e.target.value.startswith("◀") else 1))
-        self.note = gui.add_markdown("")
-        self._widgets = (*filters, self.list, self.steps)
+        self.note = gui.add_markdown("")  # the picked failure in words
+        self._widgets = (*filters, self.summary, self.list, self.steps)
         if view.shared.index is not None:
             self.open(view.shared.index)
         elif build is not None:
@@ -341,7 +342,7 @@ class FailuresTab:
             counts = f"{len(self.rows)} failures{first}."
         self.list.options = [PICK, *labels]
         self.list.value = PICK
-        self.note.content = counts
+        self.summary.content, self.note.content = counts, ""
 
     def _changes(self, filters: dict[str, str]) -> tuple[list[dict], str]:
         """The objects the Variant (B) fixed and broke against the second variant (A) on this
