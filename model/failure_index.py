@@ -665,6 +665,28 @@ class FailureIndex:
         )
         return self.query(sql, [*params, limit])
 
+    def worst_frames(
+        self, variant: str, logs: list[str] | None = None, cls: str | None = None, limit: int = 100
+    ) -> list[dict]:
+        """The frames of ``variant`` that lose the most AP, in the order docs/failures.md defines:
+        by their share of the AP lost (of class ``cls``; None: the two classes' shares summed),
+        then by failure score (misses plus false positives' scores)."""
+        columns = {r["column_name"] for r in self.query("SELECT column_name FROM (DESCRIBE frames)")}
+        classes = [cls] if cls is not None else list(CLASS_NAMES)
+        if cls is not None and cls not in CLASS_NAMES:
+            raise ValueError(f"cls: expected one of {CLASS_NAMES}, not {cls!r}")
+        shares = [f"coalesce(ap_lost_share_{c}, 0)" for c in classes if f"ap_lost_share_{c}" in columns]
+        where, params = ["variant = ?"], [variant]
+        if logs is not None:
+            where.append(f"log IN ({', '.join('?' * len(logs))})" if logs else "FALSE")
+            params += list(logs)
+        share = " + ".join(shares) if shares else "0"
+        sql = (
+            f"SELECT *, {share} AS ap_lost_share FROM frames WHERE {' AND '.join(where)} "
+            "ORDER BY ap_lost_share DESC, failure_score DESC, log, frame LIMIT ?"
+        )
+        return self.query(sql, [*params, limit])
+
     def breakdown(self) -> list[dict]:
         """Per variant and class: objects, found and missed at IoU 0.1 and at 4 m, and false
         positives by kind."""

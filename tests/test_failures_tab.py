@@ -18,9 +18,10 @@ from inspector.bev import BEV_SIZE, draw_highlight
 from inspector.camera_views import highlight_tiles
 from inspector.colours import HIGHLIGHT_COLOR, HIGHLIGHT_NEAR_COLOR
 from inspector.scene import highlight_of
-from inspector.tabs.failures import NONE, near_object
+from inspector.tabs.failures import FRAMES, NONE, near_object
 from model.data.log import read_log
 from model.data.nuscenes.results import read_results
+from model.detector.failures import MISSED
 from model.detector.inspection import Inspection
 from model.detector.scoring import frame_truth
 from model.failure_index import build_index, decoder_detector, results_detector
@@ -136,9 +137,13 @@ def test_a_pick_highlights_its_object_in_every_view_until_the_frame_changes(serv
     frame = view.log.frames[view.state.frame]
     assert frame.index == row["frame"] and view.state.variant == "near"
     truth = frame_truth(frame).boxes[row["row"]]
-    assert np.allclose(view.state.highlight.array(), truth[None])
+    marked = view.state.highlight.array()
+    assert np.allclose(marked[0], truth)  # the object, and beside it its nearest box of its class, 2 m off
+    assert len(marked) == 2 and np.hypot(*(marked[1, :2] - truth[:2])) == pytest.approx(2.0, abs=1e-3)
+    assert "the nearest" in view.state.highlight.names[1]
     node = view.scene.nodes["highlight"]
-    assert node.visible and np.allclose(node.points.reshape(-1, 3).mean(0), truth[:3], atol=0.3)
+    edges = len(node.points) // 2  # the object's box first, then its nearest box's
+    assert node.visible and np.allclose(node.points[:edges].reshape(-1, 3).mean(0), truth[:3], atol=0.3)
     assert "Highlighted: the " in _said(tab.note)
     has = lambda img: bool((img.reshape(-1, 3) == HIGHLIGHT_COLOR).all(1).any())  # noqa: E731
     assert has(view.cameras.bev.image)
@@ -146,7 +151,7 @@ def test_a_pick_highlights_its_object_in_every_view_until_the_frame_changes(serv
     # Another pick moves the highlight; a change of frame by hand ends it.
     other = next(k for k, r in enumerate(misses) if r["class"] != row["class"])
     _pick(tab, other)
-    assert not np.allclose(view.state.highlight.array(), truth[None])
+    assert not np.allclose(view.state.highlight.array()[0], truth)
     view.playback.step(1)
     assert view.state.highlight is None and not view.scene.nodes["highlight"].visible
     assert not has(view.cameras.bev.image) and not has(view.cameras.mosaic.image)
@@ -197,6 +202,27 @@ def test_against_a_second_variant_the_list_is_what_it_fixed_and_broke(serving, i
     assert [r["class"] for r in tab.rows] == ["human"] * 3
     tab.against.value = NONE  # back to the failures
     assert not tab.kind.disabled and len(tab.rows) == 3
+
+
+def test_worst_frames_lists_frames_by_the_ap_they_lose_and_jumps_to_one(serving, index):
+    srv, view = serving
+    tab = view.failures_tab
+    tab.variant.value = "near"
+    tab.kind.value = FRAMES
+    assert tab.band.disabled and tab.camera.disabled
+    assert len(tab.rows) == 3 and _said(tab.summary).startswith("3 frames")
+    shares = [r["ap_lost_share"] for r in tab.rows]
+    assert shares == sorted(shares, reverse=True) and shares[0] > 0
+    assert all(r["missed"] == 2 and r["fp_localisation"] == 2 for r in tab.rows)  # a car and a person a frame
+    assert (
+        "2 of 2 objects missed, 2 false positives (2 localisation); its errors fixed: vehicle AP +"
+        in tab.list.options[1]
+    )
+    row = _pick(tab, 2)
+    assert view.log.frames[view.state.frame].index == row["frame"] and view.state.highlight is None
+    assert _said(tab.note).startswith(f"tiny frame {row['frame']}:")
+    tab.kind.value = MISSED
+    assert not tab.band.disabled and len(tab.rows) == 6
 
 
 # --- no index: built in the background -----------------------------------------------------------

@@ -33,8 +33,10 @@ if TYPE_CHECKING:
 ANY = "any"
 #: The second variant's entry for no comparison (not "none": that is vanilla's name).
 NONE = "— none —"
-#: The kinds a user filters by: a missed object, or a false positive of one kind.
-KINDS = (MISSED, *(f"false positive: {k}" for k in FP_KINDS))
+#: The list of frames (not objects): the frames that lose the most AP.
+FRAMES = "worst frames"
+#: The kinds a user filters by: a missed object, a false positive of one kind, or whole frames.
+KINDS = (MISSED, *(f"false positive: {k}" for k in FP_KINDS), FRAMES)
 #: Rows the list holds at most.
 LIST_ROWS = 100
 #: The list's first entry: nothing picked (a new list jumps nowhere until a failure is picked).
@@ -50,6 +52,17 @@ NEAR_KINDS = ("duplicate", "class", "localisation")
 
 def describe(row: dict) -> str:
     """A failure in words (plain text: a dropdown shows it as it is)."""
+    if "failure_score" in row:  # a frame
+        fps = sum(row[f"fp_{k}"] for k in FP_KINDS)
+        kinds = ", ".join(f"{row[f'fp_{k}']} {k}" for k in FP_KINDS if row[f"fp_{k}"])
+        gains = [
+            f"{c} AP +{row[f'ap_gain_{c}']:.3f}"
+            for c in CLASS_NAMES
+            if row.get(f"ap_gain_{c}") is not None and row[f"ap_gain_{c}"] == row[f"ap_gain_{c}"]
+        ]
+        head = f"{row['log']} frame {row['frame']}: {row['missed']} of {row['objects']} objects missed"
+        head += f", {fps} false positives"
+        return head + (f" ({kinds})" if kinds else "") + (f"; its errors fixed: {', '.join(gains)}" if gains else "")
     if "score" not in row:  # an object
         where = row["cameras"] or "no camera"
         head = f"{row['class']} {row['distance']:.0f} m, {where}, missed: "
@@ -123,7 +136,8 @@ def _at(box: np.ndarray) -> str:
 
 def failure_highlight(row: dict, frame, predictions: dict | None) -> Highlight | None:
     """What a pick of the index row ``row`` highlights on ``frame``: an object's ground-truth box
-    (its ``row`` in :func:`frame_truth`); a false positive's box (found among ``predictions``, the
+    (its ``row`` in :func:`frame_truth`) and, where ``row['nearest_row']`` gives it, its nearest
+    prediction of its class; a false positive's box (found among ``predictions``, the
     variant's kept predictions on the frame; None: not shown) and the object it is near
     (:func:`near_object`). None when there is nothing to mark."""
     truth = frame_truth(frame)
@@ -131,7 +145,13 @@ def failure_highlight(row: dict, frame, predictions: dict | None) -> Highlight |
         k = int(row["row"])
         if not 0 <= k < len(truth.boxes):
             return None
-        return highlight_of([truth.boxes[k]], [f"the {row['class']} at {_at(truth.boxes[k])}"])
+        boxes, names = [truth.boxes[k]], [f"the {row['class']} at {_at(truth.boxes[k])}"]
+        nearest = row.get("nearest_row")  # the predictions row of its nearest box of its class (jump adds it)
+        box = _prediction_box(nearest, predictions) if nearest is not None else None
+        if box is not None:
+            boxes.append(box)
+            names.append(f"the nearest {row['class']} box, {row['nearest_distance']:.1f} m off, at {_at(box)}")
+        return highlight_of(boxes, names)
     box = _prediction_box(row, predictions)
     if box is None:
         return None
@@ -329,7 +349,15 @@ class FailuresTab:
         controls = (("class", self.cls), ("band", self.band), ("camera", self.camera))
         filters = {c: control.value for c, control in controls if control.value != ANY}
         self.kind.disabled = self.against.value != NONE  # a comparison is of objects
-        if self.against.value != NONE:
+        frames = self.kind.value == FRAMES and self.against.value == NONE
+        self.band.disabled = self.camera.disabled = frames  # a frame has every band and camera
+        if frames:
+            cls = filters.get("class")
+            self.rows = self.index.worst_frames(self.variant.value, self.view.shared.names, cls, LIST_ROWS)
+            labels = [f"{k + 1}. {describe(r)}" for k, r in enumerate(self.rows)]
+            first = f" (the first {LIST_ROWS})" if len(self.rows) == LIST_ROWS else ""
+            counts = f"{len(self.rows)} frames{first}, the most AP lost first."
+        elif self.against.value != NONE:
             self.rows, counts = self._changes(filters)
             labels = [f"{k + 1}. {describe_change(r)}" for k, r in enumerate(self.rows)]
         else:
@@ -391,6 +419,10 @@ class FailuresTab:
         if k < 0:
             return
         row = self.rows[k]
+        if "failure_score" in row:  # a frame: no object to mark, no query to select
+            self.view.jump(row["log"], row["frame"], row["variant"], -1)
+            self.note.content = literal(describe(row)) + "."
+            return
         said = describe(row) if "change" not in row else ""
         if "change" in row:  # the object's row of the variant that missed it
             found = self.index.query(
@@ -402,6 +434,13 @@ class FailuresTab:
             b, a = self.variant.value, self.against.value
             said = f"{b} {row['change']} it against {a}; under {row['variant']}: {describe(found[0])}"
             row = found[0]
+        nearest_prediction = row.get("nearest_prediction")
+        if "score" not in row and nearest_prediction is not None and nearest_prediction >= 0:
+            nearest = self.index.query(
+                "SELECT * FROM predictions WHERE variant = ? AND log = ? AND frame = ? AND row = ?",
+                [row["variant"], row["log"], row["frame"], nearest_prediction],
+            )
+            row = row | {"nearest_row": nearest[0]} if nearest else row
         query = row["query"] if "score" in row else row["nearest_query"]
         query = int(query) if query is not None else -1
         self.view.jump(row["log"], row["frame"], row["variant"], query, failure=row)
