@@ -764,11 +764,22 @@ def serve(
             raise UserError(f"--index: {index} was built from other logs than these (rebuild: priorlens mine)")
         failure_index.check(indexed)  # a stale index is one line
         failure_index.check_keys(_served_keys(inspection, checkpoints, backbone, results, traces))
+    keys = _served_keys(inspection, checkpoints, backbone, results, traces)
+    cached = default_index_folder(opened, list(inspection.variants)) if inspection is not None else None
+    if failure_index is None and cached is not None and (cached / "index.json").is_file():
+        try:  # the Failures tab's last build, if it still holds: the same logs, every variant's files
+            found = FailureIndex.open(cached, opened)
+            built = {v.get("name"): v.get("key") for v in found.manifest.get("variants", [])}
+            if all(keys.get(v) is not None and built.get(v) == keys[v] for v in inspection.variants):
+                failure_index = found
+                print(f"priorlens: the Failures tab opens the index it built before, {cached}")
+        except UserError:
+            pass
     prefetch = Prefetcher(inspection) if inspection else None
     shared = Shared(opened, names, errors, inspection, prefetch=prefetch, index=failure_index)
     if failure_index is None and inspection is not None:  # the Failures tab offers to build one
         detectors = {v: decoder_detector(inspection, v) for v in inspection.variants}
-        shared.index_build = IndexBuild(opened, detectors, default_index_folder(opened, list(detectors)))
+        shared.index_build = IndexBuild(opened, detectors, cached, keys=keys)
     if not is_loopback(host):
         print(
             f"priorlens: warning: serving on {host}: anyone who can reach this address can use the inspector",

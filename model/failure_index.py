@@ -284,6 +284,7 @@ def build_index(
     workers: int = 1,
     reuse: str | Path | None = None,
     ordinals: list[int] | None = None,
+    keys: dict[str, str] | None = None,
 ) -> dict:
     """The index of ``detectors`` (variant name -> :data:`FrameDetector`, or a
     :class:`DetectorSpec` that can be cached and run in worker processes) on every frame of
@@ -293,7 +294,8 @@ def build_index(
     ``workers`` > 1 (every detector a spec): the logs are indexed in that many processes, one log
     at a time each. ``reuse``: an earlier index whose files of a (variant, log) with the same
     content key are taken as they are. ``ordinals``: the logs' places in a larger build of which
-    this is a shard (:func:`merge_indexes`). Returns the manifest, with ``reused`` and
+    this is a shard (:func:`merge_indexes`). ``keys``: the content keys of detectors given as
+    callables, where the caller knows them (the inspector's own build). Returns the manifest, with ``reused`` and
     ``computed`` counts of (variant, log) units and ``worker_peak_rss_mb`` (the largest worker's
     peak RSS, MB; None without workers)."""
     out = Path(out)
@@ -303,7 +305,7 @@ def build_index(
     log_files = unique_names([log.name for log in logs], "the logs' names (each is a file of the index)")
     variant_folders = unique_names(list(detectors), "the variants' names (each is a folder of the index)", "variant")
     folders = dict(zip(detectors, variant_folders))
-    keys = {n: specs[n].key() if n in specs else None for n in detectors}
+    keys = {n: specs[n].key() if n in specs else (keys or {}).get(n) for n in detectors}
     ordinals = list(range(len(logs))) if ordinals is None else list(ordinals)
     previous = _reusable(reuse)
     root = scratch_folder(out)

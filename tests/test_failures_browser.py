@@ -108,8 +108,9 @@ def test_next_failure_jumps_to_its_frame_and_selects_its_query(tiny_log, indexed
 
 
 def _centre(node) -> np.ndarray:
-    """The mean of a line-segment node's points [3] (a box's edges: its centre, about)."""
-    return node.points.reshape(-1, 3).mean(0)
+    """The centre [3] of the first box of a highlight node (the failing object; 12 edges a box,
+    a miss's nearest box after it), the mean of its edges' points."""
+    return node.points[:12].reshape(-1, 3).mean(0)
 
 
 def _frame_shown(page, position: int) -> None:
@@ -144,7 +145,7 @@ def test_a_pick_from_the_list_shows_its_frame_and_highlights_its_object(tiny_log
             wait_until(lambda truth=truth: node.visible and np.allclose(_centre(node), truth[:3], atol=0.3))
             centres.append(truth[:2])
             # ... and the page names it, on the frame the View tab now shows.
-            where = rf"Highlighted: the {row['class']} at x {truth[0]:.1f} m, y {truth[1]:.1f} m\."
+            where = rf"Highlighted: the {row['class']} at x {truth[0]:.1f} m, y {truth[1]:.1f} m[.;]"  # (; its nearest)
             expect(page.get_by_text(re.compile(rf"^tiny, frame {row['frame']}: .*{where}"))).to_be_visible(
                 timeout=TIMEOUT_MS
             )

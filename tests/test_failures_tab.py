@@ -8,6 +8,7 @@ from __future__ import annotations
 import copy
 import html
 import json
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -245,6 +246,35 @@ def test_without_an_index_the_tab_builds_one_in_the_background_and_opens_it(serv
     # A tab opened later has the index at once.
     later = ClientView(_client(srv), srv.shared).failures_tab
     assert later.index is build.index and not later.build_button.visible
+
+
+def test_the_next_inspector_on_the_same_files_opens_the_index_built_before(serving, tiny_log, runs):
+    srv, view = serving
+    build = srv.shared.index_build
+    assert build.start() and build.finished.wait(120) and build.error is None, build.error
+    zoo, results = runs
+    again = serve([str(tiny_log)], zoo, host="127.0.0.1", port=free_port(), block=False, results=results)
+    try:
+        assert again.shared.index is not None and again.shared.index.path == build.out
+        assert again.shared.index_build is None
+    finally:
+        again.stop()
+    inodes = {p.relative_to(build.out): p.stat().st_ino for p in build.out.glob("*/*/*.parquet")}
+    near = Path(results["near"])  # a results file changed since: built again, what else it held kept
+    doc = json.loads(near.read_text())
+    doc["results"][next(iter(doc["results"]))][0]["detection_score"] = 0.5
+    near.write_text(json.dumps(doc))
+    again = serve([str(tiny_log)], zoo, host="127.0.0.1", port=free_port(), block=False, results=results)
+    try:
+        assert again.shared.index is None and again.shared.index_build is not None
+        rebuild = again.shared.index_build
+        assert rebuild.start() and rebuild.finished.wait(120) and rebuild.error is None, rebuild.error
+        now = {p.relative_to(rebuild.out): p.stat().st_ino for p in rebuild.out.glob("*/*/*.parquet")}
+        assert rebuild.out == build.out and now.keys() == inodes.keys()
+        changed = {p.parts[1] for p in now if now[p] != inodes[p]}
+        assert changed == {"near"}, changed
+    finally:
+        again.stop()
 
 
 def test_a_build_that_fails_says_why_in_one_line(serving):

@@ -183,15 +183,18 @@ def default_index_folder(logs: list[Log], variants: list[str]) -> Path:
 
 
 class IndexBuild:
-    """The failure index of ``logs`` under ``detectors`` (variant -> :data:`FrameDetector`), built
-    into ``out`` in a background thread when a tab asks (:meth:`start`); every tab watches it
+    """The failure index of ``logs`` under ``detectors`` (variant -> :data:`FrameDetector`, with
+    their content ``keys`` where known: what an earlier build there computed from the same files is
+    kept), built into ``out`` in a background thread when a tab asks (:meth:`start`); every tab watches it
     (:meth:`watch`). ``done`` of ``total`` (frames times variants) are indexed; then ``index`` is
     the opened index, or ``error`` says in one line why there is none, the watchers are told, and
     ``finished`` is set. The thread runs at a lower CPU priority, as the prefetching does, so that
     the tabs' clicks get the cores first; it refuses to replace a folder that is not an index."""
 
-    def __init__(self, logs: list[Log], detectors: dict[str, FrameDetector], out: Path):
-        self.logs, self.detectors, self.out = logs, detectors, Path(out)
+    def __init__(
+        self, logs: list[Log], detectors: dict[str, FrameDetector], out: Path, keys: dict[str, str] | None = None
+    ):
+        self.logs, self.detectors, self.out, self.keys = logs, detectors, Path(out), keys
         self.total = sum(len(log) for log in logs) * len(detectors)
         self.done = 0
         self.index: FailureIndex | None = None
@@ -224,8 +227,8 @@ class IndexBuild:
         try:
             if self.out.exists() and not (self.out / "index.json").is_file():
                 raise OSError(f"{self.out} exists and is not a failure index; remove it to build one there")
-            build_index(self.logs, self.detectors, self.out, progress=self._step)
-            self.index = FailureIndex.open(self.out, self.logs)
+            build_index(self.logs, self.detectors, self.out, progress=self._step, reuse=self.out, keys=self.keys)
+            self.index = FailureIndex.open(self.out, self.logs, keys=self.keys)
         except Exception as e:  # noqa: BLE001 (whatever stops the build is one line in the tab)
             self.error = f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"[:300]
         finally:
