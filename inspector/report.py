@@ -242,14 +242,15 @@ def _error_breakdown(figures: dict, folder: Path) -> list[str]:
                 lines.append(f"| {priors} | {c} | {band} | {cell(b['ap'][c])} | {cells} |")
     lines.append("")
     x = np.array(list(BAND_MIDDLES.values()))
+    short = {VANILLA: "vanilla", ALL_PRIORS: "all priors"}  # the legend's width
     for c in ("vehicle", "human"):
         series = {}
         for priors in pair:
-            for kind in ("miss", "localisation", "background"):
+            for kind, word in (("miss", "miss"), ("localisation", "localis."), ("background", "backgr.")):
                 values = [figures[priors]["error_breakdown"][band][kind][c] for band in BAND_MIDDLES]
-                series[f"{label(priors)}: {kind}"] = (x, np.array([np.nan if v is None else v for v in values]))
+                series[f"{short[priors]}: {word}"] = (x, np.array([np.nan if v is None else v for v in values]))
         name = f"results-dap-{c}.png"
-        title = f"dAP by distance (m), {c}"
+        title = f"dAP by distance band (m, band middles), {c}"
         atomic_write_bytes(folder / name, png_bytes(line_plot(series, title, log_y=False, size=(640, 360))))
         lines += [f"![dAP by distance band, {c}]({name})", ""]
     return lines
