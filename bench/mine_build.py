@@ -38,24 +38,29 @@ FIRST_SEED = 100
 
 
 def synthesize(work: Path, first: int, count: int, frames: int, workers: int) -> list[Path]:
-    """Logs ``first`` .. ``first + count - 1`` of the benchmark under ``work``/logs, made where missing."""
+    """Logs ``first`` .. ``first + count - 1`` of the benchmark under ``work``/logs, made where
+    missing, ``workers`` at a time (one process each)."""
     out = work / "logs"
     wanted = [out / f"bench-{first + k:03d}" for k in range(count)]
     missing = [k for k, p in enumerate(wanted) if not (p / "manifest.json").is_file()]
-    for k in missing:
-        scratch = work / "synth"
-        subprocess.run(
-            [sys.executable, "-m", "inspector.cli", "synth", "--preset", "test", "--logs", "1"]
-            + ["--frames", str(frames), "--seed", str(FIRST_SEED + first + k), "--out", str(scratch)]
-            + ["--no-dense", "--no-lidar", "--workers", "1"],
-            cwd=REPO,
-            check=True,
-            capture_output=True,
-        )
-        made = next(p for p in scratch.iterdir() if not p.name.startswith("."))
-        wanted[k].parent.mkdir(parents=True, exist_ok=True)
-        made.rename(wanted[k])
-        scratch.rmdir()
+    for start in range(0, len(missing), workers):
+        running = []
+        for k in missing[start : start + workers]:
+            scratch = work / f"synth-{first + k:03d}"
+            command = [sys.executable, "-m", "inspector.cli", "synth", "--preset", "test", "--logs", "1"]
+            command += ["--frames", str(frames), "--seed", str(FIRST_SEED + first + k), "--out", str(scratch)]
+            command += ["--no-dense", "--no-lidar", "--workers", "1"]
+            running.append(
+                (k, scratch, subprocess.Popen(command, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
+            )
+        for k, scratch, process in running:
+            _, err = process.communicate()
+            if process.returncode:
+                raise SystemExit(f"synth of log {first + k} failed: {err.decode()[-500:]}")
+            made = next(p for p in scratch.iterdir() if not p.name.startswith("."))
+            wanted[k].parent.mkdir(parents=True, exist_ok=True)
+            made.rename(wanted[k])
+            scratch.rmdir()
     return wanted
 
 
