@@ -336,23 +336,26 @@ def build_index(
             found = skipped.get((entry["variant"], entry["log"]))
             if found is not None:
                 entry["skipped"] = found
-        manifest = {
-            "format": FORMAT,
-            "version": VERSION,
-            "logs": [
-                {"name": log.name, "file": f, "manifest_sha256": log_hash(log), "ordinal": o}
-                for log, f, o in zip(logs, log_files, ordinals)
-            ],
-            "variants": [{"name": v, "folder": folders[v], "key": keys[v]} for v in detectors],
-            "units": units,
-        }
-        manifest["breakdown"] = compute_breakdown(root, manifest)
-        (root / "index.json").write_text(json.dumps(manifest, indent=1) + "\n")
-        replace_directory(root, out)
+        entries = [
+            {"name": log.name, "file": f, "manifest_sha256": log_hash(log), "ordinal": o}
+            for log, f, o in zip(logs, log_files, ordinals)
+        ]
+        variants = [{"name": v, "folder": folders[v], "key": keys[v]} for v in detectors]
+        manifest = _publish(root, out, entries, variants, units)
     except BaseException:
         shutil.rmtree(root, ignore_errors=True)
         raise
     return manifest | {"reused": reused, "computed": len(units) - reused, "worker_peak_rss_mb": worker_peak}
+
+
+def _publish(root: Path, out: Path, logs: list[dict], variants: list[dict], units: list[dict]) -> dict:
+    """Finish the index in the scratch folder ``root``: its manifest (the ``logs``, ``variants``
+    and ``units`` entries, the breakdown computed from the files), then move it to ``out``."""
+    manifest = {"format": FORMAT, "version": VERSION, "logs": logs, "variants": variants, "units": units}
+    manifest["breakdown"] = compute_breakdown(root, manifest)
+    (root / "index.json").write_text(json.dumps(manifest, indent=1) + "\n")
+    replace_directory(root, out)
+    return manifest
 
 
 def _reusable(reuse) -> dict:
@@ -510,16 +513,8 @@ def merge_indexes(parts: list[str | Path], out: str | Path) -> dict:
                     if source.is_file():
                         _place(source, root / table / folders[name] / f"{file}.parquet")
                 manifest_units.append(unit | {"folder": folders[name], "file": file})
-        manifest = {
-            "format": FORMAT,
-            "version": VERSION,
-            "logs": [entry | {"file": file} for (entry, _), file in zip(logs, files)],
-            "variants": manifests[0]["variants"],
-            "units": manifest_units,
-        }
-        manifest["breakdown"] = compute_breakdown(root, manifest)
-        (root / "index.json").write_text(json.dumps(manifest, indent=1) + "\n")
-        replace_directory(root, out)
+        entries = [entry | {"file": file} for (entry, _), file in zip(logs, files)]
+        manifest = _publish(root, out, entries, manifests[0]["variants"], manifest_units)
     except BaseException:
         shutil.rmtree(root, ignore_errors=True)
         raise
