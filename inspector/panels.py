@@ -147,21 +147,23 @@ def ap_table(results: dict[str, dict], log_name: str) -> str:
     return "\n".join(lines)
 
 
-def dap_table(results: dict[str, dict]) -> str:
-    """Markdown table of each kind of error's dAP at BEV IoU 0.1, all distances, per variant and
-    class (``Inspection.evaluate``'s ``error_breakdown``)."""
+def dap_table(result: dict, variant: str) -> str:
+    """Markdown table of each kind of error's dAP at BEV IoU 0.1 for one variant, per class, all
+    distances (``Inspection.evaluate``'s ``error_breakdown`` of ``variant``; the charts give the
+    bands), narrow enough for the side panel."""
     from model.detector.error_breakdown import SHOWN_KINDS
 
-    cell = lambda v: "-" if v != v else f"{v:.3f}"  # noqa: E731  (NaN: no object of the class)
+    cell = lambda v: "-" if v != v else f"{v:.2f}"  # noqa: E731  (NaN: no object of the class)
+    short = {"miss": "miss", "localisation": "loc", "background": "bg", "duplicate": "dup", "class": "cls"}
     lines = [
-        "What each kind of error costs: the AP at IoU 0.1 gained when an oracle fixes it (TIDE's dAP)",
+        f"**{literal(variant_label(variant))}**, all distances: the AP at IoU 0.1 gained when an oracle "
+        "fixes each kind of error (TIDE's dAP: miss, localisation, background, duplicate, class)",
         "",
-        "| variant | class | AP | " + " | ".join(SHOWN_KINDS) + " |",
-        "|---|---|---:|" + "---:|" * len(SHOWN_KINDS),
+        "| | AP | " + " | ".join(short[k] for k in SHOWN_KINDS) + " |",
+        "|---|---:|" + "---:|" * len(SHOWN_KINDS),
     ]
-    for v, r in results.items():
-        b = r["error_breakdown"]["all"]
-        for c, name in enumerate(CLASS_NAMES):
-            cells = " | ".join(cell(float(b[k][c])) for k in SHOWN_KINDS)
-            lines.append(f"| {literal(variant_label(v))} | {name} | {cell(float(b['ap'][c]))} | {cells} |")
+    b = result["error_breakdown"]["all"]
+    for c, name in enumerate(CLASS_NAMES):
+        cells = " | ".join(cell(float(b[k][c])) for k in SHOWN_KINDS)
+        lines.append(f"| {name} | {cell(float(b['ap'][c]))} | {cells} |")
     return "\n".join(lines)

@@ -1,6 +1,6 @@
-"""The Metrics tab's error breakdown: after *Evaluate this log*, a table of each kind of error's
-dAP per variant and class, and a chart per class of the dAP by distance band of the variant
-picked, the same figures as the evaluation's (Inspection.evaluate, one evaluation of frames)."""
+"""The Metrics tab's error breakdown: after *Evaluate this log*, for the variant picked, a table
+of each kind of error's dAP per class and a chart per class of the dAP by distance band, the same
+figures as the evaluation's (Inspection.evaluate, one evaluation of frames)."""
 
 from __future__ import annotations
 
@@ -23,13 +23,15 @@ def test_evaluating_a_log_shows_the_breakdown_of_the_variant_picked(tmp_path, ti
         tab = view.metrics_tab
         assert not tab.dap_variant.visible and all(not c.handle.visible for c in tab.dap_charts)
         tab.evaluate_log()
-        text = html.unescape(tab.dap_table.content)
-        assert text.count("| vehicle |") == 2 and all(k in text for k in SHOWN_KINDS)
         assert tab.dap_variant.visible
         for variant in ("none", "feat,loc"):
-            tab.dap_variant.value = label(variant)  # on_update redraws the charts
+            tab.dap_variant.value = label(variant)  # on_update redraws the table and the charts
             tab.show_breakdown()
             figures = tab.results[variant]["error_breakdown"]
+            text = html.unescape(tab.dap_table.content)
+            assert text.startswith(f"**{label(variant)}**") and "| vehicle |" in text and "| human |" in text
+            ap = figures["all"]["ap"][0]
+            assert f"| vehicle | {'-' if ap != ap else f'{ap:.2f}'} |" in text
             for c, chart in enumerate(tab.dap_charts):
                 x, *lines = chart.handle.data
                 assert list(x) == list(BAND_MIDDLES.values()) and chart.handle.visible

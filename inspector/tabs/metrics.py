@@ -34,14 +34,13 @@ class MetricsTab:
         ]
         # What each kind of error costs, by distance band, for the variant picked (after an evaluation).
         self.results: dict[str, dict] = {}
-        self.dap_table = gui.add_markdown("")
         self.dap_variant = gui.add_dropdown(
             "Error breakdown of", options=labels or ["-"], initial_value=(labels or ["-"])[0], visible=False
         )
         self.dap_variant.on_update(lambda _: self.show_breakdown())
+        self.dap_table = gui.add_markdown("")
         self.dap_charts = [
-            Chart(gui, f"dAP by distance band, {name}", "distance (m)", "dAP", list(SHOWN_KINDS), y_range=(0.0, 1.0))
-            for name in CLASS_NAMES
+            Chart(gui, f"dAP by distance band, {c}", "distance (m)", "dAP", list(SHOWN_KINDS)) for c in CLASS_NAMES
         ]
         # Runs of different lengths share one axis: the fraction of each run's epochs (its cosine
         # schedule ends at 1); the legend says how many epochs each run had.
@@ -80,7 +79,6 @@ class MetricsTab:
                     {variant_label(v): precision_envelope(p["recall"][c], p["precision"][c]) for v, p in pr.items()},
                 )
             self.results = results
-            self.dap_table.content = dap_table(results)
             self.dap_variant.visible = True
             self.show_breakdown()
         finally:
@@ -88,11 +86,13 @@ class MetricsTab:
             self.log_button.disabled = False
 
     def show_breakdown(self) -> None:
-        """The dAP of each kind of error by distance band, per class, of the variant picked."""
-        by_label = {variant_label(v): r for v, r in self.results.items()}
-        result = by_label.get(self.dap_variant.value)
-        if result is None:
+        """The dAP of each kind of error of the variant picked: the table, and by distance band a
+        chart per class."""
+        by_label = {variant_label(v): (v, r) for v, r in self.results.items()}
+        if self.dap_variant.value not in by_label:
             return
+        variant, result = by_label[self.dap_variant.value]
+        self.dap_table.content = dap_table(result, variant)
         x = list(BAND_MIDDLES.values())
         for c, chart in enumerate(self.dap_charts):
             lines = {
