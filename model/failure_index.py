@@ -33,7 +33,7 @@ from model.atomic import replace_directory, scratch_folder
 from model.classes import CLASS_NAMES
 from model.data.log import Log
 from model.detector.error_breakdown import breakdown_from_groups, frame_ap_gains, frame_ap_rows
-from model.detector.failures import BANDS, FP_KINDS, MISSED, frame_failures
+from model.detector.failures import BANDS, FP_KINDS, MISSED, frame_failures, prior_rays
 from model.detector.scoring import frame_truth
 from model.errors import UserError
 from model.files import read_json
@@ -51,14 +51,15 @@ SHARES = "ap_lost"
 FRAME_ERRORS = (UserError, OSError, ValueError)
 
 #: A detector as the index runs it: ``frame -> (predictions (boxes [N, 7], scores [N], classes
-#: [N]), queries [N] or None, QueryOrigins or None)``.
+#: [N]), queries [N] or None, QueryOrigins or None[, its rays [R, 4] or None])``.
 FrameDetector = Callable[[object], tuple[tuple, np.ndarray | None, object]]
 
 
 def decoder_detector(inspection, variant: str, what=None) -> FrameDetector:
     """Our decoder ``variant`` of an :class:`model.detector.inspection.Inspection` as the index runs
     it, under the what-ifs ``what`` (a :class:`model.detector.inspection.WhatIf`; None: none):
-    the kept predictions, their queries, the queries' origins."""
+    the kept predictions, their queries, the queries' origins and, for a variant with location
+    priors, the rays it cast (:func:`model.detector.failures.prior_rays`)."""
     from model.detector.inspection import WhatIf
 
     what = what or WhatIf()
@@ -67,7 +68,12 @@ def decoder_detector(inspection, variant: str, what=None) -> FrameDetector:
         r = inspection.run(frame, variant, what, remember=False)
         p = r.predictions
         pred = tuple(np.asarray(p[k]) for k in ("boxes", "scores", "classes"))
-        return pred, np.asarray(p["queries"]), r.trace.origins
+        rays = prior_rays(frame, r.priors.detections) if has_rays else None
+        return pred, np.asarray(p["queries"]), r.trace.origins, rays
+
+    # Our decoders with location priors cast rays through the 2D boxes; a plugged-in detector's
+    # views show the backbone's boxes, which are not its own.
+    has_rays = variant in inspection.checkpoints and "loc" in variant.split(",")
 
     return detect
 
@@ -213,8 +219,8 @@ def _index_log(log: Log, detectors: dict[str, FrameDetector], unit: _Unit, progr
             truth = frame_truth(frame)
             rows = {}
             for variant, detect in detectors.items():
-                pred, queries, origins = detect(frame)
-                objects, predictions = frame_failures(frame, truth, pred, queries, origins)
+                pred, queries, origins, *rays = detect(frame)
+                objects, predictions = frame_failures(frame, truth, pred, queries, origins, *rays)
                 rows[variant] = (objects, predictions, frame_ap_rows(truth, pred, objects, predictions))
         except FRAME_ERRORS as e:
             skipped.append({"frame": int(frame.index), "error": str(e).splitlines()[0][:300] if str(e) else repr(e)})

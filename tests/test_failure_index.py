@@ -475,3 +475,33 @@ def test_the_inspector_refuses_an_index_of_other_checkpoints(tmp_path, tiny_log)
     assert mine(["--logs", str(tiny_log), "--checkpoints", str(zoo), "--out", str(tmp_path / "i")]) == 0
     srv = serve([str(tiny_log)], zoo, host="127.0.0.1", port=free_port(), block=False, index=tmp_path / "i")
     srv.stop()
+
+
+def test_an_objects_row_says_whether_a_prior_ray_passes_near_it(tiny_log):
+    """The ray through the 2D box of the car (CAM_FRONT) passes near the car and not near the
+    person behind; the rows carry each object's visibility and lidar points; without rays (a
+    detector without location priors, a results file) the distance is unknown."""
+    import torch
+
+    from model.detector.failures import prior_rays
+    from model.priors.interface import Detections2D
+
+    frame = read_log(tiny_log).frames[0]
+    truth = frame_truth(frame)
+    boxes = {"CAM_FRONT": np.asarray(frame.boxes_2d["CAM_FRONT"].xyxy[:1], np.float32)}
+    detections = [
+        Detections2D(torch.tensor(boxes.get(c, np.zeros((0, 4))), dtype=torch.float32).reshape(-1, 4),
+                     torch.zeros(len(boxes.get(c, [])), dtype=torch.long), torch.ones(len(boxes.get(c, []))))
+        for c in frame.rig.camera_names
+    ]  # fmt: skip
+    rays = prior_rays(frame, detections)
+    assert rays.shape == (1, 4) and np.linalg.norm(rays[0, 2:]) == pytest.approx(1.0)
+    pred = (np.zeros((0, 7)), np.zeros(0), np.zeros(0, np.int64))
+    objects, _ = frame_failures(frame, truth, pred, rays=rays)
+    car, person = int(np.flatnonzero(truth.classes == 0)[0]), int(np.flatnonzero(truth.classes == 1)[0])
+    assert objects["ray_near"][car] and objects["ray_distance_m"][car] < 1.0
+    assert not objects["ray_near"][person] and objects["ray_distance_m"][person] == np.inf  # behind the camera
+    assert objects["visibility"][[car, person]].tolist() == [0.9, 0.5]
+    assert objects["lidar_points"][[car, person]].tolist() == [40, 5]
+    objects, _ = frame_failures(frame, truth, pred)
+    assert np.isnan(objects["ray_distance_m"]).all() and not objects["ray_near"].any()

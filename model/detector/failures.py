@@ -82,12 +82,50 @@ def object_rays(frame, truth: FrameTruth) -> tuple[np.ndarray, list[str]]:
     return origins, cameras
 
 
-def frame_failures(frame, truth: FrameTruth, pred: Predictions, queries=None, origins=None) -> tuple[dict, dict]:
+#: A ray passes near an object when it comes within the object's BEV half-diagonal plus this (m).
+RAY_NEAR_M = 0.5
+
+
+def prior_rays(frame, detections) -> np.ndarray:
+    """The camera rays through the centroids of the 2D prior boxes ``detections`` (one
+    :class:`model.priors.interface.Detections2D` per camera of the rig, as the decoder saw them),
+    in BEV: ``[R, 4]`` (origin x, y; unit direction x, y)."""
+    from model.geometry import pixel_rays
+
+    rays = []
+    for camera, det in zip(frame.rig.cameras, detections):
+        if not len(det):
+            continue
+        b = np.asarray(det.boxes, np.float64).reshape(-1, 4)
+        centroids = np.stack([(b[:, 0] + b[:, 2]) / 2, (b[:, 1] + b[:, 3]) / 2], 1)
+        origin, direction = pixel_rays(centroids, camera.K, camera.T_ego_cam)
+        d = direction[:, :2] / np.maximum(np.linalg.norm(direction[:, :2], axis=1, keepdims=True), 1e-9)
+        rays.append(np.concatenate([np.broadcast_to(origin[:2], d.shape), d], 1))
+    return np.concatenate(rays) if rays else np.zeros((0, 4))
+
+
+def ray_distances(boxes: np.ndarray, rays: np.ndarray | None) -> np.ndarray:
+    """Per box ``[M, 7]``: the BEV distance from its centre to the nearest of ``rays`` ``[R, 4]``
+    that points towards it (NaN without rays: a detector without priors, or a results file)."""
+    if rays is None or not len(boxes):
+        return np.full(len(boxes), np.nan)
+    if not len(rays):
+        return np.full(len(boxes), np.inf)
+    offset = boxes[:, None, :2] - rays[None, :, :2]  # [M, R, 2]
+    along = (offset * rays[None, :, 2:]).sum(-1)
+    across = np.abs(offset[..., 0] * rays[None, :, 3] - offset[..., 1] * rays[None, :, 2])
+    return np.where(along > 0, across, np.inf).min(1)
+
+
+def frame_failures(
+    frame, truth: FrameTruth, pred: Predictions, queries=None, origins=None, rays=None
+) -> tuple[dict, dict]:
     """The object rows and the prediction rows of one frame (column name -> array, docs/failures.md).
 
     ``pred``: the kept predictions (boxes ``[N, 7]``, scores ``[N]``, classes ``[N]``);
     ``queries`` ``[N]`` the query of each (or None, a results file's); ``origins`` the decoder's
-    :class:`QueryOrigins` (or None)."""
+    :class:`QueryOrigins` (or None); ``rays`` the location priors' rays (:func:`prior_rays`; None:
+    none to speak of)."""
     boxes, scores, classes = (np.asarray(x) for x in pred)
     boxes = boxes.reshape(-1, 7).astype(np.float64)
     scores, classes = scores.reshape(-1).astype(np.float64), classes.reshape(-1).astype(np.int64)
@@ -121,13 +159,20 @@ def frame_failures(frame, truth: FrameTruth, pred: Predictions, queries=None, or
     near_scores = np.where(same & (dist <= NEAR_M), scores[:, None], -np.inf)  # [N, M]
     best_near = near_scores.max(0) if len(boxes) else np.full(len(gt), -np.inf)
     matched = outcome["gt_match"]
+    seen = np.flatnonzero(seen_by_a_camera(frame))  # truth rows -> frame rows
+    same_rows = len(seen) == len(gt)
+    ray_distance = ray_distances(gt, rays)
     objects = {
         "row": np.arange(len(gt), dtype=np.int64),
         "class": gt_cls,
         "distance": gt_range,
         "band": band_of(gt_range),
         "in_range": in_range,
+        "visibility": np.asarray(frame.visibility, np.float64)[seen] if same_rows else np.full(len(gt), np.nan),
+        "lidar_points": np.asarray(frame.lidar_points, np.int64)[seen] if same_rows else np.full(len(gt), -1),
         "cameras": np.array(cameras, dtype=object),
+        "ray_distance_m": ray_distance,
+        "ray_near": ray_distance <= 0.5 * np.hypot(gt[:, 3], gt[:, 4]) + RAY_NEAR_M,
         "found_iou": matched >= 0,
         "found_4m": near4 >= 0,
         "prediction": matched,  # -1: missed at IoU 0.1
