@@ -172,7 +172,8 @@ def _frame_run(a: argparse.Namespace, logs, variant: str, index):
 
     def run(frame):
         result = inspection.run(frame, variant, full=True)  # cached: detect reads the same run
-        return (*detect(frame), result)
+        pred, queries, origins, _rays = detect(frame)
+        return pred, queries, origins, result
 
     return run
 
