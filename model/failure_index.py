@@ -1,18 +1,23 @@
-"""The failure index: where a detector fails across a set of logs, as three tables in Parquet that
+"""The failure index: where a detector fails across a set of logs, as tables in Parquet that
 DuckDB (or Spark, Ray Data, pandas) reads as they are (docs/failures.md).
 
 ::
 
-    INDEX/index.json                       what it was built from (logs, variants, their hashes)
+    INDEX/index.json                       what it was built from (logs, variants, content keys,
+                                           one unit per variant and log) and the error breakdown
     INDEX/objects/<variant>/<log>.parquet  one row per ground-truth object, frame and variant
     INDEX/predictions/<variant>/<log>.parquet   one row per kept prediction
     INDEX/frames/<variant>/<log>.parquet   one row per frame and variant
+    INDEX/matches/<variant>/<log>.parquet  the AP's matches under each fix: the breakdown's input
+    INDEX/ap_lost/<variant>.parquet        each frame's share of the AP lost (over every log)
 
-Each file is one log under one variant, so a build can be spread over machines by log and the
-files put together afterwards: the index is the union of its files. The rows are those of
-:mod:`model.detector.failures`. Names from inputs become folder and file names only through
-:func:`model.naming.safe_name`; the names themselves are columns. An index is written in a scratch
-folder and moved into place whole (:func:`model.atomic.publishing`).
+Each file under a variant's folder is one log under one variant, so a build can be spread over
+processes (:func:`build_index`'s workers) or machines (shards, :func:`merge_indexes`) by log, and
+a rebuild keeps the files whose content key is unchanged; what spans every log (the breakdown,
+``ap_lost``) is computed from the files at the end. The rows are those of
+:mod:`model.detector.failures` and :mod:`model.detector.error_breakdown`. Names from inputs
+become folder and file names only through :func:`model.naming.safe_name`; the names themselves
+are columns. An index is written in a scratch folder and moved into place whole.
 """
 
 from __future__ import annotations
