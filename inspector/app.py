@@ -540,6 +540,7 @@ class ClientView:
         return DrawOptions(
             self.state.layer, self.state.min_score, self.state.query,
             show["gt"].value, show["pred"].value, show["refs"].value, show["priors2d"].value, self.state.nms,
+            float(self.layers.prior_min_score.value),
         )  # fmt: skip
 
     def draw_frame(self) -> None:

@@ -29,7 +29,8 @@ SCORE_BANDS = 2
 @dataclass(frozen=True)
 class DrawOptions:
     """Which decoder block to show, the score threshold, the selected query, which drawings are
-    on, and whether the predictions are post-processed (``nms``: duplicate suppression) or raw."""
+    on, whether the predictions are post-processed (``nms``: duplicate suppression) or raw, and
+    the score the 2D prior boxes drawn need."""
 
     layer: int = -1
     min_score: float = 0.3
@@ -39,6 +40,9 @@ class DrawOptions:
     refs: bool = True
     priors2d: bool = True
     nms: bool = True
+    #: The 2D prior boxes drawn are those of at least this score (what the decoder sees is unchanged:
+    #: a real frame under a synthetic-trained backbone can have hundreds of low-score boxes).
+    prior_min_score: float = 0.0
 
 
 def shown_predictions(result: FrameResult, options: DrawOptions) -> dict[str, np.ndarray]:
@@ -177,7 +181,8 @@ def camera_views(
                 refs, ref_colors = drawn.refs, drawn.ref_colors
             if options.priors2d:
                 det = drawn.result.priors.detections[i]
-                prior_boxes, prior_classes = det.boxes.numpy(), det.classes.numpy()
+                keep = det.scores.numpy() >= options.prior_min_score
+                prior_boxes, prior_classes = det.boxes.numpy()[keep], det.classes.numpy()[keep]
             q, lt = options.query, drawn.result.trace.layers[drawn.layer]
             if 0 <= q < len(drawn.result.trace.origins) and lt.uv is not None and bool(lt.valid[i, q]):
                 samples = lt.uv[i, q].numpy()[None]
