@@ -260,6 +260,9 @@ class ClientView:
     def set_min_score(self, value: float) -> None:
         self.state.min_score = value
         self.timed("threshold", self.draw_model)
+        failures = getattr(self, "failures_tab", None)
+        if failures is not None:
+            failures.threshold_changed()  # its comparison is at this threshold
 
     def set_nms(self, on: bool) -> None:
         self.state.nms = on

@@ -201,6 +201,10 @@ def test_against_a_second_variant_the_list_is_what_it_fixed_and_broke(serving, i
     assert "**near** fixed 0 objects and broke 6 against **exact**" in _said(tab.summary)
     tab.cls.value = "human"
     assert [r["class"] for r in tab.rows] == ["human"] * 3
+    view.set_min_score(1.01)  # the View tab's threshold: nothing is found above it, so nothing changes
+    assert "**near** fixed 0 objects and broke 0 against **exact**" in _said(tab.summary)
+    view.set_min_score(0.3)
+    assert "broke 3 against **exact**" in _said(tab.summary)  # (the class filter holds)
     tab.against.value = NONE  # back to the failures
     assert not tab.kind.disabled and len(tab.rows) == 3
 

@@ -375,6 +375,11 @@ class FailuresTab:
         self.list.value = PICK
         self.summary.content, self.note.content = counts, ""
 
+    def threshold_changed(self) -> None:
+        """The View tab's score threshold moved: a comparison, found at that threshold, is made again."""
+        if self.index is not None and self.against.value != NONE:
+            self.refresh()
+
     def _changes(self, filters: dict[str, str]) -> tuple[list[dict], str]:
         """The objects the Variant (B) fixed and broke against the second variant (A) on this
         inspector's logs under ``filters``, at most :data:`LIST_ROWS` (half each where both have
