@@ -50,9 +50,10 @@ SHOWN_KINDS = ("miss", "localisation", "background", "duplicate", "class")
 BAND_MIDDLES = {"0-20": 10.0, "20-30": 25.0, "30-40": 35.0, "40-50": 45.0}
 
 
-def _fixed(truth: FrameTruth, pred: Predictions, objects: dict, rows: dict, kinds: set[str]) -> tuple:
+def _fixed(truth: FrameTruth, pred: Predictions, objects: dict, rows: dict, kinds: set[str], pairs=None) -> tuple:
     """One frame's predictions and truth with the errors of ``kinds`` fixed; ``objects`` and
-    ``rows`` are the frame's :func:`frame_failures` rows of ``pred``."""
+    ``rows`` are the frame's :func:`frame_failures` rows of ``pred``; ``pairs`` the BEV IoU and
+    centre distances ``[N, M]`` of its predictions and truth, where the caller has them."""
     boxes, scores, classes = (np.array(x, copy=True) for x in pred)
     boxes = boxes.reshape(-1, 7).astype(np.float64)
     scores, classes = scores.reshape(-1).astype(np.float64), classes.reshape(-1).astype(np.int64)
@@ -60,7 +61,7 @@ def _fixed(truth: FrameTruth, pred: Predictions, objects: dict, rows: dict, kind
     keep = np.ones(len(boxes), bool)
     found = np.asarray(objects["found_iou"], bool).copy()
     if len(boxes) and len(gt):
-        iou, dist = bev_iou(boxes, gt), centre_distance(boxes, gt)
+        iou, dist = pairs if pairs is not None else (bev_iou(boxes, gt), centre_distance(boxes, gt))
     for i in np.argsort(-scores, kind="stable"):  # better predictions claim their object first
         kind = rows["fp_kind"][i]
         if kind not in kinds:
@@ -108,9 +109,11 @@ def frame_ap_rows(truth: FrameTruth, pred: Predictions, objects: dict, rows: dic
         out["tp"].append(tp)
         out["num_gt"].append(num_gt)
 
-    for fix in FIXES:
+    boxes, gt = np.asarray(pred[0], np.float64).reshape(-1, 7), truth.boxes
+    pairs = (bev_iou(boxes, gt), centre_distance(boxes, gt)) if len(boxes) and len(gt) else None
+    for fix in FIXES:  # each fix starts from the frame as it is
         kinds = set() if fix == "none" else set(KINDS) if fix == "all" else {fix}
-        fixed_pred, fixed_gt = _fixed(truth, pred, objects, rows, kinds)
+        fixed_pred, fixed_gt = _fixed(truth, pred, objects, rows, kinds, pairs)
         matched = frame_matches(fixed_pred, fixed_gt, "iou", BEV_IOU_THRESHOLD, CLASSES, MAX_RANGE)
         for c, m in zip(CLASSES, matched):
             band, gt_band = band_of(m.distance), band_of(m.gt_distance)
