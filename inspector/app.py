@@ -691,15 +691,12 @@ def is_loopback(host: str) -> bool:
 def _served_keys(inspection, checkpoints, backbone, results, traces) -> dict[str, str]:
     """The content key (:meth:`DetectorSpec.key`) of each variant served: an index built from other
     checkpoints or files of one of them is stale."""
-    from model.failure_index import DetectorSpec
+    from model.failure_index import detector_specs
 
     if inspection is None:
         return {}
-    backbone = str(backbone or Path(checkpoints) / "backbone")
-    keys = {v: DetectorSpec("decoder", str(checkpoints), v, backbone).key() for v in inspection.checkpoints}
-    keys |= {n: DetectorSpec("results", str(p)).key() for n, p in (results or {}).items()}
-    keys |= {n: DetectorSpec("trace", str(p), backbone=backbone).key() for n, p in (traces or {}).items()}
-    return keys
+    specs = detector_specs(checkpoints, list(inspection.checkpoints), results, traces, backbone)
+    return {name: spec.key() for name, spec in specs.items()}
 
 
 def serve(

@@ -162,11 +162,29 @@ def log_hash(log: Log) -> str:
     return hashlib.sha256((Path(log.path) / "manifest.json").read_bytes()).hexdigest()[:16]
 
 
-def unit_key(detector_key: str | None, log: Log) -> str | None:
-    """The key of one log under one variant: what its four files were computed from."""
+def unit_key(detector_key: str | None, log_key: str) -> str | None:
+    """The key of one log (its :func:`log_hash`) under one variant: what its four files were
+    computed from."""
     if detector_key is None:
         return None
-    return hashlib.sha256(f"{VERSION}\0{detector_key}\0{log_hash(log)}".encode()).hexdigest()[:16]
+    return hashlib.sha256(f"{VERSION}\0{detector_key}\0{log_key}".encode()).hexdigest()[:16]
+
+
+def detector_specs(
+    checkpoints: str | Path | None,
+    variants: list[str],
+    results: dict[str, str] | None = None,
+    traces: dict[str, str] | None = None,
+    backbone: str | Path | None = None,
+    what=None,
+) -> dict[str, DetectorSpec]:
+    """The specs of a run as ``mine`` and ``inspect`` name it: the decoder ``variants`` of
+    ``checkpoints`` (under the what-ifs ``what``), the trace files ``traces`` and the results files
+    ``results`` (name -> file); the backbone is ``backbone``, else CHECKPOINTS/backbone."""
+    backbone = str(backbone or Path(checkpoints) / "backbone") if checkpoints is not None else None
+    specs = {v: DetectorSpec("decoder", str(checkpoints), v, backbone, what) for v in variants}
+    specs |= {n: DetectorSpec("trace", str(p), backbone=backbone) for n, p in (traces or {}).items()}
+    return specs | {n: DetectorSpec("results", str(p)) for n, p in (results or {}).items()}
 
 
 def _columns(rows: dict, keys: dict) -> pa.Table:
@@ -322,10 +340,11 @@ def build_index(
     root = scratch_folder(out)
     try:
         units, jobs, reused = [], [], 0
+        log_keys = [log_hash(log) for log in logs]
         for k, (log, log_file) in enumerate(zip(logs, log_files)):
             todo = []
             for name in detectors:
-                entry = {"variant": name, "log": log.name, "key": unit_key(keys[name], log)}
+                entry = {"variant": name, "log": log.name, "key": unit_key(keys[name], log_keys[k])}
                 old = previous.get((name, log.name))
                 if entry["key"] is not None and old is not None and old[0]["key"] == entry["key"]:
                     for table in TABLES:
@@ -348,8 +367,8 @@ def build_index(
             if found is not None:
                 entry["skipped"] = found
         entries = [
-            {"name": log.name, "file": f, "manifest_sha256": log_hash(log), "ordinal": o}
-            for log, f, o in zip(logs, log_files, ordinals)
+            {"name": log.name, "file": f, "manifest_sha256": h, "ordinal": o}
+            for log, f, h, o in zip(logs, log_files, log_keys, ordinals)
         ]
         variants = [{"name": v, "folder": folders[v], "key": keys[v]} for v in detectors]
         manifest = _publish(root, out, entries, variants, units)

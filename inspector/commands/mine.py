@@ -89,7 +89,7 @@ def run(a: argparse.Namespace) -> int:
     from inspector.commands.export import _variants
     from inspector.commands.inspect import named_runs
     from model.data.log import open_logs
-    from model.failure_index import DetectorSpec, FailureIndex, build_index, merge_indexes, read_manifest
+    from model.failure_index import FailureIndex, build_index, detector_specs, merge_indexes, read_manifest
 
     if a.workers < 1:
         raise UserError(f"--workers: expected at least 1, got {a.workers}")
@@ -122,18 +122,13 @@ def run(a: argparse.Namespace) -> int:
     if not logs:
         raise UserError(f"--shard {k}/{n}: no log falls to this shard (of {len(ordinals)})")
     results, traces = named_runs(a.results, a.traces)
-    detectors = {}
+    variants = []
     if a.checkpoints is not None:
         from model.detector.zoo import available
 
         found = list(available(a.checkpoints))
-        backbone = str(Path(a.checkpoints) / "backbone")
-        for v in _variants(a.variants, found) if found else []:
-            detectors[v] = DetectorSpec("decoder", str(a.checkpoints), v, backbone, what)
-        for name, path in traces.items():
-            detectors[name] = DetectorSpec("trace", path, backbone=backbone)
-    for name, path in results.items():
-        detectors[name] = DetectorSpec("results", path)
+        variants = _variants(a.variants, found) if found else []
+    detectors = detector_specs(a.checkpoints, variants, results, traces, what=what)
     if not detectors:
         raise UserError(f"--checkpoints: no decoder in {a.checkpoints} and no --results or --traces")
     if what is not None and a.drop_camera is not None:
