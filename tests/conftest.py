@@ -96,6 +96,11 @@ def write_small_zoo(folder, variants=("none", "feat", "feat,loc", "feat,loc,quer
 
 
 CHROMIUM = Path("/usr/bin/chromium")
+#: The marks of a test module that drives Debian's Chromium (skipped where it is not installed).
+IN_CHROMIUM = [
+    pytest.mark.browser,
+    pytest.mark.skipif(not CHROMIUM.exists(), reason="Debian's /usr/bin/chromium is not installed"),
+]
 CHROMIUM_ARGS = [
     "--no-sandbox",
     "--use-angle=swiftshader",

@@ -25,6 +25,7 @@ from model.failure_index import build_index, decoder_detector, results_detector
 from tests.conftest import (
     CHROMIUM,
     CHROMIUM_ARGS,
+    IN_CHROMIUM,
     TIMEOUT_MS,
     free_port,
     inspector_in_chromium,
@@ -34,10 +35,7 @@ from tests.conftest import (
 )
 from tests.test_nuscenes_results import _results
 
-pytestmark = [
-    pytest.mark.browser,
-    pytest.mark.skipif(not CHROMIUM.exists(), reason="Debian's /usr/bin/chromium is not installed"),
-]
+pytestmark = IN_CHROMIUM
 
 
 @pytest.fixture

@@ -19,6 +19,7 @@ from model.detector.trace_file import FrameTrace, TraceHeader, write_traces
 from tests.conftest import (
     CHROMIUM,
     CHROMIUM_ARGS,
+    IN_CHROMIUM,
     TIMEOUT_MS,
     free_port,
     open_inspector_page,
@@ -28,10 +29,7 @@ from tests.conftest import (
 )
 from tests.test_nuscenes_results import _results
 
-pytestmark = [
-    pytest.mark.browser,
-    pytest.mark.skipif(not CHROMIUM.exists(), reason="Debian's /usr/bin/chromium is not installed"),
-]
+pytestmark = IN_CHROMIUM
 
 #: Every payload carries this marker (with its number), so an element it made can be found.
 MARK = "XSSPL"

@@ -20,6 +20,7 @@ from model.data.log import read_log
 from tests.conftest import (
     CHROMIUM,
     CHROMIUM_ARGS,
+    IN_CHROMIUM,
     TIMEOUT_MS,
     free_port,
     inspector_in_chromium,
@@ -28,10 +29,7 @@ from tests.conftest import (
     write_small_zoo,
 )
 
-pytestmark = [
-    pytest.mark.browser,
-    pytest.mark.skipif(not CHROMIUM.exists(), reason="Debian's /usr/bin/chromium is not installed"),
-]
+pytestmark = IN_CHROMIUM
 
 
 @pytest.fixture

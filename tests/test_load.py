@@ -6,7 +6,6 @@ from __future__ import annotations
 import re
 
 import numpy as np
-import pytest
 from playwright.sync_api import expect, sync_playwright
 
 import model.detector.inspection as inspection_module
@@ -14,6 +13,7 @@ from inspector.app import serve
 from tests.conftest import (
     CHROMIUM,
     CHROMIUM_ARGS,
+    IN_CHROMIUM,
     free_port,
     open_inspector_page,
     wait_until,
@@ -21,10 +21,7 @@ from tests.conftest import (
     write_tiny_log,
 )
 
-pytestmark = [
-    pytest.mark.browser,
-    pytest.mark.skipif(not CHROMIUM.exists(), reason="Debian's /usr/bin/chromium is not installed"),
-]
+pytestmark = IN_CHROMIUM
 TABS = 8
 STEPS = 6
 FRAMES = 24
