@@ -45,12 +45,26 @@ def camera_pose(T_ego_cam: np.ndarray) -> dict[str, Any]:
     }
 
 
+def _own_time(log: Log, camera: str) -> dict[str, Any]:
+    """How far a camera fires from its frames: the largest time offset (ms) and ego movement (m)
+    between the frame's pose and the camera's own (None where no frame poses it)."""
+    poses = [(fr, fr.camera_poses[camera]) for fr in log.frames if camera in fr.camera_poses]
+    if not poses:
+        return {"own_time_ms": None, "own_pose_m": None}
+    return {
+        "own_time_ms": round(max(abs(p.timestamp - fr.timestamp) for fr, p in poses) * 1e3, 2),
+        "own_pose_m": round(max(float(np.linalg.norm(p.T_world_ego[:3, 3] - fr.T_world_ego[:3, 3])) for fr, p in poses), 3),
+    }
+
+
 def log_statistics(log: Log, count_lidar: bool = True) -> dict[str, Any]:
     """Everything ``priorlens info`` reports about a log, as plain Python values.
 
     Reads only the manifest, except with ``count_lidar``, which loads each lidar sweep to count its
     points. Keys: ``name``, ``path``, ``source``, ``cameras`` (list of dicts: name, width, height,
-    fx, fy, cx, cy in pixels, position, heading_deg, pitch_deg), ``lidar_mount`` (position, or
+    fx, fy, cx, cy in pixels, position, heading_deg, pitch_deg; ``own_time_ms`` and ``own_pose_m``,
+    the largest offset of the camera's own time and ego pose from its frames', None where the log
+    poses its cameras with the frames), ``lidar_mount`` (position, or
     None), ``frames``, ``duration_s`` (last minus first timestamp), ``classes``,
     ``distance_bands``, ``tracks`` (class -> unique track ids), ``boxes`` (class -> band -> box
     instances), ``boxes_2d`` (class -> 2D boxes over all cameras, or None when no frame has any),
@@ -70,6 +84,7 @@ def log_statistics(log: Log, count_lidar: bool = True) -> dict[str, Any]:
                 "cx": float(K[0, 2]),
                 "cy": float(K[1, 2]),
                 **camera_pose(cam.T_ego_cam),
+                **_own_time(log, cam.name),
             }
         )
     mount = log.rig.T_ego_lidar
@@ -179,6 +194,13 @@ def format_info(stats: dict[str, Any], checked: str) -> str:
         for c in stats["cameras"]
     ]
     out += _table(header, rows)
+    own = [c for c in stats["cameras"] if c.get("own_time_ms") is not None]
+    if own:
+        worst = max(own, key=lambda c: c["own_pose_m"])
+        out.append(
+            f"          each camera posed at its own time: up to {max(c['own_time_ms'] for c in own):.1f} ms and "
+            f"{worst['own_pose_m']:.2f} m ({worst['name']}) from its frame's pose"
+        )
     mount = stats["lidar_mount"]
     out.append("lidar     " + ("none" if mount is None else "mount at x={:.2f} y={:.2f} z={:.2f} m".format(*mount)))
     out += ["", "objects   (box instances by BEV distance from the ego; tracks are unique track ids)"]

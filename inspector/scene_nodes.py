@@ -228,9 +228,14 @@ class SceneNodes:
 
     def show_frame(self, frame: Frame, images: list[np.ndarray], visible: Visible) -> None:
         """What depends on the frame alone and no drawing toggle of the model's: frustum images
-        (``images``: the camera images, or their :func:`frustum_image` pictures), lidar."""
+        (``images``: the camera images, or their :func:`frustum_image` pictures), the frustums'
+        poses where the frame's cameras fire at their own times, lidar."""
         for frustum, image in zip(self.frustums, images):
             frustum.image = frustum_image(image) if visible.images else None
+        if frame.camera_poses:
+            for frustum, camera in zip(self.frustums, frame.rig.cameras):
+                wxyz, position, _, _ = camera_frustum_pose(camera)
+                frustum.wxyz, frustum.position = wxyz, position
         points = frame.lidar() if visible.lidar else None
         if points is not None and len(points):
             self.set("lidar", points[:, :3], lidar_colors(points), True)

@@ -225,13 +225,13 @@ def test_manifest_that_is_not_json_is_reported(tiny_log, capsys):
     assert_cli_error(tiny_log, capsys, str(tiny_log / MANIFEST), "not valid JSON")
 
 
-@pytest.mark.parametrize("version", [2, 0, "1", None, 1.0, True])
+@pytest.mark.parametrize("version", [3, 0, "1", None, 1.0, True])
 def test_unknown_schema_version_is_reported(tiny_log, capsys, version):
     edit_manifest(tiny_log, lambda m: m.update(version=version))
     message = load_error(tiny_log)
-    assert message.startswith(f"{tiny_log / MANIFEST}: version: expected schema version 1")
+    assert message.startswith(f"{tiny_log / MANIFEST}: version: expected schema version 1 or 2")
     assert message.endswith(f"got {json.dumps(version)}")
-    assert_cli_error(tiny_log, capsys, str(tiny_log / MANIFEST), "version: expected schema version 1")
+    assert_cli_error(tiny_log, capsys, str(tiny_log / MANIFEST), "version: expected schema version 1 or 2")
 
 
 def test_depth_scale_other_than_256_is_refused(tiny_log, capsys):

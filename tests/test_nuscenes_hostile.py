@@ -83,7 +83,7 @@ def attack_filename(root, draw):
              "samples//CAM_FRONT/0.jpg", "samples/./x", 3, None]  # fmt: skip
     value = draw(st.sampled_from(names))
     k = draw(st.integers(0, 5))
-    _edit(root, "sample_data", lambda rows: rows[k].__setitem__("filename", value))
+    _edit(root, "sample_data", lambda rows: rows[k % len(rows)].__setitem__("filename", value))  # a table cut short
     return True  # always refused
 
 

@@ -69,18 +69,25 @@ def _boxes(boxes: np.ndarray, classes: np.ndarray, labels: list[str] | None = No
     )  # fmt: skip
 
 
+def _transform(T: np.ndarray) -> rr.Transform3D:
+    return rr.Transform3D(translation=T[:3, 3], quaternion=quaternion_xyzw(T[:3, :3]))
+
+
 def log_static(rec: rr.RecordingStream, log: Log) -> None:
-    """The class annotation context, the world's axes and each camera's mount and intrinsics."""
+    """The class annotation context, the world's axes and each camera's mount and intrinsics (the
+    mount is logged a frame instead where cameras fire at their own times: Rerun's static data
+    would hide the per-frame pose)."""
     rec.log(
         "/",
         rr.AnnotationContext([(i, name, tuple(int(c) for c in CLASS_COLORS[i])) for i, name in enumerate(CLASS_NAMES)]),
         static=True,
     )
     rec.log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    posed = any(frame.camera_poses for frame in log.frames)
     for cam in log.rig.cameras:
         path = camera_path(cam.name)
-        T = cam.T_ego_cam
-        rec.log(path, rr.Transform3D(translation=T[:3, 3], quaternion=quaternion_xyzw(T[:3, :3])), static=True)
+        if not posed:
+            rec.log(path, _transform(cam.T_ego_cam), static=True)
         rec.log(
             path,
             rr.Pinhole(image_from_camera=cam.K, resolution=[cam.width, cam.height], camera_xyz=rr.ViewCoordinates.RDF),
@@ -94,9 +101,10 @@ def log_frame(rec: rr.RecordingStream, log: Log, index: int, results: dict[str, 
     frame = log.frames[index]
     rec.set_time("frame", sequence=frame.index)
     rec.set_time("time", duration=float(frame.timestamp))
-    T = frame.T_world_ego
-    rec.log("/world/ego", rr.Transform3D(translation=T[:3, 3], quaternion=quaternion_xyzw(T[:3, :3])))
-    for cam in log.rig.cameras:
+    rec.log("/world/ego", _transform(frame.T_world_ego))
+    for cam in frame.rig.cameras:
+        if frame.camera_poses:  # the camera at its own time, seen from the frame's ego
+            rec.log(camera_path(cam.name), _transform(cam.T_ego_cam))
         jpeg = frame.jpeg(cam.name)
         rec.log(camera_path(cam.name), rr.EncodedImage(contents=jpeg, media_type="image/jpeg"))
     points = frame.lidar()

@@ -23,7 +23,10 @@ if TYPE_CHECKING:
     from model.data.records import Camera
 
 FORMAT_NAME = "priorlens-log"
-FORMAT_VERSION = 1
+#: The newest version, and every version this priorlens reads. Version 2 adds each camera's own
+#: time and ego pose to a frame (``camera_poses``); a writer writes 1 where a log has none.
+FORMAT_VERSION = 2
+FORMAT_VERSIONS = (1, 2)
 MANIFEST = "manifest.json"
 #: uint16 depth PNGs store ``round(z * DEPTH_SCALE)``: 1/256 m steps, up to 255.99 m.
 DEPTH_SCALE = 256.0

@@ -1,4 +1,4 @@
-"""The priorlens log format, version 1: its public names in one place. The format is split by
+"""The priorlens log format, versions 1 and 2: its public names in one place. The format is split by
 concept: the file codecs and constants (``codecs``), the records (``records``), the validating
 reader (``reader``) and the atomic writer (``writer``).
 
@@ -30,7 +30,7 @@ from model.data.codecs import (
     read_png16,
 )
 from model.data.reader import find_logs, open_logs, read_log
-from model.data.records import Boxes2D, Camera, Frame, Log, Rig
+from model.data.records import Boxes2D, Camera, CameraPose, Frame, Log, Rig
 from model.data.writer import LogWriter
 
 __all__ = [
@@ -40,6 +40,7 @@ __all__ = [
     "MANIFEST",
     "Boxes2D",
     "Camera",
+    "CameraPose",
     "Frame",
     "Log",
     "LogFormatError",

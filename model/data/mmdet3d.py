@@ -5,19 +5,24 @@ Two versions of the format are read (:func:`read_info` tells them apart by their
 
 - **v1.x** (mmdetection3d 1.x, ``info_version`` 1.1): ``{"metainfo", "data_list"}``. A sample holds
   ``ego2global`` (4x4, the ego at the lidar sweep), ``lidar_points.lidar2ego`` and ``lidar_path``,
-  per camera ``img_path``, ``cam2img`` (3x3) and ``cam2ego`` (4x4), and ``instances`` whose
+  per camera ``img_path``, ``cam2img`` (3x3), ``cam2ego`` (4x4), ``timestamp`` (seconds) and
+  ``lidar2cam`` (4x4, computed with the camera's own ego pose), and ``instances`` whose
   ``bbox_3d`` is ``[x, y, z, l, w, h, yaw]`` in the LIDAR_TOP frame, ``(x, y, z)`` the box's
   gravity centre, ``yaw`` counter-clockwise about the lidar's z from its x; ``bbox_label_3d``
   indexes ``metainfo.categories`` (-1: outside the ten classes).
 - **0.17** (mmdetection3d 0.17 and its forks): ``{"infos", "metadata"}``. A sample holds
   ``lidar2ego_*`` and ``ego2global_*`` translations and quaternions (w, x, y, z), ``lidar_path``,
-  per camera ``data_path``, ``cam_intrinsic`` and ``sensor2ego_*``, and ``gt_boxes`` ``[N, 7]`` of
+  per camera ``data_path``, ``cam_intrinsic``, ``sensor2ego_*``, ``timestamp`` (microseconds) and
+  ``ego2global_*`` (the camera's own ego pose), and ``gt_boxes`` ``[N, 7]`` of
   ``[x, y, z, w, l, h, r]`` in the LIDAR_TOP frame: the gravity centre, nuScenes' size order and
   SECOND's angle ``r = -yaw - pi/2``; ``gt_names`` the detection classes.
 
 Both become our conventions: boxes in the ego frame ``(x, y, z, l, w, h, yaw)``, the classes of
 :data:`model.data.nuscenes.results.RESULT_CLASSES` (car, truck, bus, trailer and construction
-vehicle are vehicles, pedestrian is human; the rest is left out). Samples are grouped into logs by
+vehicle are vehicles, pedestrian is human; the rest is left out). Each camera keeps its own time
+and ego pose (the frame's ``camera_poses``: v1.x derives it from ``lidar2cam`` and ``cam2ego``,
+0.17 gives it), so that our projections are those of the detectors that train from the file.
+Samples are grouped into logs by
 ``scene_token`` where the file has one, else the whole file is one log, ordered by timestamp.
 Tracks are not in the files: a frame's boxes are numbered in their order.
 
@@ -35,7 +40,7 @@ from pathlib import Path, PurePosixPath
 
 import numpy as np
 
-from model.data.log import Camera, LogWriter, Rig
+from model.data.log import Camera, CameraPose, LogWriter, Rig
 from model.data.nuscenes.importer import camera_image, planes_of, sweep_points
 from model.data.nuscenes.results import RESULT_CLASSES
 from model.data.nuscenes.tables import CAMERA_ORDER
@@ -58,6 +63,8 @@ class InfoCamera:
     K: np.ndarray  # [3, 3] pixels
     T_ego_cam: np.ndarray  # [4, 4] camera to ego
     image: str  # the file name as the info file gives it
+    timestamp: float | None = None  # seconds: when the camera fired
+    T_world_ego: np.ndarray | None = None  # [4, 4] the ego pose at that time
 
 
 @dataclass
@@ -205,7 +212,15 @@ def _sample_v1(path: Path, i: int, s, names: dict[int, str]) -> InfoSample:
         f.text(name, where)
         K = f.intrinsics(f.get(cam, "cam2img", f"{where}.cam2img"), f"{where}.cam2img")
         T = f.transform(f.get(cam, "cam2ego", f"{where}.cam2ego"), f"{where}.cam2ego")
-        cameras.append(InfoCamera(name, K, T, f.text(cam["img_path"], f"{where}.img_path")))
+        camera = InfoCamera(name, K, T, f.text(cam["img_path"], f"{where}.img_path"))
+        if "lidar2cam" in cam and "timestamp" in cam:  # the camera at its own time
+            lidar2cam = f.transform(cam["lidar2cam"], f"{where}.lidar2cam")
+            camera.timestamp = float(f.array(cam["timestamp"], (), f"{where}.timestamp", limit=1e11))
+            lidar2ego = f.transform(f.get(lidar, "lidar2ego", "lidar_points.lidar2ego"), "lidar_points.lidar2ego")
+            ego2global = f.transform(f.get(s, "ego2global"), "ego2global")
+            # lidar2cam = inv(cam2ego) @ inv(ego2global(cam)) @ ego2global @ lidar2ego
+            camera.T_world_ego = ego2global @ lidar2ego @ np.linalg.inv(lidar2cam) @ np.linalg.inv(T)
+        cameras.append(camera)
     instances = f.get(s, "instances")
     if not isinstance(instances, list) or len(instances) > MAX_BOXES:
         f.fail("instances", f"a list of at most {MAX_BOXES} boxes", type(instances).__name__)
@@ -243,8 +258,13 @@ def _sample_017(path: Path, i: int, s) -> InfoSample:
         where = f"cams.{name}"
         f.text(name, where)
         K = f.intrinsics(f.get(cam, "cam_intrinsic", f"{where}.cam_intrinsic"), f"{where}.cam_intrinsic")
-        T = _Fields(path, f"infos[{i}].{where}").pose(cam, "sensor2ego_translation", "sensor2ego_rotation")
-        cameras.append(InfoCamera(name, K, T, f.text(f.get(cam, "data_path", f"{where}.data_path"), where)))
+        fc = _Fields(path, f"infos[{i}].{where}")
+        T = fc.pose(cam, "sensor2ego_translation", "sensor2ego_rotation")
+        camera = InfoCamera(name, K, T, f.text(f.get(cam, "data_path", f"{where}.data_path"), where))
+        if "ego2global_translation" in cam and "timestamp" in cam:  # the camera at its own time
+            camera.T_world_ego = fc.pose(cam, "ego2global_translation", "ego2global_rotation")
+            camera.timestamp = float(fc.array(cam["timestamp"], (), "timestamp", limit=1e17)) / 1e6
+        cameras.append(camera)
     gt = s.get("gt_boxes", np.zeros((0, 7)))
     n = _shape_of(gt)[0] if _shape_of(gt) and len(_shape_of(gt)) == 2 else -1
     if not 0 <= n <= MAX_BOXES:
@@ -350,6 +370,11 @@ def _write_log(info: Path, version: str, root: Path, name: str, samples: list[In
                 jpegs[cam.name] = camera_image(file, rig.camera(cam.name))
             lidar = sweep_points(data_file(root, s.lidar, f"{where}: lidar"), s.T_ego_lidar) if s.lidar else None
             boxes, flat = _boxes(s)
+            poses = {
+                c.name: CameraPose(c.timestamp - first.timestamp, c.T_world_ego)
+                for c in s.cameras
+                if c.T_world_ego is not None
+            }
             writer.add_frame(
                 index=k,
                 timestamp=s.timestamp - first.timestamp,
@@ -358,7 +383,8 @@ def _write_log(info: Path, version: str, root: Path, name: str, samples: list[In
                 images=None,
                 jpegs=jpegs,
                 lidar=lidar,
-                boxes_2d=planes_of(boxes, flat, rig),
+                boxes_2d=planes_of(boxes, flat, rig.posed(s.T_world_ego, poses)),
+                camera_poses=poses,
             )
             if progress:
                 progress()

@@ -10,8 +10,16 @@ from typing import Any
 import numpy as np
 
 from model.classes import CLASS_IDS, CLASS_NAMES
-from model.data.codecs import DEPTH_SCALE, FORMAT_NAME, FORMAT_VERSION, MANIFEST, LogFormatError, log_file, read_bytes
-from model.data.records import Boxes2D, Camera, Frame, Log, Rig
+from model.data.codecs import (
+    DEPTH_SCALE,
+    FORMAT_NAME,
+    FORMAT_VERSIONS,
+    MANIFEST,
+    LogFormatError,
+    log_file,
+    read_bytes,
+)
+from model.data.records import Boxes2D, Camera, CameraPose, Frame, Log, Rig
 from model.geometry import is_rotation
 from model.jsonio import parse_json
 
@@ -181,7 +189,25 @@ def _per_camera_files(f: _Fields, raw: Any, where: str, rig: Rig) -> dict[str, s
     return {cam: f.relpath(p, f"{where}.{cam}") for cam, p in raw.items()}
 
 
-def _parse_frame(f: _Fields, raw: Any, i: int, rig: Rig, log_dir: Path) -> Frame:
+def _parse_camera_poses(f: _Fields, raw: Any, where: str, rig: Rig, version: int) -> dict[str, CameraPose]:
+    """A frame's ``camera_poses`` (version 2): camera -> its own timestamp and ego pose."""
+    if raw is None:
+        return {}
+    if version < 2:
+        f.fail(where, "no camera_poses in a version 1 log (they need version 2)")
+    if not isinstance(raw, dict):
+        f.fail(where, "an object mapping camera name to {timestamp, T_world_ego}", raw)
+    poses = {}
+    for cam, pose in raw.items():
+        if cam not in rig.camera_names:
+            f.fail(f"{where}.{cam}", f"a camera of the rig {list(rig.camera_names)}", cam)
+        ts = f.number(f.get(pose, "timestamp", f"{where}.{cam}"), f"{where}.{cam}.timestamp")
+        T = f.transform(f.get(pose, "T_world_ego", f"{where}.{cam}"), f"{where}.{cam}.T_world_ego")
+        poses[cam] = CameraPose(ts, T)
+    return poses
+
+
+def _parse_frame(f: _Fields, raw: Any, i: int, rig: Rig, log_dir: Path, version: int) -> Frame:
     where = f"frames[{i}]"
     index = f.integer(f.get(raw, "index", where), f"{where}.index", minimum=0)
     ts = f.number(f.get(raw, "timestamp", where), f"{where}.timestamp")
@@ -204,6 +230,7 @@ def _parse_frame(f: _Fields, raw: Any, i: int, rig: Rig, log_dir: Path) -> Frame
             f.fail(f"{where}.boxes_2d.{cam}", f"a camera of the rig {list(rig.camera_names)}", cam)
         c = rig.camera(cam)
         boxes_2d[cam] = _parse_boxes_2d(f, lst, f"{where}.boxes_2d.{cam}", c.width, c.height)
+    poses = _parse_camera_poses(f, raw.get("camera_poses"), f"{where}.camera_poses", rig, version)
     return Frame(
         log_dir=log_dir,
         index=index,
@@ -220,7 +247,9 @@ def _parse_frame(f: _Fields, raw: Any, i: int, rig: Rig, log_dir: Path) -> Frame
         depth_files=_per_camera_files(f, raw.get("depth", {}), f"{where}.depth", rig),
         instance_files=_per_camera_files(f, raw.get("instances", {}), f"{where}.instances", rig),
         boxes_2d=boxes_2d,
-        rig=rig,
+        rig=rig.posed(T, poses),
+        camera_poses=poses,
+        mount_rig=rig,
     )
 
 
@@ -242,18 +271,19 @@ def read_log(path: str | Path) -> Log:
     if raw.get("format") != FORMAT_NAME:
         f.fail("format", f'"{FORMAT_NAME}"', raw.get("format"))
     version = raw.get("version")
-    if isinstance(version, bool) or not isinstance(version, int) or version != FORMAT_VERSION:
-        f.fail("version", f"schema version {FORMAT_VERSION} (this priorlens reads version 1 only)", version)
-    # Version 1 fixes the depth encoding; a log that says otherwise would be read wrongly.
+    if isinstance(version, bool) or not isinstance(version, int) or version not in FORMAT_VERSIONS:
+        read = " or ".join(map(str, FORMAT_VERSIONS))
+        f.fail("version", f"schema version {read} (this priorlens reads these only)", version)
+    # The format fixes the depth encoding; a log that says otherwise would be read wrongly.
     if raw.get("depth_scale", DEPTH_SCALE) != DEPTH_SCALE:
         f.fail(
-            "depth_scale", f"{DEPTH_SCALE:g} (version 1 stores depth as metres * {DEPTH_SCALE:g})", raw["depth_scale"]
+            "depth_scale", f"{DEPTH_SCALE:g} (the format stores depth as metres * {DEPTH_SCALE:g})", raw["depth_scale"]
         )
     rig = _parse_rig(f, f.get(raw, "rig", ""))
     frames_raw = f.get(raw, "frames", "")
     if not isinstance(frames_raw, list) or not frames_raw:
         f.fail("frames", "a non-empty list of frames", frames_raw)
-    frames = [_parse_frame(f, fr, i, rig, log_dir) for i, fr in enumerate(frames_raw)]
+    frames = [_parse_frame(f, fr, i, rig, log_dir, version) for i, fr in enumerate(frames_raw)]
     indices = [fr.index for fr in frames]
     if indices != sorted(set(indices)):
         f.fail("frames[].index", "strictly increasing frame indices")

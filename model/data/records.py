@@ -3,7 +3,7 @@ log itself (model/data/reader.py builds them from a manifest, model/data/writer.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +50,29 @@ class Rig:
                 return c
         raise KeyError(name)
 
+    def posed(self, T_world_ego: np.ndarray, poses: dict[str, CameraPose]) -> Rig:
+        """The rig of one frame whose cameras fired at their own times: each camera of ``poses``
+        gets the mount ``T_frame-ego_cam = inv(T_world_ego) @ pose.T_world_ego @ T_ego_cam``, the
+        camera as seen from the frame's ego (the compensation a detector's per-camera
+        ``lidar2img`` holds). Cameras without a pose, and a rig without poses, stay as mounted."""
+        if not poses:
+            return self
+        T_ego_world = np.linalg.inv(T_world_ego)
+        cameras = tuple(
+            c if c.name not in poses else replace(c, T_ego_cam=T_ego_world @ poses[c.name].T_world_ego @ c.T_ego_cam)
+            for c in self.cameras
+        )
+        return Rig(cameras, self.T_ego_lidar)
+
+
+@dataclass(frozen=True)
+class CameraPose:
+    """Where the ego was when one camera fired: the camera's own ``timestamp`` (seconds, on the
+    log's clock) and the ego pose ``T_world_ego`` [4, 4] at that time (log format version 2)."""
+
+    timestamp: float
+    T_world_ego: np.ndarray
+
 
 @dataclass(frozen=True)
 class Boxes2D:
@@ -87,6 +110,10 @@ class Frame:
     ``boxes`` [N, 7] ego-frame 3D boxes ``(x, y, z, l, w, h, yaw)``; ``classes`` [N] class ids;
     ``track_ids`` [N]; ``subtypes`` N names; ``visibility`` [N] best visible fraction over the
     cameras (NaN where unknown); ``lidar_points`` [N] lidar returns inside the box (-1 unknown).
+
+    ``rig`` is this frame's rig: the log's mounts, each camera moved by its own pose where the
+    frame has ``camera_poses`` (:meth:`Rig.posed`); every projection of the frame uses it.
+    ``mount_rig`` is the log's rig as mounted.
     """
 
     log_dir: Path
@@ -105,6 +132,8 @@ class Frame:
     instance_files: dict[str, str] = field(default_factory=dict)
     boxes_2d: dict[str, Boxes2D] = field(default_factory=dict)
     rig: Rig | None = None
+    camera_poses: dict[str, CameraPose] = field(default_factory=dict)
+    mount_rig: Rig | None = None
 
     def image(self, camera: str) -> np.ndarray:
         """RGB image ``[H, W, 3]`` uint8 of one camera."""

@@ -12,7 +12,7 @@ import numpy as np
 
 from model.atomic import atomic_write_text, replace_directory, scratch_folder
 from model.data.codecs import DEPTH_SCALE, FORMAT_NAME, FORMAT_VERSION, MANIFEST, encode_jpeg, encode_npy, encode_png16
-from model.data.records import Rig
+from model.data.records import CameraPose, Rig
 from model.naming import unique_names
 
 
@@ -61,11 +61,13 @@ class LogWriter:
         instances: dict[str, np.ndarray] | None = None,
         boxes_2d: dict[str, list[dict]] | None = None,
         jpegs: dict[str, bytes] | None = None,
+        camera_poses: dict[str, CameraPose] | None = None,
     ) -> None:
         """Add one frame. ``boxes`` are dicts as in the manifest (track_id, class, center, size,
         yaw, ...); ``images`` RGB uint8 per camera, encoded here, or ``jpegs`` the JPEG files
         themselves (copied as they are); ``lidar`` [P, 3|4] ego frame; ``depth`` z-depth metres per
-        camera; ``instances`` track ids per camera; ``boxes_2d`` manifest dicts."""
+        camera; ``instances`` track ids per camera; ``boxes_2d`` manifest dicts; ``camera_poses`` each
+        camera's own time and ego pose (real rigs; the log is then written as version 2)."""
         stem = f"{index:06d}"
         folder = self.folders
 
@@ -93,6 +95,10 @@ class LogWriter:
             rec["instances"] = {
                 c: self._write(f"instances/{folder[c]}/{stem}.png", encode_png16(ids)) for c, ids in instances.items()
             }
+        if camera_poses:
+            rec["camera_poses"] = {
+                c: {"timestamp": _num(p.timestamp), "T_world_ego": _mat(p.T_world_ego)} for c, p in camera_poses.items()
+            }
         rec["boxes"] = boxes
         if boxes_2d is not None:
             rec["boxes_2d"] = boxes_2d
@@ -114,7 +120,8 @@ class LogWriter:
             rig["T_ego_lidar"] = _mat(self.rig.T_ego_lidar)
         return {
             "format": FORMAT_NAME,
-            "version": FORMAT_VERSION,
+            # Version 1 where no frame needs version 2's camera poses: older readers keep reading it.
+            "version": FORMAT_VERSION if any("camera_poses" in fr for fr in self.frames) else 1,
             "name": self.name,
             "source": self.source,
             "depth_scale": DEPTH_SCALE,

@@ -6,10 +6,10 @@ keyframes (samples, 2 Hz) become the log's frames:
 
 - the rig is the scene's cameras (``calibrated_sensor``: camera to ego, intrinsics; the size from
   ``sample_data``) and the lidar mount; cameras of any count and size;
-- a frame's ego pose is the ``ego_pose`` of its lidar sweep (of its first camera without lidar).
-  Each camera of a nuScenes sample has its own timestamp and ego pose; the rig keeps one mount
-  per camera, so the camera's own pose is not used (at 50 km/h the 0-50 ms offsets between a
-  sweep and a camera move the ego up to 0.7 m);
+- a frame's ego pose is the ``ego_pose`` of its lidar sweep (of its first camera without lidar);
+  each camera keeps its own timestamp and ``ego_pose`` (the frame's ``camera_poses``, log format
+  version 2): a nuScenes camera fires up to about 50 ms from the sweep, in which the ego moves up
+  to 0.7 m at 50 km/h, and every projection of the frame poses the camera at its own time;
 - the images are copied byte for byte; the lidar sweep (``.pcd.bin``: float32 x, y, z,
   intensity, ring in the lidar frame) is stored in the ego frame, intensity / 255;
 - the boxes (global frame, size w, l, h) are moved into the ego frame, sizes reordered to l, w, h;
@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from model.data.codecs import MAX_LIDAR_POINTS, decode_jpeg
-from model.data.log import Camera, LogWriter, Rig
+from model.data.log import Camera, CameraPose, LogWriter, Rig
 from model.data.nuscenes.tables import CAMERA_ORDER, LIDAR, VISIBILITY, Dataset, Index, class_of, vector
 from model.errors import UserError
 from model.files import read_regular
@@ -156,6 +156,7 @@ def import_scene(ds: Dataset, scene: dict, folder: str, out: Path, index: Index 
             if rig.T_ego_lidar is not None and LIDAR in data:
                 lidar = sweep_points(ds.file(data[LIDAR]), rig.T_ego_lidar)
             boxes, flat = _boxes(ds, index.annotations.get(sample["token"], []), T_world_ego, track_ids)
+            poses = {c: _camera_pose(ds, data[c], samples[0]["timestamp"]) for c in rig.camera_names}
             writer.add_frame(
                 index=i,
                 timestamp=(sample["timestamp"] - samples[0]["timestamp"]) / 1e6,
@@ -164,11 +165,22 @@ def import_scene(ds: Dataset, scene: dict, folder: str, out: Path, index: Index 
                 images=None,
                 jpegs=images,
                 lidar=lidar,
-                boxes_2d=planes_of(boxes, flat, rig),
+                boxes_2d=planes_of(boxes, flat, rig.posed(T_world_ego, poses)),
+                camera_poses=poses,
             )
             if progress:
                 progress()
     return path
+
+
+def _camera_pose(ds: Dataset, sd: dict, start_us: float) -> CameraPose:
+    """A camera's own time (seconds from the scene's first sample) and ego pose."""
+    t = sd.get("timestamp")
+    if isinstance(t, bool) or not isinstance(t, (int, float)) or not 0 <= t < 1e17:
+        raise UserError(
+            f"{ds.table('sample_data')}: record {sd['token']!r}: timestamp: expected microseconds since 1970, got {t!r}"
+        )
+    return CameraPose((t - start_us) / 1e6, ds.pose("ego_pose", sd["ego_pose_token"]))
 
 
 def camera_image(path: Path, camera: Camera) -> bytes:
