@@ -46,9 +46,14 @@ def to_017(doc: dict) -> dict:
         cams = {}
         for name, cam in s["images"].items():
             cam2ego = np.array(cam["cam2ego"])
+            # 0.17 gives the camera's own ego pose; v1.x keeps it in lidar2cam.
+            own = ego2global @ lidar2ego @ np.linalg.inv(np.array(cam["lidar2cam"])) @ np.linalg.inv(cam2ego)
             cams[name] = {"data_path": f"./data/nuscenes/samples/{name}/{cam['img_path']}", "type": name,
                           "cam_intrinsic": np.array(cam["cam2img"]), "sensor2ego_translation": cam2ego[:3, 3].tolist(),
-                          "sensor2ego_rotation": quaternion_wxyz(cam2ego[:3, :3]).tolist()}  # fmt: skip
+                          "sensor2ego_rotation": quaternion_wxyz(cam2ego[:3, :3]).tolist(),
+                          "ego2global_translation": own[:3, 3].tolist(),
+                          "ego2global_rotation": quaternion_wxyz(own[:3, :3]).tolist(),
+                          "timestamp": int(round(cam["timestamp"] * 1e6))}  # fmt: skip
         boxes = np.array([i["bbox_3d"] for i in s["instances"]], np.float64)
         gt = np.concatenate([boxes[:, :3], boxes[:, [4, 3, 5]], -boxes[:, 6:7] - np.pi / 2], 1)
         infos.append({
@@ -111,6 +116,10 @@ def test_the_017_format_of_the_same_keyframe_gives_the_same_log(tmp_path):
     assert (fa.classes == fb.classes).all()
     for ca, cb in zip(read_log(a).rig.cameras, read_log(b).rig.cameras):
         assert ca.name == cb.name and np.allclose(ca.T_ego_cam, cb.T_ego_cam, atol=1e-6)
+    assert set(fa.camera_poses) == set(fb.camera_poses) and len(fa.camera_poses) == 6
+    for ca, cb in zip(fa.rig.cameras, fb.rig.cameras):  # each camera posed at its own time, both ways
+        assert np.allclose(ca.T_ego_cam, cb.T_ego_cam, atol=1e-6)
+        assert fa.camera_poses[ca.name].timestamp == pytest.approx(fb.camera_poses[ca.name].timestamp, abs=1e-6)
 
 
 @pytest.mark.parametrize(
@@ -128,6 +137,7 @@ def test_an_info_file_that_tries_to_run_code_runs_nothing(tmp_path, call):
 # --- a small info file, mutated ----------------------------------------------------------------
 
 SIZES = {"CAM_FRONT": (64, 48), "CAM_BACK": (80, 40)}
+LIDAR2EGO = np.array([[1, 0, 0, 0.9], [0, 1, 0, 0], [0, 0, 1, 1.8], [0, 0, 0, 1]], float)
 
 
 def mini_info(root: Path) -> dict:
@@ -143,8 +153,9 @@ def mini_info(root: Path) -> dict:
             w, h = SIZES[name]
             file = f"log__{name}__{k}.jpg"
             cv2.imwrite(str(root / file), np.full((h, w, 3), 30 * k, np.uint8))
+            lidar2cam = np.linalg.inv(T) @ LIDAR2EGO  # the camera fires with the sweep
             images[name] = {"img_path": file, "cam2img": [[40.0, 0, w / 2 - 0.5], [0, 40.0, h / 2 - 0.5], [0, 0, 1]],
-                            "cam2ego": T.tolist(), "lidar2cam": np.eye(4).tolist(), "timestamp": 1.0 + k}  # fmt: skip
+                            "cam2ego": T.tolist(), "lidar2cam": lidar2cam.tolist(), "timestamp": 1.0 + 0.5 * k}  # fmt: skip
         lidar = f"log__LIDAR_TOP__{k}.pcd.bin"
         (root / lidar).write_bytes(np.array([[5.0, 0, 0, 100, 0], [0, 5.0, 0, 50, 1]], np.float32).tobytes())
         yaw = rotation_z(0.2 * k)
@@ -154,7 +165,7 @@ def mini_info(root: Path) -> dict:
             "sample_idx": k, "token": f"tok-{k}", "timestamp": 1.0 + 0.5 * k, "ego2global": ego.tolist(),
             "images": images,
             "lidar_points": {"num_pts_feats": 5, "lidar_path": lidar,
-                             "lidar2ego": [[1, 0, 0, 0.9], [0, 1, 0, 0], [0, 0, 1, 1.8], [0, 0, 0, 1]]},
+                             "lidar2ego": LIDAR2EGO.tolist()},
             "instances": [
                 {"bbox_3d": [8.0, 0.5, -1.0, 4.5, 1.8, 1.5, 0.1], "bbox_label_3d": 0, "num_lidar_pts": np.int64(12)},
                 {"bbox_3d": [-6.0, 1.0, -0.9, 0.6, 0.6, 1.7, 1.0], "bbox_label_3d": 7, "num_lidar_pts": np.int64(3)},
@@ -178,6 +189,10 @@ def test_a_small_info_file_imports_as_expected(tmp_path):
     assert np.allclose(car, [8.9, 0.5, 0.8, 4.5, 1.8, 1.5, 0.1], atol=1e-6)  # moved by the lidar mount
     assert log.frames[0].classes.tolist() == [0, 1]  # the barrier is not one of the classes
     assert np.allclose(log.frames[0].lidar()[:, :3], [[5.9, 0, 1.8], [0.9, 5.0, 1.8]], atol=1e-5)
+    for frame in log.frames:  # the cameras fire with the sweep here: posed where they are mounted
+        assert set(frame.camera_poses) == {"CAM_FRONT", "CAM_BACK"}
+        assert all(np.allclose(p.T_world_ego, frame.T_world_ego, atol=1e-6) for p in frame.camera_poses.values())
+        assert all(np.allclose(c.T_ego_cam, m.T_ego_cam, atol=1e-6) for c, m in zip(frame.rig.cameras, log.rig.cameras))
 
 
 BAD = st.sampled_from([
