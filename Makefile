@@ -1,7 +1,9 @@
 # The two commands: `make demo` serves the inspector on the sample logs (http://127.0.0.1:8080),
 # `make test` runs lint, format check and the test suite. Both bootstrap what they need.
 PORT ?= 8080
-LOGS ?= sample_logs
+# Empty: the inspector's default, the synthetic sample logs, then the real nuScenes keyframe
+# (model/detector/zoo.py: SAMPLE_LOGS).
+LOGS ?=
 VENV := .venv
 BIN := $(VENV)/bin
 
@@ -21,9 +23,15 @@ test: bootstrap
 bench: bootstrap
 	$(BIN)/python bench/run --json bench/last-run.json
 
-# Regenerates the committed sample logs (two logs of the test preset).
+# Regenerates the committed sample logs: two logs of the test preset, and the real nuScenes
+# keyframe of ../shared/data/nuscenes-demo (mmdetection3d's demo files) imported from its info file.
+DEMO_INFO := ../shared/data/nuscenes-demo/n015-2018-07-24-11-22-45+0800.pkl
 sample-logs: bootstrap
 	$(BIN)/priorlens synth --preset test --logs 2 --frames 30 --seed 0 --out sample_logs --sample --workers 2
+	rm -rf build/nuscenes-demo
+	$(BIN)/priorlens import mmdet3d $(DEMO_INFO) --data-root $(dir $(DEMO_INFO)) --out build/nuscenes-demo
+	rm -rf sample_logs/nuscenes-demo
+	mv build/nuscenes-demo/n015-2018-07-24-11-22-45_0800 sample_logs/nuscenes-demo
 	$(BIN)/python scripts/sample_logs_readme.py sample_logs
 
 # Retrains everything we ship from scratch (data, backbone, the decoders), ships the checkpoints

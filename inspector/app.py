@@ -556,7 +556,16 @@ class ClientView:
                 self.playback.info.content = frame_summary(
                     self.state.frame, len(self.log) - 1, frame.index, frame.timestamp, frame.classes
                 )
+                domain = self.domain_line()
+                if self.playback.domain.content != domain:
+                    self.playback.domain.content = domain
             self.draw_model()
+
+    def domain_line(self) -> str:
+        """The models' one-line domain warning for the shown log and variant (markdown), or ""."""
+        inspection = self.shared.inspection
+        line = inspection.out_of_domain(self.log, self.state.variant) if inspection else None
+        return f"⚠ {literal(line)}" if line else ""
 
     def draw_model(self) -> None:
         """The decoder's view of the current frame under the current state: what it shows is built
@@ -757,6 +766,9 @@ def serve(
     if inspection is not None:
         for log in opened:
             check_one_image_size(log.rig, log.path)
+            domain = inspection.out_of_domain(log, None)
+            if domain:
+                print(f"priorlens: warning: {log.name}: {domain}", file=sys.stderr)
     failure_index = None
     if index is not None:
         failure_index = FailureIndex.open(index)

@@ -53,7 +53,7 @@ def _own_time(log: Log, camera: str) -> dict[str, Any]:
         return {"own_time_ms": None, "own_pose_m": None}
     return {
         "own_time_ms": round(max(abs(p.timestamp - fr.timestamp) for fr, p in poses) * 1e3, 2),
-        "own_pose_m": round(max(float(np.linalg.norm(p.T_world_ego[:3, 3] - fr.T_world_ego[:3, 3])) for fr, p in poses), 3),
+        "own_pose_m": round(max(float(np.linalg.norm((p.T_world_ego - fr.T_world_ego)[:3, 3])) for fr, p in poses), 3),
     }
 
 

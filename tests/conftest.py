@@ -20,7 +20,7 @@ from model.checkpoint import save_checkpoint
 from model.data.log import Camera, LogWriter, Rig
 from model.detector.decoder import DetectorConfig, PriorConfig, PriorDETR3D
 from model.detector.training import DETECTOR_KIND
-from model.detector.zoo import detector_path
+from model.detector.zoo import SAMPLE_LOGS, detector_path
 from model.geometry import camera_rotation, intrinsics_from_fov, make_transform
 from model.priors.backbone import BackboneConfig, MultiTaskBackbone
 from model.priors.training import BACKBONE_KIND
@@ -93,6 +93,12 @@ def write_small_zoo(folder, variants=("none", "feat", "feat,loc", "feat,loc,quer
 
 
 # --- the browser ---------------------------------------------------------------------------------
+
+
+def demo_logs() -> list[Path]:
+    """The logs ``make demo`` opens, in its order: ``priorlens inspect``'s default."""
+    repo = Path(__file__).resolve().parents[1]
+    return [repo / name for name in SAMPLE_LOGS]
 
 
 CHROMIUM = Path("/usr/bin/chromium")

@@ -13,7 +13,7 @@ from playwright.sync_api import expect, sync_playwright
 
 from inspector.app import find_logs
 from model.errors import UserError
-from tests.conftest import CHROMIUM, CHROMIUM_ARGS, free_port, wait_for_port
+from tests.conftest import CHROMIUM, CHROMIUM_ARGS, demo_logs, free_port, wait_for_port
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE_LOGS = REPO / "sample_logs"
@@ -26,10 +26,12 @@ def inspector_url(request, tiny_log, tmp_path):
     if request.param == "tiny":
         target, last = tiny_log, 2
     else:
-        target, last = SAMPLE_LOGS, 29
+        target, last = demo_logs(), 29
+        assert target[0].parent == SAMPLE_LOGS and len(target) == 3
     port = free_port()
     log = tmp_path / "inspector.out"
-    cmd = [sys.executable, "-m", "inspector.cli", "inspect", str(target), "--host", "127.0.0.1", "--port", str(port)]
+    targets = [str(t) for t in (target if isinstance(target, list) else [target])]
+    cmd = [sys.executable, "-m", "inspector.cli", "inspect", *targets, "--host", "127.0.0.1", "--port", str(port)]
     with open(log, "w") as out:
         proc = subprocess.Popen(cmd, cwd=REPO, stdout=out, stderr=subprocess.STDOUT)
     try:

@@ -90,7 +90,8 @@ def cam_instances() -> dict[str, list[dict]]:
     doc = load_pickle(INFO)
     labels = {v: k for k, v in doc["metainfo"]["categories"].items()}
     sample = doc["data_list"][0]
-    return {cam: [i for i in rows if labels.get(i["bbox_label_3d"]) in KEPT] for cam, rows in sample["cam_instances"].items()}
+    rows = sample["cam_instances"].items()
+    return {cam: [i for i in found if labels.get(i["bbox_label_3d"]) in KEPT] for cam, found in rows}
 
 
 def agreement(frame, rig) -> dict[str, tuple[float, float]]:

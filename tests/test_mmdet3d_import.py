@@ -154,8 +154,9 @@ def mini_info(root: Path) -> dict:
             file = f"log__{name}__{k}.jpg"
             cv2.imwrite(str(root / file), np.full((h, w, 3), 30 * k, np.uint8))
             lidar2cam = np.linalg.inv(T) @ LIDAR2EGO  # the camera fires with the sweep
-            images[name] = {"img_path": file, "cam2img": [[40.0, 0, w / 2 - 0.5], [0, 40.0, h / 2 - 0.5], [0, 0, 1]],
-                            "cam2ego": T.tolist(), "lidar2cam": lidar2cam.tolist(), "timestamp": 1.0 + 0.5 * k}  # fmt: skip
+            K = [[40.0, 0, w / 2 - 0.5], [0, 40.0, h / 2 - 0.5], [0, 0, 1]]
+            images[name] = {"img_path": file, "cam2img": K, "cam2ego": T.tolist(), "lidar2cam": lidar2cam.tolist(),
+                            "timestamp": 1.0 + 0.5 * k}  # fmt: skip
         lidar = f"log__LIDAR_TOP__{k}.pcd.bin"
         (root / lidar).write_bytes(np.array([[5.0, 0, 0, 100, 0], [0, 5.0, 0, 50, 1]], np.float32).tobytes())
         yaw = rotation_z(0.2 * k)

@@ -5,12 +5,16 @@ from __future__ import annotations
 import argparse
 
 from inspector.commands.detector import add_precision
+from model.detector.zoo import SAMPLE_LOGS
 from model.errors import UserError
 
 
 def add(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("inspect", help="serve the browser inspector on logs (default: the sample logs)")
-    p.add_argument("logs", nargs="*", default=["sample_logs"], help="log folders, or folders that contain logs")
+    p.add_argument(
+        "logs", nargs="*", default=list(SAMPLE_LOGS),
+        help="log folders, or folders that contain logs (default: the synthetic sample logs, then the real one)",
+    )  # fmt: skip
     p.add_argument(
         "--checkpoints",
         default="sample_logs/checkpoints",

@@ -41,6 +41,8 @@ class Playback:
             if len(shared.logs) > 1:
                 self.log_dropdown = gui.add_dropdown("Log", shared.names, initial_value=shared.names[0])
                 self.log_dropdown.on_update(lambda _: view.set_log_by_name(self.log_dropdown.value))
+            # Whether the models were trained on cameras like this log's (one line, or empty).
+            self.domain = gui.add_markdown("")
             self.frame_slider = gui.add_slider("Frame", min=0, max=len(view.log) - 1, step=1, initial_value=0)
             self.frame_slider.on_update(lambda _: view.set_frame(int(self.frame_slider.value)))
             buttons = gui.add_button_group("Step", ("◀ prev", "next ▶"))

@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from model.checkpoint import CheckpointError
+from model.data.domain import out_of_domain
 from model.data.log import Frame, Log
 from model.detector.decoder import DecoderTrace
 from model.detector.evaluation import postprocess, top_predictions
@@ -36,6 +37,7 @@ from model.detector.metrics3d import frame_outcomes
 from model.detector.scoring import Scoring, frame_truth
 from model.detector.training import frame_targets, load_detector, target_rows
 from model.detector.variants import SHOWN_VARIANTS
+from model.detector.variants import label as variant_label
 from model.detector.zoo import available
 from model.errors import UserError
 from model.priors.interface import Detections2D, PriorOutputs
@@ -412,6 +414,15 @@ class Inspection:
         ``total`` per record); empty for a plugged-in detector or a checkpoint without one."""
         self.model(variant)
         return self._histories.get(variant, {})
+
+    def out_of_domain(self, log: Log, variant: str | None) -> str | None:
+        """One line on how ``log``'s cameras and data differ from those the backbone, else the
+        ``variant``'s decoder, was trained on (:func:`model.data.domain.out_of_domain`); None
+        where they do not, or the checkpoints do not say."""
+        line = out_of_domain(self.source.trained_on, "backbone", log)
+        if line is None and variant in self.checkpoints:
+            line = out_of_domain(self.history(variant).get("trained_on"), f"{variant_label(variant)} decoder", log)
+        return line
 
     def validate(self) -> list[str]:
         """Load every checkpoint now; drop the ones that cannot serve and return one line each."""

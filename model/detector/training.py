@@ -24,6 +24,7 @@ import torch.distributed as dist
 from tqdm import tqdm
 
 from model.checkpoint import build_for_weights, checkpoint_paths, load_module_state, read_checkpoint, save_checkpoint
+from model.data.domain import rig_record
 from model.data.log import Log
 from model.detector.decoder import DetectorConfig, FrameInputs, PriorDETR3D, camera_tensors
 from model.detector.losses import SetCriterion
@@ -284,6 +285,7 @@ def fit(
     if rank == 0:
         clock.lap()
         history["train_config"] = asdict(train)
+        history["trained_on"] = rig_record(logs)
         save_checkpoint(final, kind, config, model.state_dict(), history)
     if world > 1:
         dist.barrier()

@@ -20,6 +20,9 @@ from model.errors import UserError
 from model.files import read_json
 
 SHIPPED = Path("sample_logs/checkpoints")
+#: The sample logs the inspector opens by default (``make demo``), in order: the synthetic ones
+#: first (what the models were trained on), then the real nuScenes keyframe.
+SAMPLE_LOGS = ("sample_logs/test-000000", "sample_logs/test-000001", "sample_logs/nuscenes-demo")
 
 
 def run_folder(runs: str | Path, priors: str, overfit: bool = False) -> Path:

@@ -7,10 +7,11 @@ from pathlib import Path
 
 import torch
 
+from model.data.domain import backbone_input_size
 from model.errors import UserError
 from model.priors.backbone import MultiTaskBackbone, for_inference
 from model.priors.heatmap import decode_detections
-from model.priors.interface import PriorOutputs
+from model.priors.interface import Detections2D, PriorOutputs
 from model.priors.training import frame_images, load_backbone
 
 #: Detections kept per camera, and the objectness below which they are dropped. The decoder's
@@ -85,6 +86,16 @@ def backbone_priors(
     )
 
 
+def at_image_size(priors: PriorOutputs, image_size: tuple[int, int]) -> PriorOutputs:
+    """``priors`` computed on scaled images, given for images of ``image_size`` (H, W): the 2D
+    boxes scaled to its pixels; the maps keep their cells (their users read them by the ratio of
+    their size to the image's)."""
+    (h, w), (H, W) = priors.image_size, image_size
+    scale = torch.tensor([W / w, H / h, W / w, H / h])
+    detections = [Detections2D(d.boxes * scale, d.classes, d.scores) for d in priors.detections]
+    return PriorOutputs(priors.features, detections, priors.semantic, priors.depth, (H, W))
+
+
 class BackboneSource:
     """Prior source backed by a trained backbone checkpoint, run in ``precision`` (one of
     :data:`PRECISIONS`; ``self.precision`` is what ``auto`` resolved to)."""
@@ -97,9 +108,22 @@ class BackboneSource:
         if threads:
             torch.set_num_threads(threads)
 
+    @property
+    def trained_on(self) -> dict | None:
+        """The rig and data the backbone was trained on (:func:`model.data.domain.rig_record`),
+        None for a checkpoint that does not record them."""
+        return self.document.get("history", {}).get("trained_on")
+
     def __call__(self, frame) -> PriorOutputs:
-        images = frame_images(frame, frame.rig.camera_names)
-        return backbone_priors(self.model, images, precision=self.precision)
+        """The priors of ``frame``'s cameras. Images of another size than the backbone was trained
+        on are scaled to the training rig's focal length first
+        (:func:`model.data.domain.backbone_input_size`); the priors are given at the log's image
+        size either way."""
+        size = backbone_input_size(self.trained_on, frame.rig)
+        images = frame_images(frame, frame.rig.camera_names, size)
+        priors = backbone_priors(self.model, images, precision=self.precision)
+        camera = frame.rig.cameras[0]
+        return priors if size is None else at_image_size(priors, (camera.height, camera.width))
 
     def features(self, images: torch.Tensor) -> list[torch.Tensor]:
         """Only the decoder's image features (the oracle pairs them with ground-truth priors)."""

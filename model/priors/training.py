@@ -14,12 +14,14 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 from tqdm import tqdm
 
 from model.checkpoint import build_for_weights, checkpoint_paths, read_checkpoint, save_checkpoint
+from model.data.domain import rig_record
 from model.data.log import Log, open_logs
 from model.errors import UserError
 from model.priors.backbone import BackboneConfig, MultiTaskBackbone
@@ -72,10 +74,14 @@ def check_one_image_size(rig, where) -> None:
         )
 
 
-def frame_images(frame, cameras: tuple[str, ...]) -> torch.Tensor:
-    """The frame's camera images ``[N_cam, 3, H, W]`` uint8 (:func:`check_one_image_size`)."""
+def frame_images(frame, cameras: tuple[str, ...], size: tuple[int, int] | None = None) -> torch.Tensor:
+    """The frame's camera images ``[N_cam, 3, H, W]`` uint8 (:func:`check_one_image_size`), or
+    scaled to ``size`` (H, W) by area averaging."""
     check_one_image_size(frame.rig, frame.log_dir)
-    return torch.from_numpy(np.stack([frame.image(c) for c in cameras])).permute(0, 3, 1, 2).contiguous()
+    images = [frame.image(c) for c in cameras]
+    if size is not None:
+        images = [cv2.resize(img, (size[1], size[0]), interpolation=cv2.INTER_AREA) for img in images]
+    return torch.from_numpy(np.stack(images)).permute(0, 3, 1, 2).contiguous()
 
 
 def detection_targets(frame, cameras: tuple[str, ...], min_height: float, min_width: float) -> dict:
@@ -208,6 +214,7 @@ def train_backbone(
     bar.close()
     clock.lap()
     history["train_config"] = asdict(train)
+    history["trained_on"] = rig_record(train_logs)
     final = out / "backbone"
     save_checkpoint(final, BACKBONE_KIND, config, model.state_dict(), history)
     return checkpoint_paths(final)[0]

@@ -127,7 +127,8 @@ def _export_tables(logs: list, root: Path, progress) -> dict[str, list]:
                 if own is not None:  # the camera fired at its own time: its own ego pose
                     pose_token = stable_token(log.name, "ego_pose", frame.index, channel)
                     data_stamp = EXPORT_EPOCH_US + round(own.timestamp * 1e6)
-                    t["ego_pose"].append({"token": pose_token, "timestamp": data_stamp, **_pose_record(own.T_world_ego)})
+                    own_record = {"token": pose_token, "timestamp": data_stamp, **_pose_record(own.T_world_ego)}
+                    t["ego_pose"].append(own_record)
                 if modality == "camera":
                     name = f"samples/{folders[channel]}/{stem}__{folders[channel]}__{frame.index:06d}.jpg"
                     data = frame.jpeg(channel)
@@ -147,7 +148,8 @@ def _export_tables(logs: list, root: Path, progress) -> dict[str, list]:
                 path.write_bytes(data)
                 t["sample_data"].append({
                     "token": stable_token(log.name, "sample_data", channel, frame.index), "sample_token": samples[k],
-                    "ego_pose_token": pose_token, "calibrated_sensor_token": calibrated[channel], "timestamp": data_stamp,
+                    "ego_pose_token": pose_token, "calibrated_sensor_token": calibrated[channel],
+                    "timestamp": data_stamp,
                     "fileformat": "jpg" if modality == "camera" else "pcd", "is_key_frame": True,
                     "height": size[1], "width": size[0], "filename": name, "prev": "", "next": "",
                 })  # fmt: skip
