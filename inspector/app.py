@@ -26,7 +26,15 @@ import viser
 from inspector import decoder_scene as ds
 from inspector.bev import draw_highlight
 from inspector.camera_views import highlight_tiles
-from inspector.frame_view import SCORE_STEP, DrawOptions, block_drawables, camera_tiles, result_drawables, view_images
+from inspector.frame_view import (
+    SCORE_STEP,
+    DrawOptions,
+    block_drawables,
+    camera_tiles,
+    focus_view,
+    result_drawables,
+    view_images,
+)
 from inspector.markup import literal
 from inspector.memory import MemoryReturner
 from inspector.panels import compare_summary, variant_label
@@ -87,6 +95,7 @@ class ViewState:
     compare_mode: str = "overlay"
     query: int = -1  # selected query, -1 for none
     highlight: Highlight | None = None  # a Failures-tab pick's boxes, until the next pick or a frame change
+    focus: str = ""  # the camera shown alone at full resolution, "" for all
 
 
 @dataclass
@@ -165,7 +174,7 @@ class ClientView:
         if shared.errors:
             listed = "\n".join(f"- {literal(e)}" for e in shared.errors)  # each line quotes its file
             gui.add_markdown("**Logs that could not be opened**\n\n" + listed)
-        self.cameras = CameraPanel(gui)
+        self.cameras = CameraPanel(gui, self)
         self.draw_frame()
         self.prefetch_likely()
 
@@ -234,6 +243,7 @@ class ClientView:
                 self.state.log, self.state.frame, self.state.query = index, 0, -1
                 self.state.what, self.state.highlight = WhatIf(), None
                 self.scene.set_rig(self.log.rig)  # the rig may differ
+                self.cameras.new_log(self.log.rig.camera_names)
                 self.playback.new_log()
                 self.draw_frame()
 
@@ -272,6 +282,14 @@ class ClientView:
         self.state.compare, self.state.compare_mode = variant, mode
         self.timed("compare", self.draw_model)
 
+    def set_focus(self, camera: str) -> None:
+        """Show ``camera`` alone at full resolution ("" for all cameras)."""
+        if camera == self.state.focus or (camera and camera not in self.log.rig.camera_names):
+            return
+        self.state.focus = camera
+        self.cameras.show_focus(camera)
+        self.timed("focus", self.draw_focus)
+
     def set_what(self, what: WhatIf) -> None:
         self.state.what = what
         self.timed("what-if", self.draw_model)
@@ -302,6 +320,7 @@ class ClientView:
                 self.state.what = WhatIf()
                 if new_log:
                     self.scene.set_rig(self.log.rig)
+                    self.cameras.new_log(self.log.rig.camera_names)
                     self.playback.frame_slider.max = len(self.log) - 1
                     if hasattr(self.playback, "log_dropdown"):
                         self.playback.log_dropdown.value = log_name  # set_log sees its log: no redraw
@@ -594,6 +613,8 @@ class ClientView:
                 mosaic, bev = self._view_images(frame, drawn, options, compare, overlay)
                 if key is not None:
                     self.slot_images.put(slot, key, drawn.layer, (mosaic, bev))
+            if self.state.focus:
+                mosaic = self._focus_image(frame, drawn, options)
             # The view images first, in a batch of their own: the client applies a batch of GUI
             # messages alone as it arrives, where one with scene messages waits for a frame.
             with self.client.atomic():
@@ -626,6 +647,29 @@ class ClientView:
                 with self.client.atomic():
                     self.scene.fill_blocks(slot, rest, options, visible)
                 self.client.flush()
+
+    def draw_focus(self) -> None:
+        """The camera view alone, after a change of focus, zoom or pan (the scene stays)."""
+        with self.shared.lock:
+            frame = self.log.frames[self.state.frame]
+            result, options = self.result(), self.options()
+            compare = self.result(self.state.compare) if self.state.compare and result else None
+            overlay = self.state.compare_mode == "overlay"
+            drawn = result_drawables(frame, result, options, compare if overlay else None)
+            if self.state.focus:
+                image = self._focus_image(frame, drawn, options)
+            else:
+                image, _ = self._view_images(frame, drawn, options, compare, overlay)
+            self.cameras.mosaic.image = image
+            self.client.flush()
+
+    def _focus_image(self, frame, drawn, options: DrawOptions) -> np.ndarray:
+        """The focused camera at full resolution with every overlay (:func:`focus_view`)."""
+        k = frame.rig.camera_names.index(self.state.focus)
+        image = self._camera_images()["images"][k]
+        centre = self.cameras.centre(image.shape[1], image.shape[0])
+        zoom = float(self.cameras.zoom.value)
+        return focus_view(frame, image, k, drawn, options, zoom, centre, self.state.highlight)
 
     def _view_images(self, frame, drawn, options: DrawOptions, compare: FrameResult | None, overlay: bool):
         """:func:`view_images` of ``drawn`` on this tab's current frame, with its highlight."""

@@ -8,17 +8,20 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from inspector import decoder_scene as ds
 from inspector.bev import bev_layers, draw_bev
-from inspector.camera_views import camera_layers, camera_tile, draw_overlays, tile_grid
+from inspector.camera_views import camera_layers, camera_tile, draw_overlays, highlight_tiles, tile_grid
 from inspector.colours import COMPARE_COLOR
-from inspector.scene import mosaic_order
+from inspector.scene import Highlight, mosaic_order
 from model.data.log import Frame
 from model.detector.inspection import FrameResult
 
 TILE_WIDTH = 320
+#: A focused camera is shown at least this wide (a smaller camera is scaled up to it).
+FOCUS_MIN_WIDTH = 1280
 #: The score threshold's step (the slider's). A live tab's scene keeps each block's predictions
 #: split into bands of this width, :data:`SCORE_BANDS` either side of the threshold they were drawn
 #: at, so that a threshold up to that many steps away is a switch of visibility (:func:`band_offset`).
@@ -168,30 +171,77 @@ def camera_views(
     boxes, reference points and the selected query's sampling location. ``gt_on_bases``: the
     ``bases`` have the ground truth already (``camera_tiles(gt=True)``: drawn once a frame, not
     once a redraw; it lies under everything else, so the picture is the same)."""
-    empty = np.zeros((0, 7))
     tiles = []
     for i in mosaic_order(frame.rig.camera_names):
-        cam = frame.rig.cameras[i]
-        boxes, colors = empty, np.zeros((0, 3), np.uint8)
-        prior_boxes = prior_classes = samples = refs = ref_colors = None
-        if drawn is not None:
-            if options.pred:
-                boxes, colors = drawn.pred["boxes"], drawn.pred_colors
-            if options.refs:
-                refs, ref_colors = drawn.refs, drawn.ref_colors
-            if options.priors2d:
-                det = drawn.result.priors.detections[i]
-                keep = det.scores.numpy() >= options.prior_min_score
-                prior_boxes, prior_classes = det.boxes.numpy()[keep], det.classes.numpy()[keep]
-            q, lt = options.query, drawn.result.trace.layers[drawn.layer]
-            if 0 <= q < len(drawn.result.trace.origins) and lt.uv is not None and bool(lt.valid[i, q]):
-                samples = lt.uv[i, q].numpy()[None]
-        gt = frame.boxes if options.gt and not gt_on_bases else empty
-        layers = camera_layers(
-            cam, gt, frame.classes, boxes, colors, prior_boxes, prior_classes, refs, ref_colors, samples
-        )
+        layers = camera_overlays(frame, i, drawn, options, gt=options.gt and not gt_on_bases)
         tiles.append(draw_overlays(bases[i], layers, bases[i].shape[1] / images[i].shape[1]))
     return tile_grid(tiles, columns)
+
+
+def camera_overlays(frame: Frame, camera: int, drawn: ResultDrawables | None, options: DrawOptions, gt: bool):
+    """What camera ``camera`` (rig index) of ``frame`` shows over its image under ``options``:
+    ground truth (with ``gt``), predictions, prior boxes, reference points and the selected
+    query's sampling location (:func:`camera_layers`)."""
+    cam = frame.rig.cameras[camera]
+    empty = np.zeros((0, 7))
+    boxes, colors = empty, np.zeros((0, 3), np.uint8)
+    prior_boxes = prior_classes = samples = refs = ref_colors = None
+    if drawn is not None:
+        if options.pred:
+            boxes, colors = drawn.pred["boxes"], drawn.pred_colors
+        if options.refs:
+            refs, ref_colors = drawn.refs, drawn.ref_colors
+        if options.priors2d:
+            det = drawn.result.priors.detections[camera]
+            keep = det.scores.numpy() >= options.prior_min_score
+            prior_boxes, prior_classes = det.boxes.numpy()[keep], det.classes.numpy()[keep]
+        samples = sampling_location(drawn, options.query, camera)
+        samples = None if samples is None else samples[None]
+    return camera_layers(
+        cam, frame.boxes if gt else empty, frame.classes, boxes, colors, prior_boxes, prior_classes, refs, ref_colors,
+        samples,
+    )  # fmt: skip
+
+
+def sampling_location(drawn: ResultDrawables | None, query: int, camera: int) -> np.ndarray | None:
+    """Where query ``query`` samples camera ``camera`` in the shown block (pixels ``[2]``), or
+    None where it does not (no query selected, or its point is not in that camera's view)."""
+    if drawn is None:
+        return None
+    lt = drawn.result.trace.layers[drawn.layer]
+    if 0 <= query < len(drawn.result.trace.origins) and lt.uv is not None and bool(lt.valid[camera, query]):
+        return lt.uv[camera, query].numpy()
+    return None
+
+
+def focus_view(
+    frame: Frame, image: np.ndarray, camera: int, drawn: ResultDrawables | None, options: DrawOptions,
+    zoom: float = 1.0, centre: tuple[float, float] | None = None, highlight: Highlight | None = None,
+    min_width: int = FOCUS_MIN_WIDTH,
+) -> np.ndarray:  # fmt: skip
+    """Camera ``camera`` (rig index) of ``frame`` alone, at its full resolution (at least
+    ``min_width`` pixels wide: a smaller camera is scaled up), with every overlay of
+    :func:`camera_views`. With ``zoom`` above 1 it shows the part ``1 / zoom`` of each side around
+    ``centre`` (camera pixels, ``(u, v)``; default: the selected query's sampling location in
+    this camera, else the image centre), scaled up to the same size; ``image`` is the camera's;
+    ``highlight`` a Failures-tab pick drawn over it."""
+    h, w = image.shape[:2]
+    scale = max(1.0, min_width / w)
+    base = image if scale == 1.0 else cv2.resize(image, (round(w * scale), round(h * scale)), cv2.INTER_LINEAR)
+    full = draw_overlays(base, camera_overlays(frame, camera, drawn, options, gt=options.gt), scale)
+    if highlight is not None:
+        full = highlight_tiles((frame.rig.cameras[camera],), [image], [full], highlight)[0]
+    if zoom <= 1.0:
+        return full
+    if centre is None:
+        found = sampling_location(drawn, options.query, camera)
+        centre = (float(found[0]), float(found[1])) if found is not None else ((w - 1) / 2, (h - 1) / 2)
+    H, W = full.shape[:2]
+    cw, ch = W / zoom, H / zoom
+    x0 = min(max(centre[0] * scale + 0.5 - cw / 2, 0.0), W - cw)
+    y0 = min(max(centre[1] * scale + 0.5 - ch / 2, 0.0), H - ch)
+    crop = full[int(y0) : int(y0 + ch), int(x0) : int(x0 + cw)]
+    return cv2.resize(crop, (W, H), interpolation=cv2.INTER_NEAREST)  # pixels stay pixels
 
 
 def bev_view(frame: Frame, drawn: ResultDrawables | None, options: DrawOptions, overlay: bool = False) -> np.ndarray:
