@@ -108,7 +108,13 @@ def result_drawables(
     pred = shown_predictions(result, options)
     refs, ref_colors = ds.reference_points(result.trace, options.layer)
     T = np.stack([c.T_ego_cam for c in frame.rig.cameras])
-    rays, ray_colors, _ = ds.source_rays(result.trace, T)
+    rays, ray_colors, ray_ids = ds.source_rays(result.trace, T)
+    if options.prior_min_score > 0 and result.trace.rays_from_priors and len(ray_ids):
+        # The rays through the prior boxes drawn: each ray's 2D box has at least that score.
+        det = result.priors.detections
+        scores = np.array([float(det[r // 100000].scores[r % 100000]) for r in ray_ids])
+        keep = scores >= options.prior_min_score
+        rays, ray_colors = rays[keep], ray_colors[keep]
     other = None
     if compare is not None:
         other = shown_predictions(compare, DrawOptions(layer=-1, min_score=options.min_score, nms=options.nms))

@@ -1,5 +1,6 @@
-"""The Layers folder's score for the 2D prior boxes drawn: the camera views draw only the boxes of
-at least that score, and the decoder still sees every box (its result is the same one)."""
+"""The Layers folder's score for the 2D priors drawn: the camera views draw only the boxes of at
+least that score, the scene and the BEV only the rays through them, and the decoder still sees
+every box (its result is the same one)."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import numpy as np
 import inspector.frame_view as frame_view
 from inspector.app import ClientView, serve
 from model.data.log import read_log
+from model.detector.queries import FROM_RAY
 from tests.conftest import free_port
 from tests.test_failures_tab import _client
 from tests.test_trace_file import SAMPLE_LOG, SHIPPED
@@ -42,5 +44,27 @@ def test_the_prior_boxes_drawn_are_those_above_the_score(monkeypatch):
             counts[threshold] = sum(drawn)
         assert counts[0.0] == len(scores) and counts[0.5] == int((scores >= 0.5).sum()) < len(scores)
         assert srv.shared.inspection.run(frame, view.state.variant).trace is result.trace  # what it saw, unchanged
+    finally:
+        srv.stop()
+
+
+def test_the_rays_drawn_are_those_through_the_prior_boxes_above_the_score():
+    srv = serve([SAMPLE_LOG], SHIPPED, host="127.0.0.1", port=free_port(), block=False)
+    try:
+        frame = read_log(SAMPLE_LOG).frames[0]
+        result = srv.shared.inspection.run(frame, "feat,loc")
+        every = frame_view.result_drawables(frame, result, frame_view.DrawOptions())
+        high = dataclasses.replace(frame_view.DrawOptions(), prior_min_score=0.5)
+        thinned = frame_view.result_drawables(frame, result, high)
+        origins = result.trace.origins
+        on_ray = origins.kind.numpy() == FROM_RAY
+        det = result.priors.detections
+        sources = {(int(c), int(d)) for c, d in zip(origins.camera.numpy()[on_ray], origins.detection.numpy()[on_ray])}
+        above = {(c, d) for c, d in sources if float(det[c].scores[d]) >= 0.5}
+        assert len(every.rays) == len(sources) > len(thinned.rays) == len(above) > 0
+        # Each ray kept starts at its camera and passes through its box's prior: the segments kept
+        # are a subset of all of them.
+        kept = {tuple(np.round(r.ravel(), 4)) for r in thinned.rays}
+        assert kept <= {tuple(np.round(r.ravel(), 4)) for r in every.rays}
     finally:
         srv.stop()

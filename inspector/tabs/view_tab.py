@@ -189,8 +189,9 @@ class Layers:
         with gui.add_folder("Layers", expand_by_default=False):
             self.show = {k: gui.add_checkbox(label, initial_value=k != "paths") for k, label in LAYERS.items()}
             self.prior_min_score = gui.add_slider(
-                "2D prior boxes from score", min=0.0, max=1.0, step=0.05, initial_value=0.0,
-                hint="draw only the 2D prior boxes of at least this score; the decoder still sees them all",
+                "2D priors from score", min=0.0, max=1.0, step=0.05, initial_value=0.0,
+                hint="draw only the 2D prior boxes of at least this score, and the rays through them; "
+                "the decoder still sees them all",
             )  # fmt: skip
         for key, box in self.show.items():
             frame_layer = key in FRAME_LAYERS
