@@ -6,12 +6,14 @@ the mmdet3d import and through the nuScenes tables that our export writes and ou
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from model.data.log import MANIFEST, CameraPose, LogFormatError, LogWriter, read_log
 from model.data.nuscenes.importer import boxes_2d
+from model.detector.zoo import SAMPLE_LOGS
 from model.geometry import box_corners, make_transform, project_ego_points, rotation_z
 from model.safe_pickle import load_pickle
 from tests.conftest import run_cli, tiny_rig
@@ -212,3 +214,23 @@ def test_the_decoder_samples_where_the_posed_cameras_see(tmp_path):
         assert np.allclose(layer.uv[k][front].numpy(), uv[front], atol=0.05)
         moved = max(moved, float(np.abs(project_ego_points(ref, mount.K, mount.T_ego_cam)[0][front] - uv[front]).max()))
     assert seen >= 50 and moved > 5  # the mounts would have sampled elsewhere
+
+
+def test_the_rerun_export_poses_each_camera_a_frame_where_the_log_has_camera_poses(tmp_path):
+    from rerun.chunk import RrdReader
+
+    log_dir = next(Path(p) for p in SAMPLE_LOGS if p.endswith("nuscenes-demo"))
+    rc, errors, _ = run_cli(["export", str(log_dir), "--format", "rrd", "--out", str(tmp_path), "--variants", ""])
+    assert (rc, errors) == (0, [])
+    frame = read_log(log_dir).frames[0]
+    (path,) = tmp_path.glob("*.rrd")
+    placed: dict[str, list] = {}
+    for chunk in RrdReader(path).stream():
+        batch = chunk.to_record_batch()
+        if "Transform3D:translation" in batch.schema.names and str(chunk.entity_path).startswith("/world/ego/CAM"):
+            assert not chunk.is_static  # a static mount would hide the per-frame pose
+            placed.setdefault(str(chunk.entity_path), []).extend(batch.column("Transform3D:translation").to_pylist())
+    assert set(placed) == {f"/world/ego/{c.name}" for c in frame.rig.cameras}
+    for camera in frame.rig.cameras:
+        (translation,) = placed[f"/world/ego/{camera.name}"]
+        assert np.allclose(translation[0], camera.T_ego_cam[:3, 3], atol=1e-5)
