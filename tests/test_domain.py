@@ -38,8 +38,8 @@ def test_the_shipped_models_say_the_real_keyframe_is_out_of_their_domain_and_the
     assert record["sources"] == ["synthetic"] and record["frames"] == 1600 and record["image_sizes"] == [[384, 224]]
     assert out_of_domain(record, "backbone", SYNTHETIC) is None
     line = out_of_domain(record, "backbone", REAL)
-    assert "\n" not in line and line.startswith("Out of domain: the backbone was trained on synthetic logs (384x224")
-    assert "this log is mmdet3d, 1600x900" in line and "(other data, image size, focal lengths)" in line
+    assert "\n" not in line and line.startswith("Out of domain: the backbone was trained on synthetic logs of 384x224")
+    assert "this mmdet3d log has 1600x900 cameras" in line and "(other data, image size, focal lengths)" in line
     decoder = load_detector(SHIPPED / "detector-feat-loc-query")[1]["history"]["trained_on"]
     assert decoder == record  # the decoders were trained on the same logs
     assert out_of_domain(None, "backbone", REAL) is None  # a checkpoint that does not say: nothing said

@@ -37,7 +37,7 @@ def _sizes(record: dict) -> set[tuple[int, int]]:
 
 
 def _describe(sizes, fx: list[float]) -> str:
-    shown = ", ".join(f"{w}x{h}" for w, h in sorted(sizes))
+    shown = ", ".join(f"{w}x{h}" for w, h in sorted(sizes)) + " cameras"
     return f"{shown}, fx {min(fx):.0f}-{max(fx):.0f} px" if fx else shown
 
 
@@ -61,8 +61,8 @@ def out_of_domain(record: dict | None, model: str, log) -> str | None:
         return None
     trained = ", ".join(record.get("sources", [])) or "unknown"
     return (
-        f"Out of domain: the {model} was trained on {trained} logs ({_describe(_sizes(record), [lo, hi])}); "
-        f"this log is {kind}, {_describe(sizes, fx)} (other {', '.join(differ)}). Read its priors and boxes "
+        f"Out of domain: the {model} was trained on {trained} logs of {_describe(_sizes(record), [lo, hi])}; "
+        f"this {kind} log has {_describe(sizes, fx)} (other {', '.join(differ)}). Read its priors and boxes "
         "with care."
     )
 
