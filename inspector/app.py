@@ -28,6 +28,7 @@ from inspector.bev import draw_highlight
 from inspector.camera_views import highlight_tiles
 from inspector.frame_view import (
     SCORE_STEP,
+    TILE_WIDTH,
     DrawOptions,
     block_drawables,
     camera_tiles,
@@ -49,6 +50,7 @@ from inspector.tabs.metrics import MetricsTab
 from inspector.tabs.query import QueryTab
 from inspector.tabs.view_tab import Layers, ModelPanel, Playback
 from inspector.tabs.what_ifs import WhatIfs
+from model.data.codecs import reduction
 from model.data.log import Log, find_logs, read_log
 from model.detector.inspection import CACHE_BYTES, FrameResult, Inspection, WhatIf
 from model.detector.variants import ALL_PRIORS, one_toggle_away
@@ -527,14 +529,16 @@ class ClientView:
         return self.shared.inspection.run(frame, variant, self.state.what, full=full)
 
     def _camera_images(self) -> dict:
-        """The current frame's camera images (``images``) and their frustum pictures
+        """The current frame's camera images (``images``, decoded no larger than the view tiles
+        need: a 1600x900 camera at 400x225, in the JPEG's DCT) and their frustum pictures
         (``frustum``: :func:`frustum_image`), read and scaled once per frame; the view tiles drawn
-        from them are kept beside them (:meth:`_frame_images`)."""
+        from them are kept beside them (:meth:`_frame_images`), and a focused camera's image at
+        full size (``full``, :meth:`_focus_image`)."""
         key = (self.state.log, self.state.frame)
         if self._images is None or self._images[0] != key:
             frame = self.log.frames[self.state.frame]
-            images = [frame.image(c.name) for c in self.log.rig.cameras]
-            self._images = (key, {"images": images, "frustum": [frustum_image(img) for img in images]})
+            images = [frame.image(c.name, reduction(c.width, c.height, (TILE_WIDTH, 1))) for c in frame.rig.cameras]
+            self._images = (key, {"images": images, "frustum": [frustum_image(img) for img in images], "full": {}})
         return self._images[1]
 
     def _frame_images(self, gt: bool = False) -> tuple[list[np.ndarray], list[np.ndarray]]:
@@ -550,7 +554,7 @@ class ClientView:
         if highlight is None:
             return cached["images"], cached[name]
         if (name, highlight) not in cached:
-            cached[name, highlight] = highlight_tiles(frame.rig.cameras, cached["images"], cached[name], highlight)
+            cached[name, highlight] = highlight_tiles(frame.rig.cameras, cached[name], highlight)
         return cached["images"], cached[name, highlight]
 
     def visible(self) -> Visible:
@@ -666,7 +670,10 @@ class ClientView:
     def _focus_image(self, frame, drawn, options: DrawOptions) -> np.ndarray:
         """The focused camera at full resolution with every overlay (:func:`focus_view`)."""
         k = frame.rig.camera_names.index(self.state.focus)
-        image = self._camera_images()["images"][k]
+        full = self._camera_images()["full"]
+        if k not in full:
+            full[k] = frame.image(self.state.focus)
+        image = full[k]
         centre = self.cameras.centre(image.shape[1], image.shape[0])
         zoom = float(self.cameras.zoom.value)
         return focus_view(frame, image, k, drawn, options, zoom, centre, self.state.highlight)

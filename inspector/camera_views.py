@@ -161,17 +161,15 @@ def draw_overlays(tile: np.ndarray, layers: CameraLayers, scale: float) -> np.nd
     return tile
 
 
-def highlight_tiles(
-    cameras: tuple[Camera, ...], images: list[np.ndarray], tiles: list[np.ndarray], highlight: Highlight
-) -> list[np.ndarray]:
-    """Copies of the view ``tiles`` of ``cameras`` (rig order; ``images`` the camera images they
-    were scaled from) with the ``highlight`` boxes drawn thick in its colours on each camera that
-    sees them (the parts behind a camera are clipped, those outside its image fall off the tile)."""
+def highlight_tiles(cameras: tuple[Camera, ...], tiles: list[np.ndarray], highlight: Highlight) -> list[np.ndarray]:
+    """Copies of the view ``tiles`` of ``cameras`` (rig order; each the whole camera image at any
+    scale) with the ``highlight`` boxes drawn thick in its colours on each camera that sees them
+    (the parts behind a camera are clipped, those outside its image fall off the tile)."""
     out = []
-    for camera, image, tile in zip(cameras, images, tiles):
+    for camera, tile in zip(cameras, tiles):
         edges, owner = project_box_edges(highlight.array(), camera)
         tile = tile.copy()
-        _draw_segments(tile, _to_tile(edges, tile.shape[1] / image.shape[1]), highlight.colors()[owner], 3)
+        _draw_segments(tile, _to_tile(edges, tile.shape[1] / camera.width), highlight.colors()[owner], 3)
         out.append(tile)
     return out
 

@@ -159,8 +159,8 @@ def camera_tiles(
         return tiles
     none, colours = np.zeros((0, 7)), np.zeros((0, 3), np.uint8)
     return [
-        draw_overlays(tile, camera_layers(c, frame.boxes, frame.classes, none, colours), tile_width / img.shape[1])
-        for tile, img, c in zip(tiles, images, frame.rig.cameras)
+        draw_overlays(tile, camera_layers(c, frame.boxes, frame.classes, none, colours), tile.shape[1] / c.width)
+        for tile, c in zip(tiles, frame.rig.cameras)
     ]
 
 
@@ -180,7 +180,7 @@ def camera_views(
     tiles = []
     for i in mosaic_order(frame.rig.camera_names):
         layers = camera_overlays(frame, i, drawn, options, gt=options.gt and not gt_on_bases)
-        tiles.append(draw_overlays(bases[i], layers, bases[i].shape[1] / images[i].shape[1]))
+        tiles.append(draw_overlays(bases[i], layers, bases[i].shape[1] / frame.rig.cameras[i].width))
     return tile_grid(tiles, columns)
 
 
@@ -236,7 +236,7 @@ def focus_view(
     base = image if scale == 1.0 else cv2.resize(image, (round(w * scale), round(h * scale)), cv2.INTER_LINEAR)
     full = draw_overlays(base, camera_overlays(frame, camera, drawn, options, gt=options.gt), scale)
     if highlight is not None:
-        full = highlight_tiles((frame.rig.cameras[camera],), [image], [full], highlight)[0]
+        full = highlight_tiles((frame.rig.cameras[camera],), [full], highlight)[0]
     if zoom <= 1.0:
         return full
     if centre is None:

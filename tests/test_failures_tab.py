@@ -115,7 +115,7 @@ def test_the_highlight_is_drawn_on_the_cameras_that_see_it_and_in_the_bev(tiny_l
     mark = highlight_of([car, car + np.array([0, 3.0, 0, 0, 0, 0, 0])], ["the car", "beside it"])
     images = [frame.image(c.name) for c in log.rig.cameras]
     tiles = [np.zeros((48, 64, 3), np.uint8) for _ in images]
-    front, back = highlight_tiles(log.rig.cameras, images, tiles, mark)
+    front, back = highlight_tiles(log.rig.cameras, tiles, mark)
     has = lambda img, colour: bool((img.reshape(-1, 3) == colour).all(1).any())  # noqa: E731
     assert has(front, HIGHLIGHT_COLOR) and has(front, HIGHLIGHT_NEAR_COLOR)
     assert not back.any()

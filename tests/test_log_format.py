@@ -613,3 +613,18 @@ def test_a_manifest_linked_to_another_logs_manifest_is_refused(tmp_path):
     with pytest.raises(LogFormatError, match="outside the log folder") as e:
         read_log(b)
     assert "\n" not in str(e.value)
+
+
+def test_a_jpeg_decodes_reduced_in_its_dct_to_the_picture_scaled_down():
+    from model.data.codecs import reduction
+
+    log = read_log(Path(__file__).resolve().parents[1] / "sample_logs" / "nuscenes-demo")
+    frame = log.frames[0]
+    full = frame.image("CAM_FRONT")
+    quarter = frame.image("CAM_FRONT", 4)
+    assert full.shape == (900, 1600, 3) and quarter.shape == (225, 400, 3)
+    scaled = cv2.resize(full, (400, 225), interpolation=cv2.INTER_AREA)
+    assert np.abs(quarter.astype(int) - scaled.astype(int)).mean() < 4  # the same picture
+    assert reduction(1600, 900, (320, 1)) == 4 and reduction(1600, 900, (352, 192)) == 4
+    assert reduction(384, 224, (320, 1)) == 1 and reduction(64, 48, (320, 1)) == 1
+    assert reduction(1600, 900, (100, 100)) == 8 and reduction(1600, 900, (401, 1)) == 2

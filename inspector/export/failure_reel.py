@@ -160,13 +160,13 @@ def step_views(step: FailureStep) -> tuple[np.ndarray, np.ndarray]:
     frame, options = step.frame, DrawOptions(query=step.query)
     images = [frame.image(c.name) for c in frame.rig.cameras]
     drawn = result_drawables(frame, step.result, options)
-    bases = highlight_tiles(frame.rig.cameras, images, camera_tiles(frame, images, gt=True), step.highlight)
+    bases = highlight_tiles(frame.rig.cameras, camera_tiles(frame, images, gt=True), step.highlight)
     if drawn is None:  # a results file: its boxes on the tiles and in the BEV
         boxes, colors = _results_boxes(step)
-        for k, (image, cam) in enumerate(zip(images, frame.rig.cameras)):
+        for k, cam in enumerate(frame.rig.cameras):
             edges, owner = project_box_edges(boxes, cam)
             layers = CameraLayers(np.zeros((0, 2, 2)), np.zeros((0, 3), np.uint8), edges, colors[owner])
-            bases[k] = draw_overlays(bases[k], layers, bases[k].shape[1] / image.shape[1])
+            bases[k] = draw_overlays(bases[k], layers, bases[k].shape[1] / cam.width)
         none = np.zeros((0, 3))
         bev = draw_bev(
             bev_layers(frame.boxes, frame.classes, boxes, colors, none, np.zeros(0), np.zeros((0, 2, 3)), none)

@@ -108,19 +108,36 @@ def _imdecode(path: Path, data: bytes, flags: int, what: str) -> np.ndarray:
     return img
 
 
-def read_jpeg(path: Path) -> np.ndarray:
-    """Decode a JPEG to RGB ``[H, W, 3]`` uint8; a truncated or corrupt file is an error."""
-    return decode_jpeg(path, read_bytes(path))
+#: JPEG decoding at 1/2, 1/4 and 1/8 of the size, in the DCT (several times faster than decoding
+#: whole and scaling down): a 1600x900 camera decodes at 400x225 in a third of the time.
+REDUCED = {
+    1: cv2.IMREAD_COLOR,
+    2: cv2.IMREAD_REDUCED_COLOR_2,
+    4: cv2.IMREAD_REDUCED_COLOR_4,
+    8: cv2.IMREAD_REDUCED_COLOR_8,
+}
 
 
-def decode_jpeg(path: Path, data: bytes) -> np.ndarray:
+def read_jpeg(path: Path, reduce: int = 1) -> np.ndarray:
+    """Decode a JPEG to RGB ``[H, W, 3]`` uint8 (``reduce`` 2, 4 or 8: ``[ceil(H / reduce),
+    ceil(W / reduce), 3]``); a truncated or corrupt file is an error."""
+    return decode_jpeg(path, read_bytes(path), reduce)
+
+
+def decode_jpeg(path: Path, data: bytes, reduce: int = 1) -> np.ndarray:
     """:func:`read_jpeg` of the bytes ``data`` already read from ``path``."""
     if len(data) < 4 or data[:2] != b"\xff\xd8":
         raise LogFormatError(f"{path}: not a JPEG (no start-of-image marker)")
     if data.rstrip(b"\x00")[-2:] != b"\xff\xd9":
         raise LogFormatError(f"{path}: truncated JPEG (no end-of-image marker)")
-    img = _imdecode(path, data, cv2.IMREAD_COLOR, "JPEG")
+    img = _imdecode(path, data, REDUCED[reduce], "JPEG")
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def reduction(width: int, height: int, at_least: tuple[int, int]) -> int:
+    """The largest JPEG reduction (2, 4 or 8) that keeps an image of ``width x height`` at least
+    ``at_least`` (width, height) big, else 1."""
+    return max((r for r in REDUCED if -(-width // r) >= at_least[0] and -(-height // r) >= at_least[1]), default=1)
 
 
 def read_png16(path: Path) -> np.ndarray:
@@ -178,11 +195,12 @@ def _check_npy_header(path: Path, data: bytes) -> None:
         raise LogFormatError(f"{path}: not a numeric .npy array (its header declares {shape} {dtype}, its data differ)")
 
 
-def check_image_size(path: Path, img: np.ndarray, cam: Camera) -> None:
-    if img.shape[0] != cam.height or img.shape[1] != cam.width:
-        raise LogFormatError(
-            f"{path}: image is {img.shape[1]}x{img.shape[0]} but rig camera {cam.name} is {cam.width}x{cam.height}"
-        )
+def check_image_size(path: Path, img: np.ndarray, cam: Camera, reduce: int = 1) -> None:
+    """A one-line error unless ``img`` (decoded at 1 / ``reduce``) is of the rig camera's size."""
+    h, w = -(-cam.height // reduce), -(-cam.width // reduce)
+    if img.shape[0] != h or img.shape[1] != w:
+        said = f"{img.shape[1] * reduce}x{img.shape[0] * reduce}" if reduce > 1 else f"{img.shape[1]}x{img.shape[0]}"
+        raise LogFormatError(f"{path}: image is {said} but rig camera {cam.name} is {cam.width}x{cam.height}")
 
 
 def encode_jpeg(rgb: np.ndarray, quality: int = 90) -> bytes:

@@ -135,11 +135,12 @@ class Frame:
     camera_poses: dict[str, CameraPose] = field(default_factory=dict)
     mount_rig: Rig | None = None
 
-    def image(self, camera: str) -> np.ndarray:
-        """RGB image ``[H, W, 3]`` uint8 of one camera."""
+    def image(self, camera: str, reduce: int = 1) -> np.ndarray:
+        """RGB image ``[H, W, 3]`` uint8 of one camera; with ``reduce`` 2, 4 or 8 decoded at that
+        fraction of its size (``[ceil(H / reduce), ceil(W / reduce), 3]``, in the JPEG's DCT)."""
         path = log_file(self.log_dir, self.image_files[camera])
-        img = read_jpeg(path)
-        check_image_size(path, img, self.rig.camera(camera))
+        img = read_jpeg(path, reduce)
+        check_image_size(path, img, self.rig.camera(camera), reduce)
         return img
 
     def jpeg(self, camera: str) -> bytes:

@@ -21,6 +21,7 @@ from torch.utils.data import DataLoader, Dataset
 from tqdm import tqdm
 
 from model.checkpoint import build_for_weights, checkpoint_paths, read_checkpoint, save_checkpoint
+from model.data.codecs import reduction
 from model.data.domain import rig_record
 from model.data.log import Log, open_logs
 from model.errors import UserError
@@ -78,8 +79,12 @@ def frame_images(frame, cameras: tuple[str, ...], size: tuple[int, int] | None =
     """The frame's camera images ``[N_cam, 3, H, W]`` uint8 (:func:`check_one_image_size`), or
     scaled to ``size`` (H, W) by area averaging."""
     check_one_image_size(frame.rig, frame.log_dir)
-    images = [frame.image(c) for c in cameras]
-    if size is not None:
+    if size is None:
+        images = [frame.image(c) for c in cameras]
+    else:  # decoded smaller where the JPEG allows (in its DCT), then scaled the rest of the way
+        camera = frame.rig.camera(cameras[0])
+        reduce = reduction(camera.width, camera.height, (size[1], size[0]))
+        images = [frame.image(c, reduce) for c in cameras]
         images = [cv2.resize(img, (size[1], size[0]), interpolation=cv2.INTER_AREA) for img in images]
     return torch.from_numpy(np.stack(images)).permute(0, 3, 1, 2).contiguous()
 
