@@ -3,13 +3,15 @@ the real nuScenes keyframe (six 1600x900 cameras), against the synthetic sample 
 cameras) in the same run, with the shipped models (DESIGN.md: a real-size frame step within
 400 ms, p50; a prior toggle within 100 ms).
 
-The keyframe is one frame; the benchmark writes it ``--steps`` times into a scratch log (the
-same JPEGs, new frame indices), so that every step is to a frame the inspector has not seen: its
-images are decoded, the backbone runs and the decoder runs, as on a real sequence. A headless
+The keyframe is one frame; the benchmark writes it ``2 * --steps + 1`` times into a scratch log
+(the same JPEGs, new frame indices), so that every step is to a frame the inspector has not seen:
+its images are decoded, the backbone runs and the decoder runs, as on a real sequence. A headless
 Chromium tab is connected, and each change is made through its GUI handles and timed from the
-change to the last message queued for the tab (as ``bench/inspector_latency.py``). The backbone
-sees a 1600x900 camera scaled to its training rig's focal length (``model.data.domain``), which is
-what makes the real-size step fit.
+change to the last message queued for the tab (as ``bench/inspector_latency.py``). Each log gets
+``--steps`` frame steps each followed at once by a toggle of the query priors (a decoder run),
+then ``--steps`` more whose toggle waits until the inspector has prepared what the tab likely
+shows next (a user looking first: the toggle is drawing only). The backbone sees a 1600x900
+camera scaled to its training rig's focal length (``model.data.domain``).
 
 usage: python bench/real_size.py [--real LOG] [--synthetic LOG] [--steps N] [--json OUT]
 """
@@ -29,7 +31,7 @@ from model.data.domain import backbone_input_size
 from model.data.log import LogWriter, read_log
 from model.priors.sources import BackboneSource
 
-BUDGETS_MS = {"frame": 400.0, "prior toggle": 100.0}
+BUDGETS_MS = {"frame": 400.0, "prior toggle": 100.0, "toggle after a look": 100.0}
 CHECKPOINTS = "sample_logs/checkpoints"
 
 
@@ -53,12 +55,21 @@ def repeated(log_dir: str, frames: int, out: Path) -> Path:
 
 
 def measure(view, steps: int) -> dict[str, dict[str, float]]:
-    """The p50 and p95 of ``steps`` frame steps, each followed by a prior toggle."""
+    """The p50 and p95 of ``steps`` frame steps, each followed at once by a prior toggle (a
+    decoder run), then of ``steps`` more, each toggle made once the inspector has prepared what
+    the tab likely shows next (the variants one checkbox away: as when a user looks first)."""
     view.timings.clear()
+    query = view.model_panel.prior_boxes["query"]
     for _ in range(steps):
         view.playback.step(1)
-        query = view.model_panel.prior_boxes["query"]
         query.value = not query.value
+    for _ in range(steps):
+        view.playback.step(1)
+        view.timings["frame"].pop()  # prepared while the last frame was looked at: not counted
+        if not view.shared.prefetch.wait_settled(timeout=60):
+            sys.exit("real_size: error: the prefetcher did not settle within 60 s")
+        query.value = not query.value
+        view.timings.setdefault("toggle after a look", []).append(view.timings["prior toggle"].pop())
     out = {}
     for name in BUDGETS_MS:
         t = np.array(view.timings.get(name, [np.nan]))
@@ -74,7 +85,7 @@ def main() -> None:
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        real = repeated(a.real, a.steps + 1, Path(tmp) / "real")
+        real = repeated(a.real, 2 * a.steps + 1, Path(tmp) / "real")
         rig = read_log(real).rig
         size = backbone_input_size(BackboneSource(f"{CHECKPOINTS}/backbone").trained_on, rig)
         rows = {}
@@ -89,12 +100,12 @@ def main() -> None:
     seen = f"{size[1]}x{size[0]}" if size else "them as they are"
     print(f"real-size latency, server side, {a.steps} steps a log; real: {camera.width}x{camera.height} cameras, "
           f"the backbone sees {seen}")  # fmt: skip
-    print(f"{'log':<10} {'change':<13} {'p50 ms':>8} {'p95 ms':>8} {'budget':>8}")
+    print(f"{'log':<10} {'change':<20} {'p50 ms':>8} {'p95 ms':>8} {'budget':>8}")
     for log in ("synthetic", "real"):
         for name, budget in BUDGETS_MS.items():
             r = rows[log][name]
-            shown = budget if log == "real" or name == "prior toggle" else 300.0
-            print(f"{log:<10} {name:<13} {r['p50_ms']:>8.1f} {r['p95_ms']:>8.1f} {shown:>8.0f}")
+            shown = 300.0 if (log, name) == ("synthetic", "frame") else budget
+            print(f"{log:<10} {name:<20} {r['p50_ms']:>8.1f} {r['p95_ms']:>8.1f} {shown:>8.0f}")
     if a.json:
         Path(a.json).write_text(json.dumps(rows, indent=1) + "\n")
 

@@ -49,6 +49,7 @@ class Prefetcher:
         self.done = 0  # jobs completed, for tests and benchmarks
         self._jobs: deque[Job] = deque()
         self._busy = 0  # user actions in progress
+        self._running = False  # a job is being computed
         self._cond = threading.Condition()
         self._stopped = False
         self._thread = threading.Thread(target=self._work, name="priorlens-prefetch", daemon=True)
@@ -84,6 +85,11 @@ class Prefetcher:
         with self._cond:
             return len(self._jobs)
 
+    def wait_settled(self, timeout: float) -> bool:
+        """Wait until no job waits or runs (what was asked for is ready); False on ``timeout``."""
+        with self._cond:
+            return self._cond.wait_for(lambda: not self._jobs and not self._running, timeout)
+
     def stop(self) -> None:
         with self._cond:
             self._stopped = True
@@ -96,7 +102,10 @@ class Prefetcher:
         with self._cond:
             while not self._stopped and (not self._jobs or self._busy):
                 self._cond.wait()
-            return None if self._stopped else self._jobs.popleft()
+            if self._stopped:
+                return None
+            self._running = True
+            return self._jobs.popleft()
 
     def _idle(self) -> bool:
         """Wait until no user action runs; False when stopped."""
@@ -124,3 +133,5 @@ class Prefetcher:
                 pass
             with self._cond:
                 self.done += 1
+                self._running = False
+                self._cond.notify_all()
