@@ -137,9 +137,7 @@ def test_the_prefetcher_fills_the_cache_but_never_while_a_user_action_runs(inspe
             assert prefetch.pending() == 2  # bounded: the third job is not kept
             time.sleep(0.5)
             assert prefetch.done == 0  # nothing starts while the user's action runs
-        deadline = time.monotonic() + 60
-        while prefetch.done < 2 and time.monotonic() < deadline:
-            time.sleep(0.05)
+        assert prefetch.wait_settled(timeout=60)  # both jobs done, none running
         assert prefetch.done == 2 and prefetch.pending() == 0
         assert inspection.run(log.frames[0], "none").cached and inspection.run(log.frames[1], "none").cached
         assert not inspection.run(log.frames[2], "feat,loc").cached
