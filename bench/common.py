@@ -14,14 +14,7 @@ if str(REPO) not in sys.path:
 
 from inspector.app import serve  # noqa: E402
 from inspector.export.viser_recording import free_port  # noqa: E402
-
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--use-angle=swiftshader",
-    "--enable-unsafe-swiftshader",
-    "--disable-background-networking",
-]
+from scripts.chromium import CHROMIUM, CHROMIUM_ARGS  # noqa: E402
 
 
 def rss_mb() -> float:

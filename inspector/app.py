@@ -266,6 +266,14 @@ class ClientView:
         self.timed("variant", self.draw_model)
 
     def set_layer(self, layer: int) -> None:
+        """Show decoder block ``layer`` (-1: the last). The slider set to follow the state (a
+        variant of another depth, :meth:`ModelPanel.show_variant`) names the block shown: nothing
+        to change, no second draw."""
+        inspection = self.shared.inspection
+        if inspection is not None and self.state.variant:
+            blocks = inspection.model(self.state.variant).num_layers
+            if layer % blocks == self.state.layer % blocks:
+                return
         self.state.layer = layer
         self.timed("layer", self.draw_model)
 

@@ -12,14 +12,18 @@ from __future__ import annotations
 import argparse
 import re
 import socket
+import sys
 import time
 from pathlib import Path
 
 from playwright.sync_api import expect, sync_playwright
 
-from inspector.app import serve
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
 
-ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--disable-background-networking"]
+from inspector.app import serve  # noqa: E402
+from scripts.chromium import CHROMIUM, CHROMIUM_ARGS  # noqa: E402
 
 
 def free_port() -> int:
@@ -39,7 +43,7 @@ def main() -> None:
     server = serve([a.log], a.checkpoints, host="127.0.0.1", port=free_port(), block=False)
     try:
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path="/usr/bin/chromium", args=ARGS)
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
             page = browser.new_page(viewport={"width": 1600, "height": 1000})
             page.goto(f"http://127.0.0.1:{server.get_port()}")
             expect(page.get_by_text(re.compile(r"Frame 0 / \d+"))).to_be_visible(timeout=120_000)

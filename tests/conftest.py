@@ -24,6 +24,7 @@ from model.detector.zoo import SAMPLE_LOGS, detector_path
 from model.geometry import camera_rotation, intrinsics_from_fov, make_transform
 from model.priors.backbone import BackboneConfig, MultiTaskBackbone
 from model.priors.training import BACKBONE_KIND
+from scripts import chromium
 
 
 def tiny_rig(width: int = 64, height: int = 48) -> Rig:
@@ -101,17 +102,14 @@ def demo_logs() -> list[Path]:
     return [repo / name for name in SAMPLE_LOGS]
 
 
-CHROMIUM = Path("/usr/bin/chromium")
+#: Debian's Chromium, as a path, and the arguments every browser test launches it with (owned by
+#: scripts/chromium.py, which the benchmarks and the scripts use too).
+CHROMIUM = Path(chromium.CHROMIUM)
+CHROMIUM_ARGS = chromium.CHROMIUM_ARGS
 #: The marks of a test module that drives Debian's Chromium (skipped where it is not installed).
 IN_CHROMIUM = [
     pytest.mark.browser,
     pytest.mark.skipif(not CHROMIUM.exists(), reason="Debian's /usr/bin/chromium is not installed"),
-]
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--use-angle=swiftshader",
-    "--enable-unsafe-swiftshader",
-    "--disable-background-networking",
 ]
 START_TIMEOUT_S = 60.0  # generous for a loaded CI machine; not a performance bound
 

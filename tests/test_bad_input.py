@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import copy
 import json
-import math
 import shutil
 import subprocess
 import sys
@@ -24,59 +23,12 @@ from model.detector.decoder import PriorDETR3D
 from model.detector.training import DETECTOR_KIND, load_detector
 from model.errors import UserError
 from tests.conftest import small_config, write_tiny_log
-
-REPO = Path(__file__).resolve().parents[1]
-#: ``make test`` runs 500 cases of every reader (issue: hostile input).
-SETTINGS = settings(
-    max_examples=500, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow]
-)
+from tests.support import BAD_VALUES, HOSTILE_JSON, REPO, SETTINGS, draw_place, json_paths
 
 
 @pytest.fixture(scope="module")
 def pristine(tmp_path_factory) -> Path:
     return write_tiny_log(tmp_path_factory.mktemp("pristine") / "tiny", frames=2)
-
-
-def _paths(obj, prefix=()):
-    """Every (path, value) inside a JSON document."""
-    yield prefix, obj
-    if isinstance(obj, dict):
-        for k, v in obj.items():
-            yield from _paths(v, (*prefix, k))
-    elif isinstance(obj, list):
-        for i, v in enumerate(obj):
-            yield from _paths(v, (*prefix, i))
-
-
-BAD_VALUES = st.sampled_from(
-    [
-        None,
-        "",
-        "x",
-        -1,
-        0,
-        1e308,
-        -1e308,
-        math.nan,
-        math.inf,
-        [],
-        {},
-        [1, 2],
-        [[0.0] * 4] * 4,
-        True,
-        10**30,
-        "../../etc",
-    ]
-)
-
-
-def _draw_place(data, doc, paths):
-    """A place drawn among ``paths`` of ``doc``: (its parent container, its path)."""
-    path = data.draw(st.sampled_from(paths))
-    parent = doc
-    for key in path[:-1]:
-        parent = parent[key]
-    return parent, path
 
 
 def _load_or_one_line(log: Path) -> None:
@@ -96,9 +48,9 @@ def _load_or_one_line(log: Path) -> None:
 def test_a_mutated_manifest_loads_or_fails_in_one_line(pristine, tmp_path_factory, data):
     log = Path(shutil.copytree(pristine, tmp_path_factory.mktemp("m") / "tiny"))
     doc = json.loads((log / "manifest.json").read_text())
-    paths = [p for p, _ in _paths(doc) if p]
+    paths = [p for p, _ in json_paths(doc) if p]
     for _ in range(data.draw(st.integers(1, 3))):
-        parent, path = _draw_place(data, doc, paths)
+        parent, path = draw_place(data, doc, paths)
         action = data.draw(st.sampled_from(["replace", "delete", "duplicate"]))
         try:
             if action == "delete":
@@ -109,17 +61,9 @@ def test_a_mutated_manifest_loads_or_fails_in_one_line(pristine, tmp_path_factor
                 parent[path[-1]] = copy.deepcopy(data.draw(BAD_VALUES))  # later mutations stay in doc
         except (KeyError, IndexError, TypeError):
             continue  # an earlier mutation removed this place
-        paths = [p for p, _ in _paths(doc) if p]
+        paths = [p for p, _ in json_paths(doc) if p]
     (log / "manifest.json").write_text(json.dumps(doc))
     _load_or_one_line(log)
-
-
-#: JSON text that json.loads parses into something hostile or refuses with more than JSONDecodeError.
-HOSTILE_JSON = st.one_of(
-    st.sampled_from(["9" * 5000, "-" + "1" * 4400, "1" * 400, "1e999", '"\\ud800"', '"a\\u0000b"', '"\\udfff x"']),
-    st.integers(20, 3000).map(lambda n: "[" * n + "]" * n),
-    st.integers(20, 3000).map(lambda n: '{"a":' * n + "0" + "}" * n),
-)
 
 
 @SETTINGS
@@ -127,7 +71,7 @@ HOSTILE_JSON = st.one_of(
 def test_hostile_json_anywhere_in_a_manifest_fails_in_one_line(pristine, tmp_path_factory, data):
     log = Path(shutil.copytree(pristine, tmp_path_factory.mktemp("j") / "tiny"))
     doc = json.loads((log / "manifest.json").read_text())
-    parent, path = _draw_place(data, doc, [p for p, _ in _paths(doc) if p])
+    parent, path = draw_place(data, doc, [p for p, _ in json_paths(doc) if p])
     parent[path[-1]] = "@@HOSTILE@@"
     (log / "manifest.json").write_text(json.dumps(doc).replace('"@@HOSTILE@@"', data.draw(HOSTILE_JSON)))
     _load_or_one_line(log)

@@ -17,8 +17,7 @@ from model.detector.zoo import SAMPLE_LOGS
 from model.geometry import box_corners, make_transform, project_ego_points, rotation_z
 from model.safe_pickle import load_pickle
 from tests.conftest import run_cli, tiny_rig
-from tests.test_mmdet3d_import import import_info, needs_demo
-from tests.test_safe_pickle import DEMO, INFO
+from tests.support import DEMO, INFO, import_info, needs_demo
 
 #: The classes of ours among mmdetection3d's ten (docs/nuscenes.md).
 KEPT = ("car", "truck", "bus", "trailer", "construction_vehicle", "pedestrian")

@@ -15,29 +15,15 @@ from pathlib import Path
 import pytest
 import torch
 import torch.multiprocessing as mp
-import torch.nn.functional as F
 
 from model.checkpoint import CheckpointError, checkpoint_paths
 from model.data.log import read_log
 from model.detector.box_coding import decode_boxes
-from model.detector.decoder import DetectorConfig, FrameInputs, PriorConfig, PriorDETR3D, camera_tensors, self_attention
+from model.detector.decoder import DetectorConfig, FrameInputs, PriorDETR3D, camera_tensors, self_attention
 from model.detector.losses import SetCriterion
 from model.detector.training import DetectorTrainConfig, frame_targets, load_detector, train_detector
-from model.priors.interface import FEATURE_STRIDES
 from model.priors.oracle import OracleSource
-
-
-def stand_in_features(images: torch.Tensor) -> list[torch.Tensor]:
-    """Deterministic 'backbone' features: pooled images, 4 channels, at each feature stride."""
-    x = torch.cat([images, images.mean(1, keepdim=True)], dim=1)
-    return [F.avg_pool2d(x, s, ceil_mode=True) for s in FEATURE_STRIDES]
-
-
-def small_config(priors: str) -> DetectorConfig:
-    return DetectorConfig(
-        priors=PriorConfig.parse(priors), embed_dim=32, num_heads=4, num_layers=2, ffn_dim=64,
-        num_queries=30, feature_channels=4, dropout=0.0, max_rays=10, lidar_queries=40,
-    )  # fmt: skip
+from tests.support import stand_in_features, tiny_detector_config
 
 
 @pytest.mark.parametrize("priors", ["none", "feat,loc,query", "feat,lidar"])
@@ -48,7 +34,7 @@ def test_a_few_training_steps_lower_the_loss(tiny_log, priors):
     inputs, cams = oracle(frame), camera_tensors(log.rig)
     lidar = torch.from_numpy(frame.lidar())
     torch.manual_seed(0)
-    model = PriorDETR3D(small_config(priors))
+    model = PriorDETR3D(tiny_detector_config(priors))
     criterion = SetCriterion()
     optimizer = torch.optim.AdamW(model.parameters(), lr=2e-3)
     targets = [frame_targets(frame, 60.0)]
@@ -66,7 +52,7 @@ def test_a_few_training_steps_lower_the_loss(tiny_log, priors):
 def test_checkpoint_that_does_not_fit_the_config_fails_in_one_line(tiny_log, tmp_path):
     log = read_log(tiny_log)
     oracle = OracleSource(stand_in_features)
-    config = small_config("feat,loc")
+    config = tiny_detector_config("feat,loc")
     path, model = train_detector([log], oracle, tmp_path / "run", config, DetectorTrainConfig(epochs=1), progress=False)
     loaded, doc = load_detector(path)
     assert doc["config"]["priors"]["location"] is True
@@ -84,7 +70,7 @@ def test_a_fine_tuning_stage_starts_from_the_checkpoint_and_continues_its_histor
 
     log = read_log(tiny_log)
     oracle = OracleSource(stand_in_features)
-    config = small_config("feat,loc")
+    config = tiny_detector_config("feat,loc")
     first, model = train_detector([log], oracle, tmp_path / "a", config, DetectorTrainConfig(epochs=2), progress=False)
     frames = len(log.frames)
     stage = DetectorTrainConfig(
@@ -110,7 +96,7 @@ def test_a_fine_tuning_stage_starts_from_the_checkpoint_and_continues_its_histor
     assert "seconds_partial" not in history  # the first stage was clocked
     # Another variant's checkpoint is refused in one line, naming it.
     with pytest.raises(UserError, match="another configuration") as e:
-        train_detector([log], oracle, tmp_path / "c", small_config("feat"), stage, progress=False)
+        train_detector([log], oracle, tmp_path / "c", tiny_detector_config("feat"), stage, progress=False)
     assert str(checkpoint_paths(first)[1]) in str(e.value) and "\n" not in str(e.value)
 
 
@@ -119,7 +105,7 @@ def _ddp_worker(rank: int, world: int, port: int, log_dir: str, out: str, result
     torch.set_num_threads(1)
     log = read_log(log_dir)
     _, model = train_detector(
-        [log], OracleSource(stand_in_features), out, small_config("feat,loc,query"),
+        [log], OracleSource(stand_in_features), out, tiny_detector_config("feat,loc,query"),
         DetectorTrainConfig(epochs=2, warmup_steps=1), progress=False,
     )  # fmt: skip
     from safetensors.torch import save_file
@@ -146,7 +132,7 @@ def test_two_process_gloo_ddp_gives_the_same_weights_on_both_ranks(tmp_path):
     for k in a:
         assert torch.equal(a[k], b[k]), k
     torch.manual_seed(0)  # train_detector's seed: the same initial weights
-    initial = PriorDETR3D(small_config("feat,loc,query")).state_dict()
+    initial = PriorDETR3D(tiny_detector_config("feat,loc,query")).state_dict()
     assert sum(not torch.equal(a[k], initial[k]) for k in a) > len(a) // 2  # training moved them
 
 
@@ -164,7 +150,7 @@ def test_a_padded_batch_predicts_what_each_frame_predicts_alone(tmp_path, priors
         ]
         frames[2].priors.detections = [type(d).empty() for d in frames[2].priors.detections]
     torch.manual_seed(0)
-    model = PriorDETR3D(small_config(priors)).eval()
+    model = PriorDETR3D(tiny_detector_config(priors)).eval()
     with torch.no_grad():
         batched, traces = model(frames, trace="full")
         for b, frame in enumerate(frames):
@@ -217,7 +203,7 @@ def test_ray_coding_starts_at_the_prior_and_moves_along_the_ray_in_metres(tiny_l
     log = read_log(tiny_log)
     priors, cams = OracleSource(stand_in_features)(log.frames[0]), camera_tensors(log.rig)
     torch.manual_seed(0)
-    model = PriorDETR3D(small_config("feat,loc,query")).eval()
+    model = PriorDETR3D(tiny_detector_config("feat,loc,query")).eval()
     assert model.config.centre_coding == "ray"
     _, _, ref_norm, origins, axes = model.initial_queries(priors, cams, None)
     rays = origins.kind == FROM_RAY
@@ -247,7 +233,7 @@ def test_ray_coding_starts_at_the_prior_and_moves_along_the_ray_in_metres(tiny_l
 def test_a_config_written_before_centre_coding_existed_reads_as_the_sigmoid_coding(tmp_path):
     from model.checkpoint import config_from_json, config_to_json
 
-    raw = config_to_json(small_config("feat,loc"))
+    raw = config_to_json(tiny_detector_config("feat,loc"))
     del raw["centre_coding"]
     config = config_from_json(DetectorConfig, raw, tmp_path / "old.json")
     assert config.centre_coding == "sigmoid"
@@ -259,7 +245,7 @@ def test_a_run_state_written_before_spare_suppressed_existed_resumes_and_another
     from model.errors import UserError
     from model.training_state import resume_training_state, save_training_state
 
-    config = small_config("feat,loc")
+    config = tiny_detector_config("feat,loc")
     model = PriorDETR3D(config)
     optimizer = torch.optim.AdamW(model.parameters(), lr=1e-3)
     old = asdict(DetectorTrainConfig())

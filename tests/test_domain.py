@@ -13,7 +13,7 @@ from model.detector.zoo import SAMPLE_LOGS, SHIPPED
 from model.priors.interface import Detections2D, PriorOutputs
 from model.priors.oracle import OracleSource
 from model.priors.sources import BackboneSource, at_image_size
-from tests.test_detector_training import small_config, stand_in_features
+from tests.support import stand_in_features, tiny_detector_config
 
 SYNTHETIC, REAL = (read_log(p) for p in (SAMPLE_LOGS[0], SAMPLE_LOGS[-1]))
 
@@ -21,7 +21,7 @@ SYNTHETIC, REAL = (read_log(p) for p in (SAMPLE_LOGS[0], SAMPLE_LOGS[-1]))
 def test_a_training_run_records_the_rig_and_data_it_was_trained_on(tiny_log, tmp_path):
     log = read_log(tiny_log)
     path, _ = train_detector(
-        [log], OracleSource(stand_in_features), tmp_path / "run", small_config("feat,loc"),
+        [log], OracleSource(stand_in_features), tmp_path / "run", tiny_detector_config("feat,loc"),
         DetectorTrainConfig(epochs=1), progress=False,
     )  # fmt: skip
     record = load_detector(path)[1]["history"]["trained_on"]

@@ -19,7 +19,7 @@ from model.detector.scoring import frame_truth
 from model.errors import UserError
 from model.failure_index import FailureIndex
 from tests.conftest import run_cli, write_small_zoo
-from tests.test_nuscenes_results import _results
+from tests.support import truth_as_results
 
 
 def mine(argv: list[str]) -> int:
@@ -31,7 +31,7 @@ def planted(tmp_path, tiny_log):
     """Results files of the tiny log's ground truth: as it is, every box twice, every box moved
     10 m sideways."""
     log = read_log(tiny_log)
-    truth = _results(log)
+    truth = truth_as_results(log)
     doubled, moved = copy.deepcopy(truth), copy.deepcopy(truth)
     for boxes in doubled["results"].values():
         boxes.extend([dict(b, detection_score=0.5) for b in boxes])
@@ -215,7 +215,7 @@ def test_a_trace_file_of_our_decoder_indexes_as_the_decoder_itself(tmp_path):
     writes them and indexed with --traces, give the decoder's own rows, queries and origins too."""
     from inspector.commands.detector import write_decoder_traces
     from model.detector.inspection import Inspection
-    from tests.test_trace_file import SAMPLE_LOG, SHIPPED
+    from tests.support import SAMPLE_LOG, SHIPPED
 
     log_dir = tmp_path / "short"
     shutil.copytree(SAMPLE_LOG, log_dir)
@@ -374,7 +374,7 @@ def _check_frame_gains(index, variant: str, frames: list) -> None:
 @pytest.fixture
 def short_sample(tmp_path):
     """The first frames of a shipped sample log (real scenes: many cars and people, six cameras)."""
-    from tests.test_trace_file import SAMPLE_LOG
+    from tests.support import SAMPLE_LOG
 
     log_dir = tmp_path / "short"
     shutil.copytree(SAMPLE_LOG, log_dir)
@@ -389,7 +389,7 @@ def test_dropping_one_cameras_boxes_shows_misses_in_its_view(tmp_path, short_sam
     objects the second loses are the ones CAM_FRONT sees, far beyond that camera's share."""
     from model.detector.inspection import WhatIf
     from model.failure_index import DetectorSpec, build_index
-    from tests.test_trace_file import SHIPPED
+    from tests.support import SHIPPED
 
     backbone = str(SHIPPED / "backbone")
     specs = {
@@ -417,9 +417,9 @@ def test_oracle_noise_along_the_ray_shows_as_localisation_errors_along_it(tmp_pa
     positive is a localisation error, one per object missed; nothing else is wrong, and fixing
     the localisation errors gives an AP of 1."""
     from model.detector.failures import object_rays
-    from tests.test_nuscenes_results import _results
+    from tests.support import truth_as_results
 
-    doc, rng = _results(short_sample), np.random.default_rng(0)
+    doc, rng = truth_as_results(short_sample), np.random.default_rng(0)
     planted = {}
     for frame, boxes in zip(short_sample.frames, doc["results"].values()):
         truth = frame_truth(frame)

@@ -18,7 +18,7 @@ from inspector.tabs.failures import describe
 from model.data.log import read_log
 from model.failure_index import FailureIndex
 from tests.conftest import run_cli, write_small_zoo
-from tests.test_nuscenes_results import _results
+from tests.support import truth_as_results
 
 HOSTILE = '=HYPERLINK("http://example.com/x","y")'
 
@@ -26,7 +26,7 @@ HOSTILE = '=HYPERLINK("http://example.com/x","y")'
 def _moved(tmp_path, log_dir):
     """A results file of the log's ground truth with every box moved 10 m sideways: every object
     missed, every box a background false positive."""
-    doc = copy.deepcopy(_results(read_log(log_dir)))
+    doc = copy.deepcopy(truth_as_results(read_log(log_dir)))
     for boxes in doc["results"].values():
         for b in boxes:
             b["translation"][1] += 10.0
@@ -161,7 +161,7 @@ def test_bad_flags_and_a_stale_or_foreign_index_are_one_line(mined, tmp_path):
         rc, errors, _ = run_cli(["export", str(log), "--out", str(out), *argv])
         assert rc == 2 and len(errors) == 1 and errors[0].startswith(f"priorlens: error: {flag}"), (argv, errors)
     truth = tmp_path / "truth.json"
-    truth.write_text(json.dumps(_results(read_log(log))))
+    truth.write_text(json.dumps(truth_as_results(read_log(log))))
     rc, errors, _ = _reel(log, index, "rrd", out, "--results", f"moved={truth}")  # not the file it was built from
     assert rc == 2 and len(errors) == 1 and "stale" in errors[0], errors
     manifest = log / "manifest.json"
@@ -186,7 +186,7 @@ def test_a_reel_whose_detector_gives_other_rows_than_the_index_is_stale(mined, t
     (step,) = failure_steps(rows, [log], lambda frame: (*same(frame), None), "INDEX")
     assert step.highlight.names[0].startswith("the human") and len(step.highlight.boxes) == 2  # and its nearest box
     truth = tmp_path / "truth.json"
-    truth.write_text(json.dumps(_results(log)))
+    truth.write_text(json.dumps(truth_as_results(log)))
     other = results_detector(read_results(truth, [log]))
     with pytest.raises(UserError, match="INDEX: stale: variant 'moved'"):
         list(failure_steps(rows, [log], lambda frame: (*other(frame), None), "INDEX"))

@@ -33,7 +33,7 @@ from tests.conftest import (
     wait_until,
     write_small_zoo,
 )
-from tests.test_nuscenes_results import _results
+from tests.support import truth_as_results
 
 pytestmark = IN_CHROMIUM
 
@@ -44,7 +44,7 @@ def runs(tmp_path, tiny_log, monkeypatch):
     cache under tmp_path)."""
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     zoo = write_small_zoo(tmp_path / "zoo", ("none",))
-    moved = copy.deepcopy(_results(read_log(tiny_log)))
+    moved = copy.deepcopy(truth_as_results(read_log(tiny_log)))
     for boxes in moved["results"].values():
         for b in boxes:
             b["translation"][1] += 10.0

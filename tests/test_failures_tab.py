@@ -9,7 +9,6 @@ import copy
 import html
 import json
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -27,12 +26,12 @@ from model.detector.inspection import Inspection
 from model.detector.scoring import frame_truth
 from model.failure_index import build_index, decoder_detector, results_detector
 from tests.conftest import free_port, write_small_zoo
-from tests.test_nuscenes_results import _results
+from tests.support import server_client, truth_as_results
 
 
 def _shifted(log, metres: float, path) -> str:
     """A results file of the log's ground truth moved ``metres`` to the left (score 1)."""
-    doc = copy.deepcopy(_results(log))
+    doc = copy.deepcopy(truth_as_results(log))
     for boxes in doc["results"].values():
         for b in boxes:
             b["translation"][1] += metres
@@ -62,14 +61,6 @@ def index(tmp_path, tiny_log, runs):
     return tmp_path / "index"
 
 
-def _client(server) -> SimpleNamespace:
-    """The server's own scene and GUI in place of a browser tab's."""
-    return SimpleNamespace(
-        scene=server.scene, gui=server.gui, atomic=server.atomic, flush=server.flush,
-        camera=SimpleNamespace(), client_id=-1,
-    )  # fmt: skip
-
-
 @pytest.fixture
 def serving(tiny_log, runs, request):
     """``serve`` on the tiny log and the runs (with ``index`` when the test asks for it) and a
@@ -78,7 +69,7 @@ def serving(tiny_log, runs, request):
     index = request.getfixturevalue("index") if "index" in request.fixturenames else None
     srv = serve([str(tiny_log)], zoo, host="127.0.0.1", port=free_port(), block=False, results=results, index=index)
     try:
-        yield srv, ClientView(_client(srv), srv.shared)
+        yield srv, ClientView(server_client(srv), srv.shared)
     finally:
         srv.stop()
 
@@ -248,7 +239,7 @@ def test_without_an_index_the_tab_builds_one_in_the_background_and_opens_it(serv
     tab.variant.value = "near"
     assert len(tab.rows) == 6
     # A tab opened later has the index at once.
-    later = ClientView(_client(srv), srv.shared).failures_tab
+    later = ClientView(server_client(srv), srv.shared).failures_tab
     assert later.index is build.index and not later.build_button.visible
 
 

@@ -6,9 +6,7 @@ and each run ends in exit 0 (with outputs inside ``--out``) or exit 2 with one l
 
 from __future__ import annotations
 
-import hashlib
 import json
-import os
 import shutil
 from pathlib import Path
 
@@ -19,7 +17,7 @@ from hypothesis import strategies as st
 from model.data.log import read_log
 from tests.conftest import run_cli as run
 from tests.conftest import write_tiny_log
-from tests.test_nuscenes_import import write_mini_nuscenes
+from tests.support import tree_snapshot, write_mini_nuscenes
 
 #: The names the issue lists, and a few that have broken other tools.
 HOSTILE = [
@@ -28,28 +26,6 @@ HOSTILE = [
 ]  # fmt: skip
 NAMES = st.one_of(st.sampled_from(HOSTILE), st.text(min_size=1, max_size=300))
 EXPORTS = ("rrd", "viser", "mp4", "web", "nuscenes")
-
-
-def snapshot(root: Path, skip: Path | None = None) -> dict[str, str]:
-    """Every entry under ``root`` (not following links), except ``skip`` and what lies under it:
-    relative path -> kind and content hash."""
-    out = {}
-    for folder, dirs, files in os.walk(root):
-        here = Path(folder)
-        if skip is not None and (here == skip or skip in here.parents):
-            dirs[:] = []
-            continue
-        for name in dirs + files:
-            path = here / name
-            if skip is not None and path == skip:
-                continue
-            if path.is_symlink():
-                out[str(path.relative_to(root))] = "link " + os.readlink(path)
-            elif path.is_file():
-                out[str(path.relative_to(root))] = hashlib.sha256(path.read_bytes()).hexdigest()
-            elif path.is_dir():
-                out[str(path.relative_to(root))] = "folder"
-    return out
 
 
 def rename_log(log: Path, name: str, cameras: dict[str, str]) -> None:
@@ -84,7 +60,7 @@ def check_export(root: Path, pristine: Path, fmt: str, name: str, camera: str) -
     keep = out / "keep.txt"
     keep.write_text("the user's")
     (root / "beside.txt").write_text("the user's too")
-    before = snapshot(root, skip=out)
+    before = tree_snapshot(root, skip=out)
     rc, errors, said = run(["export", str(log), "--format", fmt, "--variants", "", "--out", str(out)])
     if fmt == "nuscenes":  # a dataroot: a non-empty --out is refused without --force
         assert rc == 2 and len(errors) == 1 and "--force" in errors[0], errors
@@ -92,7 +68,7 @@ def check_export(root: Path, pristine: Path, fmt: str, name: str, camera: str) -
         rc, errors, said = run(["export", str(log), "--format", fmt, "--variants", "", "--out", str(out)])
     assert rc in (0, 2), (rc, errors)
     assert rc == 0 or len(errors) == 1, errors
-    assert snapshot(root, skip=out) == before  # nothing outside --out appeared, changed or went
+    assert tree_snapshot(root, skip=out) == before  # nothing outside --out appeared, changed or went
     if fmt != "nuscenes":
         assert keep.read_text() == "the user's"
     if rc == 0:
@@ -148,10 +124,10 @@ def check_import(root: Path, scene_names: list[str]) -> None:
     out = root / "out"
     out.mkdir()
     (out / "keep.txt").write_text("the user's")
-    before = snapshot(root, skip=out)
+    before = tree_snapshot(root, skip=out)
     rc, errors, said = run(["import", "nuscenes", str(nus), "--version", "v1.0-test", "--out", str(out), "--force"])
     assert rc in (0, 2) and (rc == 0 or len(errors) == 1), (rc, errors)
-    assert snapshot(root, skip=out) == before
+    assert tree_snapshot(root, skip=out) == before
     assert (out / "keep.txt").read_text() == "the user's"
     logs = [p for p in out.iterdir() if p.name != "keep.txt"]
     if rc == 2:
@@ -193,10 +169,10 @@ def test_an_import_into_a_non_empty_out_needs_force(tmp_path):
 
 
 def test_eval_never_replaces_an_output_file_without_force(tmp_path, pristine):
-    from tests.test_nuscenes_results import _results
+    from tests.support import truth_as_results
 
     results = tmp_path / "results.json"
-    results.write_text(json.dumps(_results(read_log(pristine))))
+    results.write_text(json.dumps(truth_as_results(read_log(pristine))))
     figures = tmp_path / "figures.json"
     figures.write_text("the user's")
     argv = ["eval", "--results", str(results), "--logs", str(pristine), "--json", str(figures)]
@@ -210,19 +186,19 @@ def test_eval_never_replaces_an_output_file_without_force(tmp_path, pristine):
 @pytest.mark.parametrize("name", HOSTILE[:10])
 def test_the_failure_index_keeps_hostile_log_and_run_names_inside_out(tmp_path, pristine, name):
     from model.failure_index import FailureIndex
-    from tests.test_nuscenes_results import _results
+    from tests.support import truth_as_results
 
     log = tmp_path / "logs" / "tiny"
     shutil.copytree(pristine, log)
     rename_log(log, name, {})
     results = tmp_path / "r.json"
-    results.write_text(json.dumps(_results(read_log(log))))
+    results.write_text(json.dumps(truth_as_results(read_log(log))))
     out = tmp_path / "out"
-    before = snapshot(tmp_path, skip=out)
+    before = tree_snapshot(tmp_path, skip=out)
     run_name = name.replace("=", "_") or "x"  # NAME=FILE splits at the first '='
     rc, errors, _ = run(["mine", "--logs", str(log), "--results", f"{run_name}={results}", "--out", str(out)])
     assert rc == 0, errors
-    assert snapshot(tmp_path, skip=out) == before
+    assert tree_snapshot(tmp_path, skip=out) == before
     for path in out.rglob("*"):
         assert out in path.parents and path.name.isascii() and not path.name.startswith(".."), path
     index = FailureIndex.open(out, [read_log(log)])

@@ -27,7 +27,7 @@ from tests.conftest import (
     write_small_zoo,
     write_tiny_log,
 )
-from tests.test_nuscenes_results import _results
+from tests.support import truth_as_results
 
 pytestmark = IN_CHROMIUM
 
@@ -101,7 +101,7 @@ def hostile(tmp_path):
     with pytest.raises(LogFormatError) as broken:
         read_log(logs / BROKEN_FOLDER)
     log = read_log(logs / LOG_FOLDER)
-    results = _results(log) | {"meta": {"use_camera": True, META: False}}  # meta holds booleans: a key
+    results = truth_as_results(log) | {"meta": {"use_camera": True, META: False}}  # meta holds booleans: a key
     (tmp_path / "results.json").write_text(json.dumps(results))
     _trace(tmp_path / "trace.safetensors", log)
     zoo = write_small_zoo(tmp_path / "zoo", ("none", "feat,loc"))

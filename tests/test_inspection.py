@@ -216,7 +216,7 @@ def test_a_checkpoint_is_served_as_its_config_says_and_a_broken_one_is_skipped(t
 def test_the_query_panel_says_what_the_post_processing_made_of_a_query():
     from inspector.panels import query_text
     from model.detector.evaluation import RAY_RESCORE, rescore_rays
-    from tests.test_trace_file import SAMPLE_LOG, SHIPPED
+    from tests.support import SAMPLE_LOG, SHIPPED
 
     frame = read_log(SAMPLE_LOG).frames[0]
     result = Inspection(SHIPPED / "backbone", SHIPPED).run(frame, "feat,loc,query")

@@ -387,10 +387,10 @@ def test_after_a_click_the_likely_next_views_are_prepared_in_the_background(serv
 
 
 def test_a_results_file_is_a_variant_whose_one_block_the_layer_slider_follows(tiny_log, tmp_path):
-    from tests.test_nuscenes_results import _results
+    from tests.support import truth_as_results
 
     path = tmp_path / "gt.json"
-    path.write_text(json.dumps(_results(read_log(tiny_log))))
+    path.write_text(json.dumps(truth_as_results(read_log(tiny_log))))
     zoo = write_small_zoo(tmp_path / "zoo", ("none", "feat,loc"))
     with inspector_in_chromium([str(tiny_log)], zoo, results={"gt": str(path)}) as (page, view):
         assert view.shared.inspection.variants == ["none", "feat,loc", "gt"]

@@ -12,14 +12,14 @@ from inspector.app import ClientView, serve
 from model.detector.error_breakdown import BAND_MIDDLES, SHOWN_KINDS
 from model.detector.variants import label
 from tests.conftest import free_port, write_small_zoo
-from tests.test_failures_tab import _client
+from tests.support import server_client
 
 
 def test_evaluating_a_log_shows_the_breakdown_of_the_variant_picked(tmp_path, tiny_log):
     zoo = write_small_zoo(tmp_path / "zoo", ("none", "feat,loc"))
     srv = serve([str(tiny_log)], zoo, host="127.0.0.1", port=free_port(), block=False)
     try:
-        view = ClientView(_client(srv), srv.shared)
+        view = ClientView(server_client(srv), srv.shared)
         tab = view.metrics_tab
         assert not tab.dap_variant.visible and all(not c.handle.visible for c in tab.dap_charts)
         tab.evaluate_log()

@@ -20,21 +20,12 @@ from model.data.log import read_log
 from model.geometry import quaternion_wxyz, rotation_z, transform_points
 from model.safe_pickle import load_pickle
 from tests.conftest import run_cli
-from tests.test_bad_input import SETTINGS, _paths
-from tests.test_hostile_names import snapshot
-from tests.test_safe_pickle import INFO, _Call
-
-DEMO = INFO.parent
-needs_demo = pytest.mark.skipif(not INFO.is_file(), reason="the real keyframe is not in ../shared/data")
+from tests.support import DEMO, INFO, SETTINGS, PickledCall, import_info, json_paths, needs_demo, tree_snapshot
 
 
 def run(argv: list[str]) -> tuple[int, list[str]]:
     rc, errors, _ = run_cli(argv)
     return rc, errors
-
-
-def import_info(info: Path, root: Path, out: Path) -> tuple[int, list[str]]:
-    return run(["import", "mmdet3d", str(info), "--data-root", str(root), "--out", str(out)])
 
 
 def to_017(doc: dict) -> dict:
@@ -123,7 +114,11 @@ def test_the_017_format_of_the_same_keyframe_gives_the_same_log(tmp_path):
 
 
 @pytest.mark.parametrize(
-    "call", [lambda m: _Call(__import__("os").system, f"touch {m}"), lambda m: _Call(eval, f"open({str(m)!r}, 'w')")]
+    "call",
+    [
+        lambda m: PickledCall(__import__("os").system, f"touch {m}"),
+        lambda m: PickledCall(eval, f"open({str(m)!r}, 'w')"),
+    ],
 )
 def test_an_info_file_that_tries_to_run_code_runs_nothing(tmp_path, call):
     marker = tmp_path / "ran"
@@ -211,7 +206,7 @@ def test_a_mutated_info_file_imports_or_fails_in_one_line_and_stays_inside(tmp_p
     doc = mini_info(root)
     (top / "secret.jpg").write_bytes((root / "log__CAM_FRONT__0.jpg").read_bytes())
     for _ in range(data.draw(st.integers(1, 3))):
-        places = [p for p, _ in _paths(doc) if p]
+        places = [p for p, _ in json_paths(doc) if p]
         path = data.draw(st.sampled_from(places))
         parent = doc
         for key in path[:-1]:
@@ -228,11 +223,11 @@ def test_a_mutated_info_file_imports_or_fails_in_one_line_and_stays_inside(tmp_p
     info = top / "info.pkl"
     info.write_bytes(pickle.dumps(doc))
     out = top / "out"
-    before = snapshot(top, skip=out)
+    before = tree_snapshot(top, skip=out)
     rc, errors = import_info(info, root, out)
     event(f"exit {rc}")
     assert rc == 0 or (rc == 2 and len(errors) == 1), errors
-    assert snapshot(top, skip=out) == before
+    assert tree_snapshot(top, skip=out) == before
     if rc == 2:
         assert not out.exists() or not any(out.iterdir())
     else:
@@ -257,8 +252,8 @@ def test_a_hostile_scene_token_names_a_log_folder_inside_out(tmp_path, scene):
         sample["scene_token"] = scene
     (tmp_path / "info.pkl").write_bytes(pickle.dumps(doc))
     out = tmp_path / "out"
-    before = snapshot(tmp_path, skip=out)
+    before = tree_snapshot(tmp_path, skip=out)
     assert import_info(tmp_path / "info.pkl", tmp_path / "root", out) == (0, [])
-    assert snapshot(tmp_path, skip=out) == before
+    assert tree_snapshot(tmp_path, skip=out) == before
     (log_dir,) = out.iterdir()
     assert log_dir.parent == out and not log_dir.name.startswith(".") and read_log(log_dir).name == scene

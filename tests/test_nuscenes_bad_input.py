@@ -18,80 +18,13 @@ from hypothesis import strategies as st
 from model.data.log import read_log
 from model.data.nuscenes.results import read_results, sample_tokens
 from model.errors import UserError
-from tests.test_bad_input import BAD_VALUES, HOSTILE_JSON, SETTINGS, _draw_place, _paths
-from tests.test_nuscenes_results import _results
-
-
-def _nested(depth: int):
-    value = 0
-    for _ in range(depth):
-        value = [value]
-    return value
-
-
-#: Values a hostile file puts where a number, a string, a list or an object belongs: booleans,
-#: numbers as text, nested or short lists, huge and tiny numbers, lone surrogates, line breaks,
-#: long text, nesting past jsonio's limit.
-HOSTILE_VALUES = st.one_of(
-    BAD_VALUES,
-    st.sampled_from([
-        False, "0.9", "NaN", "Infinity", 2, -1e-9, 0.5, 10**400, 1e-300, [[1.0, 2.0, 3.0]], [1.0, [2.0], 3.0],
-        [True, 0.0, 0.0], ["1", "2", "3"], [1e-300, 0.0, 0.0, 0.0], [None, None], "\ud800", {"\udc00": 1},
-        "a\nb\u2028c", "x" * 5000, list(range(2000)),
-    ]),
-    st.integers(33, 60).map(_nested),
-)  # fmt: skip
-
-
-def _hostile_text(doc, data, keys: list[str]) -> str:
-    """The JSON text of ``doc`` changed one to three times: a value replaced by a hostile one,
-    deleted or duplicated (in a list), a hostile value added to an object under one of ``keys``,
-    or hostile JSON text (:data:`HOSTILE_JSON`: 5,000-digit integers, nesting 3,000 deep) spliced
-    in where a value was."""
-    doc, splice = copy.deepcopy(doc), None
-    for _ in range(data.draw(st.integers(1, 3))):
-        action = data.draw(st.sampled_from(["replace", "delete", "duplicate", "add", "splice"]))
-        if action == "add":
-            target = data.draw(st.sampled_from([v for _, v in _paths(doc) if isinstance(v, dict)] or [{}]))
-            target[data.draw(st.sampled_from(keys))] = copy.deepcopy(data.draw(HOSTILE_VALUES))
-            continue
-        places = [p for p, _ in _paths(doc) if p]
-        if not places:
-            break
-        parent, path = _draw_place(data, doc, places)
-        if action == "delete":
-            del parent[path[-1]]
-        elif action == "duplicate" and isinstance(parent, list):
-            parent.append(copy.deepcopy(parent[path[-1]]))
-        elif action == "splice":
-            parent[path[-1]], splice = "@@HOSTILE@@", data.draw(HOSTILE_JSON)
-        else:
-            parent[path[-1]] = copy.deepcopy(data.draw(HOSTILE_VALUES))
-    text = json.dumps(doc)
-    return text if splice is None else text.replace('"@@HOSTILE@@"', splice)
-
-
-def _damaged(raw: bytes, data, focus: int | None = None) -> bytes:
-    """``raw`` cut short, or with one to eight bytes flipped (half of them in the first ``focus``
-    bytes, where a header is, when given)."""
-    if data.draw(st.booleans()):
-        return raw[: data.draw(st.integers(0, len(raw) - 1))]
-    out = bytearray(raw)
-    for _ in range(data.draw(st.integers(1, 8))):
-        top = len(raw) if focus is None or data.draw(st.booleans()) else min(focus, len(raw))
-        out[data.draw(st.integers(0, top - 1))] ^= data.draw(st.integers(1, 255))
-    return bytes(out)
-
-
-def _one_line(error: UserError, path) -> None:
-    message = str(error)
-    assert message.startswith(str(path)) and len(message.splitlines()) == 1 and "\n" not in message, message
+from tests.support import SETTINGS, assert_one_line, damaged, hostile_text, mutate_json, truth_as_results
 
 
 @pytest.fixture(scope="module")
 def valid(tiny_log_module):
     log = read_log(tiny_log_module)
-    return log, _results(log)
+    return log, truth_as_results(log)
 
 
 @pytest.fixture(scope="module")
@@ -99,22 +32,6 @@ def tiny_log_module(tmp_path_factory):
     from tests.conftest import write_tiny_log
 
     return write_tiny_log(tmp_path_factory.mktemp("results") / "tiny", frames=2)
-
-
-def _mutate(doc, data, most: int) -> None:
-    """Delete or replace (with a hostile value) one to ``most`` places of the JSON ``doc``."""
-    for _ in range(data.draw(st.integers(1, most))):
-        paths = [p for p, _ in _paths(doc) if p]
-        if not paths:
-            return
-        parent, path = _draw_place(data, doc, paths)
-        try:
-            if data.draw(st.booleans()):
-                del parent[path[-1]]
-            else:
-                parent[path[-1]] = copy.deepcopy(data.draw(BAD_VALUES))
-        except (KeyError, IndexError, TypeError):
-            continue  # an earlier mutation removed this place
 
 
 #: Keys a hostile results file adds to its objects (a box's optional fields among them).
@@ -125,9 +42,9 @@ RESULT_KEYS = ["sample_token", "velocity", "attribute_name", "meta", "results", 
 @given(data=st.data())
 def test_a_hostile_or_damaged_results_file_is_read_or_fails_in_one_line(valid, tmp_path_factory, data):
     log, pristine = valid
-    raw = _hostile_text(pristine, data, RESULT_KEYS).encode()
+    raw = hostile_text(pristine, data, RESULT_KEYS).encode()
     if data.draw(st.integers(0, 3)) == 0:
-        raw = _damaged(raw, data)
+        raw = damaged(raw, data)
     path = tmp_path_factory.mktemp("r") / "results.json"
     path.write_bytes(raw)
     with warnings.catch_warnings():
@@ -135,7 +52,7 @@ def test_a_hostile_or_damaged_results_file_is_read_or_fails_in_one_line(valid, t
         try:
             found = read_results(path, [log])
         except UserError as e:
-            _one_line(e, path)
+            assert_one_line(e, path)
             return
     for boxes, scores, classes in found.values():  # what is read is what the benchmark allows
         assert np.isfinite(boxes).all() and ((boxes[:, 3:6] > 0) & (boxes[:, 3:6] <= 1000)).all()
@@ -187,7 +104,7 @@ def test_a_results_box_field_of_the_wrong_kind_is_refused_by_name(valid, tmp_pat
         warnings.simplefilter("error")
         with pytest.raises(UserError) as e:
             read_results(path, [log])
-    _one_line(e.value, path)
+    assert_one_line(e.value, path)
     assert f"results.{token}{expected}" in str(e.value), str(e.value)
     assert capfd.readouterr() == ("", "")  # numpy printed nothing
 
@@ -210,7 +127,7 @@ def test_a_results_file_of_the_wrong_shape_is_refused_in_one_line(valid, tmp_pat
     path.write_text(json.dumps(doc))
     with pytest.raises(UserError) as e:
         read_results(path, [log])
-    _one_line(e.value, path)
+    assert_one_line(e.value, path)
     assert expected in str(e.value), str(e.value)
 
 
@@ -232,13 +149,13 @@ def test_the_benchmarks_optional_fields_are_read(valid, tmp_path):
 def test_a_mutated_nuscenes_table_imports_or_fails_in_one_line(tmp_path_factory, data):
     from inspector.cli import main
     from model.data.nuscenes.tables import READ
-    from tests.test_nuscenes_import import write_mini_nuscenes
+    from tests.support import write_mini_nuscenes
 
     root = tmp_path_factory.mktemp("nus")
     write_mini_nuscenes(root)
     table = root / "v1.0-test" / f"{data.draw(st.sampled_from(READ))}.json"
     doc = json.loads(table.read_text())
-    _mutate(doc, data, 2)
+    mutate_json(doc, data, 2)
     table.write_text(json.dumps(doc))
     out = root / "out"
     err = io.StringIO()

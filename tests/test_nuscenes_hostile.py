@@ -17,9 +17,7 @@ from hypothesis import strategies as st
 
 from model.data.log import read_log
 from tests.conftest import run_cli
-from tests.test_bad_input import SETTINGS
-from tests.test_hostile_names import snapshot
-from tests.test_nuscenes_import import write_mini_nuscenes
+from tests.support import SETTINGS, tree_snapshot, write_mini_nuscenes
 
 VERSION = "v1.0-test"
 #: A case that takes longer than this hangs.
@@ -235,12 +233,12 @@ def _import_hostile(top: Path, attacks: list) -> None:
     for attack, draw in attacks:
         refused |= bool(attack(root, draw))
     out = top / "out"
-    before = snapshot(top, skip=out)
+    before = tree_snapshot(top, skip=out)
     rc, lines, _ = run_cli(["import", "nuscenes", str(root), "--version", VERSION, "--out", str(out)])
     assert rc == 0 or (rc == 2 and len(lines) == 1), lines
     text = "\n".join(lines)
     assert "secret" not in text or "secret.bin" in text  # a file outside may be named, never read out
-    assert snapshot(top, skip=out) == before  # nothing outside --out written or changed
+    assert tree_snapshot(top, skip=out) == before  # nothing outside --out written or changed
     logs = [p for p in out.iterdir()] if out.exists() else []
     if rc == 2:
         assert not logs, logs  # all or nothing

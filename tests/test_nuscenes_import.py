@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 
-import cv2
 import numpy as np
 import pytest
 
@@ -13,100 +12,7 @@ from inspector.cli import main
 from model.data.log import read_log
 from model.data.nuscenes.results import sample_tokens
 from model.data.nuscenes.tables import TABLES
-from model.geometry import make_transform, quaternion_wxyz, rotation_z
-
-R_FRONT = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # camera axes in the ego frame
-R_BACK = np.array([[0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
-K_FRONT = [[40.0, 0.0, 31.5], [0.0, 40.0, 23.5], [0.0, 0.0, 1.0]]
-K_BACK = [[50.0, 0.0, 39.5], [0.0, 50.0, 19.5], [0.0, 0.0, 1.0]]
-EGO = [(100.0, 50.0), (100.0, 55.0)]  # global x, y of the ego at each sample; heading +y (yaw 90 deg)
-
-
-def _rot(R) -> list:
-    return [float(v) for v in quaternion_wxyz(np.asarray(R))]
-
-
-def _global(x, y, z, yaw, sample):
-    """A pose given in the ego frame of ``sample`` as nuScenes' global translation, rotation."""
-    T = make_transform(rotation_z(np.pi / 2), np.array([*EGO[sample], 0.0])) @ make_transform(
-        rotation_z(yaw), np.array([x, y, z])
-    )
-    return [float(v) for v in T[:3, 3]], _rot(T[:3, :3])
-
-
-def write_mini_nuscenes(root, version="v1.0-test") -> dict:
-    """One scene of two samples: CAM_FRONT (64x48), CAM_BACK (80x40), LIDAR_TOP; a car ahead, a
-    pedestrian behind and a barrier (not one of our classes). Returns the image bytes by file."""
-    t: dict[str, list] = {name: [] for name in TABLES}
-    t["sensor"] = [
-        {"token": "s-f", "channel": "CAM_FRONT", "modality": "camera"},
-        {"token": "s-b", "channel": "CAM_BACK", "modality": "camera"},
-        {"token": "s-l", "channel": "LIDAR_TOP", "modality": "lidar"},
-    ]
-    t["calibrated_sensor"] = [
-        {"token": "c-f", "sensor_token": "s-f", "translation": [1.5, 0.0, 1.6], "rotation": _rot(R_FRONT),
-         "camera_intrinsic": K_FRONT},
-        {"token": "c-b", "sensor_token": "s-b", "translation": [-1.0, 0.0, 1.6], "rotation": _rot(R_BACK),
-         "camera_intrinsic": K_BACK},
-        {"token": "c-l", "sensor_token": "s-l", "translation": [0.9, 0.0, 1.8],
-         "rotation": _rot(rotation_z(-np.pi / 2)), "camera_intrinsic": []},
-    ]  # fmt: skip
-    t["category"] = [
-        {"token": "k-car", "name": "vehicle.car"},
-        {"token": "k-ped", "name": "human.pedestrian.adult"},
-        {"token": "k-bar", "name": "movable_object.barrier"},
-    ]
-    t["instance"] = [
-        {"token": "i-car", "category_token": "k-car", "nbr_annotations": 2},
-        {"token": "i-ped", "category_token": "k-ped", "nbr_annotations": 1},
-        {"token": "i-bar", "category_token": "k-bar", "nbr_annotations": 1},
-    ]
-    t["visibility"] = [
-        {"token": str(i), "level": lv} for i, lv in enumerate(["v0-40", "v40-60", "v60-80", "v80-100"], 1)
-    ]
-    t["log"] = [{"token": "log", "location": "test", "logfile": "", "vehicle": "", "date_captured": ""}]
-    t["map"] = [{"token": "map", "log_tokens": ["log"], "category": "semantic_prior", "filename": "maps/m.png"}]
-    t["scene"] = [{"token": "scene", "name": "scene-0001", "log_token": "log", "nbr_samples": 2,
-                   "first_sample_token": "sa-0", "last_sample_token": "sa-1", "description": ""}]  # fmt: skip
-    files = {}
-    for k in range(2):
-        t["sample"].append({"token": f"sa-{k}", "timestamp": 1_000_000 + 500_000 * k, "scene_token": "scene",
-                            "prev": f"sa-{k - 1}" if k else "", "next": "sa-1" if k == 0 else ""})  # fmt: skip
-        for sensor, size in (("f", (64, 48)), ("b", (80, 40)), ("l", (0, 0))):
-            token = f"sd-{sensor}-{k}"
-            # The cameras' own ego poses are 0.3 m off: the frame takes the lidar sweep's.
-            offset = 0.0 if sensor == "l" else 0.3
-            t["ego_pose"].append({"token": f"ep-{sensor}-{k}", "translation": [EGO[k][0] + offset, EGO[k][1], 0.0],
-                                  "rotation": _rot(rotation_z(np.pi / 2)), "timestamp": 0})  # fmt: skip
-            if sensor == "l":
-                name = f"samples/LIDAR_TOP/{k}.pcd.bin"
-                points = np.array([[0.0, 10.0, 0.0, 255.0, 0.0], [1.0, 0.0, -1.0, 51.0, 1.0]], np.float32)
-                data = points.tobytes()
-            else:
-                name = f"samples/CAM_{'FRONT' if sensor == 'f' else 'BACK'}/{k}.jpg"
-                data = cv2.imencode(".jpg", np.full((size[1], size[0], 3), 40 * k, np.uint8))[1].tobytes()
-            path = root / name
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_bytes(data)
-            files[name] = data
-            record = {"token": token, "sample_token": f"sa-{k}", "ego_pose_token": f"ep-{sensor}-{k}",
-                      "calibrated_sensor_token": f"c-{sensor}", "filename": name, "width": size[0],
-                      "height": size[1], "timestamp": 0, "is_key_frame": True, "prev": "", "next": ""}  # fmt: skip
-            t["sample_data"].append(record)
-    boxes = [("a-car-0", 0, "i-car", (10.0, 0.0, 0.8), [1.8, 4.5, 1.5], "4"),
-             ("a-car-1", 1, "i-car", (7.0, 0.0, 0.8), [1.8, 4.5, 1.5], "4"),
-             ("a-ped-0", 0, "i-ped", (-6.0, 1.0, 0.9), [0.6, 0.6, 1.7], "2"),
-             ("a-bar-0", 0, "i-bar", (5.0, 3.0, 0.5), [0.5, 2.0, 1.0], "4")]  # fmt: skip
-    for token, k, instance, xyz, size, vis in boxes:
-        translation, rotation = _global(*xyz, 0.3, k)
-        t["sample_annotation"].append({"token": token, "sample_token": f"sa-{k}", "instance_token": instance,
-                                       "translation": translation, "size": size, "rotation": rotation,
-                                       "num_lidar_pts": 12, "num_radar_pts": 0, "visibility_token": vis,
-                                       "attribute_tokens": [], "prev": "", "next": ""})  # fmt: skip
-    (root / version).mkdir(parents=True)
-    for name, rows in t.items():
-        (root / version / f"{name}.json").write_text(json.dumps(rows))
-    return files
+from tests.support import K_FRONT, R_FRONT, write_mini_nuscenes
 
 
 def test_a_nuscenes_scene_becomes_a_log_in_the_ego_frame(tmp_path):

@@ -14,29 +14,12 @@ from model.data.log import read_log
 from model.data.nuscenes.results import sample_tokens
 from model.detector.scoring import seen_by_a_camera
 from model.detector.zoo import detector_path
-from model.geometry import make_transform, quaternion_wxyz, rotation_z
-
-
-def _results(log, seen_only=True) -> dict:
-    """The log's ground truth as a results file (global frame, size w, l, h), score 1."""
-    out = {}
-    for frame, token in zip(log.frames, sample_tokens(log)):
-        keep = seen_by_a_camera(frame) if seen_only else np.ones(len(frame.boxes), bool)
-        boxes = []
-        for b, c in zip(frame.boxes[keep], frame.classes[keep]):
-            T = frame.T_world_ego @ make_transform(rotation_z(b[6]), b[:3])
-            boxes.append({
-                "sample_token": token, "translation": T[:3, 3].tolist(), "size": [b[4], b[3], b[5]],
-                "rotation": quaternion_wxyz(T[:3, :3]).tolist(), "velocity": [0.0, 0.0],
-                "detection_name": "truck" if c == 0 else "pedestrian", "detection_score": 1.0, "attribute_name": "",
-            })  # fmt: skip
-        out[token] = boxes
-    return {"meta": {"use_camera": True}, "results": out}
+from tests.support import truth_as_results
 
 
 def test_the_ground_truth_as_results_scores_ap_one(tiny_log, tmp_path, capsys):
     log = read_log(tiny_log)
-    doc = _results(log)
+    doc = truth_as_results(log)
     doc["results"][sample_tokens(log)[0]].append(
         {**doc["results"][sample_tokens(log)[0]][0], "detection_name": "barrier"}
     )
@@ -59,7 +42,7 @@ def test_the_ground_truth_as_results_scores_ap_one(tiny_log, tmp_path, capsys):
 
 
 def _broken(log, kind):
-    doc = _results(log)
+    doc = truth_as_results(log)
     first = sample_tokens(log)[0]
     box = doc["results"][first][0]
     if kind == "unknown sample":
@@ -126,7 +109,7 @@ def test_a_results_file_is_one_more_detector_of_the_inspection(tiny_log, tmp_pat
 
     log = read_log(tiny_log)
     path = tmp_path / "gt.json"
-    path.write_text(json.dumps(_results(log)))
+    path.write_text(json.dumps(truth_as_results(log)))
     zoo = write_small_zoo(tmp_path / "zoo", ("none",))
     inspection = Inspection(zoo / "backbone", zoo, detectors={"gt": ResultsDetector(read_results(path, [log]))})
     assert inspection.variants == ["none", "gt"]

@@ -13,8 +13,7 @@ from inspector.app import ClientView, serve
 from model.data.log import read_log
 from model.detector.queries import FROM_RAY
 from tests.conftest import free_port
-from tests.test_failures_tab import _client
-from tests.test_trace_file import SAMPLE_LOG, SHIPPED
+from tests.support import SAMPLE_LOG, SHIPPED, server_client
 
 
 def test_the_prior_boxes_drawn_are_those_above_the_score(monkeypatch):
@@ -28,7 +27,7 @@ def test_the_prior_boxes_drawn_are_those_above_the_score(monkeypatch):
     monkeypatch.setattr(frame_view, "camera_layers", counting)
     srv = serve([SAMPLE_LOG], SHIPPED, host="127.0.0.1", port=free_port(), block=False)
     try:
-        view = ClientView(_client(srv), srv.shared)
+        view = ClientView(server_client(srv), srv.shared)
         view.layers.prior_min_score.value = 0.5
         assert view.options().prior_min_score == 0.5  # the slider is the drawing's option
         frame = read_log(SAMPLE_LOG).frames[0]

@@ -7,7 +7,6 @@ from __future__ import annotations
 import os
 import pickle
 import pickletools
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,20 +15,7 @@ from hypothesis import strategies as st
 
 from model.errors import UserError
 from model.safe_pickle import load_pickle
-from tests.test_bad_input import SETTINGS
-
-DEMO = Path(__file__).resolve().parents[2] / "shared" / "data" / "nuscenes-demo"
-INFO = DEMO / "n015-2018-07-24-11-22-45+0800.pkl"
-
-
-class _Call:
-    """Pickles as a call of ``fn(*args)`` (what a hostile info file does)."""
-
-    def __init__(self, fn, *args):
-        self.fn, self.args = fn, args
-
-    def __reduce__(self):
-        return self.fn, self.args
+from tests.support import INFO, SETTINGS, PickledCall
 
 
 @pytest.mark.skipif(not INFO.is_file(), reason="the real keyframe is not in ../shared/data")
@@ -44,12 +30,12 @@ def test_the_real_mmdet3d_info_file_reads_as_plain_data():
 @pytest.mark.parametrize(
     "call",
     [
-        lambda marker: _Call(os.system, f"touch {marker}"),
-        lambda marker: _Call(eval, f"open({str(marker)!r}, 'w')"),
-        lambda marker: _Call(exec, f"open({str(marker)!r}, 'w')"),
-        lambda marker: _Call(__import__("subprocess").Popen, ["touch", str(marker)]),
-        lambda marker: _Call(getattr, _Call(__import__, "os"), "system"),
-        lambda marker: _Call(np.load, str(marker)),  # numpy, but not an allowed name
+        lambda marker: PickledCall(os.system, f"touch {marker}"),
+        lambda marker: PickledCall(eval, f"open({str(marker)!r}, 'w')"),
+        lambda marker: PickledCall(exec, f"open({str(marker)!r}, 'w')"),
+        lambda marker: PickledCall(__import__("subprocess").Popen, ["touch", str(marker)]),
+        lambda marker: PickledCall(getattr, PickledCall(__import__, "os"), "system"),
+        lambda marker: PickledCall(np.load, str(marker)),  # numpy, but not an allowed name
     ],
 )
 def test_a_pickle_that_calls_anything_else_is_refused_and_nothing_runs(tmp_path, call):

@@ -21,9 +21,7 @@ from model.data.log import read_log
 from model.detector.results import TraceDetector
 from model.detector.trace_file import HEADER_KEY, read_trace_file
 from model.errors import UserError
-from tests.test_bad_input import REPO, SETTINGS
-from tests.test_nuscenes_bad_input import _damaged, _hostile_text, _mutate, _one_line
-from tests.test_trace_file import _tiny_trace
+from tests.support import REPO, SETTINGS, assert_one_line, damaged, hostile_text, mutate_json, write_tiny_trace
 
 
 @pytest.fixture(scope="module")
@@ -34,7 +32,7 @@ def valid(tmp_path_factory):
 
     tmp = tmp_path_factory.mktemp("traces")
     log = read_log(write_tiny_log(tmp / "tiny", frames=2))
-    path = _tiny_trace(tmp / "valid.safetensors", log)
+    path = write_tiny_trace(tmp / "valid.safetensors", log)
     data = path.read_bytes()
     n = int.from_bytes(data[:8], "little")
     header = json.loads(json.loads(data[8 : 8 + n])["__metadata__"][HEADER_KEY])
@@ -83,7 +81,7 @@ def test_a_mutated_trace_file_is_read_or_fails_in_one_line(valid, tmp_path_facto
         where = data.draw(st.sampled_from(["header", "tensor", "drop", "rename", "add"]))
         names = sorted(tensors)
         if where == "header":
-            _mutate(header, data, 1)
+            mutate_json(header, data, 1)
         elif where == "tensor" and names:
             name = data.draw(st.sampled_from(names))
             tensors[name] = _bad_tensor(data, tensors[name])
@@ -153,7 +151,7 @@ def _read_or_one_line(path, log) -> None:
         try:
             detector = TraceDetector(read_trace_file(path), [log])
         except UserError as e:
-            _one_line(e, path)
+            assert_one_line(e, path)
             return
         for frame in log.frames:
             outputs, trace = detector.forward_frame(None, None, trace="full", frame=frame)
@@ -174,13 +172,13 @@ def test_a_trace_file_with_hostile_json_or_damaged_bytes_is_read_or_fails_in_one
     n = 8 + int.from_bytes(pristine_bytes[:8], "little")  # where the safetensors header ends
     target = data.draw(st.sampled_from(["trace header", "safetensors header", "bytes"]))
     if target == "trace header":
-        raw = save(tensors, metadata={HEADER_KEY: _hostile_text(header, data, TRACE_KEYS)})
+        raw = save(tensors, metadata={HEADER_KEY: hostile_text(header, data, TRACE_KEYS)})
     elif target == "safetensors header":
         keys = ["__metadata__", "dtype", "shape", "data_offsets", HEADER_KEY]
-        text = _hostile_text(json.loads(pristine_bytes[8:n]), data, keys).encode()
+        text = hostile_text(json.loads(pristine_bytes[8:n]), data, keys).encode()
         raw = len(text).to_bytes(8, "little") + text + pristine_bytes[n:]
     else:
-        raw = _damaged(pristine_bytes, data, focus=n)
+        raw = damaged(pristine_bytes, data, focus=n)
     path = tmp_path_factory.mktemp("t") / "trace.safetensors"
     path.write_bytes(raw)
     _read_or_one_line(path, log)
@@ -220,7 +218,7 @@ def test_a_trace_header_field_of_the_wrong_kind_is_refused_by_name(valid, tmp_pa
     path.write_bytes(save(tensors, metadata={HEADER_KEY: json.dumps(header)}))
     with pytest.raises(UserError) as e:
         TraceDetector(read_trace_file(path), [log])
-    _one_line(e.value, path)
+    assert_one_line(e.value, path)
     assert f"metadata.{HEADER_KEY}.{expected}" in str(e.value), str(e.value)
 
 
@@ -247,7 +245,7 @@ def test_hostile_json_in_either_header_is_refused_in_one_line(valid, pristine_by
     path.write_bytes(raw)
     with pytest.raises(UserError) as e:
         read_trace_file(path)
-    _one_line(e.value, path)
+    assert_one_line(e.value, path)
     assert expected in str(e.value), str(e.value)
 
 

@@ -4,7 +4,6 @@ and the inspector drawing a trace file as it draws the live model."""
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,15 +16,13 @@ from model.data.nuscenes.results import sample_tokens
 from model.detector.decoder import camera_tensors
 from model.detector.inspection import Inspection, WhatIf
 from model.detector.results import TraceDetector
-from model.detector.trace_file import FrameTrace, TraceHeader, read_trace_file, write_traces
+from model.detector.trace_file import FrameTrace, read_trace_file, write_traces
 from model.detector.zoo import detector_path
 from model.errors import UserError
 from model.priors.oracle import OracleKnobs
 from model.trace_capture import Cameras, HookSet, TraceCapture
 from tests.conftest import write_small_zoo
-
-SHIPPED = Path("sample_logs/checkpoints")
-SAMPLE_LOG = "sample_logs/test-000001"
+from tests.support import SAMPLE_LOG, SHIPPED, write_tiny_trace
 
 
 def our_decoder_hooks(num_layers: int) -> HookSet:
@@ -155,21 +152,9 @@ def test_eval_dump_traces_writes_every_frame_with_every_field(dumped):
     assert (t.origin_kind == 1).all() and (t.origin_camera >= 0).all()  # every query is on a ray
 
 
-def _tiny_trace(path: Path, log, layers: int = 2, queries: int = 3, **header) -> Path:
-    rng = np.random.default_rng(0)
-    traces = []
-    for _ in log.frames:
-        boxes = np.concatenate([rng.normal(0, 10, (layers, queries, 3)), np.full((layers, queries, 3), 2.0),
-                                rng.uniform(-3, 3, (layers, queries, 1))], axis=-1)  # fmt: skip
-        traces.append(FrameTrace(boxes[..., :3].copy(), boxes, rng.uniform(0, 1, (layers, queries, 2))))
-    ids = [{"log": log.name, "frame": f.index} for f in log.frames]
-    fields = {"classes": ["car", "pedestrian"], "cameras": list(log.rig.camera_names), "frames": ids} | header
-    return write_traces(path, TraceHeader(**fields), traces)
-
-
 def test_a_sensor_frame_trace_with_nuscenes_classes_and_w_l_order_reads_into_the_ego_frame(tiny_log, tmp_path):
     log = read_log(tiny_log)
-    path = _tiny_trace(tmp_path / "t.safetensors", log)
+    path = write_tiny_trace(tmp_path / "t.safetensors", log)
     plain = read_trace_file(path)
     # The same trace, written in a sensor frame turned 90 degrees and 1 m up, with sizes (w, l).
     T = np.array([[0.0, -1.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 1.0], [0.0, 0.0, 0.0, 1.0]])
@@ -214,7 +199,7 @@ def test_a_sensor_frame_trace_with_nuscenes_classes_and_w_l_order_reads_into_the
 )  # fmt: skip
 def test_a_broken_trace_is_refused_in_one_line_naming_the_field(tiny_log, tmp_path, change, expected):
     log = read_log(tiny_log)
-    good = read_trace_file(_tiny_trace(tmp_path / "good.safetensors", log))
+    good = read_trace_file(write_tiny_trace(tmp_path / "good.safetensors", log))
     change(good.traces, good.header)
     with pytest.raises(UserError) as e:
         write_traces(tmp_path / "bad.safetensors", good.header, good.traces)
@@ -225,8 +210,8 @@ def test_a_broken_trace_is_refused_in_one_line_naming_the_field(tiny_log, tmp_pa
 def test_inspect_refuses_a_trace_of_other_frames_or_cameras_in_one_line(tiny_log, tmp_path, capsys):
     log = read_log(tiny_log)
     zoo = write_small_zoo(tmp_path / "zoo", ("none",))
-    stranger = _tiny_trace(tmp_path / "a.safetensors", log, frames=[{"sample_token": "nope"}] * len(log))
-    other_cams = _tiny_trace(tmp_path / "b.safetensors", log, cameras=["CAM_FRONT", "CAM_SIDE"])
+    stranger = write_tiny_trace(tmp_path / "a.safetensors", log, frames=[{"sample_token": "nope"}] * len(log))
+    other_cams = write_tiny_trace(tmp_path / "b.safetensors", log, cameras=["CAM_FRONT", "CAM_SIDE"])
     base = ["inspect", str(tiny_log), "--checkpoints", str(zoo), "--host", "127.0.0.1", "--port", "0"]
     for path, expected in (
         (stranger, "frames[0]: sample_token 'nope' is a frame of none of the logs"),
