@@ -6,12 +6,13 @@ finds them ready. The work is bounded and yields:
 
 - at most ``depth`` jobs wait; a tab's new request replaces what it asked for before;
 - a job starts only when no tab is handling a user's action (:meth:`Prefetcher.user_action`),
-  and between the backbone and the decoder the worker checks again: a click waits at most for the
-  one half-job already running;
+  and a job already running pauses while one is: the worker checks before each torch module it
+  runs (a convolution of the backbone, a block of the decoder), so that a click has the cores to
+  itself within one module's time, unless the click waits for the very value the worker computes
+  (``Inspection.awaited``), which then goes on;
 - a result is prepared with the cheap trace, as the view draws it by default;
 - the worker runs at a lower CPU priority (nice +10, where the system allows it), so that a
-  click's own computation and the browser's drawing get the cores first; a click that needs the
-  very frame the worker is computing waits for it, any other computes beside it.
+  click's own computation and the browser's drawing get the cores first.
 """
 
 from __future__ import annotations
@@ -23,11 +24,43 @@ from collections import deque
 from contextlib import contextmanager
 from dataclasses import dataclass
 
+import torch
+
 from model.data.log import Frame
 from model.detector.inspection import Inspection, WhatIf
 
 #: How much lower the worker's CPU priority is than the tabs' (a nice increment).
 WORKER_NICE = 10
+
+
+# The pause point of the thread that runs a hook (a worker's; None elsewhere), and the hook
+# every module's forward calls first while some Prefetcher runs (:func:`_pause_points`).
+_local = threading.local()
+_hook_users = [0, None]  # prefetchers running, the hook's handle
+_hook_lock = threading.Lock()
+
+
+def _before_module(module, args) -> None:
+    point = getattr(_local, "pause_point", None)
+    if point is not None:
+        point()
+
+
+@contextmanager
+def _pause_points():
+    """Within: each torch module's forward first calls the pause point of its thread (a
+    thread-local; threads without one pay an attribute lookup)."""
+    with _hook_lock:
+        if _hook_users[0] == 0:
+            _hook_users[1] = torch.nn.modules.module.register_module_forward_pre_hook(_before_module)
+        _hook_users[0] += 1
+    try:
+        yield
+    finally:
+        with _hook_lock:
+            _hook_users[0] -= 1
+            if _hook_users[0] == 0:
+                _hook_users[1].remove()
 
 
 @dataclass(frozen=True)
@@ -52,6 +85,8 @@ class Prefetcher:
         self._running = False  # a job is being computed
         self._cond = threading.Condition()
         self._stopped = False
+        self.paused = 0  # times a running job paused for a user's action, for tests and benchmarks
+        inspection.on_wait = self._wake
         self._thread = threading.Thread(target=self._work, name="priorlens-prefetch", daemon=True)
         self._thread.start()
 
@@ -114,24 +149,42 @@ class Prefetcher:
                 self._cond.wait()
             return not self._stopped
 
+    def _wake(self) -> None:
+        """A thread waits for a computation: the paused worker looks whether it is its own."""
+        with self._cond:
+            self._cond.notify_all()
+
+    def _pause(self) -> None:
+        """The worker's pause point (before each module): wait while a user's action runs, unless
+        some thread waits for what the worker computes."""
+        me = threading.get_ident()
+        with self._cond:
+            if not self._busy or self._stopped or self.inspection.awaited(me):
+                return
+            self.paused += 1
+            while self._busy and not self._stopped and not self.inspection.awaited(me):
+                self._cond.wait()
+
     def _work(self) -> None:
         # This thread only (Linux threads have their own nice value); its torch threads inherit
         # it. Where the system refuses, the worker still yields between jobs.
         with contextlib.suppress(AttributeError, OSError):
             lower = min(19, os.getpriority(os.PRIO_PROCESS, 0) + WORKER_NICE)  # below the thread that started it
             os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), lower)
-        while (job := self._next()) is not None:
-            try:
-                self.inspection.backbone_priors(job.frame)
-                if self._idle():
-                    result = self.inspection.run(job.frame, job.variant, job.what)
-                    for k in range(len(result.trace.layers)):  # what a tab's per-block nodes show
-                        if not self._idle():
-                            break
-                        result.layer_predictions(k)
-            except Exception:  # noqa: BLE001 (the tab computes it again when shown, and reports then)
-                pass
-            with self._cond:
-                self.done += 1
-                self._running = False
-                self._cond.notify_all()
+        _local.pause_point = self._pause
+        with _pause_points():
+            while (job := self._next()) is not None:
+                try:
+                    self.inspection.backbone_priors(job.frame)
+                    if self._idle():
+                        result = self.inspection.run(job.frame, job.variant, job.what)
+                        for k in range(len(result.trace.layers)):  # what a tab's per-block nodes show
+                            if not self._idle():
+                                break
+                            result.layer_predictions(k)
+                except Exception:  # noqa: BLE001 (the tab computes it again when shown, and reports then)
+                    pass
+                with self._cond:
+                    self.done += 1
+                    self._running = False
+                    self._cond.notify_all()

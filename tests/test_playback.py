@@ -236,3 +236,46 @@ def test_an_export_that_stops_early_restores_the_thread_count(inspection):
         break
     gc.collect()
     assert torch.get_num_threads() == before and sys.getswitchinterval() == interval
+
+
+def test_a_running_job_pauses_within_a_module_while_a_user_action_runs(inspection):
+    """The worker stops between two modules of the job it runs while a tab handles a click, and
+    goes on after it; a click that waits for the very frame the worker computes gets it."""
+    _, log, zoo = inspection
+    fresh = Inspection(zoo / "backbone", zoo)
+    ticks = []
+
+    class Tick(torch.nn.Module):
+        def forward(self, x):
+            ticks.append(threading.get_ident())
+            time.sleep(0.02)
+            return x
+
+    steps, source = torch.nn.Sequential(*[Tick() for _ in range(25)]), fresh.source
+    fresh.source = lambda frame: (steps(torch.zeros(1)), source(frame))[1]
+    prefetch = Prefetcher(fresh, depth=2)
+    try:
+        prefetch.request(1, [(log.frames[0], "none")], WhatIf())
+        deadline = time.monotonic() + 30
+        while len(ticks) < 3 and time.monotonic() < deadline:
+            time.sleep(0.005)
+        with prefetch.user_action():
+            time.sleep(0.05)  # the module running when the click came ends
+            at_pause = len(ticks)
+            time.sleep(0.4)  # twenty modules' time
+            assert len(ticks) == at_pause < 25 and prefetch.paused == 1
+        assert prefetch.wait_settled(timeout=60) and len(ticks) == 25  # the job went on to its end
+        assert set(ticks) == {prefetch._thread.ident}
+        ticks.clear()
+        prefetch.request(1, [(log.frames[1], "none")], WhatIf())
+        while len(ticks) < 3 and time.monotonic() < deadline + 30:
+            time.sleep(0.005)
+        got = []
+        with prefetch.user_action():  # the click needs frame 1, which the worker is computing
+            asking = threading.Thread(target=lambda: got.append(fresh.backbone_priors(log.frames[1])))
+            asking.start()
+            asking.join(timeout=30)
+            assert got and len(ticks) == 25  # the worker went on, and computed it once
+        assert prefetch.wait_settled(timeout=60)
+    finally:
+        prefetch.stop()

@@ -386,6 +386,11 @@ class Inspection:
         self._matcher = HungarianMatcher()
         self._lock = threading.RLock()  # the caches, the models and the oracle's knobs
         self._computing: dict = {}  # key -> threading.Event, set when that computation ends
+        self._computers: dict = {}  # key -> the ident of the thread computing it
+        self._waiting: dict = {}  # key -> how many threads wait for it
+        #: Called (no lock held) each time a thread starts to wait for another's computation: the
+        #: background worker's cue to go on with what it paused (:meth:`awaited`).
+        self.on_wait = None
         self.frame_processes = frame_processes
 
     @property
@@ -458,16 +463,29 @@ class Inspection:
                 busy = self._computing.get(key)
                 if busy is None:
                     busy = self._computing[key] = threading.Event()
+                    self._computers[key] = threading.get_ident()
                     found.owner = busy
                     break
+                self._waiting[key] = self._waiting.get(key, 0) + 1
+            if self.on_wait is not None:
+                self.on_wait()
             busy.wait()
+            with self._lock:
+                self._waiting[key] -= 1
+                if not self._waiting[key]:
+                    del self._waiting[key]
         try:
             yield found
         finally:
             if found.owner is not None:
                 with self._lock:
-                    del self._computing[key]
+                    del self._computing[key], self._computers[key]
                 found.owner.set()
+
+    def awaited(self, thread: int) -> bool:
+        """Whether some thread waits for a value that the thread of ident ``thread`` computes."""
+        with self._lock:
+            return any(self._waiting.get(key) for key, t in self._computers.items() if t == thread)
 
     def ahead(self, frames: list[Frame], variants: list[str], workers: int | None = None, layers: bool = False):
         """Yield ``(frame, results)`` for ``frames`` in order, ``results`` the :class:`FrameResult` of
