@@ -109,12 +109,18 @@ def stopped_seconds() -> float:
 
 def _heartbeat() -> None:
     while True:
-        start = _real_monotonic()
-        time.sleep(HEARTBEAT_S)
-        late = _real_monotonic() - start - HEARTBEAT_S
-        if late > STOPPED_AFTER_S:
-            with _stopped_lock:
-                _stopped["seconds"] += late
+        _beat(_real_monotonic, time.sleep)
+
+
+def _beat(clock, sleep) -> None:
+    """One beat: ``sleep`` for :data:`HEARTBEAT_S` as ``clock`` tells; a beat late by more than
+    :data:`STOPPED_AFTER_S` adds its lateness to the seconds the process did not run."""
+    start = clock()
+    sleep(HEARTBEAT_S)
+    late = clock() - start - HEARTBEAT_S
+    if late > STOPPED_AFTER_S:
+        with _stopped_lock:
+            _stopped["seconds"] += late
 
 
 class TrainingClock:

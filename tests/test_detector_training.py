@@ -4,13 +4,8 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import socket
-import subprocess
-import sys
-import time
 from dataclasses import asdict
-from pathlib import Path
 
 import pytest
 import torch
@@ -276,33 +271,29 @@ def test_spare_radii_take_the_suppression_radii_by_default_and_refuse_a_wrong_co
             spare_radii(bad, 2, (2.0, 0.7))
 
 
-@pytest.mark.skipif(not hasattr(signal, "SIGSTOP"), reason="needs SIGSTOP")
-def test_a_runs_clock_leaves_out_the_time_its_process_was_stopped():
-    """A training stopped (Ctrl-Z, SIGSTOP) for three seconds of four and then continued counts
-    about one second: the stop is not training time."""
-    code = (
-        "import time\n"
-        "from model.training_state import TrainingClock\n"
-        "history = {}\n"
-        "clock = TrainingClock(history)\n"
-        "print('ready', flush=True)\n"
-        "time.sleep(4.0)\n"
-        "clock.lap()\n"
-        "print(history['seconds'], flush=True)\n"
-    )
-    repo = Path(__file__).resolve().parents[1]
-    child = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True, cwd=repo)
-    try:
-        assert child.stdout.readline().strip() == "ready"
-        time.sleep(0.5)
-        os.kill(child.pid, signal.SIGSTOP)
-        time.sleep(3.0)
-        os.kill(child.pid, signal.SIGCONT)
-        out, _ = child.communicate(timeout=30)
-    finally:
-        child.kill()
-    seconds = float(out.strip())
-    assert 0.5 < seconds < 2.0, seconds  # about 4 s of wall time, 3 of them stopped
+def test_a_runs_clock_leaves_out_the_time_its_process_was_stopped(monkeypatch):
+    """A heartbeat that comes late by more than STOPPED_AFTER_S (the process was stopped: Ctrl-Z,
+    SIGSTOP) adds its lateness to the stopped seconds, a busy process's small lateness does not,
+    and a clock's lap leaves the stopped time out (a fake clock: no real time passes)."""
+    import model.training_state as ts
+
+    now = [0.0]
+
+    def beat(late: float) -> None:
+        ts._beat(lambda: now[0], lambda s: now.__setitem__(0, now[0] + s + late))
+
+    monkeypatch.setitem(ts._stopped, "seconds", 0.0)
+    beat(0.0)
+    beat(ts.STOPPED_AFTER_S)  # late, as a thread of a busy process may be: not a stop
+    assert ts._stopped["seconds"] == 0.0
+    monkeypatch.setattr(ts.time, "monotonic", lambda: now[0])
+    monkeypatch.setattr(ts, "stopped_seconds", lambda: ts._stopped["seconds"])
+    history = {}
+    clock = ts.TrainingClock(history)
+    now[0] += 1.0  # a second of training
+    beat(3.0)  # half a second of heartbeat, then stopped for three seconds
+    clock.lap()
+    assert ts._stopped["seconds"] == 3.0 and history["seconds"] == 1.5
 
 
 def test_a_runs_clock_sums_its_resumes_and_names_each_machine_once(monkeypatch):
