@@ -86,6 +86,8 @@ class Prefetcher:
         self._cond = threading.Condition()
         self._stopped = False
         self.paused = 0  # times a running job paused for a user's action, for tests and benchmarks
+        self.held = 0  # times the worker saw jobs waiting and held them back for a user's action
+        self.ready = threading.Event()  # set once the worker has lowered its priority and runs
         inspection.on_wait = self._wake
         self._thread = threading.Thread(target=self._work, name="priorlens-prefetch", daemon=True)
         self._thread.start()
@@ -120,6 +122,12 @@ class Prefetcher:
         with self._cond:
             return len(self._jobs)
 
+    def wait_for(self, predicate, timeout: float) -> bool:
+        """Wait until ``predicate()`` holds (checked each time the worker's state changes); False
+        on ``timeout``."""
+        with self._cond:
+            return self._cond.wait_for(predicate, timeout)
+
     def wait_settled(self, timeout: float) -> bool:
         """Wait until no job waits or runs (what was asked for is ready); False on ``timeout``."""
         with self._cond:
@@ -136,6 +144,9 @@ class Prefetcher:
         """The next job once no user action runs; None when stopped."""
         with self._cond:
             while not self._stopped and (not self._jobs or self._busy):
+                if self._jobs:  # held back by a user's action: say so (tests wait on it)
+                    self.held += 1
+                    self._cond.notify_all()
                 self._cond.wait()
             if self._stopped:
                 return None
@@ -162,6 +173,7 @@ class Prefetcher:
             if not self._busy or self._stopped or self.inspection.awaited(me):
                 return
             self.paused += 1
+            self._cond.notify_all()  # (tests wait on it)
             while self._busy and not self._stopped and not self.inspection.awaited(me):
                 self._cond.wait()
 
@@ -172,6 +184,7 @@ class Prefetcher:
             lower = min(19, os.getpriority(os.PRIO_PROCESS, 0) + WORKER_NICE)  # below the thread that started it
             os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), lower)
         _local.pause_point = self._pause
+        self.ready.set()
         with _pause_points():
             while (job := self._next()) is not None:
                 try:

@@ -376,3 +376,24 @@ def server_client(server) -> SimpleNamespace:
         scene=server.scene, gui=server.gui, atomic=server.atomic, flush=server.flush,
         camera=SimpleNamespace(), client_id=-1,
     )  # fmt: skip
+
+
+def callbacks_handled(handle):
+    """A function giving how many of the user's changes of ``handle`` its update callbacks have
+    finished handling. Whatever a callback sets off at once (the widgets it sets, whose callbacks
+    viser runs before the setter returns) is done by then: a test that waits on this count asserts
+    that something did not happen with no fixed wait."""
+    callbacks = handle._impl.update_cb
+    done = [0]
+
+    def counted(callback):
+        def run(event):
+            try:
+                return callback(event)
+            finally:
+                done[0] += 1
+
+        return run
+
+    callbacks[:] = [counted(c) for c in callbacks]
+    return lambda: done[0] // len(callbacks)

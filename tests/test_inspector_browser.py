@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import time
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +27,7 @@ from tests.conftest import (
     wait_until,
     write_small_zoo,
 )
+from tests.support import callbacks_handled, truth_as_results
 
 pytestmark = IN_CHROMIUM
 
@@ -146,11 +146,11 @@ def test_one_checkbox_toggle_draws_the_model_once(server, monkeypatch):
             view.draw_model = lambda: (original(), draws.append(1))  # counted once drawn
             page.get_by_text("Layers", exact=True).click()
             for label, key in (("Lidar", "lidar"), ("Images on frustums", "images"), ("Camera rays", "rays")):
+                handled = callbacks_handled(view.layers.show[key])
                 before, counts = len(draws), dict(built)
                 page.get_by_label(label, exact=True).click()
-                wait_until(lambda key=key, before=before: not view.layers.show[key].value and len(draws) > before)
-                time.sleep(0.5)  # a second, duplicate draw would follow within this
-                assert len(draws) - before == 1, label
+                wait_until(lambda handled=handled: handled() == 1)  # the click's callback has returned
+                assert len(draws) - before == 1, label  # what a second draw would have done within it
                 # One redraw builds each drawable once for the 3D scene, the cameras and the BEV:
                 # the rays once, the predictions and reference points once per decoder block (the
                 # scene keeps every block's, so that a change of block only switches visibility).
@@ -159,11 +159,10 @@ def test_one_checkbox_toggle_draws_the_model_once(server, monkeypatch):
                 assert {k: built[k] - counts[k] for k in built} == once, label
             # A prior toggle changes the variant once and draws once: the checkboxes and the
             # dropdown that follow the new variant do not draw again.
-            before = len(draws)
+            before, handled = len(draws), callbacks_handled(view.model_panel.prior_boxes["query"])
             page.get_by_label("Query priors").click()
-            wait_until(lambda: view.state.variant == "feat,loc" and len(draws) > before)
-            time.sleep(0.5)
-            assert len(draws) - before == 1
+            wait_until(lambda: handled() == 1)
+            assert view.state.variant == "feat,loc" and len(draws) - before == 1
             boxes = view.model_panel.prior_boxes
             assert [boxes[n].value for n in ("feat", "loc", "query", "lidar")] == [True, True, False, False]
         finally:
@@ -387,8 +386,6 @@ def test_after_a_click_the_likely_next_views_are_prepared_in_the_background(serv
 
 
 def test_a_results_file_is_a_variant_whose_one_block_the_layer_slider_follows(tiny_log, tmp_path):
-    from tests.support import truth_as_results
-
     path = tmp_path / "gt.json"
     path.write_text(json.dumps(truth_as_results(read_log(tiny_log))))
     zoo = write_small_zoo(tmp_path / "zoo", ("none", "feat,loc"))

@@ -8,7 +8,6 @@ import gc
 import os
 import sys
 import threading
-import time
 
 import numpy as np
 import pytest
@@ -133,10 +132,11 @@ def test_the_prefetcher_fills_the_cache_but_never_while_a_user_action_runs(inspe
     prefetch = Prefetcher(inspection, depth=2)
     try:
         with prefetch.user_action():
+            held = prefetch.held
             prefetch.request(1, [(f, "none") for f in log.frames], WhatIf())
             assert prefetch.pending() == 2  # bounded: the third job is not kept
-            time.sleep(0.5)
-            assert prefetch.done == 0  # nothing starts while the user's action runs
+            assert prefetch.wait_for(lambda: prefetch.held > held, timeout=30)  # the worker saw them
+            assert prefetch.done == 0 and not prefetch._running  # and starts none while the action runs
         assert prefetch.wait_settled(timeout=60)  # both jobs done, none running
         assert prefetch.done == 2 and prefetch.pending() == 0
         assert inspection.run(log.frames[0], "none").cached and inspection.run(log.frames[1], "none").cached
@@ -156,10 +156,7 @@ def test_the_worker_runs_at_a_lower_cpu_priority_than_the_tabs(inspection):
     inspection, _, _ = inspection
     prefetch = Prefetcher(inspection)
     try:
-        deadline = time.monotonic() + 5
-        while prefetch._thread.native_id is None and time.monotonic() < deadline:
-            time.sleep(0.01)
-        time.sleep(0.1)  # the worker lowers its priority first thing
+        assert prefetch.ready.wait(timeout=30)  # the worker lowers its priority first thing
         worker = os.getpriority(os.PRIO_PROCESS, prefetch._thread.native_id)
         assert worker == os.getpriority(os.PRIO_PROCESS, 0) + WORKER_NICE or worker == 19
     finally:
@@ -169,21 +166,20 @@ def test_the_worker_runs_at_a_lower_cpu_priority_than_the_tabs(inspection):
 def test_a_frame_asked_for_by_two_threads_is_computed_once_and_other_frames_beside_it(inspection):
     _, log, zoo = inspection
     fresh = Inspection(zoo / "backbone", zoo)
-    calls, inside, most = [], [0], [0]
+    calls, waited = [], []
     source = fresh.source
     guard = threading.Lock()
+    both = threading.Barrier(2, timeout=30)  # passed only while frames 0 and 1 compute at once
+    asked = threading.Event()
+    fresh.on_wait = asked.set  # a thread waits for another's computation
 
     def slow(frame):
         with guard:
             calls.append(frame.index)
-            inside[0] += 1
-            most[0] = max(most[0], inside[0])
-        time.sleep(0.3)
-        try:
-            return source(frame)
-        finally:
-            with guard:
-                inside[0] -= 1
+        both.wait()
+        if frame.index == 0:  # the second asker of frame 0 waits for this computation
+            waited.append(asked.wait(timeout=30) and fresh.awaited(threading.get_ident()))
+        return source(frame)
 
     fresh.source = slow
     frames = [log.frames[0], log.frames[0], log.frames[1]]
@@ -196,8 +192,8 @@ def test_a_frame_asked_for_by_two_threads_is_computed_once_and_other_frames_besi
     for t in threads:
         t.join(timeout=60)
     assert sorted(calls) == [0, 1]  # frame 0 once, although two threads asked for it
-    assert got[0] is got[1] and got[2] is not got[0]
-    assert most[0] == 2  # frames 0 and 1 were computed at the same time
+    assert waited == [True]  # while the other asker waited for it
+    assert got[0] is got[1] and got[2] is not got[0]  # and frames 0 and 1 computed at once (the barrier)
 
 
 def test_exports_compute_the_next_frames_beside_the_current_one_once_each_in_order(inspection):
@@ -244,38 +240,36 @@ def test_a_running_job_pauses_within_a_module_while_a_user_action_runs(inspectio
     _, log, zoo = inspection
     fresh = Inspection(zoo / "backbone", zoo)
     ticks = []
+    entered, clicked = threading.Event(), threading.Event()
 
     class Tick(torch.nn.Module):
         def forward(self, x):
             ticks.append(threading.get_ident())
-            time.sleep(0.02)
+            if len(ticks) == 4:  # the fourth module runs when the click comes
+                entered.set()
+                clicked.wait(timeout=30)
             return x
 
     steps, source = torch.nn.Sequential(*[Tick() for _ in range(25)]), fresh.source
     fresh.source = lambda frame: (steps(torch.zeros(1)), source(frame))[1]
     prefetch = Prefetcher(fresh, depth=2)
     try:
-        prefetch.request(1, [(log.frames[0], "none")], WhatIf())
-        deadline = time.monotonic() + 30
-        while len(ticks) < 3 and time.monotonic() < deadline:
-            time.sleep(0.005)
-        with prefetch.user_action():
-            time.sleep(0.05)  # the module running when the click came ends
-            at_pause = len(ticks)
-            time.sleep(0.4)  # twenty modules' time
-            assert len(ticks) == at_pause < 25 and prefetch.paused == 1
-        assert prefetch.wait_settled(timeout=60) and len(ticks) == 25  # the job went on to its end
-        assert set(ticks) == {prefetch._thread.ident}
-        ticks.clear()
-        prefetch.request(1, [(log.frames[1], "none")], WhatIf())
-        while len(ticks) < 3 and time.monotonic() < deadline + 30:
-            time.sleep(0.005)
-        got = []
-        with prefetch.user_action():  # the click needs frame 1, which the worker is computing
-            asking = threading.Thread(target=lambda: got.append(fresh.backbone_priors(log.frames[1])))
-            asking.start()
-            asking.join(timeout=30)
-            assert got and len(ticks) == 25  # the worker went on, and computed it once
-        assert prefetch.wait_settled(timeout=60)
+        for frame, pauses in ((log.frames[0], 1), (log.frames[1], 2)):
+            ticks.clear()
+            entered.clear(), clicked.clear()
+            prefetch.request(1, [(frame, "none")], WhatIf())
+            assert entered.wait(timeout=30)
+            with prefetch.user_action():
+                clicked.set()  # the fourth module ends; the worker pauses before the fifth
+                assert prefetch.wait_for(lambda p=pauses: prefetch.paused == p, timeout=30)
+                assert len(ticks) == 4
+                if frame.index == 1:  # this click needs the frame the worker computes: it goes on
+                    got = []
+                    asking = threading.Thread(target=lambda f=frame, got=got: got.append(fresh.backbone_priors(f)))
+                    asking.start()
+                    asking.join(timeout=30)
+                    assert got and len(ticks) == 25  # computed once, by the worker
+            assert prefetch.wait_settled(timeout=60) and len(ticks) == 25  # the job went on to its end
+            assert set(ticks) == {prefetch._thread.ident}
     finally:
         prefetch.stop()
