@@ -20,16 +20,15 @@ import numpy as np
 import torch
 
 from model.data.log import read_log
+from model.detector.zoo import SHIPPED
 from model.priors.backbone import MultiTaskBackbone, for_inference
 from model.priors.sources import backbone_priors, resolve_precision
 from model.priors.training import frame_images, load_backbone
 
-SHIPPED = Path("sample_logs/checkpoints/backbone")
-
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--checkpoint", default=str(SHIPPED))
+    ap.add_argument("--checkpoint", default=str(SHIPPED / "backbone"))
     ap.add_argument("--log", default="sample_logs/test-000000")
     ap.add_argument("--frames", type=int, default=20)
     ap.add_argument("--threads", type=int, default=0, help="torch threads (default: all cores)")

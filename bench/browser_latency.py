@@ -40,6 +40,8 @@ from pathlib import Path
 import numpy as np
 from common import inspector_tab, rss_mb
 
+from model.detector.zoo import SHIPPED
+
 BUDGETS_MS = {
     "prior toggle": 100.0,
     "layer change": 100.0,
@@ -202,7 +204,7 @@ def _play(page, view, fps: int, frames: int) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--log", default="sample_logs/test-000000")
-    ap.add_argument("--checkpoints", default="sample_logs/checkpoints")
+    ap.add_argument("--checkpoints", default=str(SHIPPED))
     ap.add_argument("--rounds", type=int, default=8, help="presses of each kind")
     ap.add_argument("--long-log", default=None, help="a 200-frame log to play twice (RSS)")
     ap.add_argument("--json", default=None)

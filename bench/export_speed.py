@@ -7,7 +7,7 @@ CPUs with AMX), or ``--backbone-precision``; the frames are computed in forked w
 ``priorlens export`` computes them, or on threads (``--frames-on threads``, as the inspector's
 Export tab does).
 
-usage: python bench/export_speed.py [--log LOG] [--checkpoints DIR] [--variant V] [--formats rrd,viser,mp4]
+usage: python bench/export_speed.py [--log LOG] [--checkpoints DIR] [--variant V] [--formats rrd viser mp4]
                                     [--frames-on processes|threads]
 """
 
@@ -23,23 +23,23 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from inspector.export.rrd import export_rrd  # noqa: E402
-from inspector.export.video import export_mp4  # noqa: E402
-from inspector.export.viser_recording import export_viser  # noqa: E402
+from inspector.export.formats import FORMATS, VARIANTS  # noqa: E402
 from model.data.log import read_log  # noqa: E402
 from model.detector.inspection import Inspection  # noqa: E402
+from model.detector.zoo import SHIPPED  # noqa: E402
 from model.priors.sources import PRECISIONS, resolve_precision  # noqa: E402
 
-EXPORTERS = {"rrd": export_rrd, "viser": export_viser, "mp4": export_mp4}
+#: The formats of files (not folders) that export logs under variants: rrd, viser, mp4.
+TIMED = [f.name for f in FORMATS.values() if f.reads == VARIANTS and f.suffix is not None]
 RRD_BUDGET_FPS = 10.0
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--log", default="sample_logs/test-000000")
-    ap.add_argument("--checkpoints", default="sample_logs/checkpoints")
+    ap.add_argument("--checkpoints", default=str(SHIPPED))
     ap.add_argument("--variant", default="feat,loc,query")
-    ap.add_argument("--formats", default="rrd,viser,mp4")
+    ap.add_argument("--formats", nargs="+", choices=TIMED, default=TIMED)
     ap.add_argument("--backbone-precision", default="auto", choices=PRECISIONS)
     ap.add_argument("--frames-on", default="processes", choices=("processes", "threads"))
     ap.add_argument("--json", default=None)
@@ -52,7 +52,7 @@ def main() -> None:
         f" frames computed on {a.frames_on}"
     )
     print(f"{'format':<7} {'frames/s':>9} {'KB/frame':>9}  budget")
-    for fmt in a.formats.split(","):
+    for fmt in a.formats:
         processes = a.frames_on == "processes"
         backbone = Path(a.checkpoints) / "backbone"
         # A new inspection per format: nothing cached.
@@ -60,7 +60,7 @@ def main() -> None:
         inspection.model(a.variant)  # loading the weights is not export time
         with tempfile.TemporaryDirectory() as tmp:
             start = time.perf_counter()
-            written = EXPORTERS[fmt]([log], inspection, [a.variant], Path(tmp))
+            written = FORMATS[fmt].exporter()([log], inspection, [a.variant], Path(tmp))
             seconds = time.perf_counter() - start
             size = sum(p.stat().st_size for p in written)
         rows[fmt] = {"frames_per_s": len(log) / seconds, "kb_per_frame": size / len(log) / 1e3}

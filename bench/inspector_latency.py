@@ -20,13 +20,15 @@ from pathlib import Path
 import numpy as np
 from common import inspector_tab
 
+from model.detector.zoo import SHIPPED
+
 BUDGETS_MS = {"prior toggle": 100.0, "layer": 100.0, "frame": 300.0}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--log", default="sample_logs/test-000000")
-    ap.add_argument("--checkpoints", default="sample_logs/checkpoints")
+    ap.add_argument("--checkpoints", default=str(SHIPPED))
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--json", default=None)
     a = ap.parse_args()

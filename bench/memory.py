@@ -19,13 +19,13 @@ from pathlib import Path
 from common import inspector_tab, rss_mb
 from tqdm import tqdm
 
-from model.detector.zoo import SAMPLE_LOGS
+from model.detector.zoo import SAMPLE_LOGS, SHIPPED
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("logs", nargs="*", default=list(SAMPLE_LOGS))
-    ap.add_argument("--checkpoints", default="sample_logs/checkpoints")
+    ap.add_argument("--checkpoints", default=str(SHIPPED))
     ap.add_argument("--frames", type=int, default=1000)
     ap.add_argument("--every", type=int, default=50)
     ap.add_argument("--cache-mb", type=int, default=1024)

@@ -10,7 +10,7 @@ computed. It prints frames per second of building, the peak RSS of the main proc
 largest worker, and the RSS after each round (flat when memory is bounded).
 
 usage: python bench/mine_build.py [--logs 50] [--frames 200] [--minutes 30] [--workers 2]
-                                  [--variants 'none;feat;feat,loc;feat,loc,query'] [--work DIR] [--json OUT]
+                                  [--variants none feat feat,loc feat,loc,query] [--work DIR] [--json OUT]
 """
 
 from __future__ import annotations
@@ -30,9 +30,10 @@ if str(REPO) not in sys.path:
 
 from bench.common import rss_mb  # noqa: E402
 from model.data.log import read_log  # noqa: E402
+from model.detector.variants import PAPER_VARIANTS  # noqa: E402
+from model.detector.zoo import SHIPPED  # noqa: E402
 from model.failure_index import DetectorSpec, FailureIndex, build_index  # noqa: E402
 
-SHIPPED = REPO / "sample_logs" / "checkpoints"
 #: The first synthetic log of the benchmark within the test preset (clear of the shipped samples).
 FIRST_SEED = 100
 
@@ -70,13 +71,14 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=200)
     ap.add_argument("--minutes", type=float, default=30.0, help="building time budget (default 30)")
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--variants", default="none;feat;feat,loc;feat,loc,query")
+    ap.add_argument("--variants", nargs="+", default=list(PAPER_VARIANTS), help="e.g. none feat,loc,query")
     ap.add_argument("--work", default=str(REPO / "build" / "bench-mine"), help="logs and index (kept)")
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
     work = Path(a.work)
     index_dir = work / "index"
-    specs = {v: DetectorSpec("decoder", str(SHIPPED), v, str(SHIPPED / "backbone")) for v in a.variants.split(";") if v}
+    shipped = REPO / SHIPPED
+    specs = {v: DetectorSpec("decoder", str(shipped), v, str(shipped / "backbone")) for v in a.variants}
     paths: list[Path] = []
     built_s, rounds, rss_rounds, worker_peak = 0.0, 0, [], 0.0
     first_manifest = True

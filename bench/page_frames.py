@@ -23,6 +23,7 @@ from common import inspector_tab
 
 from inspector.scene import ground_truth_segments
 from model.data.log import read_log
+from model.detector.zoo import SHIPPED
 
 
 def frame_period(page, view, seconds: float) -> dict:
@@ -49,7 +50,7 @@ def frame_period(page, view, seconds: float) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--log", default="sample_logs/test-000000")
-    ap.add_argument("--checkpoints", default="sample_logs/checkpoints")
+    ap.add_argument("--checkpoints", default=str(SHIPPED))
     ap.add_argument("--seconds", type=float, default=3.0, help="of re-rendering per measurement")
     ap.add_argument("--json", default=None)
     a = ap.parse_args()

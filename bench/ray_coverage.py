@@ -27,6 +27,7 @@ from model.detector.decoder import camera_tensors  # noqa: E402
 from model.detector.evaluation import MAX_RANGE, coverage_distances  # noqa: E402
 from model.detector.queries import depth_reference_points, ray_reference_points  # noqa: E402
 from model.detector.scoring import seen_by_a_camera  # noqa: E402
+from model.detector.zoo import SHIPPED  # noqa: E402
 from model.priors.cache import FeatureCache  # noqa: E402
 from model.priors.sources import BackboneSource  # noqa: E402
 
@@ -51,7 +52,7 @@ def points_of(priors, cams, value, placement):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--logs", nargs="+", default=["sample_logs/test-000000", "sample_logs/test-000001"])
-    ap.add_argument("--backbone", default="sample_logs/checkpoints/backbone")
+    ap.add_argument("--backbone", default=str(SHIPPED / "backbone"))
     ap.add_argument("--cache", default="data/cache")
     ap.add_argument("--json", default=None)
     a = ap.parse_args()

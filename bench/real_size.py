@@ -29,10 +29,11 @@ from common import inspector_tab
 
 from model.data.domain import backbone_input_size
 from model.data.log import LogWriter, read_log
+from model.detector.zoo import SHIPPED
 from model.priors.sources import BackboneSource
 
 BUDGETS_MS = {"frame": 400.0, "prior toggle": 100.0, "toggle after a look": 100.0}
-CHECKPOINTS = "sample_logs/checkpoints"
+CHECKPOINTS = str(SHIPPED)
 
 
 def repeated(log_dir: str, frames: int, out: Path) -> Path:
@@ -87,7 +88,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         real = repeated(a.real, 2 * a.steps + 1, Path(tmp) / "real")
         rig = read_log(real).rig
-        size = backbone_input_size(BackboneSource(f"{CHECKPOINTS}/backbone").trained_on, rig)
+        size = backbone_input_size(BackboneSource(SHIPPED / "backbone").trained_on, rig)
         rows = {}
         with inspector_tab([a.synthetic, str(real)], CHECKPOINTS, viewport=(1280, 720)) as (_, _page, view):
             if view.shared.inspection is None or "feat,loc" not in view.shared.inspection.variants:

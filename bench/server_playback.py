@@ -32,6 +32,8 @@ import viser
 import websockets
 from common import free_port, serve
 
+from model.detector.zoo import SHIPPED
+
 FRAMES = 30
 
 
@@ -88,7 +90,7 @@ def play(view, fps: int) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--log", default="sample_logs/test-000000")
-    ap.add_argument("--checkpoints", default="sample_logs/checkpoints")
+    ap.add_argument("--checkpoints", default=str(SHIPPED))
     ap.add_argument("--fps", type=int, default=10)
     ap.add_argument("--json", default=None)
     a = ap.parse_args()

@@ -21,6 +21,8 @@ import numpy as np
 from browser_latency import PROBE, _click_slider, _settle, _wait_shown
 from common import inspector_tab
 
+from model.detector.zoo import SHIPPED
+
 STARTS = (0.1, 0.5)
 STEPS = 8
 #: How long to wait for a step to show: one whose view images do not change never does.
@@ -42,7 +44,7 @@ def _step(page, click) -> float | None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--log", default="sample_logs/test-000000")
-    ap.add_argument("--checkpoints", default="sample_logs/checkpoints")
+    ap.add_argument("--checkpoints", default=str(SHIPPED))
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
     steps = []

@@ -20,6 +20,8 @@ import time
 from browser_latency import IDLE_S, PROBE, _press, _settle
 from common import inspector_tab
 
+from model.detector.zoo import SHIPPED
+
 #: The page's own record of one press at index ``n``: scene message arrivals, image loads and
 #: frame ends after it, in ms after the press.
 AFTER_PRESS = """(n) => {
@@ -36,7 +38,7 @@ AFTER_PRESS = """(n) => {
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--log", default="sample_logs/test-000000")
-    ap.add_argument("--checkpoints", default="sample_logs/checkpoints")
+    ap.add_argument("--checkpoints", default=str(SHIPPED))
     ap.add_argument("--presses", type=int, default=6)
     a = ap.parse_args()
     with inspector_tab([a.log], a.checkpoints) as (_, page, view):

@@ -30,6 +30,7 @@ import torch.distributed as dist
 import torch.multiprocessing as mp
 
 from model.data.log import open_logs
+from model.detector import zoo
 from model.detector.decoder import DetectorConfig, PriorConfig, PriorDETR3D
 from model.detector.losses import SetCriterion
 from model.detector.training import batch_inputs, frame_targets, training_step
@@ -91,7 +92,7 @@ def _ddp_worker(rank: int, port: int, variant: str, recipe: Recipe, steps: int, 
     torch.set_num_threads(1)
     dist.init_process_group("gloo", rank=rank, world_size=2)
     logs = open_logs(log_dirs)
-    cache = FeatureCache("data/cache", BackboneSource("sample_logs/checkpoints/backbone"))
+    cache = FeatureCache("data/cache", BackboneSource(zoo.SHIPPED / "backbone"))
     frames = [f for log in logs for f in log.frames][rank::2]
     trainer = Trainer(variant, recipe, frames, cache)
     trainer.step_model = torch.nn.parallel.DistributedDataParallel(trainer.model, find_unused_parameters=True)
@@ -129,7 +130,7 @@ def main() -> None:
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     logs = open_logs(a.logs)
-    cache = FeatureCache("data/cache", BackboneSource("sample_logs/checkpoints/backbone"))
+    cache = FeatureCache("data/cache", BackboneSource(zoo.SHIPPED / "backbone"))
     cache.build(logs)
     frames = [f for log in logs for f in log.frames]
     recipes = LEVERS + ([replace(CHOSEN, name=CHOSEN.name + ", torch.compile", compile=True)] if a.compile else [])

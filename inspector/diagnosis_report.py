@@ -12,6 +12,7 @@ from inspector.plots import line_plot, png_bytes
 from model.atomic import atomic_write_bytes, atomic_write_text
 from model.detector.diagnosis import localisation_errors
 from model.detector.training import load_detector
+from model.detector.variants import ALL_PRIORS, VANILLA, label
 from model.detector.zoo import available
 
 
@@ -39,7 +40,7 @@ def build_diagnosis(folder: Path, logs, priors_of, out: Path, variants: list[str
     for variant in chosen:
         model, _ = load_detector(shipped[variant])
         summary = localisation_errors(model, logs, priors_of, progress=True)["summary"]
-        lines += [f"## {variant}", ""]
+        lines += [f"## {label(variant)}", ""]
         lines.append("| class | band (m) | objects | found | along (m) | across (m) | crowd | best | AP |")
         lines.append("|---|---|---:|---:|---:|---:|---:|---:|---:|")
         for cls, s in summary.items():
@@ -58,12 +59,13 @@ def build_diagnosis(folder: Path, logs, priors_of, out: Path, variants: list[str
                 row = " | ".join(f"{r[part]:.2f}" for r in s["layers"])
                 lines.append(f"| {cls}, {part[:-2]} | {row} |")
                 layers = np.array([r["layer"] for r in s["layers"]], dtype=float)
-                curves[f"{variant} {cls[0].upper()} {part[:-2]}"] = (layers, np.array([r[part] for r in s["layers"]]))
+                if variant in (VANILLA, ALL_PRIORS):  # the figure: the rays without and with the priors
+                    name = f"{label(variant)} {cls[0].upper()} {part[:-2]}"
+                    curves[name] = (layers, np.array([r[part] for r in s["layers"]]))
         lines.append("")
     figure = out.with_name(out.stem + "-layers.png")
-    ray_curves = {k: v for k, v in curves.items() if k.startswith(("none ", "feat,loc,query "))}
-    if ray_curves:
-        image = line_plot(ray_curves, "median BEV error (m) per decoder block", log_y=False, size=(720, 400))
+    if curves:
+        image = line_plot(curves, "median BEV error (m) per decoder block", log_y=False, size=(720, 400))
         atomic_write_bytes(figure, png_bytes(image))
         lines += [f"![error per decoder block]({figure.name})", ""]
     text = "\n".join(lines) + "\n"

@@ -126,7 +126,7 @@ def build_report(folder: Path, logs: list, cache: FeatureCache, out: Path) -> st
         epochs = h["epochs"][-1]["epoch"] if h.get("epochs") else cfg.get("epochs", "-")
         hours, machine = trained_on(h)
         lines.append(
-            f"| {priors} | {epochs} | {_stages(h)} | {h.get('train_frames', '-')} | {cfg.get('batch_size', 1)} "
+            f"| {label(priors)} | {epochs} | {_stages(h)} | {h.get('train_frames', '-')} | {cfg.get('batch_size', 1)} "
             f"| {steps} | {final} | {hours} | {machine} |"
         )
     lines.append("")
@@ -139,8 +139,7 @@ def build_report(folder: Path, logs: list, cache: FeatureCache, out: Path) -> st
         for priors, f in figures.items():
             if priors in apart:
                 continue
-            name = f"{priors} (lidar ablation)" if priors == ABLATION else priors
-            lines.append(f"| {name} | {f[key]['vehicle']:.3f} | {f[key]['human']:.3f} |")
+            lines.append(f"| {label(priors)} | {f[key]['vehicle']:.3f} | {f[key]['human']:.3f} |")
         lines.append("")
     lines += _table_3(figures)
     lines += _depth_table(figures, out.parent)
@@ -167,7 +166,7 @@ def build_report(folder: Path, logs: list, cache: FeatureCache, out: Path) -> st
         cov = f["coverage_m"]
         v, h = cov["vehicle"], cov["human"]
         lines.append(
-            f"| {priors} | {f['smearing_queries']['per_object']:.2f} | {f['smearing_queries']['fraction']:.3f} "
+            f"| {label(priors)} | {f['smearing_queries']['per_object']:.2f} | {f['smearing_queries']['fraction']:.3f} "
             f"| {f['smearing']['per_object']:.3f} | {v['median']:.2f} | {100 * v['within_4m']:.0f} % | "
             f"{h['median']:.2f} | {100 * h['within_4m']:.0f} % | {f['decoder_ms']:.0f} |"
         )
@@ -175,7 +174,7 @@ def build_report(folder: Path, logs: list, cache: FeatureCache, out: Path) -> st
     if figures:
         for cls in ("vehicle", "human"):
             series = {
-                p: (
+                label(p): (
                     np.array(f["pr_bev_iou_0.1"][cls]["recall"] or [0.0]),
                     np.array(f["pr_bev_iou_0.1"][cls]["precision"] or [0.0]),
                 )
@@ -187,7 +186,7 @@ def build_report(folder: Path, logs: list, cache: FeatureCache, out: Path) -> st
             )
             lines += [f"![precision-recall, {cls}]({name})", ""]
     curves = {
-        p: (np.array([r["epoch"] for r in h["loss"]]), np.array([r["total"] for r in h["loss"]]))
+        label(p): (np.array([r["epoch"] for r in h["loss"]]), np.array([r["total"] for r in h["loss"]]))
         for p, h in histories.items()
     }
     if curves:
@@ -225,11 +224,11 @@ def _error_breakdown(figures: dict, folder: Path) -> list[str]:
         b = figures[priors]["error_breakdown"]["all"]
         for c in ("vehicle", "human"):
             cells = " | ".join(cell(b[k][c]) for k in SHOWN_KINDS)
-            lines.append(f"| {priors} | {c} | {cell(b['ap'][c])} | {cells} |")
+            lines.append(f"| {label(priors)} | {c} | {cell(b['ap'][c])} | {cells} |")
     pair = [p for p in (VANILLA, ALL_PRIORS) if p in have]
     lines += [
         "",
-        "By distance band (an object's band; a false positive's own), " + " against ".join(pair) + ":",
+        "By distance band (an object's band; a false positive's own), " + " against ".join(map(label, pair)) + ":",
         "",
         "| variant | class | band | AP | " + " | ".join(f"d {k}" for k in SHOWN_KINDS) + " |",
         "|---|---|---|---:|" + "---:|" * len(SHOWN_KINDS),
@@ -239,7 +238,7 @@ def _error_breakdown(figures: dict, folder: Path) -> list[str]:
             for band in BAND_MIDDLES:
                 b = figures[priors]["error_breakdown"][band]
                 cells = " | ".join(cell(b[k][c]) for k in SHOWN_KINDS)
-                lines.append(f"| {priors} | {c} | {band} | {cell(b['ap'][c])} | {cells} |")
+                lines.append(f"| {label(priors)} | {c} | {band} | {cell(b['ap'][c])} | {cells} |")
     lines.append("")
     x = np.array(list(BAND_MIDDLES.values()))
     short = {VANILLA: "vanilla", ALL_PRIORS: "all priors"}  # the legend's width
@@ -402,7 +401,7 @@ def _data_scale(folder: Path) -> list[str]:
     for v in (VANILLA, ALL_PRIORS):
         for key, cls, name in (("ap_bev_iou_0.1", "vehicle", "IoU0.1 V"), ("ap_centre_4m", "human", "4m H")):
             x = np.array(sizes, float)
-            series[f"{v} {name}"] = (x, np.array([by[(v, n)][key][cls] for n in sizes]))
+            series[f"{label(v)} {name}"] = (x, np.array([by[(v, n)][key][cls] for n in sizes]))
     if sizes:
         atomic_write_bytes(
             folder / "results-data-scale.png",

@@ -3,7 +3,7 @@ training worlds (``runs/scale-N-<variant>``, ``priorlens train --max-logs N``) a
 decoders trained on all of them, evaluated on the test preset. Writes the figures as JSON
 (default docs/data-scale.json), which ``priorlens report`` turns into a table and a plot.
 
-usage: python scripts/data_scale.py [--runs runs] [--checkpoints sample_logs/checkpoints]
+usage: python scripts/data_scale.py [--runs runs] [--checkpoints DIR]
                                     [--logs LOG ...] [--out docs/data-scale.json]
 """
 
@@ -19,7 +19,7 @@ from model.checkpoint import checkpoint_paths
 from model.detector.evaluation import evaluate_detector
 from model.detector.training import load_detector
 from model.detector.variants import ALL_PRIORS, VANILLA, slug
-from model.detector.zoo import detector_path, numbered_runs
+from model.detector.zoo import SHIPPED, detector_path, numbered_runs
 from model.errors import UserError
 
 KEYS = ("ap_bev_iou_0.1", "ap_centre_4m")
@@ -35,7 +35,7 @@ def main() -> int:
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--runs", default="runs")
-    p.add_argument("--checkpoints", default="sample_logs/checkpoints")
+    p.add_argument("--checkpoints", default=str(SHIPPED))
     _add_test_logs(p)  # --logs (default: the test preset), --backbone, --cache, --presets-dir
     p.add_argument("--out", default="docs/data-scale.json")
     a = p.parse_args()

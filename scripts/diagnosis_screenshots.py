@@ -23,6 +23,7 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from inspector.app import serve  # noqa: E402
+from model.detector.zoo import SHIPPED  # noqa: E402
 from scripts.chromium import CHROMIUM, CHROMIUM_ARGS  # noqa: E402
 
 
@@ -36,7 +37,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--log", default="sample_logs/test-000000")
     ap.add_argument("--frame", type=int, default=12)
-    ap.add_argument("--checkpoints", default="sample_logs/checkpoints")
+    ap.add_argument("--checkpoints", default=str(SHIPPED))
     ap.add_argument("--variants", nargs="+", default=["none", "feat,loc,query"])
     ap.add_argument("--out", default="docs")
     a = ap.parse_args()

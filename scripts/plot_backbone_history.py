@@ -14,9 +14,10 @@ import numpy as np
 from inspector.plots import line_plot, png_bytes
 from model.atomic import atomic_write_bytes
 from model.checkpoint import checkpoint_paths
+from model.detector.zoo import SHIPPED
 
 
-def main(checkpoint: str = "sample_logs/checkpoints/backbone", out: str = "docs/backbone-training.png") -> None:
+def main(checkpoint: str = str(SHIPPED / "backbone"), out: str = "docs/backbone-training.png") -> None:
     doc = json.loads(checkpoint_paths(checkpoint)[1].read_text())
     hist = doc["history"]
     steps = np.array([r["step"] for r in hist["loss"]], float)

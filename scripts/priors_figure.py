@@ -15,6 +15,7 @@ from inspector.scene import MOSAIC_ORDER
 from model.atomic import atomic_write_bytes
 from model.classes import HUMAN, VEHICLE
 from model.data.log import read_log
+from model.detector.zoo import SHIPPED
 from model.priors.sources import BackboneSource
 
 BOX_COLOURS = {VEHICLE: (255, 140, 0), HUMAN: (40, 120, 255)}  # RGB
@@ -37,7 +38,7 @@ def tile_row(image: np.ndarray, name: str, det, semantic: np.ndarray, depth: np.
 
 
 def main(
-    checkpoint: str = "sample_logs/checkpoints/backbone",
+    checkpoint: str = str(SHIPPED / "backbone"),
     log_path: str = "sample_logs/test-000000",
     index: str = "12",
     out: str = "docs/backbone-priors.png",

@@ -1,7 +1,7 @@
 """Copy the finished decoder runs into the shipped folder (float16 checkpoints and the learning
 histories of the overfitting runs; see model/detector/zoo.py).
 
-usage: python scripts/ship_detectors.py [RUNS] [DEST]   (default: runs sample_logs/checkpoints)
+usage: python scripts/ship_detectors.py [RUNS] [DEST]   (default: runs and zoo.SHIPPED)
 """
 
 from __future__ import annotations

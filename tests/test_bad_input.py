@@ -291,14 +291,14 @@ ANY_TEXT = st.text(st.characters(codec=None, exclude_categories=()), max_size=30
 @SETTINGS
 @given(name=st.one_of(ANY_TEXT, st.sampled_from(["..", "../../x", "/etc/passwd", "a/../../b", ".hidden", "\x00"])))
 def test_any_name_from_a_file_becomes_one_safe_component_inside_out(name):
-    from inspector.export.naming import EXPORTS, output_paths
+    from inspector.export.formats import FORMATS, INDEX, output_paths
     from model.naming import MAX_STEM, safe_name
 
     stem = safe_name(name)
     assert stem and len(stem) <= MAX_STEM and not stem.startswith(".") and stem.isascii() and stem.isprintable()
     assert "/" not in stem and "\\" not in stem and stem not in (".", "..")
     out = Path("/srv/out")
-    for fmt in EXPORTS:
+    for fmt in (f.name for f in FORMATS.values() if f.reads != INDEX):
         for path in output_paths(fmt, [name], ["feat,loc,query", "none"], out):
             assert path == out or path.parent == out, path
 

@@ -219,7 +219,7 @@ def test_the_rerun_export_poses_each_camera_a_frame_where_the_log_has_camera_pos
     from rerun.chunk import RrdReader
 
     log_dir = next(Path(p) for p in SAMPLE_LOGS if p.endswith("nuscenes-demo"))
-    rc, errors, _ = run_cli(["export", str(log_dir), "--format", "rrd", "--out", str(tmp_path), "--variants", ""])
+    rc, errors, _ = run_cli(["export", str(log_dir), "--format", "rrd", "--out", str(tmp_path), "--variants"])
     assert (rc, errors) == (0, [])
     frame = read_log(log_dir).frames[0]
     (path,) = tmp_path.glob("*.rrd")

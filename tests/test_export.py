@@ -204,7 +204,24 @@ def test_an_export_of_several_variants_runs_each_frames_backbone_once(tiny_log, 
     monkeypatch.setattr(inspection, "BackboneSource", Counted)
     # Fewer frames than the log holds: a pass per variant would run the first frames' backbone again.
     monkeypatch.setattr(inspection, "PRIOR_FRAMES", 2)
-    assert _export(tiny_log, zoo, fmt, tmp_path / "out", "--variants", "none;feat,loc,query") == 0
+    assert _export(tiny_log, zoo, fmt, tmp_path / "out", "--variants", "none", "feat,loc,query") == 0
     ran = sorted(int(line) for line in calls.read_text().split())
     assert ran == sorted(f.index for f in read_log(tiny_log).frames)
     assert len(list((tmp_path / "out").glob(f"*.{fmt}"))) == 2
+
+
+def test_the_command_the_tab_and_the_docs_loop_over_the_one_formats_table():
+    import argparse
+
+    from inspector.cli import build_parser
+    from inspector.export.formats import FORMATS, REELS, markdown_table
+    from inspector.tabs.export_tab import TAB_FORMATS
+
+    commands = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)).choices
+    choices = next(a for a in commands["export"]._actions if a.dest == "format").choices
+    assert choices == list(FORMATS) and REELS == ("rrd", "mp4")
+    assert list(TAB_FORMATS) == ["rrd", "viser", "mp4", "web (zip)"]  # those that take variants; a folder zipped
+    for f in FORMATS.values():
+        assert callable(f.exporter()) and (f.reel is None or callable(f.reel_writer())), f.name
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "exports.md").read_text()
+    assert markdown_table() in doc, "docs/exports.md: paste inspector.export.formats.markdown_table()"

@@ -14,6 +14,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from inspector.export.formats import FORMATS, INDEX
 from model.data.log import read_log
 from tests.conftest import run_cli as run
 from tests.conftest import write_tiny_log
@@ -25,7 +26,7 @@ HOSTILE = [
     "~", "C:\\x", "con", " ", "<b>x</b>", "ščř 名字", "\u202eevil", "tab\tname", "a" * 121 + "/../..",
 ]  # fmt: skip
 NAMES = st.one_of(st.sampled_from(HOSTILE), st.text(min_size=1, max_size=300))
-EXPORTS = ("rrd", "viser", "mp4", "web", "nuscenes")
+EXPORTS = tuple(f.name for f in FORMATS.values() if f.reads != INDEX)  # every format of the logs
 
 
 def rename_log(log: Path, name: str, cameras: dict[str, str]) -> None:
@@ -61,11 +62,11 @@ def check_export(root: Path, pristine: Path, fmt: str, name: str, camera: str) -
     keep.write_text("the user's")
     (root / "beside.txt").write_text("the user's too")
     before = tree_snapshot(root, skip=out)
-    rc, errors, said = run(["export", str(log), "--format", fmt, "--variants", "", "--out", str(out)])
+    rc, errors, said = run(["export", str(log), "--format", fmt, "--variants", "--out", str(out)])
     if fmt == "nuscenes":  # a dataroot: a non-empty --out is refused without --force
         assert rc == 2 and len(errors) == 1 and "--force" in errors[0], errors
         keep.unlink()
-        rc, errors, said = run(["export", str(log), "--format", fmt, "--variants", "", "--out", str(out)])
+        rc, errors, said = run(["export", str(log), "--format", fmt, "--variants", "--out", str(out)])
     assert rc in (0, 2), (rc, errors)
     assert rc == 0 or len(errors) == 1, errors
     assert tree_snapshot(root, skip=out) == before  # nothing outside --out appeared, changed or went

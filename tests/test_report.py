@@ -60,7 +60,10 @@ def test_report_writes_the_tables_the_checks_and_the_figures(tiny_log, tmp_path)
     (shipped / "detector-feat-lidar.json").unlink()  # a missing variant is reported, not skipped silently
     text = build_report(shipped, [log], cache, tmp_path / "docs" / "results.md")
     assert "## Table 1: AP at BEV IoU 0.1" in text and "## Table 2: AP at 4 m centre distance" in text
-    assert "| feat,loc,query | 1 | 1 plain |" in text and "Variants not found: feat,lidar." in text
+    assert "| +feat +loc +query | 1 | 1 plain |" in text and "Variants not found: feat,lidar." in text
+    tables_1_2 = text.split("## Table 1")[1].split("## Table 3")[0]
+    assert "| vanilla |" in tables_1_2 and "| +feat +loc |" in tables_1_2  # the variants table's labels
+    assert "| none |" not in text and "| feat,loc |" not in text
     assert "rises in the paper's order:" in text and "overfitting: all priors reach" in text
     table_3 = text.split("## Table 3")[1].split("##")[0]
     assert "| single-camera baseline |" in table_3 and "| +feat +loc +query |" in table_3
@@ -71,7 +74,7 @@ def test_report_writes_the_tables_the_checks_and_the_figures(tiny_log, tmp_path)
     assert "+feat +loc (depth-guided) +query: with" in depth and "of the 5 m sampling's vehicle AP" in depth
     assert "depth" not in text.split("## Table 1")[1].split("## Table 3")[0]  # a table of its own
     dap = text.split("## Error breakdown")[1].split("\n## ")[0]
-    assert "| feat,loc,query | human |" in dap and "| none | vehicle | 40-50 |" in dap
+    assert "| +feat +loc +query | human |" in dap and "| vanilla | vehicle | 40-50 |" in dap
     for png in (
         "results-pr-vehicle.png",
         "results-pr-human.png",

@@ -7,6 +7,8 @@ import argparse
 import json
 from pathlib import Path
 
+from model.detector.variants import DECODER_VARIANTS
+from model.detector.zoo import SHIPPED
 from model.errors import UserError
 
 
@@ -52,11 +54,11 @@ def add_train(sub: argparse._SubParsersAction) -> None:
         help="decoder (default): the DETR3D decoder with --priors; single-camera: the paper's Table 3 baseline",
     )  # fmt: skip
     p.add_argument(
-        "--priors", default=None, help="none, feat, feat,loc, feat,loc,query or feat,lidar (--model decoder)"
+        "--priors", default=None, help=f"the decoder's variant, one of {', '.join(DECODER_VARIANTS)} (--model decoder)"
     )
     p.add_argument("--logs", nargs="+", required=True, help="training logs (log folders or folders of logs)")
     p.add_argument("--out", required=True, help="run folder (resumed when it holds an unfinished run)")
-    p.add_argument("--backbone", default="sample_logs/checkpoints/backbone", help="frozen backbone checkpoint")
+    p.add_argument("--backbone", default=str(SHIPPED / "backbone"), help="frozen backbone checkpoint")
     p.add_argument("--cache", default="data/cache", help="feature cache folder")
     add_precision(p, "float32")
     p.add_argument("--epochs", type=int, default=12)
@@ -184,7 +186,7 @@ def add_eval(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--checkpoint", default=None, help="detector checkpoint")
     p.add_argument("--results", default=None, help="a nuScenes results JSON instead of a checkpoint (docs/nuscenes.md)")
     p.add_argument("--logs", nargs="+", required=True, help="logs to evaluate")
-    p.add_argument("--backbone", default="sample_logs/checkpoints/backbone", help="backbone checkpoint")
+    p.add_argument("--backbone", default=str(SHIPPED / "backbone"), help="backbone checkpoint")
     p.add_argument("--cache", default="data/cache", help="feature cache folder")
     add_precision(p, "float32")
     p.add_argument("--json", default=None, help="write the figures as JSON to this file")
@@ -339,7 +341,7 @@ DETECTOR_HEADER = (
 def add_cache(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("cache", help="run the backbone once over logs and keep its priors for training and eval")
     p.add_argument("--logs", nargs="+", required=True, help="log folders, or folders that contain logs")
-    p.add_argument("--backbone", default="sample_logs/checkpoints/backbone", help="backbone checkpoint")
+    p.add_argument("--backbone", default=str(SHIPPED / "backbone"), help="backbone checkpoint")
     p.add_argument("--cache", default="data/cache", help="feature cache folder")
     add_precision(p, "float32")
 

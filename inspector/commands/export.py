@@ -7,51 +7,31 @@ import argparse
 from pathlib import Path
 
 from inspector.commands.detector import add_precision
-from inspector.export.naming import EXPORTS, output_paths
+from inspector.commands.list_flags import add_variants, variants_of
+from inspector.export.formats import FORMATS, INDEX, LOGS, REELS, output_paths
+from model.detector.zoo import SHIPPED
 from model.errors import UserError
-
-
-def _variants(text: str, found: list[str]) -> list[str]:
-    from model.detector.variants import name_of, prior_names
-
-    if text == "all":
-        return found
-    if text == "":
-        return []
-    out = []
-    for part in text.split(";"):
-        try:
-            name = name_of(prior_names(part.strip()))
-        except ValueError as e:
-            raise UserError(str(e).replace("--priors", "--variants")) from None
-        if name not in found:
-            raise UserError(f"--variants: no checkpoint for {name}; available: {', '.join(found) or 'none'}")
-        out.append(name)
-    return out
 
 
 def run_export(a: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from inspector.export.rrd import export_rrd
-    from inspector.export.site import export_web
-    from inspector.export.video import export_mp4
-    from inspector.export.viser_recording import export_viser
     from model.data.log import open_logs
     from model.detector.inspection import Inspection
     from model.detector.zoo import available
 
+    fmt = FORMATS[a.format]
     logs = open_logs(a.logs)
-    if a.failures is not None or a.format == "csv":
+    if a.failures is not None or fmt.reads == INDEX:
         return _export_failures(a, logs)
     given = (("--top", a.top), ("--variant", a.variant), ("--kind", a.kind), ("--results", a.results or None))
     reel_flags = [flag for flag, value in given if value is not None]
     if reel_flags:
         raise UserError(f"{reel_flags[0]}: only with --failures INDEX (a reel of its worst failures)")
-    if a.format == "nuscenes":
-        return _export_nuscenes(logs, Path(a.out), a.force)
+    if fmt.reads == LOGS:
+        return _export_logs_alone(fmt, logs, Path(a.out), a.force)
     found = list(available(a.checkpoints)) if Path(a.checkpoints).is_dir() else []
-    variants = _variants(a.variants, found)
+    variants = variants_of(a.variants, found)
     backbone = a.backbone or Path(a.checkpoints) / "backbone"
     # This process runs nothing else while it exports: its frames may be computed in forked workers.
     inspection = (
@@ -63,45 +43,47 @@ def run_export(a: argparse.Namespace) -> int:
     existing = [p for p in output_paths(a.format, [log.name for log in logs], variants, out) if p.exists()]
     if existing and not a.force:
         raise UserError(f"--out: {existing[0]} exists; pass --force to overwrite")
-    frames = sum(len(log) for log in logs) * max(1, len(variants) if a.format != "rrd" else 1)
-    exporter = {"rrd": export_rrd, "viser": export_viser, "mp4": export_mp4, "web": export_web}[a.format]
+    frames = sum(len(log) for log in logs) * max(1, len(variants) if fmt.per_variant else 1)
     tqdm.monitor_interval = 0  # no monitor thread: the frames may be computed in forked workers
     with tqdm(total=frames, unit="frame", desc=f"export {a.format}") as bar:
-        written = exporter(logs, inspection, variants, out, progress=lambda: bar.update(1))
+        written = fmt.exporter()(logs, inspection, variants, out, progress=lambda: bar.update(1))
     for path in written:
         print(f"wrote {path}")
     return 0
 
 
-def _export_nuscenes(logs, out: Path, force: bool) -> int:
-    """The logs alone (no variants) as one nuScenes dataroot."""
+def _export_logs_alone(fmt, logs, out: Path, force: bool) -> int:
+    """The logs alone (no variants) into the folder ``out`` (a nuScenes dataroot)."""
     from tqdm import tqdm
-
-    from model.data.nuscenes.exporter import EXPORT_VERSION, export_logs
 
     if out.exists() and not out.is_dir():
         raise UserError(f"--out: {out} exists and is not a folder")
     if out.exists() and any(out.iterdir()) and not force:
         raise UserError(f"--out: {out} is not empty; pass --force to replace it")
-    with tqdm(total=sum(len(log) for log in logs), unit="frame", desc="export nuscenes") as bar:
-        export_logs(logs, out, progress=lambda: bar.update(1))
-    print(f"wrote {out} ({EXPORT_VERSION}, {len(logs)} scenes)")
+    with tqdm(total=sum(len(log) for log in logs), unit="frame", desc=f"export {fmt.name}") as bar:
+        fmt.exporter()(logs, out, progress=lambda: bar.update(1))
+    print(f"wrote {out} ({fmt.what}, {len(logs)} logs)")
     return 0
 
 
 def _export_failures(a: argparse.Namespace, logs) -> int:
-    """``--failures INDEX``: a reel of its worst failures (rrd, mp4), or its tables as CSV."""
+    """``--failures INDEX``: a reel of its worst failures (the formats of :data:`REELS`), or its
+    tables (csv)."""
     from tqdm import tqdm
 
-    from inspector.export.failure_csv import csv_paths, write_csv
-    from inspector.export.failure_reel import REEL_WRITERS, failure_steps, reel_name
+    from inspector.export.failure_csv import csv_paths
+    from inspector.export.failure_reel import failure_steps, reel_name
     from model.detector.failures import FP_KINDS, MISSED
     from model.failure_index import FailureIndex
 
+    fmt = FORMATS[a.format]
+    tables = [f.name for f in FORMATS.values() if f.reads == INDEX]
     if a.failures is None:
-        raise UserError("--format csv: writes the tables of a failure index; pass --failures INDEX")
-    if a.format not in (*REEL_WRITERS, "csv"):
-        raise UserError(f"--failures: a reel is rrd or mp4 and the tables csv, not {a.format}")
+        raise UserError(f"--format {fmt.name}: writes {fmt.what}; pass --failures INDEX")
+    if fmt.reel is None and fmt.reads != INDEX:
+        raise UserError(
+            f"--failures: a reel is {' or '.join(REELS)} and the tables {' or '.join(tables)}, not {fmt.name}"
+        )
     try:
         index = FailureIndex.open(a.failures, logs)
     except UserError as e:
@@ -109,9 +91,9 @@ def _export_failures(a: argparse.Namespace, logs) -> int:
     out = Path(a.out)
     if out.exists() and not out.is_dir():
         raise UserError(f"--out: {out} exists and is not a folder")
-    if a.format == "csv":
+    if fmt.reads == INDEX:
         _refuse_existing(csv_paths(out), a.force)
-        for path in write_csv(index, out):
+        for path in fmt.exporter()(index, out):
             print(f"wrote {path}")
         return 0
     variants = [v.get("name") for v in index.manifest.get("variants", []) if isinstance(v, dict)]
@@ -124,8 +106,7 @@ def _export_failures(a: argparse.Namespace, logs) -> int:
     top = 10 if a.top is None else a.top
     if top < 1:
         raise UserError(f"--top: expected at least 1 failure, got {top}")
-    suffix, write = REEL_WRITERS[a.format]
-    path = out / reel_name(variant, kind, suffix)
+    path = out / reel_name(variant, kind, fmt.suffix)
     _refuse_existing([path], a.force)
     run = _frame_run(a, logs, variant, index)
     rows = index.worst_failures(variant, kind, logs=[log.name for log in logs], limit=top)
@@ -133,7 +114,7 @@ def _export_failures(a: argparse.Namespace, logs) -> int:
         raise UserError(f"--kind: variant {variant!r} has no {kind} failures in these logs")
     out.mkdir(parents=True, exist_ok=True)
     with tqdm(total=len(rows), unit="failure", desc=f"export {a.format} failures") as bar:
-        write(failure_steps(rows, logs, run, str(index.path)), path, progress=lambda: bar.update(1))
+        fmt.reel_writer()(failure_steps(rows, logs, run, str(index.path)), path, progress=lambda: bar.update(1))
     print(f"wrote {path} ({len(rows)} {kind} failures of {variant}, the worst first)")
     return 0
 
@@ -196,22 +177,25 @@ def _refuse_existing(paths: list[Path], force: bool) -> None:
 
 
 def add(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "export", help="write .rrd or .viser recordings, .mp4 video, the static web site or a nuScenes dataroot"
-    )
+    what = f"write logs and their decoders' outputs as {', '.join(FORMATS)} (docs/exports.md)"
+    p = sub.add_parser("export", help=what)
     p.add_argument("logs", nargs="+", help="log folders, or folders that contain logs")
-    p.add_argument("--format", choices=[*sorted(EXPORTS), "nuscenes", "csv"], required=True)
-    p.add_argument("--out", required=True, help="output folder (one file per log and variant; the site for web)")
     p.add_argument(
-        "--variants", default="all", help="'all' (default), '' for the logs alone, or a ';' list like 'none;feat,loc'"
-    )
-    p.add_argument("--checkpoints", default="sample_logs/checkpoints", help="folder of decoders (default: shipped)")
+        "--format", choices=list(FORMATS), required=True,
+        help="; ".join(f"{f.name}: {f.what}" for f in FORMATS.values()),
+    )  # fmt: skip
+    p.add_argument("--out", required=True, help="output folder (one file per log and variant; the site for web)")
+    add_variants(p, alone="the logs alone")
+    p.add_argument("--checkpoints", default=str(SHIPPED), help=f"folder of decoders (default: {SHIPPED})")
     p.add_argument("--backbone", default=None, help="backbone checkpoint (default: CHECKPOINTS/backbone)")
     add_precision(p, "auto")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     reels = p.add_argument_group("failure reels and CSV (docs/failures.md)")
-    reels.add_argument("--failures", default=None, metavar="INDEX",
-                       help="a failure index: rrd or mp4 of its worst failures, or csv of its tables")  # fmt: skip
+    tables = " or ".join(f.name for f in FORMATS.values() if f.reads == INDEX)
+    reels.add_argument(
+        "--failures", default=None, metavar="INDEX",
+        help=f"a failure index: {' or '.join(REELS)} of its worst failures, or {tables} of its tables",
+    )  # fmt: skip
     reels.add_argument(
         "--top", type=int, default=None, metavar="N", help="how many failures, the worst first (default 10)"
     )

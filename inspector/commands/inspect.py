@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from inspector.commands.detector import add_precision
-from model.detector.zoo import SAMPLE_LOGS
+from model.detector.zoo import SAMPLE_LOGS, SHIPPED
 from model.errors import UserError
 
 
@@ -16,9 +16,7 @@ def add(sub: argparse._SubParsersAction) -> None:
         help="log folders, or folders that contain logs (default: the synthetic sample logs, then the real one)",
     )  # fmt: skip
     p.add_argument(
-        "--checkpoints",
-        default="sample_logs/checkpoints",
-        help="folder of decoders, detector-<variant> (default: shipped)",
+        "--checkpoints", default=str(SHIPPED), help=f"folder of decoders, detector-<variant> (default: {SHIPPED})"
     )
     p.add_argument("--backbone", default=None, help="backbone checkpoint (default: CHECKPOINTS/backbone)")
     p.add_argument("--no-model", action="store_true", help="show the logs only, without the detector")

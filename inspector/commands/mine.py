@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from inspector.commands.list_flags import add_variants, variants_of
 from model.errors import UserError
 
 
@@ -14,7 +15,7 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("positional_logs", nargs="*", metavar="LOGS", help="log folders, or folders that contain logs")
     p.add_argument("--logs", nargs="+", default=None, help="the same, as a flag (either, or both)")
     p.add_argument("--checkpoints", default=None, help="folder of decoders (with its backbone) to index")
-    p.add_argument("--variants", default="all", help="'all' (default) or a ';' list like 'none;feat,loc'")
+    add_variants(p, alone="none of them (only --results and --traces)")
     p.add_argument("--results", nargs="+", default=[], metavar="NAME=FILE.json", help="nuScenes results files")
     p.add_argument(
         "--traces", nargs="+", default=[], metavar="NAME=FILE.safetensors",
@@ -86,7 +87,6 @@ def run(a: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
-    from inspector.commands.export import _variants
     from inspector.commands.inspect import named_runs
     from model.data.log import open_logs
     from model.failure_index import FailureIndex, build_index, detector_specs, merge_indexes, read_manifest
@@ -126,8 +126,7 @@ def run(a: argparse.Namespace) -> int:
     if a.checkpoints is not None:
         from model.detector.zoo import available
 
-        found = list(available(a.checkpoints))
-        variants = _variants(a.variants, found) if found else []
+        variants = variants_of(a.variants, available(a.checkpoints))
     detectors = detector_specs(a.checkpoints, variants, results, traces, what=what)
     if not detectors:
         raise UserError(f"--checkpoints: no decoder in {a.checkpoints} and no --results or --traces")

@@ -5,6 +5,9 @@ from __future__ import annotations
 
 import argparse
 
+from inspector.commands.list_flags import add_variants, variants_of
+from model.detector.zoo import SHIPPED
+
 
 def add(sub: argparse._SubParsersAction) -> None:
     add_report(sub)
@@ -13,7 +16,7 @@ def add(sub: argparse._SubParsersAction) -> None:
 
 def _add_test_logs(p: argparse.ArgumentParser) -> None:
     p.add_argument("--logs", nargs="*", default=None, help="logs to evaluate (default: the test preset)")
-    p.add_argument("--backbone", default="sample_logs/checkpoints/backbone", help="backbone checkpoint")
+    p.add_argument("--backbone", default=str(SHIPPED / "backbone"), help="backbone checkpoint")
     p.add_argument("--cache", default="data/cache", help="feature cache folder")
     p.add_argument("--presets-dir", default="data", help="where the test preset logs live (made if missing)")
 
@@ -36,11 +39,7 @@ def _test_logs(a: argparse.Namespace):
 
 def add_report(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("report", help="regenerate docs/results.md: the paper's tables and figures")
-    p.add_argument(
-        "--checkpoints",
-        default="sample_logs/checkpoints",
-        help="folder of shipped decoders (default: sample_logs/checkpoints)",
-    )
+    p.add_argument("--checkpoints", default=str(SHIPPED), help=f"folder of shipped decoders (default: {SHIPPED})")
     _add_test_logs(p)
     p.add_argument("--out", default="docs/results.md")
     p.set_defaults(func=run_report)
@@ -59,8 +58,8 @@ def run_report(a: argparse.Namespace) -> int:
 
 def add_diagnose(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("diagnose", help="localisation error along and across camera rays, per band and block")
-    p.add_argument("--checkpoints", default="sample_logs/checkpoints", help="folder of shipped decoders")
-    p.add_argument("--variants", nargs="*", default=None, help="variants to diagnose (default: all shipped)")
+    p.add_argument("--checkpoints", default=str(SHIPPED), help=f"folder of shipped decoders (default: {SHIPPED})")
+    add_variants(p)
     _add_test_logs(p)
     p.add_argument("--out", default="docs/diagnosis.md")
     p.set_defaults(func=run_diagnose)
@@ -71,12 +70,9 @@ def run_diagnose(a: argparse.Namespace) -> int:
 
     from inspector.diagnosis_report import build_diagnosis
     from model.detector.zoo import available
-    from model.errors import UserError
 
-    unknown = sorted(set(a.variants or []) - set(available(Path(a.checkpoints))))
-    if unknown:
-        raise UserError(f"--variants: {', '.join(unknown)} not in {a.checkpoints}")
+    variants = variants_of(a.variants, available(Path(a.checkpoints)))
     logs, cache = _test_logs(a)
-    build_diagnosis(Path(a.checkpoints), logs, cache, Path(a.out), a.variants)
+    build_diagnosis(Path(a.checkpoints), logs, cache, Path(a.out), variants)
     print(f"wrote {a.out}")
     return 0

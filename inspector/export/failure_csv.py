@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from inspector.export.formats import FORMATS
 from model.atomic import publishing
 
 #: The tables written, each to ``<table>.csv``.
@@ -23,7 +24,7 @@ ORDER = ("variant", "log", "frame", "row")
 
 
 def csv_paths(out: Path) -> list[Path]:
-    return [Path(out) / f"{table}.csv" for table in CSV_TABLES]
+    return [Path(out) / f"{table}{FORMATS['csv'].suffix}" for table in CSV_TABLES]
 
 
 def _sql_text(text: str) -> str:

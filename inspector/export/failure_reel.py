@@ -305,7 +305,3 @@ def write_reel_rrd(steps: Iterable[FailureStep], path: Path, progress=None) -> P
     finally:
         partial.unlink(missing_ok=True)
     return path
-
-
-#: format -> its reel writer.
-REEL_WRITERS = {"rrd": (".rrd", write_reel_rrd), "mp4": (".mp4", write_reel_mp4)}

@@ -26,7 +26,7 @@ import rerun.blueprint as rrb
 
 from inspector import decoder_scene as ds
 from inspector.colours import CLASS_COLORS
-from inspector.export.naming import output_paths
+from inspector.export.formats import output_paths
 from inspector.frame_view import DrawOptions, bev_view, result_drawables, shown_predictions
 from inspector.scene import lidar_colors, mosaic_order
 from model.atomic import scratch_file

@@ -16,6 +16,7 @@ from pathlib import Path
 import cv2
 import viser
 
+from inspector.export.formats import FORMATS
 from inspector.export.naming import output_name
 from inspector.export.video import composite
 from inspector.export.viser_recording import record_logs
@@ -54,7 +55,7 @@ def export_web(
         for log in logs:
             shown = variants or [None]
             for variant, recording in zip(shown, record_logs(log, inspection, shown, progress)):
-                path = staging / "recordings" / output_name(log.name, variant, ".viser")
+                path = staging / "recordings" / output_name(log.name, variant, FORMATS["viser"].suffix)
                 atomic_write_bytes(path, recording)
                 thumb = staging / "thumbnails" / output_name(log.name, variant, ".jpg")
                 atomic_write_bytes(thumb, thumbnail(log, inspection, variant))

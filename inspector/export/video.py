@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 
 from inspector.colours import CAPTION_COLOR
-from inspector.export.naming import output_name
+from inspector.export.formats import output_paths
 from inspector.frame_view import DrawOptions, bev_view, camera_tiles, camera_views, result_drawables
 from model.atomic import scratch_file
 from model.data.log import Frame, Log
@@ -96,6 +96,6 @@ def export_mp4(
     written = []
     for log in logs:
         shown = variants or [None]
-        paths = [Path(out) / output_name(log.name, variant, ".mp4") for variant in shown]
+        paths = output_paths("mp4", [log.name], variants, Path(out))
         written += write_videos(log, inspection, shown, paths, progress)
     return written

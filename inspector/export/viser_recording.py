@@ -11,7 +11,7 @@ from pathlib import Path
 
 import viser
 
-from inspector.export.naming import output_name
+from inspector.export.formats import output_paths
 from inspector.frame_view import DrawOptions, result_drawables
 from inspector.scene_nodes import SceneNodes, Visible
 from model.atomic import atomic_write_bytes
@@ -68,8 +68,8 @@ def export_viser(
     written = []
     for log in logs:
         shown = variants or [None]
-        for variant, recording in zip(shown, record_logs(log, inspection, shown, progress)):
-            path = Path(out) / output_name(log.name, variant, ".viser")
+        paths = output_paths("viser", [log.name], variants, Path(out))
+        for path, recording in zip(paths, record_logs(log, inspection, shown, progress)):
             atomic_write_bytes(path, recording)
             written.append(path)
     return written

@@ -1,5 +1,6 @@
-"""The Export tab: the current log under the current variant, sent to the browser as a download
-(.rrd, .viser, .mp4 or the zipped static site)."""
+"""The Export tab: the current log under the current variant, sent to the browser as a download in
+each format of :data:`inspector.export.formats.FORMATS` that exports logs under variants (a folder
+zipped)."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from typing import TYPE_CHECKING
 
 import viser
 
+from inspector.export.formats import FORMATS, VARIANTS
 from inspector.markup import literal
 from model.naming import safe_name
 
@@ -17,25 +19,23 @@ if TYPE_CHECKING:
     from inspector.app import ClientView
 
 
+#: The tab's formats by the name its dropdown shows.
+TAB_FORMATS = {f.tab_label: f for f in FORMATS.values() if f.reads == VARIANTS}
+
+
 class ExportTab:
     def __init__(self, gui, view: ClientView):
         self.view = view
         gui.add_markdown("The current log under the current variant; the browser downloads the file.")
-        self.format = gui.add_dropdown("Format", ["rrd", "viser", "mp4", "web (zip)"], initial_value="rrd")
+        self.format = gui.add_dropdown("Format", list(TAB_FORMATS), initial_value=next(iter(TAB_FORMATS)))
         button = gui.add_button("Export", icon=viser.Icon.DOWNLOAD)
         button.on_click(lambda _: self.export())
         self.note = gui.add_markdown("")
 
     def export(self) -> None:
-        from inspector.export.rrd import export_rrd
-        from inspector.export.site import export_web
-        from inspector.export.video import export_mp4
-        from inspector.export.viser_recording import export_viser
-
         view = self.view
-        fmt = self.format.value.split()[0]
+        fmt = TAB_FORMATS[self.format.value]
         variants = [view.state.variant] if view.state.variant else []
-        exporter = {"rrd": export_rrd, "viser": export_viser, "mp4": export_mp4, "web": export_web}[fmt]
         bar = view.client.gui.add_progress_bar(0.0, animated=True)
         done = [0]
 
@@ -45,9 +45,9 @@ class ExportTab:
 
         try:
             with tempfile.TemporaryDirectory() as tmp:
-                written = exporter([view.log], view.shared.inspection, variants, Path(tmp) / "export", progress)
-                if fmt == "web":
-                    stem = f"{safe_name(view.log.name)}-site"
+                written = fmt.exporter()([view.log], view.shared.inspection, variants, Path(tmp) / "export", progress)
+                if fmt.suffix is None:  # a folder: sent zipped
+                    stem = f"{safe_name(view.log.name)}-{fmt.name}"
                     archive = shutil.make_archive(str(Path(tmp) / stem), "zip", written[0].parent)
                     path = Path(archive)
                 else:

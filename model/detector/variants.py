@@ -60,6 +60,8 @@ ALL_VARIANTS: tuple[str, ...] = tuple(v.name for v in TABLE)
 #: location priors (the paper's future work), six points a ray, half the 5 m sampling's queries.
 DEPTH_GUIDED = "feat,loc,depth,query"
 EXTENSIONS: tuple[Variant, ...] = (Variant(DEPTH_GUIDED, "+feat +loc (depth-guided) +query"),)
+#: Every variant of the decoder, as ``--priors`` spells it.
+DECODER_VARIANTS: tuple[str, ...] = ALL_VARIANTS + tuple(v.name for v in EXTENSIONS)
 #: Detectors beside the decoder: the paper's single-camera baseline (Table 3). Shown and shipped
 #: when their checkpoint is there; they have no priors to toggle.
 BASELINES: tuple[Variant, ...] = (Variant("single-camera", "single-camera baseline"),)
