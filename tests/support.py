@@ -26,6 +26,7 @@ from model.data.nuscenes.tables import TABLES
 from model.detector.decoder import DetectorConfig, PriorConfig
 from model.detector.scoring import seen_by_a_camera
 from model.detector.trace_file import FrameTrace, TraceHeader, write_traces
+from model.detector.zoo import SHIPPED  # noqa: F401 (the tests' shipped folder: its owner's)
 from model.errors import UserError
 from model.geometry import make_transform, quaternion_wxyz, rotation_z
 from model.priors.interface import FEATURE_STRIDES
@@ -33,9 +34,8 @@ from tests.conftest import run_cli
 
 #: The repository's root.
 REPO = Path(__file__).resolve().parents[1]
-#: The shipped checkpoints and one shipped sample log, relative to the repository's root (where
-#: the tests run).
-SHIPPED = Path("sample_logs/checkpoints")
+#: One shipped sample log, relative to the repository's root (where the tests run; the shipped
+#: checkpoints are ``SHIPPED``, imported above from their owner, ``model.detector.zoo``).
 SAMPLE_LOG = "sample_logs/test-000001"
 #: The real nuScenes keyframe in mmdetection3d's v1.x info format (in ../shared/data, not shipped).
 DEMO = Path(__file__).resolve().parents[2] / "shared" / "data" / "nuscenes-demo"

@@ -4,7 +4,6 @@ two APs, on the frames the file's sample tokens name; broken files fail in one l
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,7 +12,7 @@ from inspector.cli import main
 from model.data.log import read_log
 from model.data.nuscenes.results import sample_tokens
 from model.detector.scoring import seen_by_a_camera
-from model.detector.zoo import detector_path
+from model.detector.zoo import SHIPPED, detector_path
 from tests.support import truth_as_results
 
 
@@ -86,7 +85,7 @@ def test_eval_needs_a_checkpoint_or_a_results_file(tiny_log, capsys):
 def test_our_predictions_written_as_results_score_the_same_from_the_file(tmp_path):
     """The shipped +feat +loc decoder on a sample log: its figures, and those of the results file
     it writes, agree (the file keeps every prediction the metric scores)."""
-    log, shipped = "sample_logs/test-000001", Path("sample_logs/checkpoints")
+    log, shipped = "sample_logs/test-000001", SHIPPED
     ours, theirs, results = tmp_path / "ours.json", tmp_path / "theirs.json", tmp_path / "results.json"
     common = ["--logs", log, "--backbone", str(shipped / "backbone"), "--cache", str(tmp_path / "cache")]
     checkpoint = ["--checkpoint", str(detector_path(shipped, "feat,loc"))]

@@ -21,7 +21,7 @@ from model.data.log import read_log
 from model.detector.results import TraceDetector
 from model.detector.trace_file import HEADER_KEY, read_trace_file
 from model.errors import UserError
-from tests.support import REPO, SETTINGS, assert_one_line, damaged, hostile_text, mutate_json, write_tiny_trace
+from tests.support import REPO, SETTINGS, SHIPPED, assert_one_line, damaged, hostile_text, mutate_json, write_tiny_trace
 
 
 @pytest.fixture(scope="module")
@@ -279,7 +279,7 @@ def test_fifos_devices_and_folders_are_refused_by_the_trace_and_results_readers_
         targets.append(link)
     runs = []
     for target in targets:
-        runs.append(["inspect", str(log.path), "--checkpoints", "sample_logs/checkpoints", "--port", "0",
+        runs.append(["inspect", str(log.path), "--checkpoints", str(SHIPPED), "--port", "0",
                      "--traces", f"t={target}"])  # fmt: skip
         runs.append(["eval", "--results", str(target), "--logs", str(log.path)])
     done = subprocess.run(
