@@ -23,8 +23,8 @@ import numpy as np  # noqa: E402
 
 from model.classes import CLASS_NAMES  # noqa: E402
 from model.data.log import open_logs  # noqa: E402
-from model.detector.decoder import camera_tensors  # noqa: E402
 from model.detector.evaluation import MAX_RANGE, coverage_distances  # noqa: E402
+from model.detector.interface import camera_tensors  # noqa: E402
 from model.detector.queries import depth_reference_points, ray_reference_points  # noqa: E402
 from model.detector.scoring import seen_by_a_camera  # noqa: E402
 from model.detector.zoo import SHIPPED  # noqa: E402

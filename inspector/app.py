@@ -53,10 +53,11 @@ from inspector.tabs.what_ifs import WhatIfs
 from model.data.codecs import reduction
 from model.data.log import Log, find_logs, read_log
 from model.detector.inspection import CACHE_BYTES, FrameResult, Inspection, WhatIf
+from model.detector.kinds import KINDS, files_by_kind, open_files
 from model.detector.variants import ALL_PRIORS, one_toggle_away
 from model.detector.zoo import SHIPPED, available
 from model.errors import UserError
-from model.failure_index import FailureIndex, decoder_detector
+from model.failure_index import FailureIndex, decoder_detector, detector_specs
 from model.priors.training import check_one_image_size
 
 PICK_DISTANCE = 2.0  # metres: a click selects the nearest reference point within this of the click ray
@@ -756,14 +757,12 @@ def is_loopback(host: str) -> bool:
         return False
 
 
-def _served_keys(inspection, checkpoints, backbone, results, traces) -> dict[str, str]:
+def _served_keys(inspection, checkpoints, backbone, files) -> dict[str, str]:
     """The content key (:meth:`DetectorSpec.key`) of each variant served: an index built from other
     checkpoints or files of one of them is stale."""
-    from model.failure_index import detector_specs
-
     if inspection is None:
         return {}
-    specs = detector_specs(checkpoints, list(inspection.checkpoints), results, traces, backbone)
+    specs = detector_specs(checkpoints, list(inspection.checkpoints), backbone=backbone, files=files)
     return {name: spec.key() for name, spec in specs.items()}
 
 
@@ -779,12 +778,15 @@ def serve(
     traces: dict[str, str] | None = None,
     precision: str = "auto",
     index: str | Path | None = None,
+    files: dict[str, dict[str, str]] | None = None,
 ) -> viser.ViserServer | None:
     """Serve the inspector on the logs named by ``logs`` (see :func:`find_logs`) with the decoders
     in ``checkpoints`` (``None``: logs only); ``cache_bytes`` bounds the memory of the cached
     priors and decoder results; ``results``: name -> nuScenes results file, each shown as one
     more detector (it needs the backbone of ``checkpoints`` for the priors the views draw);
     ``traces``: name -> decoder trace file (docs/trace-format.md), each one more detector too;
+    ``files``: more detectors of any kind of :data:`model.detector.kinds.KINDS`, kind -> name ->
+    file (``results`` and ``traces`` are two of them);
     ``precision``: the backbone's arithmetic (``auto``: bfloat16 on CPUs with AMX, float32 elsewhere;
     ``model.priors.sources.PRECISIONS``).
 
@@ -803,17 +805,13 @@ def serve(
     if not opened:
         raise UserError(f"logs: none of {', '.join(logs)} could be opened")
     inspection = None
+    files = files_by_kind(files, results=results, traces=traces)
     plugged = {}
-    if results or traces:
+    if files:
         if checkpoints is None:
-            flag = "--results" if results else "--traces"
+            flag = f"--{KINDS[next(iter(files))].option}"
             raise UserError(f"{flag}: the views need the backbone of --checkpoints; drop --no-model")
-        from model.data.nuscenes.results import read_results
-        from model.detector.results import ResultsDetector, TraceDetector
-        from model.detector.trace_file import read_trace_file
-
-        plugged = {name: ResultsDetector(read_results(path, opened)) for name, path in (results or {}).items()}
-        plugged |= {name: TraceDetector(read_trace_file(path), opened) for name, path in (traces or {}).items()}
+        plugged = open_files(files, opened)
     if checkpoints is not None and (available(checkpoints) or plugged):
         inspection = Inspection(
             backbone or Path(checkpoints) / "backbone", checkpoints, plugged, cache_bytes, precision=precision
@@ -835,8 +833,8 @@ def serve(
         if not indexed:
             raise UserError(f"--index: {index} was built from other logs than these (rebuild: priorlens mine)")
         failure_index.check(indexed)  # a stale index is one line
-        failure_index.check_keys(_served_keys(inspection, checkpoints, backbone, results, traces))
-    keys = _served_keys(inspection, checkpoints, backbone, results, traces)
+        failure_index.check_keys(_served_keys(inspection, checkpoints, backbone, files))
+    keys = _served_keys(inspection, checkpoints, backbone, files)
     cached = default_index_folder(opened, list(inspection.variants)) if inspection is not None else None
     if failure_index is None and cached is not None and (cached / "index.json").is_file():
         try:  # the Failures tab's last build, if it still holds: the same logs, every variant's files

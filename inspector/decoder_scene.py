@@ -13,8 +13,7 @@ import numpy as np
 
 from inspector.colours import FADED, LEARNED_COLOR, LIDAR_QUERY_COLOR, RAY_PALETTE
 from inspector.scene import class_colors, object_segments
-from model.detector.decoder import DecoderTrace
-from model.detector.queries import FROM_LIDAR, FROM_RAY, QueryOrigins
+from model.detector.trace import FROM_LIDAR, FROM_RAY, DecoderTrace, QueryOrigins
 
 
 def ray_ids(origins: QueryOrigins) -> np.ndarray:

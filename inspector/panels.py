@@ -13,7 +13,7 @@ from model.classes import CLASS_NAMES
 from model.data.log import Frame
 from model.detector.evaluation import rescore_rays
 from model.detector.inspection import FrameResult
-from model.detector.queries import FROM_LIDAR, FROM_PIXEL, FROM_RAY
+from model.detector.trace import FROM_LIDAR, FROM_PIXEL, FROM_RAY
 from model.detector.variants import label as variant_label
 from model.priors.interface import FEATURE_STRIDES
 

@@ -16,10 +16,9 @@ import torch
 
 from inspector.plots import line_plot, png_bytes
 from model.atomic import atomic_write_bytes, atomic_write_text
-from model.detector.decoder import camera_tensors
 from model.detector.error_breakdown import BAND_MIDDLES, SHOWN_KINDS
 from model.detector.evaluation import evaluate_detector
-from model.detector.interface import run_on_frame
+from model.detector.interface import camera_tensors, run_on_frame
 from model.detector.training import load_detector
 from model.detector.variants import (
     ABLATION,

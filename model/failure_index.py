@@ -35,11 +35,15 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from model.atomic import replace_directory, scratch_folder
+from model.checkpoint import checkpoint_paths
 from model.classes import CLASS_NAMES
 from model.data.log import Log
 from model.detector.error_breakdown import breakdown_from_groups, frame_ap_gains, frame_ap_rows
 from model.detector.failures import BANDS, FP_KINDS, MISSED, frame_failures, prior_rays
+from model.detector.inspection import Inspection, WhatIf
+from model.detector.kinds import DECODERS, KINDS, files_by_kind, open_files
 from model.detector.scoring import frame_truth
+from model.detector.zoo import detector_path
 from model.errors import UserError
 from model.files import read_json
 from model.naming import unique_names
@@ -65,8 +69,6 @@ def decoder_detector(inspection, variant: str, what=None) -> FrameDetector:
     it, under the what-ifs ``what`` (a :class:`model.detector.inspection.WhatIf`; None: none):
     the kept predictions, their queries, the queries' origins and, for a variant with location
     priors, the rays it cast (:func:`model.detector.failures.prior_rays`)."""
-    from model.detector.inspection import WhatIf
-
     what = what or WhatIf()
 
     def detect(frame):
@@ -93,10 +95,12 @@ def results_detector(found: dict) -> FrameDetector:
 @dataclass(frozen=True)
 class DetectorSpec:
     """A detector named by its files, so that a worker process opens it itself and a rebuild knows
-    what changed: ``kind`` ``decoder`` (the variant ``variant`` of the decoders in the folder
-    ``path``), ``trace`` (the trace file ``path``; its views' priors from ``backbone``) or
-    ``results`` (the results file ``path``). ``backbone``: the backbone checkpoint NAME (path
-    without suffix) of a decoder or trace; ``what``: a decoder's what-ifs (a :class:`WhatIf`)."""
+    what changed: ``kind`` ``decoder`` (:data:`model.detector.kinds.DECODERS`: the variant
+    ``variant`` of the decoders in the folder ``path``) or a kind of
+    :data:`model.detector.kinds.KINDS` (the file ``path``: ``results``, ``trace``, ...).
+    ``backbone``: the backbone checkpoint NAME (path without suffix) whose priors it runs on and
+    its views show (None for a kind whose predictions the index takes as they are); ``what``: a
+    decoder's what-ifs (a :class:`WhatIf`)."""
 
     kind: str
     path: str
@@ -107,12 +111,11 @@ class DetectorSpec:
     def key(self) -> str:
         """The content key: a hash of every file the detector's output depends on, and of the
         what-ifs (an index built with another key is stale)."""
-        from model.detector.zoo import checkpoint_paths, detector_path
-
         h = hashlib.sha256(f"{self.kind}\0{self.variant}\0{self.what!r}".encode())
-        files = [Path(self.path)]
-        if self.kind == "decoder":
+        if self.kind == DECODERS:
             files = list(checkpoint_paths(detector_path(self.path, self.variant)))
+        else:
+            files = KINDS[self.kind].files(self.path)
         if self.backbone is not None:
             files += list(checkpoint_paths(self.backbone))
         for f in files:
@@ -129,31 +132,27 @@ def _file_sha256(path: Path) -> str:
 
 
 def open_detectors(specs: dict[str, DetectorSpec], logs: list[Log]) -> dict[str, FrameDetector]:
-    """The :data:`FrameDetector` of each spec; decoders and traces of one backbone share one
-    :class:`model.detector.inspection.Inspection` (the backbone runs once per frame)."""
-    from model.detector.inspection import Inspection
-
-    out, inspections = {}, {}
-    for backbone in dict.fromkeys(s.backbone for s in specs.values() if s.kind != "results"):
-        mine = {n: s for n, s in specs.items() if s.kind != "results" and s.backbone == backbone}
-        plugged = {}
+    """The :data:`FrameDetector` of each spec; the decoders and files of one backbone share one
+    :class:`model.detector.inspection.Inspection` (the backbone runs once per frame); a file of
+    final predictions (a kind with ``predictions``) is indexed as it holds them."""
+    as_is = {n for n, s in specs.items() if s.kind != DECODERS and KINDS[s.kind].predictions is not None}
+    inspections = {}
+    for backbone in dict.fromkeys(s.backbone for n, s in specs.items() if n not in as_is):
+        mine = {n: s for n, s in specs.items() if n not in as_is and s.backbone == backbone}
+        files = {}
         for name, spec in mine.items():
-            if spec.kind == "trace":
-                from model.detector.results import TraceDetector
-                from model.detector.trace_file import read_trace_file
-
-                plugged[name] = TraceDetector(read_trace_file(spec.path), logs)
-        folder = next((s.path for s in mine.values() if s.kind == "decoder"), None)
-        inspections[backbone] = Inspection(backbone, folder if folder is not None else {}, plugged)
+            if spec.kind != DECODERS:
+                files.setdefault(spec.kind, {})[name] = spec.path
+        folder = next((s.path for s in mine.values() if s.kind == DECODERS), None)
+        inspections[backbone] = Inspection(backbone, folder if folder is not None else {}, open_files(files, logs))
+    out = {}
     for name, spec in specs.items():
-        if spec.kind == "results":
-            from model.data.nuscenes.results import read_results
-
-            out[name] = results_detector(read_results(spec.path, logs))
-        elif spec.kind == "trace":
-            out[name] = decoder_detector(inspections[spec.backbone], name)
-        else:
+        if name in as_is:
+            out[name] = results_detector(KINDS[spec.kind].predictions(spec.path, logs))
+        elif spec.kind == DECODERS:
             out[name] = decoder_detector(inspections[spec.backbone], spec.variant, spec.what)
+        else:
+            out[name] = decoder_detector(inspections[spec.backbone], name)
     return out
 
 
@@ -177,14 +176,19 @@ def detector_specs(
     traces: dict[str, str] | None = None,
     backbone: str | Path | None = None,
     what=None,
+    files: dict[str, dict[str, str]] | None = None,
 ) -> dict[str, DetectorSpec]:
     """The specs of a run as ``mine`` and ``inspect`` name it: the decoder ``variants`` of
-    ``checkpoints`` (under the what-ifs ``what``), the trace files ``traces`` and the results files
-    ``results`` (name -> file); the backbone is ``backbone``, else CHECKPOINTS/backbone."""
+    ``checkpoints`` (under the what-ifs ``what``) and the detectors of files, kind -> NAME -> file
+    (``files``, with the results files ``results`` and trace files ``traces``:
+    :func:`model.detector.kinds.files_by_kind`); the backbone is ``backbone``, else
+    CHECKPOINTS/backbone."""
     backbone = str(backbone or Path(checkpoints) / "backbone") if checkpoints is not None else None
-    specs = {v: DetectorSpec("decoder", str(checkpoints), v, backbone, what) for v in variants}
-    specs |= {n: DetectorSpec("trace", str(p), backbone=backbone) for n, p in (traces or {}).items()}
-    return specs | {n: DetectorSpec("results", str(p)) for n, p in (results or {}).items()}
+    specs = {v: DetectorSpec(DECODERS, str(checkpoints), v, backbone, what) for v in variants}
+    for kind, named in files_by_kind(files, traces=traces, results=results).items():
+        alone = KINDS[kind].predictions is not None  # taken as they are: no backbone
+        specs |= {n: DetectorSpec(kind, p, backbone=None if alone else backbone) for n, p in named.items()}
+    return specs
 
 
 def _columns(rows: dict, keys: dict) -> pa.Table:

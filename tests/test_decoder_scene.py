@@ -21,7 +21,7 @@ from inspector.decoder_scene import (
 )
 from model.data.log import read_log
 from model.detector.inspection import Inspection, WhatIf
-from model.detector.queries import FROM_LIDAR, FROM_RAY, QueryOrigins
+from model.detector.trace import FROM_LIDAR, FROM_RAY, QueryOrigins
 from model.geometry import project_ego_points
 from model.priors.oracle import OracleKnobs
 from tests.conftest import write_small_zoo

@@ -109,7 +109,7 @@ def test_suppression_keeps_every_prediction_of_a_class_without_a_radius():
 
 
 def _origins(kind, camera, detection):
-    from model.detector.queries import QueryOrigins
+    from model.detector.trace import QueryOrigins
 
     kind, camera, detection = (torch.tensor(x) for x in (kind, camera, detection))
     none = torch.full_like(kind, -1)
@@ -118,7 +118,7 @@ def _origins(kind, camera, detection):
 
 def test_ray_rescoring_lowers_all_but_the_best_query_of_each_ray_and_class():
     from model.detector.evaluation import RAY_RESCORE, rescore_rays
-    from model.detector.queries import FROM_LEARNED, FROM_RAY
+    from model.detector.trace import FROM_LEARNED, FROM_RAY
 
     # Queries 0-2: one ray (camera 0, detection 1); 3-4: camera 1's detection 1, another ray;
     # 5: a learned query. Scores per (vehicle, human).
@@ -136,7 +136,7 @@ def test_postprocess_rescores_along_rays_before_the_suppression_and_not_without_
     # Two queries of one ray, 15 m apart (no BEV suppression between them), and one of another ray.
     boxes = torch.tensor([_box(10.0, 0.0), _box(25.0, 0.0), _box(10.0, 8.0)])
     logits = torch.logit(torch.tensor([[0.8, 0.01], [0.75, 0.01], [0.7, 0.01]]))
-    from model.detector.queries import FROM_RAY
+    from model.detector.trace import FROM_RAY
 
     origins = _origins([FROM_RAY] * 3, [0, 0, 2], [0, 0, 0])
     out = postprocess(logits, boxes, origins, k=3)

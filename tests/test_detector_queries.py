@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from model.detector.queries import FROM_RAY, query_prior_inputs, ray_reference_points
+from model.detector.queries import query_prior_inputs, ray_reference_points
 from model.detector.sampling import normalise_pixels, project_points, visible, weighted_samples
+from model.detector.trace import FROM_RAY
 from model.geometry import camera_rotation, intrinsics_from_fov, make_transform
 from model.priors.interface import Detections2D
 
@@ -164,7 +165,8 @@ def test_query_prior_pooling_equals_a_hand_computed_weighted_mean():
 
 
 def test_lidar_reference_points_spread_over_the_ground_plane_not_the_densest_returns():
-    from model.detector.queries import FROM_LIDAR, lidar_reference_points
+    from model.detector.queries import lidar_reference_points
+    from model.detector.trace import FROM_LIDAR
 
     g = torch.Generator().manual_seed(1)
     dense = torch.rand(5000, 3, generator=g) * torch.tensor([4.0, 4.0, 0.2])  # the road next to the car

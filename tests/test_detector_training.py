@@ -14,7 +14,8 @@ import torch.multiprocessing as mp
 from model.checkpoint import CheckpointError, checkpoint_paths
 from model.data.log import read_log
 from model.detector.box_coding import decode_boxes
-from model.detector.decoder import DetectorConfig, FrameInputs, PriorDETR3D, camera_tensors, self_attention
+from model.detector.decoder import DetectorConfig, FrameInputs, PriorDETR3D, self_attention
+from model.detector.interface import camera_tensors
 from model.detector.losses import SetCriterion
 from model.detector.training import DetectorTrainConfig, frame_targets, load_detector, train_detector
 from model.priors.oracle import OracleSource
@@ -192,8 +193,8 @@ def test_asking_for_a_gpu_that_is_not_there_is_one_line(capsys):
 
 def test_ray_coding_starts_at_the_prior_and_moves_along_the_ray_in_metres(tiny_log):
     from model.detector.decoder import RAY_SCALES
-    from model.detector.queries import FROM_RAY
     from model.detector.sampling import project_points
+    from model.detector.trace import FROM_RAY
 
     log = read_log(tiny_log)
     priors, cams = OracleSource(stand_in_features)(log.frames[0]), camera_tensors(log.rig)

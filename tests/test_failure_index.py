@@ -159,7 +159,7 @@ def test_a_stale_foreign_or_damaged_index_opens_with_one_line(tmp_path, tiny_log
 def test_a_ray_querys_prediction_names_its_camera_and_step(tiny_log):
     import torch
 
-    from model.detector.queries import FROM_LIDAR, FROM_RAY, QueryOrigins
+    from model.detector.trace import FROM_LIDAR, FROM_RAY, QueryOrigins
 
     frame = read_log(tiny_log).frames[0]
     truth = frame_truth(frame)

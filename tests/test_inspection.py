@@ -7,9 +7,12 @@ import pytest
 import torch
 
 from model.data.log import read_log
+from model.detector.box_coding import encode_boxes
 from model.detector.inspection import BoundedLRU, Inspection, ManualBox, WhatIf, apply_what_ifs
+from model.detector.interface import Need
 from model.detector.matcher import HungarianMatcher
 from model.detector.metrics3d import frame_outcomes
+from model.detector.trace import DecoderTrace, LayerTrace, QueryOrigins
 from model.detector.training import frame_targets
 from model.errors import UserError
 from model.priors.oracle import OracleKnobs
@@ -169,14 +172,11 @@ def test_source_index_undoes_earlier_deletions():
 class FixedBoxes:
     """A detector that is not our decoder: two queries with fixed boxes and scores, one block."""
 
+    variant = None
     num_layers = 1
-    needs_lidar = False
+    needs: frozenset[Need] = frozenset()  # it reads nothing of the frame
 
-    def forward_frame(self, priors, cameras, lidar=None, trace=False):
-        from model.detector.box_coding import encode_boxes
-        from model.detector.decoder import DecoderTrace, LayerTrace
-        from model.detector.queries import QueryOrigins
-
+    def forward_frame(self, priors, cameras, lidar=None, trace=False, frame=None):
         boxes = torch.tensor([[10.0, 0.0, 0.8, 4.5, 1.9, 1.6, 0.0], [20.0, 5.0, 0.9, 0.6, 0.6, 1.8, 0.0]])
         logits = torch.tensor([[3.0, -5.0], [-5.0, 2.0]])
         out = [{"logits": logits, "code": encode_boxes(boxes), "boxes": boxes}]

@@ -11,7 +11,7 @@ import numpy as np
 import inspector.frame_view as frame_view
 from inspector.app import ClientView, serve
 from model.data.log import read_log
-from model.detector.queries import FROM_RAY
+from model.detector.trace import FROM_RAY
 from tests.conftest import free_port
 from tests.support import SAMPLE_LOG, SHIPPED, server_client
 

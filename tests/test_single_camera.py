@@ -6,9 +6,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from model.detector.decoder import camera_tensors
+from model.detector.interface import camera_tensors
 from model.detector.metrics3d import bev_iou
-from model.detector.queries import FROM_PIXEL
 from model.detector.single_camera import (
     SingleCameraConfig,
     SingleCameraDetector,
@@ -17,6 +16,7 @@ from model.detector.single_camera import (
     merge_cameras,
     single_camera_loss,
 )
+from model.detector.trace import FROM_PIXEL
 from model.priors.interface import Detections2D, PriorOutputs
 from tests.conftest import tiny_rig
 

@@ -1,4 +1,4 @@
-"""The DETR3D decoder with the three 2D priors of the paper, and the trace the inspector reads.
+"""The DETR3D decoder with the three 2D priors of the paper.
 
 One forward pass handles one frame (all its cameras): the number of queries depends on the frame
 when they come from 2D detections or lidar.
@@ -33,16 +33,16 @@ from torch import nn
 
 from model.checkpoint import check_sizes
 from model.detector.box_coding import decode_boxes
+from model.detector.interface import Need
 from model.detector.queries import (
-    FROM_RAY,
     MAX_DEPTH_POINTS,
-    QueryOrigins,
     depth_reference_points,
     lidar_reference_points,
     query_prior_inputs,
     ray_reference_points,
 )
 from model.detector.sampling import project_points, visible, weighted_samples
+from model.detector.trace import FROM_RAY, DecoderTrace, LayerTrace, QueryOrigins
 from model.detector.variants import PRIORS, check_combination, name_of, prior_names
 from model.priors.interface import NUM_SEMANTIC, PriorOutputs
 
@@ -163,33 +163,6 @@ def mlp(d_in: int, d_hidden: int, d_out: int, layers: int = 2) -> nn.Sequential:
     return nn.Sequential(*mods)
 
 
-@dataclass
-class LayerTrace:
-    """One decoder block's view of the frame. ``reference`` [Q, 3] metres (ego) the block sampled
-    at; ``boxes`` [Q, 7]; ``scores`` [Q, C] sigmoid class scores. On request: ``uv`` [N_cam, Q, 2]
-    pixels, ``valid`` [N_cam, Q], ``weights`` [Q, N_cam, L] attention weights (after the mask)."""
-
-    reference: torch.Tensor
-    boxes: torch.Tensor
-    scores: torch.Tensor
-    uv: torch.Tensor | None = None
-    valid: torch.Tensor | None = None
-    weights: torch.Tensor | None = None
-
-
-@dataclass
-class DecoderTrace:
-    """Everything the inspector shows about one forward pass: per layer a :class:`LayerTrace`,
-    and where each query came from. ``rays_from_priors``: a ray query's ``origins.detection``
-    indexes the 2D priors' detections of its camera (our decoder); false for a trace read from a
-    file, whose rays number their own 2D sources."""
-
-    layers: list[LayerTrace]
-    origins: QueryOrigins
-    initial_reference: torch.Tensor  # [Q, 3] metres, before the first block
-    rays_from_priors: bool = True
-
-
 class CrossAttention(nn.Module):
     """DETR3D's local cross-attention: one sample per camera and level at the projected reference
     point, weighted by sigmoid weights predicted from the query and zeroed where the point is not
@@ -282,8 +255,8 @@ class DecoderLayer(nn.Module):
 @dataclass
 class FrameInputs:
     """What the decoder reads of one frame: its 2D priors, its cameras (``K``, ``T_ego_cam``,
-    ``T_cam_ego`` [N_cam, ...], :func:`camera_tensors`) and, for the lidar ablation, its lidar
-    points [P, 3+] (ego frame)."""
+    ``T_cam_ego`` [N_cam, ...], :func:`model.detector.interface.camera_tensors`) and, for the
+    lidar ablation, its lidar points [P, 3+] (ego frame)."""
 
     priors: PriorOutputs
     cameras: dict
@@ -330,8 +303,9 @@ class PriorDETR3D(nn.Module):
         return self.config.num_layers
 
     @property
-    def needs_lidar(self) -> bool:
-        return self.config.priors.lidar
+    def needs(self) -> frozenset[Need]:
+        """The 2D priors always (their features); the lidar points for the lidar ablation."""
+        return frozenset({Need.PRIORS, Need.LIDAR} if self.config.priors.lidar else {Need.PRIORS})
 
     @property
     def variant(self) -> str:
@@ -429,6 +403,7 @@ class PriorDETR3D(nn.Module):
         cameras: dict,
         lidar: torch.Tensor | None = None,
         trace: bool | str = False,
+        frame=None,
     ) -> tuple[list[dict], DecoderTrace | None]:
         """Predictions of every block for one frame.
 
@@ -436,6 +411,7 @@ class PriorDETR3D(nn.Module):
         list over blocks of dicts with ``logits`` [Q, C], ``code`` [Q, 8] (x, y, z metres, log
         l, w, h, sin, cos yaw), ``boxes`` [Q, 7]; and, when ``trace`` is true, a
         :class:`DecoderTrace` (``trace="full"`` adds the sampling locations and weights).
+        ``frame`` goes unread: the decoder reads what :attr:`needs` says.
         """
         outputs, traces = self([FrameInputs(priors, cameras, lidar)], trace)
         single = [{k: v[0] for k, v in o.items() if k != "valid"} for o in outputs]
@@ -516,10 +492,3 @@ def _frame_slice(key: str, value: torch.Tensor, n: int) -> torch.Tensor:
     """One frame's own queries of a full-trace tensor: ``uv`` [N_cam, Q, 2] and ``valid``
     [N_cam, Q] have queries second, ``weights`` [Q, N_cam, L] first."""
     return (value[:n] if key == "weights" else value[:, :n]).detach()
-
-
-def camera_tensors(rig) -> dict[str, torch.Tensor]:
-    """``K``, ``T_ego_cam`` and ``T_cam_ego`` of a rig as float32 tensors ``[N_cam, ...]``."""
-    K = torch.from_numpy(np.stack([c.K for c in rig.cameras])).float()
-    T = torch.from_numpy(np.stack([c.T_ego_cam for c in rig.cameras])).float()
-    return {"K": K, "T_ego_cam": T, "T_cam_ego": torch.linalg.inv(T)}

@@ -31,9 +31,8 @@ from tqdm import tqdm
 
 from model.classes import CLASS_NAMES
 from model.data.log import Log
-from model.detector.decoder import camera_tensors
 from model.detector.evaluation import postprocess
-from model.detector.interface import Detector, run_on_frame
+from model.detector.interface import Detector, camera_tensors, run_on_frame
 from model.detector.metrics3d import MAX_RANGE, ap_bev_iou
 from model.detector.scoring import seen_by_a_camera
 

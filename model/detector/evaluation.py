@@ -10,11 +10,10 @@ from tqdm import tqdm
 
 from model.classes import CLASS_NAMES
 from model.data.log import Log
-from model.detector.decoder import camera_tensors
-from model.detector.interface import Detector, run_on_frame
+from model.detector.interface import Detector, camera_tensors, run_on_frame
 from model.detector.metrics3d import MAX_RANGE
-from model.detector.queries import FROM_RAY, QueryOrigins
 from model.detector.scoring import Scoring
+from model.detector.trace import FROM_RAY, QueryOrigins
 from model.geometry import bev_polygons
 
 #: Predictions kept per frame (best scores over queries and classes, as DETR3D does).

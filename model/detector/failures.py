@@ -36,7 +36,7 @@ NEAR_M = 4.0
 FP_KINDS = ("duplicate", "class", "localisation", "background")
 #: The kind of failure of a missed object, beside the false positives' kinds.
 MISSED = "missed"
-#: Query origins (model.detector.queries FROM_*), as the index spells them.
+#: Query origins (model.detector.trace FROM_*), as the index spells them.
 ORIGIN_NAMES = ("learned", "ray", "lidar", "pixel")
 
 

@@ -29,12 +29,12 @@ import torch
 from model.checkpoint import CheckpointError
 from model.data.domain import out_of_domain
 from model.data.log import Frame, Log
-from model.detector.decoder import DecoderTrace
 from model.detector.evaluation import postprocess, top_predictions
 from model.detector.interface import Detector, run_on_frame
 from model.detector.matcher import HungarianMatcher, assign
 from model.detector.metrics3d import frame_outcomes
 from model.detector.scoring import Scoring, frame_truth
+from model.detector.trace import DecoderTrace
 from model.detector.training import frame_targets, load_detector, target_rows
 from model.detector.variants import SHOWN_VARIANTS
 from model.detector.variants import label as variant_label

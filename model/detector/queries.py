@@ -13,42 +13,12 @@ object-level query priors (paper, Sec. III-B and III-C).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
 import torch.nn.functional as F
 
 from model.classes import semantic_channel
+from model.detector.trace import FROM_LIDAR, FROM_RAY, QueryOrigins
 from model.priors.interface import MAX_DEPTH, Detections2D
-
-#: Where a query came from (``QueryOrigins.kind``); a single-camera detector's box comes from an
-#: image pixel.
-FROM_LEARNED, FROM_RAY, FROM_LIDAR, FROM_PIXEL = 0, 1, 2, 3
-
-
-@dataclass
-class QueryOrigins:
-    """Provenance of each query ``[Q]``: ``kind`` (FROM_*), and for ray queries the ``camera``, the
-    ``detection`` index within that camera and the ``step`` along the ray; for lidar queries the
-    ``lidar_index``; for pixel queries the ``camera`` and the ``pixel`` [Q, 2] (u, v) they came
-    from (None when no query has one); -1 where it does not apply."""
-
-    kind: torch.Tensor
-    camera: torch.Tensor
-    detection: torch.Tensor
-    step: torch.Tensor
-    lidar_index: torch.Tensor
-    pixel: torch.Tensor | None = None
-
-    @staticmethod
-    def learned(n: int) -> QueryOrigins:
-        none = torch.full((n,), -1, dtype=torch.long)
-        return QueryOrigins(
-            torch.full((n,), FROM_LEARNED, dtype=torch.long), none, none.clone(), none.clone(), none.clone()
-        )
-
-    def __len__(self) -> int:
-        return len(self.kind)
 
 
 def box_centres(boxes: torch.Tensor) -> torch.Tensor:

@@ -8,9 +8,11 @@ import numpy as np
 import torch
 
 from model.classes import CLASS_NAMES
+from model.data.nuscenes.results import frames_by_token
 from model.detector.box_coding import encode_boxes
-from model.detector.decoder import DecoderTrace, LayerTrace, inverse_sigmoid
-from model.detector.queries import QueryOrigins
+from model.detector.decoder import inverse_sigmoid
+from model.detector.interface import Need
+from model.detector.trace import DecoderTrace, LayerTrace, QueryOrigins
 from model.detector.trace_file import TraceFile, camera_order, ego_boxes, our_scores
 from model.errors import UserError
 
@@ -28,9 +30,9 @@ class ResultsDetector:
     """``found``: ``(log folder, frame index) -> (boxes [N, 7], scores [N], class ids [N])``, as
     :func:`model.data.nuscenes.results.read_results` gives it; a frame it has no entry for has no boxes."""
 
+    variant = None
     num_layers = 1
-    needs_lidar = False
-    reads_frame = True  # run_on_frame passes the frame: the file's boxes are per frame
+    needs = frozenset({Need.FRAME})  # the file's boxes are per frame
 
     def __init__(self, found: dict):
         self.found = found
@@ -55,12 +57,10 @@ class TraceDetector:
     opened logs the file's frames belong to; a frame id that names none of them, or a camera
     outside a log's rig, is a one-line error. Frames the file leaves out have no queries."""
 
-    needs_lidar = False
-    reads_frame = True
+    variant = None
+    needs = frozenset({Need.FRAME})  # the file's layers are per frame
 
     def __init__(self, file: TraceFile, logs: list):
-        from model.data.nuscenes.results import frames_by_token
-
         self.file = file
         self.num_layers = file.num_layers
         by_token = frames_by_token(logs)

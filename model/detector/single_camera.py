@@ -29,9 +29,10 @@ from torch import nn
 
 from model.checkpoint import check_sizes
 from model.detector.box_coding import encode_boxes
-from model.detector.decoder import DecoderTrace, LayerTrace, inverse_sigmoid
+from model.detector.decoder import inverse_sigmoid
+from model.detector.interface import Need
 from model.detector.metrics3d import bev_iou
-from model.detector.queries import FROM_PIXEL, QueryOrigins
+from model.detector.trace import FROM_PIXEL, DecoderTrace, LayerTrace, QueryOrigins
 from model.errors import UserError
 from model.geometry import box_corners, wrap_yaw
 from model.priors.heatmap import draw_gaussian, gaussian_radius, neighbourhood_max
@@ -81,7 +82,7 @@ class SingleCameraDetector(nn.Module):
     """The head (module docstring) and its decoding into merged ego-frame boxes."""
 
     num_layers = 1
-    needs_lidar = False
+    needs = frozenset({Need.PRIORS})
     variant = SINGLE_CAMERA_VARIANT
 
     def __init__(self, config: SingleCameraConfig = SingleCameraConfig()):
@@ -107,7 +108,7 @@ class SingleCameraDetector(nn.Module):
         x = self.trunk(x)
         return {"heatmap": self.heatmap(x), "regression": self.regression(x)}
 
-    def forward_frame(self, priors: PriorOutputs, cameras: dict, lidar=None, trace: bool | str = False):
+    def forward_frame(self, priors: PriorOutputs, cameras: dict, lidar=None, trace: bool | str = False, frame=None):
         """The merged boxes of one frame as one block (:class:`model.detector.interface.Detector`)."""
         maps = self(priors.features)
         found = decode_cameras(maps, cameras, priors.image_size, self.config)

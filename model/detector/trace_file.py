@@ -42,7 +42,7 @@ NUSCENES_CLASSES = {
     "pedestrian": "human",
     "motorcycle": None, "bicycle": None, "traffic_cone": None, "barrier": None,
 }  # fmt: skip
-#: Query provenance codes (``origin_kind``), as model/detector/queries.py numbers them.
+#: Query provenance codes (``origin_kind``), as model/detector/trace.py numbers them.
 ORIGIN_KINDS = {0: "learned or unknown", 1: "camera ray", 2: "lidar point", 3: "image pixel"}
 #: Ray sources a camera may number (``origin_source``): the inspector keys a ray by camera and source.
 MAX_SOURCES = 100000
@@ -448,7 +448,7 @@ def camera_order(header: TraceHeader, names: tuple[str, ...], where: str) -> np.
 
 
 def frame_trace_of(trace) -> FrameTrace:
-    """A :class:`model.detector.decoder.DecoderTrace` of our decoder as a frame of a trace file
+    """A :class:`model.detector.trace.DecoderTrace` of our decoder as a frame of a trace file
     (ego frame, our box order and classes, the rig's cameras)."""
     layers = trace.layers
 

@@ -26,7 +26,8 @@ from tqdm import tqdm
 from model.checkpoint import build_for_weights, checkpoint_paths, load_module_state, read_checkpoint, save_checkpoint
 from model.data.domain import rig_record
 from model.data.log import Log
-from model.detector.decoder import DetectorConfig, FrameInputs, PriorDETR3D, camera_tensors
+from model.detector.decoder import DetectorConfig, FrameInputs, PriorDETR3D
+from model.detector.interface import camera_tensors
 from model.detector.losses import SetCriterion
 from model.detector.scoring import seen_by_a_camera
 from model.errors import UserError
