@@ -24,15 +24,14 @@ import numpy as np
 import viser
 
 from inspector import decoder_scene as ds
-from inspector.bev import draw_highlight
 from inspector.camera_views import highlight_tiles
 from inspector.frame_view import (
-    SCORE_STEP,
     TILE_WIDTH,
     DrawOptions,
     block_drawables,
     camera_tiles,
     focus_view,
+    highlighted,
     result_drawables,
     view_images,
 )
@@ -41,8 +40,9 @@ from inspector.memory import MemoryReturner
 from inspector.panels import compare_summary, variant_label
 from inspector.prefetch import Prefetcher
 from inspector.scene import Highlight, frame_summary, frustum_image
-from inspector.scene_nodes import SceneNodes, Visible
+from inspector.scene_nodes import SceneNodes
 from inspector.scene_slots import SlotImages, SlotKey, SlotTable, slot_key
+from inspector.staging import IdleStaging
 from inspector.tabs.camera_panel import CameraPanel
 from inspector.tabs.export_tab import ExportTab
 from inspector.tabs.failures import FailuresTab, IndexBuild, default_index_folder, failure_highlight
@@ -50,6 +50,7 @@ from inspector.tabs.metrics import MetricsTab
 from inspector.tabs.query import QueryTab
 from inspector.tabs.view_tab import Layers, ModelPanel, Playback
 from inspector.tabs.what_ifs import WhatIfs
+from inspector.widgets import set_quietly
 from model.data.codecs import reduction
 from model.data.log import Log, find_logs, read_log
 from model.detector.inspection import CACHE_BYTES, FrameResult, Inspection, WhatIf
@@ -65,12 +66,6 @@ PICK_DISTANCE = 2.0  # metres: a click selects the nearest reference point withi
 #: looks, those one prior's checkbox away (at most three for the shipped variants), so that a
 #: prior toggle is a switch of visibility (docs/performance.md).
 SCENE_SLOTS = 4
-#: How long a tab must have been left alone before it stages results: the staged geometry makes
-#: the page render for a while, which would hold back the response to a quick next click.
-STAGE_AFTER_IDLE_S = 1.0
-#: How long a tab must have been left alone before it draws the view images of the blocks next to
-#: the shown one (on the server alone: nothing reaches the page until a change of block asks).
-NEAR_BLOCKS_AFTER_S = 0.2
 #: How long a redraw waits after sending the view images before it queues the scene's messages.
 IMAGES_FIRST_S = 0.002
 #: The page without its decorative transitions (a checkbox's tick, a panel's slide): in a
@@ -149,7 +144,8 @@ class ClientView:
         self.scene = SceneNodes(client.scene, self.log.rig, slots=SCENE_SLOTS)
         self.slots = SlotTable(SCENE_SLOTS)  # what each of the scene's slots holds
         self.slot_images = SlotImages()  # the view images of what each slot holds
-        self._last_action = time.monotonic()  # the end of the last user action this tab handled
+        self.last_action = time.monotonic()  # the end of the last user action this tab handled
+        self.staging = IdleStaging(self)
         self.nodes = self.scene.nodes
         client.scene.on_click()(lambda e: self.pick_query(np.array(e.ray_origin), np.array(e.ray_direction)))
 
@@ -196,7 +192,7 @@ class ClientView:
             with self.shared.prefetch.user_action():
                 fn()
         self.timings.setdefault(name, []).append(1000 * (time.perf_counter() - start))
-        self._last_action = time.monotonic()
+        self.last_action = time.monotonic()
         if not self.playback.playing.value:  # playback asks for the frames it will show itself
             self.prefetch_likely()
 
@@ -334,12 +330,12 @@ class ClientView:
                     self.cameras.new_log(self.log.rig.camera_names)
                     self.playback.frame_slider.max = len(self.log) - 1
                     if hasattr(self.playback, "log_dropdown"):
-                        self.playback.log_dropdown.value = log_name  # set_log sees its log: no redraw
-                self.playback.frame_slider.value = self.state.frame  # set_frame sees its frame
+                        set_quietly(self.playback.log_dropdown, log_name)
+                set_quietly(self.playback.frame_slider, self.state.frame)
                 if self.shared.inspection is not None and variant in self.shared.inspection.variants:
                     self.state.variant = variant
-                    self.model_panel.show_variant(variant)  # set_variant sees its variant
-                self.query_tab.number.value = query  # select sees its query
+                    self.model_panel.show_variant(variant)
+                set_quietly(self.query_tab.number, query)
                 shown = self.result() if failure is not None and self.state.variant == variant else None
                 frame = self.log.frames[self.state.frame]
                 predictions = shown.predictions if shown is not None else None
@@ -356,175 +352,20 @@ class ClientView:
         refs, _ = ds.reference_points(result.trace, self.state.layer)
         best = ds.nearest_to_ray(refs, origin, direction, PICK_DISTANCE)
         if best >= 0:
-            self.query_tab.number.value = best  # calls select
+            set_quietly(self.query_tab.number, best)
+            self.select(best)
 
     def tick(self, now: float) -> None:
         self.playback.tick(now)
-        self.draw_near_block_images()
-        self.stage_neighbours()
+        self.staging.draw_near_block_images()
+        self.staging.stage_neighbours()
 
-    def draw_near_block_images(self) -> bool:
-        """Once the tab has been left alone for :data:`NEAR_BLOCKS_AFTER_S`, draw the view images of
-        the blocks next to the shown one and of the score thresholds a step either side (those the
-        shown slot's score bands reach; nothing is sent), so that a change to one of them resends
-        pictures already drawn. The drawing runs outside the tab's lock (a click meanwhile is not
-        held up); returns whether it drew any."""
-        if not self._quiet_for(NEAR_BLOCKS_AFTER_S) or not self.shared.lock.acquire(blocking=False):
-            return False
-        try:
-            held, jobs = self._near_block_images()
-        finally:
-            self.shared.lock.release()
-        if not jobs:
-            return False
-        drawn = [(key, block, highlighted(view_images(*args), mark)) for key, block, args, mark in jobs]
-        with self.shared.lock:
-            for key, block, images in drawn:
-                if held is self.slots.keys[self.slots.shown]:  # still the shown drawing
-                    self.slot_images.put(self.slots.shown, key, block, images)
-        return True
-
-    def _near_block_images(self) -> tuple[SlotKey | None, list[tuple]]:
-        """What :meth:`draw_near_block_images` draws, under the tab's lock: the shown slot's key,
-        and ``(key at the images' threshold, block, view_images args)`` each."""
-        shown, held = self.slots.shown, self.slots.keys[self.slots.shown]
-        frame = self.log.frames[self.state.frame]
-        compare = (
-            self.shared.inspection.peek(frame, self.state.compare, self.state.what) if self.state.compare else None
-        )
-        overlay, options, visible = self.state.compare_mode == "overlay", self.options(), self.visible()
-        result = self._shown_result(frame, compare, overlay, options, visible)
-        if result is None:
-            return held, []
-        blocks = len(result.trace.layers)
-        layer = range(blocks)[self.state.layer]
-        near = [(k, options) for k in (layer - 1, layer + 1) if 0 <= k < blocks]
-        for step in (-SCORE_STEP, SCORE_STEP):
-            threshold = round(options.min_score + step, 6)
-            moved = dataclasses.replace(options, min_score=threshold)
-            if 0.0 <= threshold <= 1.0 and self._key(result, compare, overlay, moved, visible).reaches(held):
-                near.append((layer, moved))
-        keyed = [(self._key(result, compare, overlay, at, visible), k, at) for k, at in near]
-        missing = [(key, k, at) for key, k, at in keyed if not self.slot_images.holds(shown, key, k)]
-        if not missing:
-            return held, []
-        images, bases = self._frame_images(gt=options.gt)
-        jobs = []
-        for key, k, at in missing:
-            drawn = result_drawables(frame, result, at, compare if overlay else None)
-            args = (frame, images, bases, block_drawables(drawn, k, at), at, compare, overlay)
-            jobs.append((key, k, args, self.state.highlight))
-        return held, jobs
-
-    def _quiet_for(self, seconds: float) -> bool:
-        """Whether the tab has been left alone for ``seconds`` and is not playing."""
-        if self.shared.inspection is None or not self.state.variant or self.playback.playing.value:
-            return False
-        return time.monotonic() - self._last_action >= seconds
-
-    def stage_neighbours(self) -> bool:
-        """Once the tab has been left alone for :data:`STAGE_AFTER_IDLE_S`, draw the results one
-        prior's checkbox away from the shown one into hidden slots, those the prefetching has
-        cached (nothing is computed here), and the blocks the shown slot lacks, all in one batch,
-        so that a toggle to one of them or a change of block is a switch of visibility. Returns
-        whether it drew any; it never waits for the lock, and does nothing while the tab plays or
-        any tab handles a user's action."""
-        inspection = self.shared.inspection
-        prefetch = self.shared.prefetch
-        if not self._quiet_for(STAGE_AFTER_IDLE_S):
-            return False
-        if prefetch is not None and prefetch.busy():
-            return False
-        if not self.shared.lock.acquire(blocking=False):
-            return False
-        try:
-            if self.slots.keys[self.slots.shown] is None:
-                return False
-            frame = self.log.frames[self.state.frame]
-            compare = None
-            if self.state.compare:
-                compare = inspection.peek(frame, self.state.compare, self.state.what)
-                if compare is None:
-                    return False
-            overlay = self.state.compare_mode == "overlay"
-            options = dataclasses.replace(self.options(), query=-1)  # a toggle clears the selected query
-            visible = self.visible()
-            staged = 0
-            with self.client.atomic():
-                staged += self._reband_shown(frame, compare, overlay, visible)
-                staged += self._fill_shown_blocks(frame, compare, overlay, visible)  # left out while playing
-                for variant in one_toggle_away(self.state.variant, inspection.variants):
-                    result = inspection.peek(frame, variant, self.state.what)
-                    if result is None:
-                        continue
-                    key = self._key(result, compare, overlay, options, visible)
-                    if self.slots.holding(key) is not None:
-                        continue
-                    slot = self.slots.choose(key, self._near(), keep=self.slots.shown)
-                    if slot is None:
-                        break
-                    drawn = result_drawables(frame, result, options, compare if overlay else None)
-                    # The shown block alone (the others follow when it is shown), and its view
-                    # images, so that the toggle only sends what is ready.
-                    blocks = [drawn if k == drawn.layer else None for k in range(len(result.trace.layers))]
-                    self.scene.stage(slot, drawn, options, visible, blocks)
-                    self.slots.keys[slot] = key
-                    images = self._view_images(frame, drawn, options, compare, overlay)
-                    self.slot_images.put(slot, key, drawn.layer, images)
-                    result.outcomes(frame, options.min_score, options.nms)  # the panels' counts, kept
-                    staged += 1
-            if staged:
-                self.client.flush()
-            return staged > 0
-        finally:
-            self.shared.lock.release()
-
-    def _reband_shown(self, frame, compare: FrameResult | None, overlay: bool, visible: Visible) -> bool:
-        """Draw the shown slot's score bands again around the threshold shown, when they were drawn
-        around another (a change of threshold within them leaves them where they were), so that a
-        step on from there is a switch of visibility too; whether it did."""
-        shown, held, options = self.slots.shown, self.slots.keys[self.slots.shown], self.options()
-        if held is None or round(held.options.min_score, 6) == round(options.min_score, 6):
-            return False
-        result = self._shown_result(frame, compare, overlay, options, visible)
-        if result is None:
-            return False
-        drawn = result_drawables(frame, result, options, compare if overlay else None)
-        count = len(result.trace.layers)
-        held_blocks = [k for k in range(count) if k not in self.scene.missing_blocks(shown, count)]
-        self.scene.reband(shown, {k: block_drawables(drawn, k, options) for k in held_blocks}, options, visible)
-        self.slots.keys[shown] = self._key(result, compare, overlay, options, visible)
-        return True
-
-    def _fill_shown_blocks(self, frame, compare: FrameResult | None, overlay: bool, visible: Visible) -> bool:
-        """Draw the blocks the shown slot lacks (a redraw during playback sends the shown block
-        alone), hidden, from the cached result; whether there were any."""
-        shown, options = self.slots.shown, self.options()
-        result = self._shown_result(frame, compare, overlay, options, visible)
-        missing = self.scene.missing_blocks(shown, len(result.trace.layers)) if result is not None else []
-        if not missing:
-            return False
-        drawn = result_drawables(frame, result, options, compare if overlay else None)
-        self.scene.fill_blocks(shown, {k: block_drawables(drawn, k, options) for k in missing}, options, visible)
-        return True
-
-    def _shown_result(
-        self, frame, compare, overlay: bool, options: DrawOptions, visible: Visible
-    ) -> FrameResult | None:
-        """The tab's result on ``frame`` (cached; nothing is computed) while the shown slot holds the
-        tab's current drawing of it, else None."""
-        key = self.slots.keys[self.slots.shown]
-        result = self.shared.inspection.peek(frame, self.state.variant, self.state.what)
-        if key is None or result is None or not self._key(result, compare, overlay, options, visible).reaches(key):
-            return None
-        return result
-
-    def _key(self, result: FrameResult, compare, overlay: bool, options: DrawOptions, visible: Visible) -> SlotKey:
+    def key_here(self, result: FrameResult, compare, overlay: bool, options: DrawOptions) -> SlotKey:
         """:func:`slot_key` of ``result`` in this tab's current place (log, frame, what-ifs, highlight)."""
         place = (self.state.log, self.state.frame, self.state.what, self.state.highlight)
-        return slot_key(result, compare, overlay, options, visible, place)
+        return slot_key(result, compare, overlay, options, place)
 
-    def _near(self) -> set[str]:
+    def near_variants(self) -> set[str]:
         """The variants one prior's checkbox away from the tab's."""
         return set(one_toggle_away(self.state.variant, self.shared.inspection.variants))
 
@@ -550,7 +391,7 @@ class ClientView:
             self._images = (key, {"images": images, "frustum": [frustum_image(img) for img in images], "full": {}})
         return self._images[1]
 
-    def _frame_images(self, gt: bool = False) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    def frame_images(self, gt: bool = False) -> tuple[list[np.ndarray], list[np.ndarray]]:
         """The camera images of the current frame and their labelled, scaled view tiles, with
         ``gt`` the ground truth drawn on them and over it the highlight of a Failures-tab pick
         (each read or drawn once per frame and highlight)."""
@@ -566,16 +407,12 @@ class ClientView:
             cached[name, highlight] = highlight_tiles(frame.rig.cameras, cached[name], highlight)
         return cached["images"], cached[name, highlight]
 
-    def visible(self) -> Visible:
-        show = self.layers.show
-        return Visible(**{k: h.value for k, h in show.items() if k in Visible.__dataclass_fields__})
-
     def options(self) -> DrawOptions:
-        show = self.layers.show
+        """What the tab draws: its state and the Layers folder's checkboxes."""
         return DrawOptions(
-            self.state.layer, self.state.min_score, self.state.query,
-            show["gt"].value, show["pred"].value, show["refs"].value, show["priors2d"].value, self.state.nms,
-            float(self.layers.prior_min_score.value),
+            layer=self.state.layer, min_score=self.state.min_score, query=self.state.query, nms=self.state.nms,
+            prior_min_score=float(self.layers.prior_min_score.value),
+            **{k: bool(h.value) for k, h in self.layers.show.items()},
         )  # fmt: skip
 
     def draw_frame(self) -> None:
@@ -583,7 +420,7 @@ class ClientView:
         with self.shared.lock:
             frame = self.log.frames[self.state.frame]
             with self.client.atomic():
-                self.scene.show_frame(frame, self._camera_images()["frustum"], self.visible())
+                self.scene.show_frame(frame, self._camera_images()["frustum"], self.options())
                 self.scene.show_highlight(self.state.highlight)
                 self.playback.info.content = frame_summary(
                     self.state.frame, len(self.log) - 1, frame.index, frame.timestamp, frame.classes
@@ -612,10 +449,9 @@ class ClientView:
             # Every block's layers are in the scene, and the results one checkbox away are staged
             # beside them (stage_neighbours): a change of block or of such a prior alone is a
             # switch of visibility, which the browser shows a frame sooner than new geometry.
-            visible = self.visible()
-            key = self._key(result, compare, overlay, options, visible) if drawn is not None else None
+            key = self.key_here(result, compare, overlay, options) if drawn is not None else None
             held = self.slots.holding(key)
-            slot = held if held is not None else self.slots.choose(key, self._near())
+            slot = held if held is not None else self.slots.choose(key, self.near_variants())
             blocks = None
             if drawn is not None and held is None:  # the shown block now, the others once it is sent
                 blocks = [drawn if k == drawn.layer else None for k in range(len(result.trace.layers))]
@@ -623,7 +459,7 @@ class ClientView:
             if known is not None:
                 mosaic, bev = known  # drawn when the slot's result was staged or shown before
             else:
-                mosaic, bev = self._view_images(frame, drawn, options, compare, overlay)
+                mosaic, bev = self.drawn_view_images(frame, drawn, options, compare, overlay)
                 if key is not None:
                     self.slot_images.put(slot, key, drawn.layer, (mosaic, bev))
             if self.state.focus:
@@ -639,11 +475,11 @@ class ClientView:
             time.sleep(IMAGES_FIRST_S)
             with self.client.atomic():
                 if held is not None and drawn.layer in self.scene.missing_blocks(held, drawn.layer + 1):
-                    self.scene.fill_blocks(held, {drawn.layer: drawn}, options, visible)  # staged without it
+                    self.scene.fill_blocks(held, {drawn.layer: drawn}, options)  # staged without it
                 if held is not None:  # drawn before: the block, the threshold or the slot shown change
-                    self.scene.show_staged(frame, drawn, visible, held)
+                    self.scene.show_staged(frame, drawn, options, held)
                 else:
-                    self.scene.show_result(frame, drawn, options, visible, blocks, slot)
+                    self.scene.show_result(frame, drawn, options, blocks, slot)
                     self.slots.keys[slot] = key
                 self.slots.shown = slot
                 if drawn is not None:
@@ -658,7 +494,7 @@ class ClientView:
             if missing:
                 rest = {k: block_drawables(drawn, k, options) for k in missing}
                 with self.client.atomic():
-                    self.scene.fill_blocks(slot, rest, options, visible)
+                    self.scene.fill_blocks(slot, rest, options)
                 self.client.flush()
 
     def draw_focus(self) -> None:
@@ -672,7 +508,7 @@ class ClientView:
             if self.state.focus:
                 image = self._focus_image(frame, drawn, options)
             else:
-                image, _ = self._view_images(frame, drawn, options, compare, overlay)
+                image, _ = self.drawn_view_images(frame, drawn, options, compare, overlay)
             self.cameras.mosaic.image = image
             self.client.flush()
 
@@ -687,9 +523,9 @@ class ClientView:
         zoom = float(self.cameras.zoom.value)
         return focus_view(frame, image, k, drawn, options, zoom, centre, self.state.highlight)
 
-    def _view_images(self, frame, drawn, options: DrawOptions, compare: FrameResult | None, overlay: bool):
+    def drawn_view_images(self, frame, drawn, options: DrawOptions, compare: FrameResult | None, overlay: bool):
         """:func:`view_images` of ``drawn`` on this tab's current frame, with its highlight."""
-        images = view_images(frame, *self._frame_images(gt=options.gt), drawn, options, compare, overlay)
+        images = view_images(frame, *self.frame_images(gt=options.gt), drawn, options, compare, overlay)
         return highlighted(images, self.state.highlight)
 
     def _refresh_panels(self, frame, result: FrameResult, compare: FrameResult | None, drawn) -> None:
@@ -707,13 +543,6 @@ class ClientView:
                 f"{' (cached)' if result.cached else ''}."
             )
         self.query_tab.refresh(frame, drawn, self.state.query)
-
-
-def highlighted(images: tuple[np.ndarray, np.ndarray], highlight: Highlight | None) -> tuple[np.ndarray, np.ndarray]:
-    """A redraw's view images (camera mosaic, BEV; the mosaic's tiles carry the highlight already,
-    :meth:`ClientView._frame_images`) with ``highlight`` drawn over the BEV."""
-    mosaic, bev = images
-    return (mosaic, bev) if highlight is None else (mosaic, draw_highlight(bev, highlight))
 
 
 def check_address(host: str, port: int) -> None:

@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 
 from inspector import decoder_scene as ds
-from inspector.bev import bev_layers, draw_bev
+from inspector.bev import bev_layers, draw_bev, draw_highlight
 from inspector.camera_views import camera_layers, camera_tile, draw_overlays, highlight_tiles, tile_grid
 from inspector.colours import COMPARE_COLOR
 from inspector.scene import Highlight, mosaic_order
@@ -31,9 +31,11 @@ SCORE_BANDS = 2
 
 @dataclass(frozen=True)
 class DrawOptions:
-    """Which decoder block to show, the score threshold, the selected query, which drawings are
-    on, whether the predictions are post-processed (``nms``: duplicate suppression) or raw, and
-    the score the 2D prior boxes drawn need."""
+    """What a view draws: which decoder block, the score threshold, the selected query, which
+    drawings are on (the Layers folder's checkboxes: boxes, reference points, 2D prior boxes, rays,
+    query paths, lidar, images on the frustums), whether the predictions are post-processed
+    (``nms``: duplicate suppression) or raw, and the score the 2D prior boxes drawn need. The 3D
+    scene, the camera views, the BEV and the exports read the one value."""
 
     layer: int = -1
     min_score: float = 0.3
@@ -43,6 +45,10 @@ class DrawOptions:
     refs: bool = True
     priors2d: bool = True
     nms: bool = True
+    rays: bool = True
+    paths: bool = False
+    lidar: bool = True
+    images: bool = True
     #: The 2D prior boxes drawn are those of at least this score (what the decoder sees is unchanged:
     #: a real frame under a synthetic-trained backbone can have hundreds of low-score boxes).
     prior_min_score: float = 0.0
@@ -286,3 +292,10 @@ def view_images(
         right = dataclasses.replace(options, layer=-1, query=-1)
         bev = np.concatenate([bev, bev_view(frame, result_drawables(frame, compare, right), right)], axis=1)
     return camera_views(frame, images, bases, drawn, options, gt_on_bases=True), bev
+
+
+def highlighted(images: tuple[np.ndarray, np.ndarray], highlight: Highlight | None) -> tuple[np.ndarray, np.ndarray]:
+    """A redraw's view images (camera mosaic, BEV; the mosaic's tiles carry the highlight already,
+    :meth:`ClientView.frame_images`) with ``highlight`` drawn over the BEV."""
+    mosaic, bev = images
+    return (mosaic, bev) if highlight is None else (mosaic, draw_highlight(bev, highlight))

@@ -46,19 +46,6 @@ _SIZES = {"pred": 2.0, "refs": 0.18, "paths": 1.5, "selected": 0.7, "rays": 1.0}
 _SIZES |= dict.fromkeys(BAND_LAYERS, _SIZES["pred"])
 
 
-@dataclass(frozen=True)
-class Visible:
-    """Which 3D layers are drawn."""
-
-    gt: bool = True
-    pred: bool = True
-    refs: bool = True
-    rays: bool = True
-    paths: bool = False
-    lidar: bool = True
-    images: bool = True
-
-
 @dataclass
 class _Slot:
     """One decoder result's nodes in a live tab's scene: ``nodes`` (the layers of
@@ -226,17 +213,17 @@ class SceneNodes:
         exactly (:func:`frame_view.band_offset`)."""
         return 0 <= slot < len(self._slots) and band_offset(self._slots[slot].drawn_at, min_score) is not None
 
-    def show_frame(self, frame: Frame, images: list[np.ndarray], visible: Visible) -> None:
+    def show_frame(self, frame: Frame, images: list[np.ndarray], options: DrawOptions) -> None:
         """What depends on the frame alone and no drawing toggle of the model's: frustum images
         (``images``: the camera images, or their :func:`frustum_image` pictures), the frustums'
         poses where the frame's cameras fire at their own times, lidar."""
         for frustum, image in zip(self.frustums, images):
-            frustum.image = frustum_image(image) if visible.images else None
+            frustum.image = frustum_image(image) if options.images else None
         if frame.camera_poses:
             for frustum, camera in zip(self.frustums, frame.rig.cameras):
                 wxyz, position, _, _ = camera_frustum_pose(camera)
                 frustum.wxyz, frustum.position = wxyz, position
-        points = frame.lidar() if visible.lidar else None
+        points = frame.lidar() if options.lidar else None
         if points is not None and len(points):
             self.set("lidar", points[:, :3], lidar_colors(points), True)
         else:
@@ -254,7 +241,6 @@ class SceneNodes:
         frame: Frame,
         drawn: ResultDrawables | None,
         options: DrawOptions,
-        visible: Visible,
         blocks: list[ResultDrawables] | None = None,
         slot: int = 0,
     ) -> None:
@@ -263,57 +249,54 @@ class SceneNodes:
         the selected query. ``blocks``: the drawables of every block (``blocks[drawn.layer]`` is
         shown; a None one is left for :meth:`fill_blocks`), drawn into ``slot`` and shown; None
         draws the shown block alone, in the single nodes."""
-        self._show_shared(frame, drawn, visible)
+        self._show_shared(frame, drawn, options)
         if drawn is None:
             for name in ("pred", "compare", "rays", "paths", "refs", "selected"):
                 self.nodes[name].visible = False
             self.show_block(-1, slot=-1)
             return
         if blocks is None:
-            self.set("rays", drawn.rays, drawn.ray_colors, visible.rays)
-            self._show_block_layers(self.nodes, drawn, options, visible, True)
+            self.set("rays", drawn.rays, drawn.ray_colors, options.rays)
+            self._show_block_layers(self.nodes, drawn, options, True)
             self.show_block(-1, slot=-1)
             return
         for name in PER_BLOCK + PER_SLOT:
             self.nodes[name].visible = False
-        self._draw_slot(slot, drawn, options, visible, blocks, shown=True)
+        self._draw_slot(slot, drawn, options, blocks, shown=True)
         self.show_block(drawn.layer, slot, drawn.min_score)
 
-    def show_staged(self, frame: Frame, drawn: ResultDrawables, visible: Visible, slot: int) -> None:
+    def show_staged(self, frame: Frame, drawn: ResultDrawables, options: DrawOptions, slot: int) -> None:
         """Show ``slot``, which holds ``drawn``'s result already (:meth:`stage`, or an earlier
         :meth:`show_result`), at block ``drawn.layer`` and threshold ``drawn.min_score`` (within
         its score bands), with the ground truth and the compared predictions of ``frame``: what
         changes is visibility, and any of those two that differ."""
         if not self.shows_threshold(slot, drawn.min_score):
             raise ValueError(f"min_score: {drawn.min_score} is outside the score bands of slot {slot}")
-        self._show_shared(frame, drawn, visible)
+        self._show_shared(frame, drawn, options)
         self.show_block(drawn.layer, slot, drawn.min_score)
 
-    def _show_shared(self, frame: Frame, drawn: ResultDrawables | None, visible: Visible) -> None:
+    def _show_shared(self, frame: Frame, drawn: ResultDrawables | None, options: DrawOptions) -> None:
         """The layers every slot shares: the ground truth, and the compared variant's predictions."""
-        self.set("gt", *ground_truth_segments(frame.boxes, frame.classes), visible.gt)
+        self.set("gt", *ground_truth_segments(frame.boxes, frame.classes), options.gt)
         if drawn is not None and drawn.compare is not None:
             other = drawn.compare["boxes"]
             self.set("compare", *ds.object_segments(other, np.tile(COMPARE_COLOR, (len(other), 1))), True)
         else:
             self.nodes["compare"].visible = False
 
-    def stage(
-        self, slot: int, drawn: ResultDrawables, options: DrawOptions, visible: Visible, blocks: list[ResultDrawables]
-    ) -> None:
+    def stage(self, slot: int, drawn: ResultDrawables, options: DrawOptions, blocks: list[ResultDrawables]) -> None:
         """Draw a result into ``slot`` hidden, the blocks of it that ``blocks`` holds (None: left
         for :meth:`fill_blocks`), for a later :meth:`show_block` to show by a switch of
         visibility; the shown slot cannot be staged."""
         if slot == self._shown[0]:
             raise ValueError(f"slot: {slot} is shown; stage into another")
-        self._draw_slot(slot, drawn, options, visible, blocks, shown=False)
+        self._draw_slot(slot, drawn, options, blocks, shown=False)
 
     def _draw_slot(
         self,
         s: int,
         drawn: ResultDrawables,
         options: DrawOptions,
-        visible: Visible,
         blocks: list[ResultDrawables],
         shown: bool,
     ) -> None:
@@ -323,7 +306,7 @@ class SceneNodes:
         slot = self._slot(s, len(blocks))
         slot.drawn_at = options.min_score
         rays = slot.nodes["rays"]
-        slot.slot_wanted["rays"] = self._assign(rays, drawn.rays, drawn.ray_colors, visible.rays, shown)
+        slot.slot_wanted["rays"] = self._assign(rays, drawn.rays, drawn.ray_colors, options.rays, shown)
         for k in range(len(slot.blocks)):
             block = blocks[k] if k < len(blocks) else None
             slot.drawn[k] = block is not None
@@ -333,17 +316,17 @@ class SceneNodes:
                     node.visible = False
             else:
                 on = shown and k == drawn.layer
-                slot.wanted[k] = self._show_block_layers(slot.blocks[k], block, options, visible, on, slot.drawn_at)
+                slot.wanted[k] = self._show_block_layers(slot.blocks[k], block, options, on, slot.drawn_at)
 
-    def fill_blocks(self, s: int, blocks: dict[int, ResultDrawables], options: DrawOptions, visible: Visible) -> None:
+    def fill_blocks(self, s: int, blocks: dict[int, ResultDrawables], options: DrawOptions) -> None:
         """Draw the blocks ``blocks`` (block -> drawables) that :meth:`show_result` left out of slot
         ``s``, hidden: a redraw sends the shown block first and the others after it."""
         slot = self._slot(s, max(blocks, default=-1) + 1)
         for k, block in blocks.items():
-            slot.wanted[k] = self._show_block_layers(slot.blocks[k], block, options, visible, False, slot.drawn_at)
+            slot.wanted[k] = self._show_block_layers(slot.blocks[k], block, options, False, slot.drawn_at)
             slot.drawn[k] = True
 
-    def reband(self, s: int, blocks: dict[int, ResultDrawables], options: DrawOptions, visible: Visible) -> None:
+    def reband(self, s: int, blocks: dict[int, ResultDrawables], options: DrawOptions) -> None:
         """Draw the score bands of slot ``s`` again around ``options.min_score``, for the blocks
         ``blocks`` (block -> drawables; the slot's other blocks are left for :meth:`fill_blocks`);
         the other layers stay as they are. What the slot shows does not change, if it is shown:
@@ -354,7 +337,7 @@ class SceneNodes:
         for k, nodes in enumerate(slot.blocks):
             if k in blocks:
                 on = shown and k == self._shown[1] and self._min_score == options.min_score
-                slot.wanted[k] |= self._pred_bands(nodes, blocks[k], options, visible, slot.drawn_at, on)
+                slot.wanted[k] |= self._pred_bands(nodes, blocks[k], options, slot.drawn_at, on)
             else:
                 slot.drawn[k], slot.wanted[k] = False, dict.fromkeys(slot.wanted[k], False)
                 for node in nodes.values():
@@ -363,7 +346,7 @@ class SceneNodes:
             self.show_block(self._shown[1], s)
 
     def _pred_bands(
-        self, nodes: dict, drawn: ResultDrawables, options: DrawOptions, visible: Visible, drawn_at: float, shown: bool
+        self, nodes: dict, drawn: ResultDrawables, options: DrawOptions, drawn_at: float, shown: bool
     ) -> dict[str, bool]:
         """A block's predictions into its score bands around ``drawn_at`` and the node above them
         (visible when ``shown``: those at or above ``drawn_at``); which of them have any."""
@@ -378,7 +361,7 @@ class SceneNodes:
             if high is not None:
                 keep &= scores < band_edge(drawn_at, high)
             segments = ds.prediction_segments(banded["boxes"][keep], banded["classes"][keep], scores[keep], 0.0)
-            wanted[name] = self._assign(nodes[name], *segments, visible.pred, shown and low >= 0)
+            wanted[name] = self._assign(nodes[name], *segments, options.pred, shown and low >= 0)
         return wanted
 
     def _show_block_layers(
@@ -386,7 +369,6 @@ class SceneNodes:
         nodes: dict,
         drawn: ResultDrawables,
         options: DrawOptions,
-        visible: Visible,
         shown: bool,
         drawn_at: float | None = None,
     ) -> dict[str, bool]:
@@ -398,13 +380,13 @@ class SceneNodes:
         pred = drawn.pred
         if drawn_at is None:
             segments = ds.prediction_segments(pred["boxes"], pred["classes"], pred["scores"], 0.0)
-            wanted = {"pred": self._assign(nodes["pred"], *segments, visible.pred, shown)}
+            wanted = {"pred": self._assign(nodes["pred"], *segments, options.pred, shown)}
         else:
-            wanted = self._pred_bands(nodes, drawn, options, visible, drawn_at, shown)
-        wanted["refs"] = self._assign(nodes["refs"], drawn.refs, drawn.ref_colors, visible.refs, shown)
+            wanted = self._pred_bands(nodes, drawn, options, drawn_at, shown)
+        wanted["refs"] = self._assign(nodes["refs"], drawn.refs, drawn.ref_colors, options.refs, shown)
         q = options.query
         selected = [q] if 0 <= q < len(drawn.refs) else []
-        chosen = pred["queries"] if visible.paths else np.zeros(0, np.int64)
+        chosen = pred["queries"] if options.paths else np.zeros(0, np.int64)
         queries = np.unique(np.concatenate([chosen, selected]).astype(np.int64))
         paths = ds.query_paths(drawn.result.trace, queries, drawn.layer)
         wanted["paths"] = self._assign(nodes["paths"], *paths, True, shown)

@@ -10,7 +10,6 @@ from collections import OrderedDict
 from dataclasses import dataclass
 
 from inspector.frame_view import DrawOptions, band_offset
-from inspector.scene_nodes import Visible
 from model.detector.inspection import FrameResult
 
 
@@ -18,8 +17,8 @@ from model.detector.inspection import FrameResult
 class SlotKey:
     """What a slot's drawing of a result depends on, but the block shown: the trace (by identity:
     the frame, the variant's decoder and the what-ifs), the variant, the compared variant's trace
-    (by identity, None without), the compare mode, the options (block 0 for all) and the layers
-    on, and the tab's ``place`` it was drawn for (log, frame position, what-ifs).
+    (by identity, None without), the compare mode, the options (block 0 for all; the layers on
+    among them), and the tab's ``place`` it was drawn for (log, frame position, what-ifs).
 
     A slot's key is that of its drawing at the threshold its score bands are drawn around; a key
     at another threshold the bands show (:func:`frame_view.band_offset`) *reaches* it
@@ -30,7 +29,6 @@ class SlotKey:
     compared: object
     overlay: bool
     options: DrawOptions
-    visible: Visible
     place: tuple
 
     def siblings(self, other: SlotKey, threshold: str = "same") -> bool:
@@ -40,16 +38,15 @@ class SlotKey:
         options = self.options
         if threshold == "any" or (threshold == "bands" and self._in_bands(other)):
             options = dataclasses.replace(options, min_score=other.options.min_score)
-        return self.compared is other.compared and (self.overlay, options, self.visible, self.place) == (
+        return self.compared is other.compared and (self.overlay, options, self.place) == (
             other.overlay,
             other.options,
-            other.visible,
             other.place,
         )
 
     def _in_bands(self, other: SlotKey) -> bool:
         offset = band_offset(other.options.min_score, self.options.min_score)
-        return offset is not None and (offset == 0 or not self.visible.paths)
+        return offset is not None and (offset == 0 or not self.options.paths)
 
     def same(self, other: SlotKey | None, threshold: str = "same") -> bool:
         """Whether ``other`` describes the same drawing (``threshold``: as :meth:`siblings`)."""
@@ -63,13 +60,11 @@ class SlotKey:
         return self.same(other, "bands")
 
 
-def slot_key(
-    result: FrameResult, compare: FrameResult | None, overlay: bool, options: DrawOptions, visible: Visible, place
-) -> SlotKey:
+def slot_key(result: FrameResult, compare: FrameResult | None, overlay: bool, options: DrawOptions, place) -> SlotKey:
     """The :class:`SlotKey` of ``result`` drawn under ``options`` (any block) beside ``compare``."""
     compared = compare.trace if compare is not None else None
     any_block = dataclasses.replace(options, layer=0)
-    return SlotKey(result.trace, result.variant, compared, overlay, any_block, visible, place)
+    return SlotKey(result.trace, result.variant, compared, overlay, any_block, place)
 
 
 class SlotTable:

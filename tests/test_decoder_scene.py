@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from types import SimpleNamespace
 
 import numpy as np
@@ -285,12 +286,12 @@ def _two_blocks(frame, result, options):
 
 def test_a_live_tab_keeps_every_blocks_layers_and_a_block_change_only_switches_visibility(two_slots):
     from inspector.frame_view import DrawOptions
-    from inspector.scene_nodes import PER_BLOCK, PER_SLOT, SceneNodes, Visible
+    from inspector.scene_nodes import PER_BLOCK, PER_SLOT, SceneNodes
 
     server, nodes, frame, result = two_slots
-    options, visible = DrawOptions(layer=0, min_score=0.0), Visible()
+    options = DrawOptions(layer=0, min_score=0.0)
     blocks = _two_blocks(frame, result, options)
-    nodes.show_result(frame, blocks[0], options, visible, blocks)
+    nodes.show_result(frame, blocks[0], options, blocks)
     assert not any(nodes.nodes[name].visible for name in PER_BLOCK + PER_SLOT)  # the single nodes stand aside
     held = nodes._slots[0].blocks
     for k in range(2):
@@ -302,23 +303,23 @@ def test_a_live_tab_keeps_every_blocks_layers_and_a_block_change_only_switches_v
     nodes.show_block(1)  # the block changes, nothing is redrawn
     assert nodes.shown("refs") is held[1]["refs"] and nodes.shown("refs").visible
     assert not held[0]["refs"].visible and np.array_equal(nodes.shown("refs").points, before)
-    nodes.show_result(frame, blocks[1], options, Visible(refs=False), blocks)  # a layer turned off stays off
+    nodes.show_result(frame, blocks[1], dataclasses.replace(options, refs=False), blocks)  # a layer off stays off
     nodes.show_block(0)
     assert not held[0]["refs"].visible and not held[1]["refs"].visible
     # The shown block first, the other left out, then drawn hidden: a redraw's two batches.
-    nodes.show_result(frame, blocks[0], options, visible, [blocks[0], None], slot=1)
+    nodes.show_result(frame, blocks[0], options, [blocks[0], None], slot=1)
     later = nodes._slots[1].blocks[1]["refs"]
     assert nodes.shown("refs").visible and not later.visible and not nodes._slots[1].wanted[1]["refs"]
-    nodes.fill_blocks(1, {1: blocks[1]}, options, visible)
+    nodes.fill_blocks(1, {1: blocks[1]}, options)
     assert not later.visible
     np.testing.assert_allclose(later.points, result.trace.layers[1].reference.numpy(), atol=1e-3)
     nodes.show_block(1)
     assert nodes.shown("refs") is later and later.visible
     with pytest.raises(ValueError, match="slot: expected 0 to 1, got 2"):
-        nodes.show_result(frame, blocks[0], options, visible, blocks, slot=2)
+        nodes.show_result(frame, blocks[0], options, blocks, slot=2)
     # A recording draws the shown block alone, in the single nodes.
     single = SceneNodes(server.scene, frame.rig)
-    single.show_result(frame, blocks[1], options, visible)
+    single.show_result(frame, blocks[1], options)
     assert single.shown("refs") is single.nodes["refs"] and single.nodes["refs"].visible
 
 
@@ -326,24 +327,23 @@ def test_a_staged_result_stays_hidden_until_shown_and_showing_it_only_switches_v
     import dataclasses
 
     from inspector.frame_view import DrawOptions
-    from inspector.scene_nodes import Visible
 
     _, nodes, frame, result = two_slots
-    options, visible = DrawOptions(layer=1, min_score=0.0), Visible()
+    options = DrawOptions(layer=1, min_score=0.0)
     shown = _two_blocks(frame, result, options)
     # Another result: the same trace with its reference points moved by a metre.
     moved = [dataclasses.replace(d, refs=d.refs + 1.0) for d in shown]
-    nodes.show_result(frame, shown[1], options, visible, shown, slot=0)
+    nodes.show_result(frame, shown[1], options, shown, slot=0)
     with pytest.raises(ValueError, match="slot: 0 is shown"):
-        nodes.stage(0, moved[1], options, visible, moved)
-    nodes.stage(1, moved[1], options, visible, moved)
+        nodes.stage(0, moved[1], options, moved)
+    nodes.stage(1, moved[1], options, moved)
     staged = nodes._slots[1]
     assert not any(n.visible for block in staged.blocks for n in block.values())
     assert not staged.nodes["rays"].visible
     np.testing.assert_allclose(staged.blocks[1]["refs"].points, shown[1].refs + 1.0, atol=1e-5)
     assert nodes.shown("refs") is nodes._slots[0].blocks[1]["refs"]
     points = staged.blocks[1]["refs"].points
-    nodes.show_staged(frame, moved[1], visible, 1)
+    nodes.show_staged(frame, moved[1], options, 1)
     assert nodes.shown("refs") is staged.blocks[1]["refs"] and staged.blocks[1]["refs"].visible
     assert staged.blocks[1]["refs"].points is points  # shown as staged, not drawn again
     assert not any(n.visible for block in nodes._slots[0].blocks for n in block.values())
@@ -381,19 +381,19 @@ def test_a_threshold_within_the_score_bands_only_switches_visibility(two_slots):
 
     from inspector.decoder_scene import prediction_segments
     from inspector.frame_view import SCORE_BANDS, SCORE_STEP, DrawOptions, result_drawables
-    from inspector.scene_nodes import BAND_LAYERS, Visible
+    from inspector.scene_nodes import BAND_LAYERS
 
     _, nodes, frame, result = two_slots
     result = _spread_scores(result, 0.1, 0.6)
-    options, visible = DrawOptions(layer=1, min_score=0.3), Visible()
+    options = DrawOptions(layer=1, min_score=0.3)
     blocks = [result_drawables(frame, result, dataclasses.replace(options, layer=k)) for k in range(2)]
-    nodes.show_result(frame, blocks[1], options, visible, blocks)
+    nodes.show_result(frame, blocks[1], options, blocks)
     held = nodes._slots[0].blocks[1]
     sent = {name: held[name].points for name in ("pred",) + BAND_LAYERS}
     assert all(nodes._slots[0].wanted[1][name] for name in sent)  # every band holds some
     for steps in range(-SCORE_BANDS, SCORE_BANDS + 1):
         drawn = result_drawables(frame, result, dataclasses.replace(options, min_score=0.3 + steps * SCORE_STEP))
-        nodes.show_staged(frame, drawn, visible, 0)
+        nodes.show_staged(frame, drawn, options, 0)
         pred = drawn.pred
         expected = prediction_segments(pred["boxes"], pred["classes"], pred["scores"], 0.0)[0].reshape(-1, 6)
         np.testing.assert_allclose(_shown_segments(nodes, 1), expected[np.lexsort(expected.T[::-1])], atol=1e-4)
@@ -404,18 +404,18 @@ def test_a_threshold_within_the_score_bands_only_switches_visibility(two_slots):
     assert len(_shown_segments(nodes, 0)) == len(expected.reshape(-1, 6)) > 0
     outside = result_drawables(frame, result, dataclasses.replace(options, min_score=0.3 + 3 * SCORE_STEP))
     with pytest.raises(ValueError, match="outside the score bands of slot 0"):
-        nodes.show_staged(frame, outside, visible, 0)
+        nodes.show_staged(frame, outside, options, 0)
     # Drawn again around the threshold shown (0.4), the bands reach two steps either side of it; what shows
     # does not change, the block left out waits for a fill.
     at = dataclasses.replace(options, min_score=0.4)
-    nodes.show_staged(frame, result_drawables(frame, result, at), visible, 0)
+    nodes.show_staged(frame, result_drawables(frame, result, at), at, 0)
     before = _shown_segments(nodes, 1)
-    nodes.reband(0, {1: result_drawables(frame, result, at)}, at, visible)
+    nodes.reband(0, {1: result_drawables(frame, result, at)}, at)
     np.testing.assert_array_equal(_shown_segments(nodes, 1), before)
     assert nodes.missing_blocks(0, 2) == [0]
     for threshold in (0.3, 0.45, 0.5):
         drawn = result_drawables(frame, result, dataclasses.replace(options, min_score=threshold))
-        nodes.show_staged(frame, drawn, visible, 0)
+        nodes.show_staged(frame, drawn, options, 0)
         pred = drawn.pred
         expected = prediction_segments(pred["boxes"], pred["classes"], pred["scores"], 0.0)[0].reshape(-1, 6)
         np.testing.assert_allclose(_shown_segments(nodes, 1), expected[np.lexsort(expected.T[::-1])], atol=1e-4)

@@ -138,7 +138,7 @@ def test_one_checkbox_toggle_draws_the_model_once(server, monkeypatch):
             page, view = open_inspector_page(browser, server)
             expect(page.get_by_text(re.compile(r"\+feat \+loc \+query, layer 3"))).to_be_visible(timeout=TIMEOUT_MS)
             # Counted here: the drawing of one redraw alone (not what the tab draws once left alone).
-            view.stage_neighbours = view.draw_near_block_images = lambda: False
+            view.staging.stage_neighbours = view.staging.draw_near_block_images = lambda: False
             with view.shared.lock:  # (a staging in flight holds the lock until it is done)
                 pass
             draws = []
@@ -230,12 +230,15 @@ def test_playback_sends_the_shown_block_alone_and_the_others_follow_once_stopped
         wait_until(lambda: not view.playback.playing.value)
         # Left alone, the tab draws them; a change of block is then a switch of visibility.
         wait_until(lambda: not view.scene.missing_blocks(view.slots.shown, blocks))
+
         # ... and the view images of the blocks next to the shown one are drawn, not sent.
-        wait_until(lambda: view.slot_images.get(view.slots.shown, view.slots.keys[view.slots.shown], 1))
-        with view.shared.lock:
-            second = view.scene._slots[view.slots.shown].blocks[1]["refs"]
-            points = second.points
-            mosaic, bev = view.slot_images.get(view.slots.shown, view.slots.keys[view.slots.shown], 1)
+        def drawn_ahead():  # read under the tab's lock at once: the staging may re-key the slot between two reads
+            with view.shared.lock:
+                images = view.slot_images.get(view.slots.shown, view.slots.keys[view.slots.shown], 1)
+                second = view.scene._slots[view.slots.shown].blocks[1]["refs"]
+                return images and (second, second.points, *images)
+
+        second, points, mosaic, bev = wait_until(drawn_ahead)
         _slider_thumb(page, "Decoder layer").focus()
         _slider_thumb(page, "Decoder layer").press("ArrowLeft")
         expect(page.get_by_text(re.compile(r"\+feat, layer 2"))).to_be_visible(timeout=TIMEOUT_MS)

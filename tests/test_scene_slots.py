@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 from inspector.frame_view import DrawOptions
-from inspector.scene_nodes import Visible
 from inspector.scene_slots import SlotImages, SlotKey, SlotTable
 
 
-def _key(trace, variant: str, frame: int = 0, min_score: float = 0.3, visible: Visible = Visible()) -> SlotKey:
-    return SlotKey(trace, variant, None, True, DrawOptions(min_score=min_score), visible, (0, frame, None))
+def _key(trace, variant: str, frame: int = 0, min_score: float = 0.3, paths: bool = False) -> SlotKey:
+    return SlotKey(trace, variant, None, True, DrawOptions(min_score=min_score, paths=paths), (0, frame, None))
 
 
 def test_a_slot_is_found_again_by_its_trace_and_state_not_by_equal_looking_traces():
@@ -69,10 +68,9 @@ def test_a_threshold_the_score_bands_show_reaches_the_slot_unless_the_query_path
         assert table.holding(_key(trace, "feat,loc", min_score=threshold)) == 2, threshold
     for threshold in (0.15, 0.45, 0.33):  # beyond the bands, or between two steps
         assert table.holding(_key(trace, "feat,loc", min_score=threshold)) is None, threshold
-    paths = Visible(paths=True)
-    table.keys[2] = _key(trace, "feat,loc", min_score=0.3, visible=paths)
-    assert table.holding(_key(trace, "feat,loc", min_score=0.3, visible=paths)) == 2
-    assert table.holding(_key(trace, "feat,loc", min_score=0.35, visible=paths)) is None
+    table.keys[2] = _key(trace, "feat,loc", min_score=0.3, paths=True)
+    assert table.holding(_key(trace, "feat,loc", min_score=0.3, paths=True)) == 2
+    assert table.holding(_key(trace, "feat,loc", min_score=0.35, paths=True)) is None
     # A slot drawn at the threshold itself comes first.
     table.keys[0] = _key(trace, "feat,loc", min_score=0.35)
     table.keys[1] = _key(trace, "feat,loc", min_score=0.4)

@@ -13,7 +13,7 @@ import viser
 
 from inspector.export.formats import output_paths
 from inspector.frame_view import DrawOptions, result_drawables
-from inspector.scene_nodes import SceneNodes, Visible
+from inspector.scene_nodes import SceneNodes
 from model.atomic import atomic_write_bytes
 from model.data.log import Log
 from model.detector.inspection import Inspection, frames_and_results
@@ -43,15 +43,15 @@ def record_logs(log: Log, inspection: Inspection | None, variants: list[str | No
             server.initial_camera.position = (-14.0, 0.0, 9.0)
             server.initial_camera.look_at = (8.0, 0.0, 0.0)
             recordings.append((server, SceneNodes(server.scene, log.rig), server.get_scene_serializer()))
-        visible, options = Visible(), DrawOptions()
+        options = DrawOptions()
         shown = [v for v in variants if v]
         for i, (frame, results) in enumerate(frames_and_results(inspection, log.frames, shown)):
             images = [frame.image(c.name) for c in log.rig.cameras]
             nxt = log.frames[i + 1].timestamp - frame.timestamp if i + 1 < len(log) else DEFAULT_PERIOD
             for variant, (server, nodes, serializer) in zip(variants, recordings):
                 with server.atomic():
-                    nodes.show_frame(frame, images, visible)
-                    nodes.show_result(frame, result_drawables(frame, results.get(variant), options), options, visible)
+                    nodes.show_frame(frame, images, options)
+                    nodes.show_result(frame, result_drawables(frame, results.get(variant), options), options)
                 serializer.insert_sleep(nxt if nxt > 0 else DEFAULT_PERIOD)
                 if progress:
                     progress()

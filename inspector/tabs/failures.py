@@ -20,6 +20,7 @@ import numpy as np
 from inspector.markup import literal
 from inspector.prefetch import WORKER_NICE
 from inspector.scene import Highlight, highlight_of
+from inspector.widgets import on_user_change, set_quietly
 from model.classes import CLASS_NAMES
 from model.detector.failures import BANDS, FP_KINDS, MISSED, NEAR_M
 from model.detector.metrics3d import BEV_IOU_THRESHOLD, bev_iou, centre_distance
@@ -271,7 +272,7 @@ class FailuresTab:
         filters = self._filter_widgets(gui)
         self.summary = gui.add_markdown("")  # how many the list holds, or what one variant fixed and broke
         self.list = gui.add_dropdown("Failure", (PICK,), initial_value=PICK, visible=False)
-        self.list.on_update(lambda _: self.jump())
+        on_user_change(self.list, self.jump)
         self.steps = gui.add_button_group("Step", ("◀ previous failure", "next failure ▶"), visible=False)
         self.steps.on_click(lambda e: self.step(-1 if e.target.value.startswith("◀") else 1))
         self.note = gui.add_markdown("")  # the picked failure in words
@@ -308,7 +309,7 @@ class FailuresTab:
         self.kind = gui.add_dropdown("Kind", KINDS, initial_value=MISSED, visible=False)
         controls = (self.variant, self.against, self.cls, self.band, self.camera, self.kind)
         for control in controls:
-            control.on_update(lambda _: self.refresh())
+            on_user_change(control, self.refresh)
         return controls
 
     def show_build(self, build: IndexBuild) -> None:
@@ -334,8 +335,8 @@ class FailuresTab:
         if not variants:
             self.status.content = "The index holds none of the variants this inspector serves."
             return
-        self.variant.options = variants  # before the index is set: the widgets' callbacks wait
-        self.variant.value = variants[-1]
+        self.variant.options = variants
+        set_quietly(self.variant, variants[-1])
         self.against.options = [NONE, *(v for v in variants if v != NONE)]
         self.status.content = f"Failure index of {len(index.log_names())} logs and {len(variants)} variants."
         for widget in self._widgets:
@@ -372,7 +373,7 @@ class FailuresTab:
             first = f" (the first {LIST_ROWS})" if len(self.rows) == LIST_ROWS else ""
             counts = f"{len(self.rows)} failures{first}."
         self.list.options = [PICK, *labels]
-        self.list.value = PICK
+        set_quietly(self.list, PICK)
         self.summary.content, self.note.content = counts, ""
 
     def threshold_changed(self) -> None:
@@ -413,7 +414,8 @@ class FailuresTab:
             return
         k = self._current()
         k = (0 if delta > 0 else len(self.rows) - 1) if k < 0 else (k + delta) % len(self.rows)
-        self.list.value = self.list.options[k + 1]  # calls jump
+        set_quietly(self.list, self.list.options[k + 1])
+        self.jump()
 
     def _current(self) -> int:
         """The picked row's index into :attr:`rows`, -1 for none."""

@@ -10,6 +10,7 @@ import viser
 
 from inspector.charts import RECALL_GRID, Chart, learning_curve, on_shared_range, precision_envelope
 from inspector.panels import ap_table, dap_table, frame_metrics_text
+from inspector.widgets import on_user_change
 from model.classes import CLASS_NAMES
 from model.detector.error_breakdown import BAND_MIDDLES, SHOWN_KINDS
 from model.detector.variants import label as variant_label
@@ -37,7 +38,7 @@ class MetricsTab:
         self.dap_variant = gui.add_dropdown(
             "Error breakdown of", options=labels or ["-"], initial_value=(labels or ["-"])[0], visible=False
         )
-        self.dap_variant.on_update(lambda _: self.show_breakdown())
+        on_user_change(self.dap_variant, self.show_breakdown)
         self.dap_table = gui.add_markdown("")
         self.dap_charts = [
             Chart(gui, f"dAP by distance band, {c}", "distance (m)", "dAP", list(SHOWN_KINDS)) for c in CLASS_NAMES

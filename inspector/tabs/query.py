@@ -10,6 +10,7 @@ import numpy as np
 from inspector.charts import Chart
 from inspector.colours import CLASS_COLORS
 from inspector.panels import query_text
+from inspector.widgets import on_user_change
 from model.classes import CLASS_NAMES
 
 if TYPE_CHECKING:
@@ -21,7 +22,7 @@ class QueryTab:
     def __init__(self, gui, view: ClientView):
         gui.add_markdown("Click a reference point in the 3D view, or pick a query by number.")
         self.number = gui.add_number("Query", -1, min=-1, step=1)
-        self.number.on_update(lambda _: view.select(int(self.number.value)))
+        on_user_change(self.number, lambda: view.select(int(self.number.value)))
         self.scores = Chart(
             gui,
             "Class scores per decoder block",

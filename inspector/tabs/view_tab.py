@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING
 
 from inspector.frame_view import SCORE_STEP
 from inspector.markup import literal
+from inspector.widgets import on_user_change, set_quietly
 from model.detector.variants import PRIORS, Prior, name_of, prior_names, shown_priors
 from model.detector.variants import label as variant_label
 
@@ -40,11 +41,11 @@ class Playback:
         with gui.add_folder("Playback"):
             if len(shared.logs) > 1:
                 self.log_dropdown = gui.add_dropdown("Log", shared.names, initial_value=shared.names[0])
-                self.log_dropdown.on_update(lambda _: view.set_log_by_name(self.log_dropdown.value))
+                on_user_change(self.log_dropdown, lambda: view.set_log_by_name(self.log_dropdown.value))
             # Whether the models were trained on cameras like this log's (one line, or empty).
             self.domain = gui.add_markdown("")
             self.frame_slider = gui.add_slider("Frame", min=0, max=len(view.log) - 1, step=1, initial_value=0)
-            self.frame_slider.on_update(lambda _: view.set_frame(int(self.frame_slider.value)))
+            on_user_change(self.frame_slider, lambda: view.set_frame(int(self.frame_slider.value)))
             buttons = gui.add_button_group("Step", ("◀ prev", "next ▶"))
             buttons.on_click(lambda e: self.step(-1 if e.target.value == "◀ prev" else 1))
             self.playing = gui.add_checkbox("Play", initial_value=False)
@@ -56,11 +57,14 @@ class Playback:
         self.dropped = 0  # frames skipped to keep time
 
     def step(self, delta: int) -> None:
-        self.frame_slider.value = (self.view.state.frame + delta) % len(self.view.log)  # calls set_frame
+        frame = (self.view.state.frame + delta) % len(self.view.log)
+        set_quietly(self.frame_slider, frame)
+        self.view.set_frame(frame)
 
     def new_log(self) -> None:
+        """The slider follows a new log (shown from its first frame)."""
         self.frame_slider.max = len(self.view.log) - 1
-        self.frame_slider.value = 0
+        set_quietly(self.frame_slider, 0)
 
     def tick(self, now: float) -> None:
         """While playing, show the frame the wall clock is at (``fps`` from where play started):
@@ -115,31 +119,31 @@ class ModelPanel:
             labels = [variant_label(v) for v in variants]
             self.variant_of_label = dict(zip(labels, variants))
             self.variant_dropdown = gui.add_dropdown("Variant", labels, initial_value=variant_label(view.state.variant))
-            self.variant_dropdown.on_update(
-                lambda _: view.set_variant(self.variant_of_label[self.variant_dropdown.value])
+            on_user_change(
+                self.variant_dropdown, lambda: view.set_variant(self.variant_of_label[self.variant_dropdown.value])
             )
             shown = shown_priors(view.state.variant)
             self.prior_boxes = {}
             for prior in PRIORS:
                 box = gui.add_checkbox(prior.label, initial_value=prior.name in shown)
-                box.on_update(lambda _, prior=prior: self.toggle_prior(prior))
+                on_user_change(box, lambda prior=prior: self.toggle_prior(prior))
                 self.prior_boxes[prior.name] = box
             self.prior_note = gui.add_markdown("")
             layers = view.shared.inspection.model(view.state.variant).num_layers
             self.layer_slider = gui.add_slider("Decoder layer", min=1, max=layers, step=1, initial_value=layers)
-            self.layer_slider.on_update(lambda _: view.set_layer(int(self.layer_slider.value) - 1))
+            on_user_change(self.layer_slider, lambda: view.set_layer(int(self.layer_slider.value) - 1))
             self.score_slider = gui.add_slider("Score threshold", min=0.0, max=1.0, step=SCORE_STEP, initial_value=0.3)
-            self.score_slider.on_update(lambda _: view.set_min_score(float(self.score_slider.value)))
+            on_user_change(self.score_slider, lambda: view.set_min_score(float(self.score_slider.value)))
             self.nms_box = gui.add_checkbox(
                 "Suppress duplicates",
                 initial_value=view.state.nms,
                 hint="rescoring along each ray and BEV non-maximum suppression; off shows the decoder's raw best pairs",
             )
-            self.nms_box.on_update(lambda _: view.set_nms(bool(self.nms_box.value)))
+            on_user_change(self.nms_box, lambda: view.set_nms(bool(self.nms_box.value)))
             self.compare_dropdown = gui.add_dropdown("Compare with", ["off", *labels], initial_value="off")
             self.compare_mode = gui.add_dropdown("Compare as", ["overlay", "side by side"], initial_value="overlay")
-            self.compare_dropdown.on_update(lambda _: self.compare_changed())
-            self.compare_mode.on_update(lambda _: self.compare_changed())
+            on_user_change(self.compare_dropdown, self.compare_changed)
+            on_user_change(self.compare_mode, self.compare_changed)
 
     def toggle_prior(self, prior: Prior) -> None:
         """One prior's checkbox flips that prior of the shown variant: switch to the variant it
@@ -162,12 +166,11 @@ class ModelPanel:
         view.timed("prior toggle", lambda: view.set_variant(variant))
 
     def show_variant(self, variant: str) -> None:
-        """The widgets follow the state; their callbacks see nothing to change and return."""
+        """The widgets follow the state (set quietly: no callback runs)."""
         shown = shown_priors(variant)
         for prior in PRIORS:
-            self.prior_boxes[prior.name].value = prior.name in shown
-        if self.variant_dropdown.value != variant_label(variant):
-            self.variant_dropdown.value = variant_label(variant)
+            set_quietly(self.prior_boxes[prior.name], prior.name in shown)
+        set_quietly(self.variant_dropdown, variant_label(variant))
         self.prior_note.content = f"Showing **{literal(variant_label(variant))}**."
         layers = self.view.shared.inspection.model(variant).num_layers
         if self.layer_slider.max != layers:  # a detector of another depth (a results file has one block)
@@ -175,7 +178,7 @@ class ModelPanel:
             self.layer_slider.max = layers
             if at_last or self.layer_slider.value > layers:  # the last block stays the last block
                 self.view.state.layer = -1
-                self.layer_slider.value = layers
+                set_quietly(self.layer_slider, layers)
 
     def compare_changed(self) -> None:
         label = self.compare_dropdown.value
@@ -195,5 +198,5 @@ class Layers:
             )  # fmt: skip
         for key, box in self.show.items():
             frame_layer = key in FRAME_LAYERS
-            box.on_update(lambda _, f=frame_layer: view.draw_frame() if f else view.draw_model())
-        self.prior_min_score.on_update(lambda _: view.draw_model())
+            on_user_change(box, lambda f=frame_layer: view.draw_frame() if f else view.draw_model())
+        on_user_change(self.prior_min_score, view.draw_model)

@@ -7,6 +7,7 @@ import dataclasses
 from typing import TYPE_CHECKING
 
 from inspector.markup import literal
+from inspector.widgets import on_user_change
 from model.classes import CLASS_NAMES
 from model.detector.inspection import ManualBox, source_index
 from model.priors.oracle import OracleKnobs
@@ -49,7 +50,7 @@ class WhatIfs:
             clear = gui.add_button("Clear edits")
             self.edit_note = gui.add_markdown("")
         for handle in (self.blank_semantic, self.blank_depth, self.drop_camera, self.use_oracle, *self.knobs.values()):
-            handle.on_update(lambda _: self.update())
+            on_user_change(handle, self.update)
         add.on_click(lambda _: self.add_box())
         delete.on_click(lambda _: self.delete_box())
         delete_selected.on_click(lambda _: self.delete_selected_box())
