@@ -153,7 +153,7 @@ def inspector_in_chromium(logs: list[str], checkpoints, **serve_args):
     open on it; everything is closed afterwards."""
     from playwright.sync_api import sync_playwright
 
-    from inspector.app import serve
+    from inspector.server import serve
 
     srv = serve(logs, checkpoints, host="127.0.0.1", port=free_port(), block=False, **serve_args)
     try:

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 from playwright.sync_api import expect, sync_playwright
 
-from inspector.app import find_logs
+from model.data.log import find_logs
 from model.errors import UserError
 from tests.conftest import CHROMIUM, CHROMIUM_ARGS, demo_logs, free_port, wait_for_port
 
@@ -88,7 +88,7 @@ def test_frame_slider_moves_the_server_to_the_next_frame(inspector_url):
 
 
 def test_a_bad_log_among_good_ones_is_reported_and_skipped(tiny_log):
-    from inspector.app import open_logs_tolerantly
+    from inspector.server import open_logs_tolerantly
 
     bad = shutil.copytree(tiny_log, tiny_log.parent / "broken")
     (bad / "manifest.json").write_text("{not json")
@@ -98,7 +98,7 @@ def test_a_bad_log_among_good_ones_is_reported_and_skipped(tiny_log):
 
 
 def test_the_server_binds_loopback_unless_told_and_warns_when_told(tiny_log, capsys):
-    from inspector.app import is_loopback, serve
+    from inspector.server import is_loopback, serve
 
     assert is_loopback("127.0.0.1") and is_loopback("localhost") and is_loopback("::1")
     assert not is_loopback("0.0.0.0") and not is_loopback("192.168.1.4")
@@ -126,8 +126,8 @@ def test_a_log_name_from_the_browser_is_never_a_path(tiny_log):
 def test_a_port_in_use_or_out_of_range_and_a_bad_host_are_one_line(tiny_log, capsys):
     import socket
 
-    from inspector.app import serve
     from inspector.cli import main
+    from inspector.server import serve
 
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))

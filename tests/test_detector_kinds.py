@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from inspector.app import serve
+from inspector.server import serve
 from model.classes import CLASS_NAMES
 from model.data.log import read_log
 from model.detector.box_coding import encode_boxes

@@ -12,18 +12,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from model.detector.scoring import frame_truth
 
-from inspector.app import ClientView, serve
+from inspector.app import ClientView
 from inspector.bev import BEV_SIZE, draw_highlight
 from inspector.camera_views import highlight_tiles
 from inspector.colours import HIGHLIGHT_COLOR, HIGHLIGHT_NEAR_COLOR
 from inspector.scene import highlight_of
+from inspector.server import serve
 from inspector.tabs.failures import FRAMES, NONE, near_object
 from model.data.log import read_log
 from model.data.nuscenes.results import read_results
 from model.detector.failures import MISSED
 from model.detector.inspection import Inspection
-from model.detector.scoring import frame_truth
 from model.failure_index import build_index, decoder_detector, results_detector
 from tests.conftest import free_port, write_small_zoo
 from tests.support import server_client, truth_as_results

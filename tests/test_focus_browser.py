@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 from playwright.sync_api import expect, sync_playwright
 
-from inspector.app import serve
 from inspector.frame_view import camera_overlays, focus_view, result_drawables
+from inspector.server import serve
 from model.detector.zoo import SAMPLE_LOGS, SHIPPED
 from tests.conftest import CHROMIUM, CHROMIUM_ARGS, IN_CHROMIUM, TIMEOUT_MS, free_port, open_inspector_page, wait_until
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from playwright.sync_api import expect, sync_playwright
 
-from inspector.app import serve
+from inspector.server import serve
 from model.data.log import LogFormatError, read_log
 from model.detector.trace_file import FrameTrace, TraceHeader, write_traces
 from tests.conftest import (

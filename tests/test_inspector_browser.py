@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from playwright.sync_api import expect, sync_playwright
 
-from inspector.app import serve
 from inspector.markup import literal
 from inspector.scene import ground_truth_segments
+from inspector.server import serve
 from model.data.log import read_log
 from tests.conftest import (
     CHROMIUM,

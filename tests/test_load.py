@@ -9,7 +9,7 @@ import numpy as np
 from playwright.sync_api import expect, sync_playwright
 
 import model.detector.inspection as inspection_module
-from inspector.app import serve
+from inspector.server import serve
 from tests.conftest import (
     CHROMIUM,
     CHROMIUM_ARGS,

@@ -8,7 +8,8 @@ import html
 
 import numpy as np
 
-from inspector.app import ClientView, serve
+from inspector.app import ClientView
+from inspector.server import serve
 from model.detector.error_breakdown import BAND_MIDDLES, SHOWN_KINDS
 from model.detector.variants import label
 from tests.conftest import free_port, write_small_zoo

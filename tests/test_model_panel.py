@@ -8,7 +8,8 @@ import dataclasses
 
 import torch
 
-from inspector.app import ClientView, serve
+from inspector.app import ClientView
+from inspector.server import serve
 from model.checkpoint import save_checkpoint
 from model.detector.decoder import PriorDETR3D
 from model.detector.training import DETECTOR_KIND

@@ -10,7 +10,7 @@ from urllib.parse import urlsplit
 
 import pytest
 
-from inspector.app import browser_url, check_address
+from inspector.server import browser_url, check_address
 from model.errors import UserError
 
 TIME_WAIT = "06"  # the state column of /proc/net/tcp
@@ -86,7 +86,7 @@ def _has_ipv6() -> bool:
 
 @pytest.mark.skipif(not _has_ipv6(), reason="IPv6 is not available on this machine")
 def test_the_inspector_on_ipv6_prints_its_url_in_brackets(tiny_log, capsys):
-    from inspector.app import serve
+    from inspector.server import serve
 
     with socket.socket(socket.AF_INET6) as s:
         s.bind(("::", 0))

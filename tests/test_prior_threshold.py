@@ -9,7 +9,8 @@ import dataclasses
 import numpy as np
 
 import inspector.frame_view as frame_view
-from inspector.app import ClientView, serve
+from inspector.app import ClientView
+from inspector.server import serve
 from model.data.log import read_log
 from model.detector.trace import FROM_RAY
 from tests.conftest import free_port

@@ -65,7 +65,7 @@ def named_runs(results: list[str], traces: list[str]) -> tuple[dict[str, str], d
 
 
 def run(a: argparse.Namespace) -> int:
-    from inspector.app import serve
+    from inspector.server import serve
     from model.detector.inspection import CACHE_BYTES
 
     if a.cache_mb is not None and a.cache_mb < 16:

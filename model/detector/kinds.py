@@ -1,5 +1,5 @@
 """The kinds of detector a user names by a file, one row each: a checkpoint, a nuScenes results
-file, a trace file. The inspector (:func:`inspector.app.serve`) and the failure index
+file, a trace file. The inspector (:func:`inspector.server.serve`) and the failure index
 (:mod:`model.failure_index`) open every such file through this table, so a new kind is one more
 row in :data:`KINDS` and no change to either.
 
