@@ -26,7 +26,7 @@ from model.data.log import open_logs  # noqa: E402
 from model.detector.evaluation import MAX_RANGE, coverage_distances  # noqa: E402
 from model.detector.interface import camera_tensors  # noqa: E402
 from model.detector.queries import depth_reference_points, ray_reference_points  # noqa: E402
-from model.detector.scoring import seen_by_a_camera  # noqa: E402
+from model.detector.truth import seen_by_a_camera  # noqa: E402
 from model.detector.zoo import SHIPPED  # noqa: E402
 from model.priors.cache import FeatureCache  # noqa: E402
 from model.priors.sources import BackboneSource  # noqa: E402

@@ -33,7 +33,8 @@ from model.data.log import open_logs
 from model.detector import zoo
 from model.detector.decoder import DetectorConfig, PriorConfig, PriorDETR3D
 from model.detector.losses import SetCriterion
-from model.detector.training import batch_inputs, frame_targets, training_step
+from model.detector.targets import frame_targets
+from model.detector.training import batch_inputs, training_step
 from model.detector.variants import ALL_VARIANTS
 from model.priors.cache import FeatureCache
 from model.priors.sources import BackboneSource

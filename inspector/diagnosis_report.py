@@ -11,7 +11,7 @@ import numpy as np
 from inspector.plots import line_plot, png_bytes
 from model.atomic import atomic_write_bytes, atomic_write_text
 from model.detector.diagnosis import localisation_errors
-from model.detector.training import load_detector
+from model.detector.loading import load_detector
 from model.detector.variants import ALL_PRIORS, VANILLA, label
 from model.detector.zoo import available
 

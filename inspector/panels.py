@@ -11,8 +11,8 @@ import numpy as np
 from inspector.markup import literal
 from model.classes import CLASS_NAMES
 from model.data.log import Frame
-from model.detector.evaluation import rescore_rays
 from model.detector.inspection import FrameResult
+from model.detector.postprocess import rescore_rays
 from model.detector.trace import FROM_LIDAR, FROM_PIXEL, FROM_RAY
 from model.detector.variants import label as variant_label
 from model.priors.interface import FEATURE_STRIDES

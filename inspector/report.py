@@ -19,7 +19,7 @@ from model.atomic import atomic_write_bytes, atomic_write_text
 from model.detector.error_breakdown import BAND_MIDDLES, SHOWN_KINDS
 from model.detector.evaluation import evaluate_detector
 from model.detector.interface import camera_tensors, run_on_frame
-from model.detector.training import load_detector
+from model.detector.loading import load_detector
 from model.detector.variants import (
     ABLATION,
     ALL_PRIORS,

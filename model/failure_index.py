@@ -38,11 +38,11 @@ from model.atomic import replace_directory, scratch_folder
 from model.checkpoint import checkpoint_paths
 from model.classes import CLASS_NAMES
 from model.data.log import Log
-from model.detector.error_breakdown import breakdown_from_groups, frame_ap_gains, frame_ap_rows
-from model.detector.failures import BANDS, FP_KINDS, MISSED, frame_failures, prior_rays
+from model.detector.error_breakdown import breakdown_from_groups, frame_ap_gains
+from model.detector.evaluation import FrameEvaluation, FramePredictions, evaluate_frames
+from model.detector.failures import BANDS, FP_KINDS, MISSED, prior_rays
 from model.detector.inspection import Inspection, WhatIf
 from model.detector.kinds import DECODERS, KINDS, files_by_kind, open_files
-from model.detector.scoring import frame_truth
 from model.detector.zoo import detector_path
 from model.errors import UserError
 from model.files import read_json
@@ -236,30 +236,36 @@ class _Unit:
 
 
 def _index_log(log: Log, detectors: dict[str, FrameDetector], unit: _Unit, progress=None) -> list[dict]:
-    """Write the four tables of ``log`` under each of ``detectors``; frame after frame, every
-    variant on a frame before the next (the backbone runs once per frame). A frame that raises one
-    of :data:`FRAME_ERRORS` is skipped for every variant; returns those, ``{frame, error}``."""
+    """Write the four tables of ``log`` under each of ``detectors``: the rows of the one evaluation
+    (:func:`model.detector.evaluation.evaluate_frames`: frame after frame, every variant on a
+    frame before the next, so the backbone runs once per frame). A frame that raises one of
+    :data:`FRAME_ERRORS` is skipped for every variant; returns those, ``{frame, error}``."""
     tables = {(v, t): [] for v in detectors for t in TABLES}
     skipped = []
-    for position, frame in enumerate(log.frames):
-        try:
-            truth = frame_truth(frame)
-            rows = {}
-            for variant, detect in detectors.items():
-                pred, queries, origins, *rays = detect(frame)
-                objects, predictions = frame_failures(frame, truth, pred, queries, origins, *rays)
-                rows[variant] = (objects, predictions, frame_ap_rows(truth, pred, objects, predictions))
-        except FRAME_ERRORS as e:
-            skipped.append({"frame": int(frame.index), "error": str(e).splitlines()[0][:300] if str(e) else repr(e)})
-            rows = {}
-        for variant, (objects, predictions, matches) in rows.items():
+
+    def add_rows(scored: dict[str, FrameEvaluation]) -> None:
+        rows = []  # every variant's, before any is kept: a frame is all in or all out
+        for variant, found in scored.items():
+            (objects, predictions), frame = found.outcomes, found.frame
             keys = {"variant": variant, "log": log.name, "frame": int(frame.index)}
-            tables[variant, "objects"].append(_columns(objects, keys))
-            tables[variant, "predictions"].append(_columns(predictions, keys))
-            tables[variant, "frames"].append(pa.Table.from_pylist([_frame_row(keys, objects, predictions)]))
-            tables[variant, "matches"].append(_columns(matches, keys | {"position": position}))
-        for _ in detectors if progress else ():
+            rows += [
+                ((variant, "objects"), _columns(objects, keys)),
+                ((variant, "predictions"), _columns(predictions, keys)),
+                ((variant, "frames"), pa.Table.from_pylist([_frame_row(keys, objects, predictions)])),
+                ((variant, "matches"), _columns(found.matches, keys | {"position": found.position})),
+            ]
+        for key, table in rows:
+            tables[key].append(table)
+
+    def skip(frame, e: Exception) -> None:
+        skipped.append({"frame": int(frame.index), "error": str(e).splitlines()[0][:300] if str(e) else repr(e)})
+
+    def step(done: int, total: int) -> None:
+        for _ in detectors:
             progress()
+
+    predict = {variant: _frame_predictions(detect) for variant, detect in detectors.items()}
+    evaluate_frames(log.frames, predict, add_rows, step if progress else None, FRAME_ERRORS, skip)
     for (variant, name), parts in tables.items():
         if parts:
             folder = unit.root / name / unit.folders[variant]
@@ -267,6 +273,16 @@ def _index_log(log: Log, detectors: dict[str, FrameDetector], unit: _Unit, progr
             table = pa.concat_tables(parts, promote_options="permissive")
             pq.write_table(table, folder / f"{unit.log_file}.parquet")
     return skipped
+
+
+def _frame_predictions(detect: FrameDetector):
+    """A :data:`FrameDetector` as the evaluation runs it: ``predict(frame) -> FramePredictions``."""
+
+    def predict(frame) -> FramePredictions:
+        pred, queries, origins, *rays = detect(frame)
+        return FramePredictions(*pred, queries=queries, origins=origins, rays=rays[0] if rays else None)
+
+    return predict
 
 
 #: A worker process's opened logs and detectors, by what it was asked to open (one per process).

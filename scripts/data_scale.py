@@ -17,7 +17,7 @@ from pathlib import Path
 from model.atomic import atomic_write_text
 from model.checkpoint import checkpoint_paths
 from model.detector.evaluation import evaluate_detector
-from model.detector.training import load_detector
+from model.detector.loading import load_detector
 from model.detector.variants import ALL_PRIORS, VANILLA, slug
 from model.detector.zoo import SHIPPED, detector_path, numbered_runs
 from model.errors import UserError

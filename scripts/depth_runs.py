@@ -14,7 +14,7 @@ import sys
 
 from model.atomic import atomic_write_text
 from model.detector.evaluation import evaluate_detector
-from model.detector.training import load_detector
+from model.detector.loading import load_detector
 from model.detector.variants import DEPTH_GUIDED, slug
 from model.detector.zoo import numbered_runs
 from model.errors import UserError

@@ -18,8 +18,7 @@ from playwright.sync_api import expect
 
 from model.checkpoint import save_checkpoint
 from model.data.log import Camera, LogWriter, Rig
-from model.detector.decoder import DetectorConfig, PriorConfig, PriorDETR3D
-from model.detector.training import DETECTOR_KIND
+from model.detector.decoder import DETECTOR_KIND, DetectorConfig, PriorConfig, PriorDETR3D
 from model.detector.zoo import SAMPLE_LOGS, detector_path
 from model.geometry import camera_rotation, intrinsics_from_fov, make_transform
 from model.priors.backbone import BackboneConfig, MultiTaskBackbone

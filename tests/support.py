@@ -24,8 +24,8 @@ from hypothesis import strategies as st
 from model.data.nuscenes.results import sample_tokens
 from model.data.nuscenes.tables import TABLES
 from model.detector.decoder import DetectorConfig, PriorConfig
-from model.detector.scoring import seen_by_a_camera
 from model.detector.trace_file import FrameTrace, TraceHeader, write_traces
+from model.detector.truth import seen_by_a_camera
 from model.detector.zoo import SHIPPED  # noqa: F401 (the tests' shipped folder: its owner's)
 from model.errors import UserError
 from model.geometry import make_transform, quaternion_wxyz, rotation_z

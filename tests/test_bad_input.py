@@ -19,8 +19,8 @@ from hypothesis import strategies as st
 
 from model.checkpoint import save_checkpoint
 from model.data.log import read_log
-from model.detector.decoder import PriorDETR3D
-from model.detector.training import DETECTOR_KIND, load_detector
+from model.detector.decoder import DETECTOR_KIND, PriorDETR3D
+from model.detector.loading import load_detector
 from model.errors import UserError
 from tests.conftest import small_config, write_tiny_log
 from tests.support import BAD_VALUES, HOSTILE_JSON, REPO, SETTINGS, draw_place, json_paths

@@ -5,14 +5,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from model.detector.evaluation import (
-    NMS_RADIUS,
-    coverage_distances,
-    postprocess,
-    smearing_count,
-    smearing_queries,
-    suppress_duplicates,
-)
+from model.detector.evaluation import coverage_distances
+from model.detector.postprocess import NMS_RADIUS, postprocess, suppress_duplicates
+from model.detector.smearing import smearing_count, smearing_queries
 
 
 def _box(x: float, y: float, cls_size=(4.5, 1.9, 1.6)) -> list[float]:
@@ -117,7 +112,7 @@ def _origins(kind, camera, detection):
 
 
 def test_ray_rescoring_lowers_all_but_the_best_query_of_each_ray_and_class():
-    from model.detector.evaluation import RAY_RESCORE, rescore_rays
+    from model.detector.postprocess import RAY_RESCORE, rescore_rays
     from model.detector.trace import FROM_LEARNED, FROM_RAY
 
     # Queries 0-2: one ray (camera 0, detection 1); 3-4: camera 1's detection 1, another ray;
@@ -144,3 +139,22 @@ def test_postprocess_rescores_along_rays_before_the_suppression_and_not_without_
     assert vehicles == [0, 2, 1]  # the ray's second query fell below the other ray's best
     raw = postprocess(logits, boxes, origins, k=3, nms=False)
     assert raw["queries"][raw["classes"] == 0].tolist() == [0, 1, 2]
+
+
+def test_ap_per_band_scores_each_band_on_its_own_objects_and_ignores_the_edges():
+    from model.detector.diagnosis import BAND_MARGIN
+    from model.detector.evaluation import band_aps
+
+    car = [4.5, 1.9, 1.6, 0.0]
+    gt = np.array([[5.0, 0.0, 0.8, *car], [25.0, 0.0, 0.8, *car], [10.5, 5.0, 0.8, *car]])
+    classes = np.zeros(3, dtype=np.int64)
+    # A hit on the near car, a miss far away (the far prediction 5 m off: a false positive), and
+    # a hit on the car at 11.6 m, within 1 m of the 10 m edge of the 0-10 m band.
+    boxes = np.array([[5.0, 0.0, 0.8, *car], [30.0, 0.0, 0.8, *car], [10.5, 5.0, 0.8, *car]])
+    scores, pred_classes = np.array([0.5, 0.9, 0.4]), np.zeros(3, dtype=np.int64)
+    bands = ((0, 10), (10, 20), (20, 30))
+    near, mid, far = band_aps([(boxes, scores, pred_classes)], [(gt, classes)], bands, BAND_MARGIN)
+    assert near[0] == 1.0  # the edge car's hit counts neither way in 0-10 m
+    assert mid[0] == 1.0  # ... and is the only object of 10-20 m
+    assert far[0] == 0.0
+    assert np.isnan(near[1])  # no person anywhere

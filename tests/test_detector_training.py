@@ -16,8 +16,10 @@ from model.data.log import read_log
 from model.detector.box_coding import decode_boxes
 from model.detector.decoder import DetectorConfig, FrameInputs, PriorDETR3D, self_attention
 from model.detector.interface import camera_tensors
+from model.detector.loading import load_detector
 from model.detector.losses import SetCriterion
-from model.detector.training import DetectorTrainConfig, frame_targets, load_detector, train_detector
+from model.detector.targets import frame_targets
+from model.detector.training import DetectorTrainConfig, train_detector
 from model.priors.oracle import OracleSource
 from tests.support import stand_in_features, tiny_detector_config
 

@@ -70,20 +70,3 @@ def test_crowding_counts_the_scoring_queries_of_the_class_near_each_object_and_k
     no_queries = [{"boxes": torch.zeros(0, 7), "logits": torch.zeros(0, 2)}]
     empty_crowd, empty_best = frame_crowding(no_queries, gt, classes)
     assert empty_crowd.tolist() == [0, 0] and empty_best.tolist() == [0.0, 0.0]
-
-
-def test_ap_per_band_scores_each_band_on_its_own_objects_and_ignores_the_edges():
-    from model.detector.diagnosis import band_aps
-
-    car = [4.5, 1.9, 1.6, 0.0]
-    gt = np.array([[5.0, 0.0, 0.8, *car], [25.0, 0.0, 0.8, *car], [10.5, 5.0, 0.8, *car]])
-    classes = np.zeros(3, dtype=np.int64)
-    # A hit on the near car, a miss far away (the far prediction 5 m off: a false positive), and
-    # a hit on the car at 11.6 m, within 1 m of the 10 m edge of the 0-10 m band.
-    boxes = np.array([[5.0, 0.0, 0.8, *car], [30.0, 0.0, 0.8, *car], [10.5, 5.0, 0.8, *car]])
-    scores, pred_classes = np.array([0.5, 0.9, 0.4]), np.zeros(3, dtype=np.int64)
-    near, mid, far = band_aps([(boxes, scores, pred_classes)], [(gt, classes)], ((0, 10), (10, 20), (20, 30)))
-    assert near[0] == 1.0  # the edge car's hit counts neither way in 0-10 m
-    assert mid[0] == 1.0  # ... and is the only object of 10-20 m
-    assert far[0] == 0.0
-    assert np.isnan(near[1])  # no person anywhere

@@ -8,7 +8,8 @@ import torch
 
 from model.data.domain import backbone_input_size, out_of_domain, rig_record
 from model.data.log import read_log
-from model.detector.training import DetectorTrainConfig, load_detector, train_detector
+from model.detector.loading import load_detector
+from model.detector.training import DetectorTrainConfig, train_detector
 from model.detector.zoo import SAMPLE_LOGS, SHIPPED
 from model.priors.interface import Detections2D, PriorOutputs
 from model.priors.oracle import OracleSource

@@ -12,10 +12,10 @@ import shutil
 
 import numpy as np
 import pytest
-from model.detector.scoring import frame_truth
 
 from model.data.log import read_log
 from model.detector.failures import FP_KINDS, frame_failures
+from model.detector.truth import frame_truth
 from model.errors import UserError
 from model.failure_index import FailureIndex
 from tests.conftest import run_cli, write_small_zoo
@@ -179,9 +179,8 @@ def test_dap_of_each_kind_on_a_case_worked_by_hand(tiny_log):
     duplicate (0.8), a second car missed far from any box. AP = 0.25 (precision 1/2 at recall 1/2,
     the envelope's area); fixing the background gives 0.5, the miss 0.5 (precision 1/2 at recall 1),
     the duplicate nothing, everything 1."""
-    from model.detector.scoring import FrameTruth
-
     from model.detector.error_breakdown import delta_aps
+    from model.detector.truth import FrameTruth
 
     frame = read_log(tiny_log).frames[0]
     car = frame.boxes[frame.classes == 0][0]

@@ -13,13 +13,13 @@ import shutil
 
 import numpy as np
 import pytest
-from model.detector.scoring import frame_truth
 from playwright.sync_api import expect, sync_playwright
 
 from inspector.server import serve
 from model.data.log import read_log
 from model.data.nuscenes.results import read_results
 from model.detector.inspection import Inspection
+from model.detector.truth import frame_truth
 from model.errors import UserError
 from model.failure_index import build_index, decoder_detector, results_detector
 from tests.conftest import (

@@ -12,7 +12,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from model.detector.scoring import frame_truth
 
 from inspector.app import ClientView
 from inspector.bev import BEV_SIZE, draw_highlight
@@ -25,6 +24,7 @@ from model.data.log import read_log
 from model.data.nuscenes.results import read_results
 from model.detector.failures import MISSED
 from model.detector.inspection import Inspection
+from model.detector.truth import frame_truth
 from model.failure_index import build_index, decoder_detector, results_detector
 from tests.conftest import free_port, write_small_zoo
 from tests.support import server_client, truth_as_results

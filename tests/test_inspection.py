@@ -12,8 +12,8 @@ from model.detector.inspection import BoundedLRU, Inspection, ManualBox, WhatIf,
 from model.detector.interface import Need
 from model.detector.matcher import HungarianMatcher
 from model.detector.metrics3d import frame_outcomes
+from model.detector.targets import frame_targets
 from model.detector.trace import DecoderTrace, LayerTrace, QueryOrigins
-from model.detector.training import frame_targets
 from model.errors import UserError
 from model.priors.oracle import OracleKnobs
 from tests.conftest import write_small_zoo
@@ -215,7 +215,7 @@ def test_a_checkpoint_is_served_as_its_config_says_and_a_broken_one_is_skipped(t
 
 def test_the_query_panel_says_what_the_post_processing_made_of_a_query():
     from inspector.panels import query_text
-    from model.detector.evaluation import RAY_RESCORE, rescore_rays
+    from model.detector.postprocess import RAY_RESCORE, rescore_rays
     from tests.support import SAMPLE_LOG, SHIPPED
 
     frame = read_log(SAMPLE_LOG).frames[0]
@@ -234,7 +234,7 @@ def test_the_query_panel_says_what_the_post_processing_made_of_a_query():
 
 
 def test_each_blocks_predictions_are_chosen_once_per_result_as_the_last_blocks_are(inspection, tiny_log):
-    from model.detector.evaluation import top_predictions
+    from model.detector.postprocess import top_predictions
 
     frame = read_log(tiny_log).frames[0]
     result = inspection.run(frame, "feat,loc,query")
@@ -321,21 +321,58 @@ def test_frames_computed_in_forked_workers_are_the_threads_results_bit_for_bit(t
     assert "forked workers: the same results" in done.stdout
 
 
-def test_the_per_log_table_and_eval_score_the_same_predictions_alike(inspection, tiny_log, tmp_path):
-    """One evaluation of frames (model/detector/scoring.py): the inspector's *Evaluate this log*,
-    ``priorlens eval``'s figures and the failure index of one decoder on one log are the same
-    numbers, APs and error breakdown alike."""
-    from model.detector.evaluation import evaluate_detector
+def test_the_five_callers_of_the_one_evaluation_give_the_same_figures_on_one_log(tiny_log, tmp_path):
+    """One evaluation of frames (model/detector/evaluation.py): the inspector's *Evaluate this log*
+    (the Metrics tab), ``priorlens eval``'s figures of a detector and of its predictions as a
+    results file (``eval --results``), the diagnosis's APs per band and the failure index of one
+    detector on one log are the same numbers, APs and error breakdown alike."""
+    import json
+
+    from inspector.cli import main
+    from model.data.nuscenes.results import results_document
+    from model.detector.diagnosis import BAND_MARGIN, DISTANCE_BANDS, localisation_errors
+    from model.detector.evaluation import evaluate_detector, evaluate_frames
+    from model.detector.results import ResultsDetector
+    from model.detector.truth import frame_truth
     from model.failure_index import build_index, decoder_detector
 
     log = read_log(tiny_log)
-    ours = inspection.evaluate(log, ["feat,loc"])["feat,loc"]
-    model = inspection.model("feat,loc")
+    # A detector of the truth, some boxes moved a little and some far, and a false positive: its
+    # figures are neither all 0 nor all 1.
+    near = {}
+    for k, frame in enumerate(log.frames):
+        truth = frame_truth(frame)
+        boxes = np.concatenate([truth.boxes, [[30.0, -20.0, 0.8, 4.5, 1.9, 1.6, 0.0]]])
+        boxes[:-1, 0] += np.where(np.arange(len(truth.boxes)) % 2 == k % 2, 0.3, 3.0)
+        scores = np.linspace(0.9, 0.2, len(boxes))[:: -1 if k % 2 else 1]
+        near[(str(frame.log_dir), frame.index)] = (boxes, scores, np.append(truth.classes, 0).astype(np.int64))
+    zoo = write_small_zoo(tmp_path / "zoo", ("none",))
+    inspection = Inspection(zoo / "backbone", zoo, detectors={"near": ResultsDetector(near)})
+    ours = inspection.evaluate(log, ["near"])["near"]
+    model = inspection.model("near")
     theirs = evaluate_detector(model, [log], lambda frame: inspection.priors(frame))
+    kept = {
+        (str(log.frames[0].log_dir), d["frame"]): tuple(
+            np.array(d["predictions"][k]) for k in ("boxes", "scores", "classes")
+        )
+        for d in theirs["predictions"]
+    }
+    (tmp_path / "results.json").write_text(json.dumps(results_document([log], kept)))
+    argv = ["eval", "--results", str(tmp_path / "results.json"), "--logs", str(tiny_log)]
+    assert main([*argv, "--json", str(tmp_path / "figures.json")]) == 0
+    from_file = json.loads((tmp_path / "figures.json").read_text())
+    aps = [float(ours[key]["ap"][c]) for key in ("ap_bev_iou_0.1", "ap_centre_4m") for c in (0, 1)]
+    assert any(0.0 < ap < 1.0 for ap in aps), aps  # figures worth comparing
     for key in ("ap_bev_iou_0.1", "ap_centre_4m", "ap_nuscenes"):
         assert [theirs[key][c] for c in ("vehicle", "human")] == pytest.approx(ours[key]["ap"].tolist(), abs=1e-9)
-    indexed = build_index([log], {"feat,loc": decoder_detector(inspection, "feat,loc")}, tmp_path / "i")
-    figures = indexed["breakdown"]["feat,loc"]
+        assert [from_file[key][c] for c in ("vehicle", "human")] == pytest.approx(ours[key]["ap"].tolist(), abs=1e-6)
+    diagnosed = localisation_errors(model, [log], lambda frame: inspection.priors(frame))["summary"]
+    evaluation = evaluate_frames(log.frames, {"near": inspection.frame_predictions("near")})["near"]
+    for band, band_ap in enumerate(evaluation.band_aps(DISTANCE_BANDS, BAND_MARGIN)):
+        for c, name in enumerate(("vehicle", "human")):
+            assert diagnosed[name]["bands"][band]["ap"] == pytest.approx(float(band_ap[c]), nan_ok=True), (band, name)
+    indexed = build_index([log], {"near": decoder_detector(inspection, "near")}, tmp_path / "i")
+    figures = indexed["breakdown"]["near"]
     for split, by_kind in ours["error_breakdown"].items():
         for kind, values in by_kind.items():
             for c, name in enumerate(("vehicle", "human")):

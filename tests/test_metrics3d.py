@@ -257,7 +257,7 @@ def test_nuscenes_ap_ranges_people_at_40_m_and_vehicles_at_50_m():
 
 def test_nuscenes_truth_keeps_the_boxes_with_lidar_returns(tiny_log):
     from model.data.log import read_log
-    from model.detector.scoring import nuscenes_truth
+    from model.detector.truth import nuscenes_truth
 
     frame = read_log(tiny_log).frames[0]
     assert len(frame.boxes) == 2

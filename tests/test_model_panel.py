@@ -11,8 +11,7 @@ import torch
 from inspector.app import ClientView
 from inspector.server import serve
 from model.checkpoint import save_checkpoint
-from model.detector.decoder import PriorDETR3D
-from model.detector.training import DETECTOR_KIND
+from model.detector.decoder import DETECTOR_KIND, PriorDETR3D
 from model.detector.zoo import detector_path
 from tests.conftest import free_port, small_config, write_small_zoo
 from tests.support import server_client

@@ -11,7 +11,7 @@ import pytest
 from inspector.cli import main
 from model.data.log import read_log
 from model.data.nuscenes.results import sample_tokens
-from model.detector.scoring import seen_by_a_camera
+from model.detector.truth import seen_by_a_camera
 from model.detector.zoo import SHIPPED, detector_path
 from tests.support import truth_as_results
 

@@ -8,8 +8,8 @@ from inspector.report import build_report
 from model.checkpoint import save_checkpoint
 from model.data.log import read_log
 from model.detector.decoder import DetectorConfig, PriorConfig
-from model.detector.single_camera import SingleCameraConfig, train_single_camera
-from model.detector.training import DetectorTrainConfig, train_detector
+from model.detector.single_camera import SingleCameraConfig
+from model.detector.training import DetectorTrainConfig, train_detector, train_single_camera
 from model.detector.zoo import run_folder, ship
 from model.priors.backbone import MultiTaskBackbone
 from model.priors.cache import FeatureCache

@@ -108,7 +108,7 @@ def test_train_and_eval_a_single_camera_baseline_from_the_command_line(tmp_path,
     import json
 
     from inspector.cli import main
-    from model.detector.training import load_detector
+    from model.detector.loading import load_detector
     from tests.conftest import write_small_zoo
 
     zoo = write_small_zoo(tmp_path / "zoo", ())

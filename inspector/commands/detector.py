@@ -171,7 +171,7 @@ def run_train(a: argparse.Namespace) -> int:
     if a.model == "decoder":
         path, _ = train_detector(logs, priors_of, Path(a.out), config, train, device=device)
     else:
-        from model.detector.single_camera import train_single_camera
+        from model.detector.training import train_single_camera
 
         path, _ = train_single_camera(logs, priors_of, Path(a.out), config, train, device=device)
     if rank == 0:
@@ -226,7 +226,7 @@ def run_eval(a: argparse.Namespace) -> int:
     from model.atomic import atomic_write_text
     from model.data.log import open_logs
     from model.detector.evaluation import evaluate_detector
-    from model.detector.training import load_detector
+    from model.detector.loading import load_detector
 
     if (a.checkpoint is None) == (a.results is None):
         raise UserError("eval: expected --checkpoint or --results (one of them)")
@@ -290,25 +290,19 @@ def write_decoder_traces(path: str, logs, traces: list, detector: str) -> None:
 
 
 def _eval_results(a: argparse.Namespace, logs) -> int:
-    """The paper's two APs of a results file's boxes on the frames of ``logs``."""
-    import numpy as np
-
+    """The paper's two APs and nuScenes' of a results file's boxes on the frames of ``logs`` (the
+    one evaluation, :func:`model.detector.evaluation.evaluate_frames`)."""
     from model.atomic import atomic_write_text
-    from model.classes import CLASS_NAMES
     from model.data.nuscenes.results import read_results
-    from model.detector.scoring import Scoring
+    from model.detector.evaluation import ap_figures, evaluate_frames, results_predictions
 
     found = read_results(a.results, logs)
-    empty = (np.zeros((0, 7)), np.zeros(0), np.zeros(0, np.int64))
-    scoring = Scoring()
-    for log in logs:
-        for frame in log.frames:
-            scoring.add(frame, found.get((str(frame.log_dir), frame.index), empty))
-    aps = scoring.aps()
-    per_class = {k: {c: float(v["ap"][i]) for i, c in enumerate(CLASS_NAMES)} for k, v in aps.items()}
-    figures = {"frames": len(scoring.truths), "frames_with_results": len(found), **per_class}
+    frames = [frame for log in logs for frame in log.frames]
+    evaluation = evaluate_frames(frames, {"results": results_predictions(found)})["results"]
+    per_class = ap_figures(evaluation.aps())
+    figures = {"frames": len(evaluation.frames), "frames_with_results": len(found), **per_class}
     ap1, ap4 = per_class["ap_bev_iou_0.1"], per_class["ap_centre_4m"]
-    print(f"AP within 50 m of {a.results} on {len(scoring.truths)} frames ({len(found)} with results)")
+    print(f"AP within 50 m of {a.results} on {len(evaluation.frames)} frames ({len(found)} with results)")
     print(f"{'':<16} {'IoU0.1 V':>8} {'IoU0.1 H':>8}  {'4m V':>8} {'4m H':>8}  {'nuSc V':>8} {'nuSc H':>8}")
     name, nus = Path(a.results).stem, per_class["ap_nuscenes"]
     print(

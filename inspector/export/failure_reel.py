@@ -39,7 +39,7 @@ from model.data.codecs import encode_jpeg
 from model.data.log import Frame, Log
 from model.detector.failures import frame_failures
 from model.detector.inspection import FrameResult
-from model.detector.scoring import frame_truth
+from model.detector.truth import frame_truth
 from model.detector.variants import slug
 from model.errors import UserError
 from model.naming import safe_name

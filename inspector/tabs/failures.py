@@ -24,7 +24,7 @@ from inspector.widgets import on_user_change, set_quietly
 from model.classes import CLASS_NAMES
 from model.detector.failures import BANDS, FP_KINDS, MISSED, NEAR_M
 from model.detector.metrics3d import BEV_IOU_THRESHOLD, bev_iou, centre_distance
-from model.detector.scoring import FrameTruth, frame_truth
+from model.detector.truth import FrameTruth, frame_truth
 from model.failure_index import FailureIndex, FrameDetector, build_index, log_hash
 
 if TYPE_CHECKING:

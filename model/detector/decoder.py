@@ -88,6 +88,8 @@ CENTRE_CODINGS = ("sigmoid", "ray")
 # The scales are part of what a "ray" checkpoint means: other scales need another coding name.
 RAY_SCALES = (2.5, 0.5, 0.5)
 EGO_SCALE = 2.0
+#: The ``kind`` of this decoder's checkpoints (a :class:`DetectorConfig` beside its weights).
+DETECTOR_KIND = "detector"
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,9 @@ set loss makes one query of each object positive and every other one negative, s
 queries converge on one object (location priors give it one ray from every camera that sees it,
 and twelve queries along each) the decoder learns to score all of them lower.
 
-AP per distance band (:func:`band_aps`) is the paper's AP at BEV IoU 0.1 on the objects of one
+The objects, their truth and the APs per distance band come from the one evaluation
+(:func:`model.detector.evaluation.evaluate_frames`). AP per band
+(:func:`model.detector.evaluation.band_aps`) is the paper's AP at BEV IoU 0.1 on the objects of one
 band: ground truth within ``BAND_MARGIN`` of the band's edges is ignored (a prediction matched to
 it counts neither way), predictions more than ``BAND_MARGIN`` outside the band are left out. A
 variant can win every band and still lose the AP over all distances, when its scores rank the
@@ -31,10 +33,9 @@ from tqdm import tqdm
 
 from model.classes import CLASS_NAMES
 from model.data.log import Log
-from model.detector.evaluation import postprocess
-from model.detector.interface import Detector, camera_tensors, run_on_frame
-from model.detector.metrics3d import MAX_RANGE, ap_bev_iou
-from model.detector.scoring import seen_by_a_camera
+from model.detector.evaluation import FrameEvaluation, detector_predictions, evaluate_frames
+from model.detector.interface import Detector
+from model.detector.metrics3d import MAX_RANGE
 
 #: Distance bands (BEV metres from the ego origin) of the tables.
 DISTANCE_BANDS: tuple[tuple[float, float], ...] = ((0.0, 10.0), (10.0, 20.0), (20.0, 30.0), (30.0, 50.0))
@@ -114,23 +115,6 @@ def frame_crowding(outputs: list[dict], gt_boxes: np.ndarray, gt_classes: np.nda
     return crowd, best
 
 
-def band_aps(predictions: list[tuple], truths: list[tuple], bands=DISTANCE_BANDS) -> list[np.ndarray]:
-    """AP at BEV IoU 0.1 per class ``[C]`` for each band of ``bands`` (module docstring):
-    ``predictions`` per frame ``(boxes [N, 7], scores [N], classes [N])`` after post-processing,
-    ``truths`` per frame ``(boxes [M, 7], classes [M])``."""
-    out = []
-    for lo, hi in bands:
-        kept_preds, kept_truths = [], []
-        for (boxes, scores, classes), (gt_boxes, gt_classes) in zip(predictions, truths, strict=True):
-            rp, rg = np.hypot(boxes[:, 0], boxes[:, 1]), np.hypot(gt_boxes[:, 0], gt_boxes[:, 1])
-            p = (rp >= lo - BAND_MARGIN) & (rp < hi + BAND_MARGIN)
-            g = (rg >= lo - BAND_MARGIN) & (rg < hi + BAND_MARGIN)
-            kept_preds.append((boxes[p], scores[p], classes[p]))
-            kept_truths.append((gt_boxes[g], gt_classes[g], ~((rg[g] >= lo) & (rg[g] < hi))))
-        out.append(ap_bev_iou(kept_preds, kept_truths)["ap"])
-    return out
-
-
 def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v, axis=-1, keepdims=True).clip(1e-9)
 
@@ -138,37 +122,40 @@ def _unit(v: np.ndarray) -> np.ndarray:
 def localisation_errors(model: Detector, logs: list[Log], priors_of, progress: bool = False) -> dict:
     """Along- and across-ray errors of a decoder over every frame of ``logs``.
 
-    Returns ``records``: per true object its class id, BEV distance (m), whether it was found, and
-    ``along`` / ``across`` ``[1 + L]`` (initial reference point, then each block); and the summary
-    of :func:`summarise`.
+    Returns ``records``: per true object within ``MAX_RANGE`` (the evaluation's truth) its class
+    id, BEV distance (m), whether it was found, and ``along`` / ``across`` ``[1 + L]`` (initial
+    reference point, then each block); and the summary of :func:`summarise`, with each band's AP.
     """
-    records, predictions, truths = [], [], []
-    for frame in tqdm([fr for log in logs for fr in log.frames], desc="diagnose", disable=not progress, leave=False):
-        cams = camera_tensors(frame.rig)
-        outputs, trace = run_on_frame(model, frame, priors_of(frame), trace=True, cameras=cams)
-        seen = seen_by_a_camera(frame)
-        boxes, classes = frame.boxes[seen], frame.classes[seen]
+    records = []
+
+    def on_frame(scored: dict[str, FrameEvaluation]) -> None:
+        found = scored["decoder"]
+        run = found.predictions.run
+        boxes, classes = found.truth.boxes, found.truth.classes
         near = np.hypot(boxes[:, 0], boxes[:, 1]) <= MAX_RANGE
         boxes, classes = boxes[near], classes[near]
-        found, along, across = frame_errors(outputs, trace.initial_reference.numpy(), boxes, classes, cams)
-        crowd, best = frame_crowding(outputs, boxes, classes)
-        pred = postprocess(outputs[-1]["logits"], outputs[-1]["boxes"], trace.origins)
-        predictions.append((pred["boxes"], pred["scores"], pred["classes"]))
-        truths.append((boxes, classes))
+        hit, along, across = frame_errors(run.outputs, run.trace.initial_reference.numpy(), boxes, classes, run.cameras)
+        crowd, best = frame_crowding(run.outputs, boxes, classes)
         for k in range(len(boxes)):
             records.append(
                 {
                     "class": int(classes[k]),
                     "distance": float(np.hypot(*boxes[k, :2])),
-                    "found": bool(found[k]),
+                    "found": bool(hit[k]),
                     "along": along[k],
                     "across": across[k],
                     "crowd": int(crowd[k]),
                     "best_score": float(best[k]),
                 }
             )
+
+    frames = [fr for log in logs for fr in log.frames]
+    with tqdm(total=len(frames), desc="diagnose", disable=not progress, leave=False) as bar:
+        evaluation = evaluate_frames(
+            frames, {"decoder": detector_predictions(model, priors_of)}, on_frame, lambda done, total: bar.update()
+        )
     summary = summarise(records, model.num_layers)
-    for band, aps in enumerate(band_aps(predictions, truths)):
+    for band, aps in enumerate(evaluation["decoder"].band_aps(DISTANCE_BANDS, BAND_MARGIN)):
         for c, name in enumerate(CLASS_NAMES):
             summary[name]["bands"][band]["ap"] = float(aps[c])
     return {"records": records, "summary": summary}

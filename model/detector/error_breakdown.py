@@ -35,7 +35,7 @@ import numpy as np
 
 from model.detector.failures import BANDS, FP_KINDS, NEAR_M, band_of, frame_failures
 from model.detector.metrics3d import BEV_IOU_THRESHOLD, MAX_RANGE, bev_iou, centre_distance, frame_matches
-from model.detector.scoring import FrameTruth, Predictions
+from model.detector.truth import FrameTruth, Predictions
 from model.priors.metrics2d import average_precision
 
 KINDS = (*FP_KINDS, "miss")
@@ -167,17 +167,23 @@ def delta_aps(frames: list[tuple[object, FrameTruth, Predictions]], split: str |
     over ``frames``, a list of ``(frame, truth, predictions)``; ``all``: the AP gained by fixing
     every kind at once. ``split`` a band of :data:`BANDS` for that band alone; None: every split,
     ``{split: ...}``."""
-    parts, order = [], []
-    for k, (frame, truth, pred) in enumerate(frames):
+    parts = []
+    for frame, truth, pred in frames:
         objects, rows = frame_failures(frame, truth, pred)
         parts.append(frame_ap_rows(truth, pred, objects, rows))
-        order.append(np.full(len(parts[-1]["seq"]), k))
-    rows = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]} if parts else None
-    if rows is None:
-        out = {s: {k: np.full(len(CLASSES), np.nan) for k in ("ap", *FIXES[1:])} for s in SPLITS}
-    else:
-        out = breakdown_from_groups(ordered_groups(rows, np.concatenate(order)))
+    out = breakdown_of(parts)
     return out if split is None else out[split]
+
+
+def breakdown_of(matches: list[dict[str, np.ndarray]]) -> dict:
+    """The breakdown ``{split: {"ap" or kind: [C]}}`` (:func:`breakdown_from_groups`) of frames'
+    :func:`frame_ap_rows`, ``matches``, in the evaluation's order (NaN throughout without
+    frames)."""
+    if not matches:
+        return {s: {k: np.full(len(CLASSES), np.nan) for k in ("ap", *FIXES[1:])} for s in SPLITS}
+    rows = {key: np.concatenate([m[key] for m in matches]) for key in matches[0]}
+    order = np.concatenate([np.full(len(m["seq"]), k) for k, m in enumerate(matches)])
+    return breakdown_from_groups(ordered_groups(rows, order))
 
 
 def _ap_of(tp: np.ndarray, num_gt: int) -> float:

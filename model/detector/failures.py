@@ -2,7 +2,7 @@
 failure index (docs/failures.md). Pure: a frame, its truth and a detector's predictions in,
 columns of numpy arrays out.
 
-Objects are the frame's truth (:func:`model.detector.scoring.frame_truth`, the boxes some camera
+Objects are the frame's truth (:func:`model.detector.truth.frame_truth`, the boxes some camera
 sees) within 50 m. An object is *found* at BEV IoU 0.1 when the AP's greedy matching
 (:func:`model.detector.metrics3d.frame_outcomes`, every prediction, best score first) gives it a
 prediction, and at 4 m when the same matching by centre distance does. Its error along and across
@@ -24,9 +24,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from model.detector.evaluation import smearing_queries
 from model.detector.metrics3d import BEV_IOU_THRESHOLD, MAX_RANGE, bev_iou, centre_distance, frame_outcomes
-from model.detector.scoring import FrameTruth, Predictions, seen_by_a_camera
+from model.detector.smearing import smearing_queries
+from model.detector.truth import FrameTruth, Predictions, seen_by_a_camera
+from model.geometry import pixel_rays
 
 #: Upper edges of the distance bands (metres, BEV from the ego origin) the index names.
 BAND_EDGES = (20.0, 30.0, 40.0, 50.0)
@@ -90,8 +91,6 @@ def prior_rays(frame, detections) -> np.ndarray:
     """The camera rays through the centroids of the 2D prior boxes ``detections`` (one
     :class:`model.priors.interface.Detections2D` per camera of the rig, as the decoder saw them),
     in BEV: ``[R, 4]`` (origin x, y; unit direction x, y)."""
-    from model.geometry import pixel_rays
-
     rays = []
     for camera, det in zip(frame.rig.cameras, detections):
         if not len(det):

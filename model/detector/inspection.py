@@ -18,6 +18,7 @@ import sys
 import threading
 import time
 from collections import OrderedDict, deque
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -29,13 +30,14 @@ import torch
 from model.checkpoint import CheckpointError
 from model.data.domain import out_of_domain
 from model.data.log import Frame, Log
-from model.detector.evaluation import postprocess, top_predictions
+from model.detector.evaluation import FramePredictions, evaluate_frames
 from model.detector.interface import Detector, run_on_frame
+from model.detector.loading import load_detector
 from model.detector.matcher import HungarianMatcher, assign
 from model.detector.metrics3d import frame_outcomes
-from model.detector.scoring import Scoring, frame_truth
+from model.detector.postprocess import postprocess, top_predictions
+from model.detector.targets import frame_targets, target_rows
 from model.detector.trace import DecoderTrace
-from model.detector.training import frame_targets, load_detector, target_rows
 from model.detector.variants import SHOWN_VARIANTS
 from model.detector.variants import label as variant_label
 from model.detector.zoo import available
@@ -589,20 +591,24 @@ class Inspection:
         return None if found is None else _cache_hit(found)
 
     def evaluate(self, log: Log, variants: list[str], what: WhatIf = WhatIf(), progress=None) -> dict[str, dict]:
-        """AP at BEV IoU 0.1 and at 4 m of each variant over every frame of ``log`` under ``what``
-        (:func:`ap_bev_iou`, :func:`ap_centre_distance`: ``ap`` [C], PR curves), and nuScenes' AP
-        (``ap_nuscenes``, :func:`nuscenes_aps`), and ``error_breakdown``
-        (:meth:`Scoring.breakdown`: each kind of error's dAP, by distance band). ``progress(done,
-        total)`` is called after each frame."""
-        scorings = {v: Scoring() for v in variants}
-        for i, frame in enumerate(log.frames):
-            truth = frame_truth(frame)  # one truth for every variant
-            for v in variants:
-                p = self.run(frame, v, what, remember=False).predictions
-                scorings[v].add(frame, (p["boxes"], p["scores"], p["classes"]), truth)
-            if progress:
-                progress(i + 1, len(log))
-        return {v: scoring.aps() | {"error_breakdown": scoring.breakdown()} for v, scoring in scorings.items()}
+        """The one evaluation (:func:`evaluate_frames`) of each variant over every frame of ``log``
+        under ``what``: its APs (:meth:`Evaluation.aps`: ``ap_bev_iou_0.1``, ``ap_centre_4m`` and
+        ``ap_nuscenes``, each ``ap`` [C], the paper's with PR curves) and ``error_breakdown``
+        (:meth:`Evaluation.breakdown`: each kind of error's dAP, by distance band).
+        ``progress(done, total)`` is called after each frame."""
+        found = evaluate_frames(log.frames, {v: self.frame_predictions(v, what) for v in variants}, progress=progress)
+        return {v: evaluation.aps() | {"error_breakdown": evaluation.breakdown()} for v, evaluation in found.items()}
+
+    def frame_predictions(self, variant: str, what: WhatIf = WhatIf()) -> Callable[[Frame], FramePredictions]:
+        """``predict(frame)`` for :func:`evaluate_frames`: the kept predictions of ``variant`` under
+        ``what`` (:meth:`run`, not remembered), with their queries and the queries' origins."""
+
+        def predict(frame: Frame) -> FramePredictions:
+            result = self.run(frame, variant, what, remember=False)
+            p = result.predictions
+            return FramePredictions(p["boxes"], p["scores"], p["classes"], p["queries"], result.trace.origins)
+
+        return predict
 
     def _match(self, frame: Frame, last: dict) -> tuple[np.ndarray, np.ndarray]:
         """Per query: the frame box the training matcher pairs it with (-1: none) and the cost."""

@@ -17,9 +17,9 @@ from pathlib import Path
 from model.checkpoint import checkpoint_paths
 from model.data.nuscenes.results import read_results
 from model.detector.interface import Detector
+from model.detector.loading import load_detector
 from model.detector.results import ResultsDetector, TraceDetector
 from model.detector.trace_file import read_trace_file
-from model.detector.training import load_detector
 from model.errors import UserError
 
 #: A failure index's and :class:`model.failure_index.DetectorSpec`'s kind for a variant of a

@@ -281,7 +281,7 @@ def nuscenes_aps(
     """nuScenes' detection AP per class: the mean over :data:`NUSCENES_DISTANCES` of
     :func:`nuscenes_ap_of_curve` on centre-distance matching within the class's
     :data:`NUSCENES_RANGES`; ``ground_truth`` the boxes the benchmark evaluates
-    (:func:`model.detector.scoring.nuscenes_truth`). ``ap`` [C] (NaN without ground truth) and
+    (:func:`model.detector.truth.nuscenes_truth`). ``ap`` [C] (NaN without ground truth) and
     ``by_distance`` {metres: [C]}."""
     by_distance = {}
     for d in NUSCENES_DISTANCES:

@@ -32,8 +32,8 @@ from model.detector.box_coding import encode_boxes
 from model.detector.decoder import inverse_sigmoid
 from model.detector.interface import Need
 from model.detector.metrics3d import bev_iou
+from model.detector.targets import target_rows
 from model.detector.trace import FROM_PIXEL, DecoderTrace, LayerTrace, QueryOrigins
-from model.errors import UserError
 from model.geometry import box_corners, wrap_yaw
 from model.priors.heatmap import draw_gaussian, gaussian_radius, neighbourhood_max
 from model.priors.interface import PriorOutputs
@@ -261,49 +261,9 @@ def single_camera_loss(maps: dict, targets: dict) -> dict[str, torch.Tensor]:
     return terms
 
 
-# --- training -----------------------------------------------------------------------------------
-
-
 def frame_camera_targets(frame, config: SingleCameraConfig, target_range: float) -> dict[str, torch.Tensor]:
     """The stacked :func:`camera_targets` of every camera of ``frame`` (rig order), from its boxes
     within ``target_range`` metres (BEV) that a camera sees, as the decoder is trained on."""
-    from model.detector.training import target_rows
-
     rows = target_rows(frame, target_range)
     per_camera = [camera_targets(frame.boxes[rows], frame.classes[rows], cam, config) for cam in frame.rig.cameras]
     return {k: torch.stack([t[k] for t in per_camera]) for k in per_camera[0]}
-
-
-def train_single_camera(logs, priors_of, out, config: SingleCameraConfig, train, progress: bool = True, device="cpu"):
-    """Train (or resume) the baseline on the frozen backbone's cached features (``priors_of``, the
-    feature cache), in the decoder's training loop (:func:`model.detector.training.fit`): same
-    frames, schedule and checkpointing. Returns the checkpoint's weights path and the model."""
-    from model.detector.training import fit
-
-    torch.manual_seed(train.seed)
-    model = SingleCameraDetector(config).to(device)
-    cached: dict[tuple[str, int], dict] = {}
-
-    def step_fn(ddp, optimizer, frames) -> float:
-        features = [priors_of(f).to(device).features for f in frames]
-        shapes = {tuple(level.shape[1:]) for feats in features for level in feats[:1]}
-        if len(shapes) > 1:
-            raise UserError(f"train: frames of one batch need cameras of one image size, got {sorted(shapes)}")
-        levels = [torch.cat([feats[k] for feats in features]) for k in range(config.num_levels)]  # (b * n, c, h, w)
-        targets = []
-        for f in frames:
-            key = (str(f.log_dir), f.index)
-            if key not in cached:
-                cached[key] = frame_camera_targets(f, config, train.target_range)
-            targets.append(cached[key])
-        stacked = {k: torch.cat([t[k] for t in targets]).to(device) for k in targets[0]}
-        terms = single_camera_loss(ddp(levels), stacked)
-        optimizer.zero_grad(set_to_none=True)
-        terms["total"].backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 35.0)
-        optimizer.step()
-        return terms["total"].item()
-
-    return fit(
-        model, SINGLE_CAMERA_KIND, config, train, logs, out, step_fn, "train single-camera", progress, device, False
-    )

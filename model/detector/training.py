@@ -1,4 +1,6 @@
-"""Training the decoder on cached backbone outputs: ``priorlens train --priors ...``.
+"""Training our detectors on cached backbone outputs: ``priorlens train``. One training loop
+(:func:`fit`) and a recipe per detector: the decoder (:func:`train_detector`, ``--priors ...``)
+and the single-camera baseline (:func:`train_single_camera`, ``--model single-camera``).
 
 The backbone is frozen; its outputs per frame come from the :class:`FeatureCache`, so epochs cost
 only the decoder. Hungarian matching and the set loss on every block, AdamW (lr 2e-4, weight decay
@@ -23,17 +25,24 @@ import torch
 import torch.distributed as dist
 from tqdm import tqdm
 
-from model.checkpoint import build_for_weights, checkpoint_paths, load_module_state, read_checkpoint, save_checkpoint
+from model.checkpoint import checkpoint_paths, load_module_state, read_checkpoint, save_checkpoint
 from model.data.domain import rig_record
 from model.data.log import Log
-from model.detector.decoder import DetectorConfig, FrameInputs, PriorDETR3D
+from model.detector.decoder import DETECTOR_KIND, DetectorConfig, FrameInputs, PriorDETR3D
 from model.detector.interface import camera_tensors
 from model.detector.losses import SetCriterion
-from model.detector.scoring import seen_by_a_camera
+from model.detector.postprocess import NMS_RADIUS
+from model.detector.single_camera import (
+    SINGLE_CAMERA_KIND,
+    SingleCameraConfig,
+    SingleCameraDetector,
+    frame_camera_targets,
+    single_camera_loss,
+)
+from model.detector.targets import frame_targets
 from model.errors import UserError
 from model.training_state import TrainingClock, resume_training_state, save_training_state, warmup_cosine_lr
 
-DETECTOR_KIND = "detector"
 STATE_KIND = "detector-training-state"
 HISTORY_KEYS = ("loss", "epochs", "train_frames", "world_size", "init", "seconds", "machines", "seconds_partial")
 
@@ -46,7 +55,7 @@ class DetectorTrainConfig:
     ``priors_source``: where the 2D priors came from (``backbone`` or the ground-truth ``oracle``),
     recorded with the run; ``spare_suppressed``: the class loss spares the unmatched queries that
     the duplicate suppression would remove (``SetCriterion.spare_radius`` at
-    ``evaluation.NMS_RADIUS``), measured from the target (``spare_around="target"``) or from the
+    ``postprocess.NMS_RADIUS``), measured from the target (``spare_around="target"``) or from the
     query matched to it (``"match"``), with ``spare_radius`` metres per class (``"2.0,0.0"``:
     vehicles only; "" takes ``NMS_RADIUS``); ``init``: a finished checkpoint of the same
     configuration whose weights the run starts from (a fine-tuning stage: fresh optimizer and
@@ -89,23 +98,6 @@ def spare_radii(text: str, num_classes: int, default: tuple[float, ...]) -> tupl
     if len(radii) != num_classes or not all(0.0 <= r < 100.0 for r in radii):
         raise ValueError(f"expected {num_classes} comma-separated metres in [0, 100), got {text!r}")
     return radii
-
-
-def target_rows(frame, max_range: float) -> np.ndarray:
-    """Indices ``[M]`` of the frame's boxes that are targets: within ``max_range`` metres (BEV)
-    and seen by at least one camera (visibility unknown counts as seen), in the frame's order."""
-    dist_bev = np.hypot(frame.boxes[:, 0], frame.boxes[:, 1])
-    return np.flatnonzero((dist_bev <= max_range) & seen_by_a_camera(frame))
-
-
-def frame_targets(frame, max_range: float) -> dict[str, torch.Tensor]:
-    """Targets of one frame: ``classes`` [M] and ``boxes`` [M, 7] (ego frame) of the boxes
-    :func:`target_rows` keeps."""
-    keep = target_rows(frame, max_range)
-    return {
-        "classes": torch.from_numpy(frame.classes[keep]).long(),
-        "boxes": torch.from_numpy(frame.boxes[keep]).float(),
-    }
 
 
 def lr_at(step: int, total: int, config: DetectorTrainConfig) -> float:
@@ -190,8 +182,6 @@ def train_detector(
     """
     torch.manual_seed(train.seed)
     model = PriorDETR3D(config).to(device)
-    from model.detector.evaluation import NMS_RADIUS  # evaluation imports this module
-
     spare = spare_radii(train.spare_radius, config.num_classes, NMS_RADIUS) if train.spare_suppressed else None
     criterion = SetCriterion(num_classes=config.num_classes, spare_radius=spare, spare_around=train.spare_around)
     criterion = criterion.to(device)
@@ -204,6 +194,47 @@ def train_detector(
 
     # Frames without detections leave the query-prior layers unused: tell DDP not to wait for them.
     return fit(model, DETECTOR_KIND, config, train, logs, out, step_fn, f"train {config.priors.name}", progress, device)
+
+
+def train_single_camera(
+    logs: list[Log],
+    priors_of,
+    out: Path,
+    config: SingleCameraConfig,
+    train: DetectorTrainConfig = DetectorTrainConfig(),
+    progress: bool = True,
+    device: str = "cpu",
+) -> tuple[Path, SingleCameraDetector]:
+    """Train (or resume) the baseline on the frozen backbone's cached features (``priors_of``, the
+    feature cache), in the decoder's training loop (:func:`fit`): same frames, schedule and
+    checkpointing. Returns the checkpoint's weights path and the model."""
+    torch.manual_seed(train.seed)
+    model = SingleCameraDetector(config).to(device)
+    cached: dict[tuple[str, int], dict] = {}
+
+    def step_fn(ddp, optimizer, frames) -> float:
+        features = [priors_of(f).to(device).features for f in frames]
+        shapes = {tuple(level.shape[1:]) for feats in features for level in feats[:1]}
+        if len(shapes) > 1:
+            raise UserError(f"train: frames of one batch need cameras of one image size, got {sorted(shapes)}")
+        levels = [torch.cat([feats[k] for feats in features]) for k in range(config.num_levels)]  # (b * n, c, h, w)
+        targets = []
+        for f in frames:
+            key = (str(f.log_dir), f.index)
+            if key not in cached:
+                cached[key] = frame_camera_targets(f, config, train.target_range)
+            targets.append(cached[key])
+        stacked = {k: torch.cat([t[k] for t in targets]).to(device) for k in targets[0]}
+        terms = single_camera_loss(ddp(levels), stacked)
+        optimizer.zero_grad(set_to_none=True)
+        terms["total"].backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 35.0)
+        optimizer.step()
+        return terms["total"].item()
+
+    return fit(
+        model, SINGLE_CAMERA_KIND, config, train, logs, out, step_fn, "train single-camera", progress, device, False
+    )
 
 
 def fit(
@@ -311,31 +342,3 @@ def start_from(model: torch.nn.Module, kind: str, config, path: str) -> dict:
     if "seconds" not in before:  # a checkpoint from before the clock: this stage's time is not all of it
         carried["seconds_partial"] = True
     return {"loss": list(before.get("loss", [])), "epochs": list(before.get("epochs", [])), "init": init} | carried
-
-
-def load_detector(path: str | Path):
-    """A trained detector in eval mode (our decoder, or the single-camera baseline, by the
-    checkpoint's kind), and its checkpoint document."""
-    from model.detector.single_camera import SINGLE_CAMERA_KIND, SingleCameraConfig, SingleCameraDetector
-
-    meta = checkpoint_paths(path)[1]
-    kind = _peek_kind(meta)
-    if kind == SINGLE_CAMERA_KIND:
-        config, tensors, doc = read_checkpoint(path, SINGLE_CAMERA_KIND, SingleCameraConfig)
-        model = build_for_weights(lambda: SingleCameraDetector(config), tensors, checkpoint_paths(path)[0])
-        return model.eval(), doc
-    config, tensors, doc = read_checkpoint(path, DETECTOR_KIND, DetectorConfig)
-    model = build_for_weights(lambda: PriorDETR3D(config), tensors, checkpoint_paths(path)[0])
-    return model.eval(), doc
-
-
-def _peek_kind(meta: Path) -> str | None:
-    """The ``kind`` a checkpoint's JSON names, or None when it cannot tell (read_checkpoint then
-    says what is wrong)."""
-    from model.jsonio import parse_json
-
-    try:
-        doc = parse_json(meta.read_bytes(), meta)
-    except (OSError, UserError):
-        return None
-    return doc.get("kind") if isinstance(doc, dict) else None
