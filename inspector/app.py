@@ -49,8 +49,9 @@ from inspector.tabs.what_ifs import WhatIfs
 from inspector.widgets import set_quietly
 from model.data.codecs import reduction
 from model.data.log import Log
-from model.detector.inspection import FrameResult, Inspection, WhatIf
+from model.detector.inspection import FrameResult, Inspection
 from model.detector.variants import ALL_PRIORS, one_toggle_away
+from model.detector.what_ifs import WhatIf
 from model.failure_index import FailureIndex
 
 PICK_DISTANCE = 2.0  # metres: a click selects the nearest reference point within this of the click ray

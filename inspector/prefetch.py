@@ -27,17 +27,16 @@ from dataclasses import dataclass
 import torch
 
 from model.data.log import Frame
-from model.detector.inspection import Inspection, WhatIf
+from model.detector.inspection import Inspection
+from model.detector.what_ifs import WhatIf
+from model.detector.workers import SharedSetting
 
 #: How much lower the worker's CPU priority is than the tabs' (a nice increment).
 WORKER_NICE = 10
 
 
-# The pause point of the thread that runs a hook (a worker's; None elsewhere), and the hook
-# every module's forward calls first while some Prefetcher runs (:func:`_pause_points`).
+# The pause point of the thread that runs a hook (a worker's; None elsewhere).
 _local = threading.local()
-_hook_users = [0, None]  # prefetchers running, the hook's handle
-_hook_lock = threading.Lock()
 
 
 def _before_module(module, args) -> None:
@@ -46,21 +45,11 @@ def _before_module(module, args) -> None:
         point()
 
 
-@contextmanager
-def _pause_points():
-    """Within: each torch module's forward first calls the pause point of its thread (a
-    thread-local; threads without one pay an attribute lookup)."""
-    with _hook_lock:
-        if _hook_users[0] == 0:
-            _hook_users[1] = torch.nn.modules.module.register_module_forward_pre_hook(_before_module)
-        _hook_users[0] += 1
-    try:
-        yield
-    finally:
-        with _hook_lock:
-            _hook_users[0] -= 1
-            if _hook_users[0] == 0:
-                _hook_users[1].remove()
+#: Within: each torch module's forward first calls the pause point of its thread (a thread-local;
+#: threads without one pay an attribute lookup), while some Prefetcher runs.
+_pause_points = SharedSetting(
+    lambda: torch.nn.modules.module.register_module_forward_pre_hook(_before_module), lambda hook: hook.remove()
+)
 
 
 @dataclass(frozen=True)

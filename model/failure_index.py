@@ -41,8 +41,9 @@ from model.data.log import Log
 from model.detector.error_breakdown import breakdown_from_groups, frame_ap_gains
 from model.detector.evaluation import FrameEvaluation, FramePredictions, evaluate_frames
 from model.detector.failures import BANDS, FP_KINDS, MISSED, prior_rays
-from model.detector.inspection import Inspection, WhatIf
+from model.detector.inspection import Inspection
 from model.detector.kinds import DECODERS, KINDS, files_by_kind, open_files
+from model.detector.what_ifs import WhatIf
 from model.detector.zoo import detector_path
 from model.errors import UserError
 from model.files import read_json

@@ -21,8 +21,9 @@ from inspector.decoder_scene import (
     source_rays,
 )
 from model.data.log import read_log
-from model.detector.inspection import Inspection, WhatIf
+from model.detector.inspection import Inspection
 from model.detector.trace import FROM_LIDAR, FROM_RAY, QueryOrigins
+from model.detector.what_ifs import WhatIf
 from model.geometry import project_ego_points
 from model.priors.oracle import OracleKnobs
 from tests.conftest import write_small_zoo

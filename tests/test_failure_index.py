@@ -387,7 +387,7 @@ def short_sample(tmp_path):
 def test_dropping_one_cameras_boxes_shows_misses_in_its_view(tmp_path, short_sample):
     """The shipped all-priors decoder, and the same without CAM_FRONT's 2D boxes (a what-if): the
     objects the second loses are the ones CAM_FRONT sees, far beyond that camera's share."""
-    from model.detector.inspection import WhatIf
+    from model.detector.what_ifs import WhatIf
     from model.failure_index import DetectorSpec, build_index
     from tests.support import SHIPPED
 

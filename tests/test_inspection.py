@@ -8,12 +8,14 @@ import torch
 
 from model.data.log import read_log
 from model.detector.box_coding import encode_boxes
-from model.detector.inspection import BoundedLRU, Inspection, ManualBox, WhatIf, apply_what_ifs
+from model.detector.inspection import Inspection
 from model.detector.interface import Need
+from model.detector.lru import BoundedLRU
 from model.detector.matcher import HungarianMatcher
 from model.detector.metrics3d import frame_outcomes
 from model.detector.targets import frame_targets
 from model.detector.trace import DecoderTrace, LayerTrace, QueryOrigins
+from model.detector.what_ifs import ManualBox, WhatIf, apply_what_ifs
 from model.errors import UserError
 from model.priors.oracle import OracleKnobs
 from tests.conftest import write_small_zoo
@@ -132,7 +134,7 @@ def test_bounded_lru_keeps_the_most_recent():
 
 
 def test_bounded_lru_keeps_to_its_budget_of_bytes():
-    from model.detector.inspection import payload_bytes
+    from model.detector.lru import payload_bytes
 
     mb = 2**20
     shared = torch.zeros(mb // 4)  # 1 MB
@@ -161,7 +163,7 @@ def test_evaluating_a_log_gives_each_variant_its_ap(inspection, tiny_log):
 
 
 def test_source_index_undoes_earlier_deletions():
-    from model.detector.inspection import source_index
+    from model.detector.what_ifs import source_index
 
     deleted = (("CAM_FRONT", 1), ("CAM_FRONT", 3), ("CAM_BACK", 0))
     # Source boxes 0 1 2 3 4 5 of CAM_FRONT with 1 and 3 gone leave 0 2 4 5.

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from inspector.memory import MemoryReturner, _malloc_trim
-from model.detector.inspection import BoundedLRU
+from model.detector.lru import BoundedLRU
 
 
 def test_the_caches_count_what_they_evict():

@@ -16,7 +16,9 @@ import torch
 from inspector.prefetch import WORKER_NICE, Prefetcher
 from inspector.tabs.view_tab import Playback
 from model.data.log import read_log
-from model.detector.inspection import FRAMES_SWITCH_INTERVAL_S, Inspection, WhatIf
+from model.detector.inspection import Inspection
+from model.detector.what_ifs import WhatIf
+from model.detector.workers import FRAMES_SWITCH_INTERVAL_S
 from tests.conftest import write_small_zoo, write_tiny_log
 
 

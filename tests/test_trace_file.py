@@ -13,10 +13,11 @@ from inspector.cli import main
 from model.classes import CLASS_NAMES
 from model.data.log import read_log
 from model.data.nuscenes.results import sample_tokens
-from model.detector.inspection import Inspection, WhatIf
+from model.detector.inspection import Inspection
 from model.detector.interface import camera_tensors
 from model.detector.results import TraceDetector
 from model.detector.trace_file import FrameTrace, read_trace_file, write_traces
+from model.detector.what_ifs import WhatIf
 from model.detector.zoo import detector_path
 from model.errors import UserError
 from model.priors.oracle import OracleKnobs

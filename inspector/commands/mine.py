@@ -61,7 +61,7 @@ def shard_of(text: str | None, environ: dict) -> tuple[int, int]:
 
 def what_if_of(a: argparse.Namespace):
     """The what-ifs of ``--drop-camera`` and ``--oracle`` (None: none)."""
-    from model.detector.inspection import WhatIf
+    from model.detector.what_ifs import WhatIf
     from model.priors.oracle import OracleKnobs
 
     if a.drop_camera is None and a.oracle is None:

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 from inspector.markup import literal
 from inspector.widgets import on_user_change
 from model.classes import CLASS_NAMES
-from model.detector.inspection import ManualBox, source_index
+from model.detector.what_ifs import ManualBox, source_index
 from model.priors.oracle import OracleKnobs
 
 if TYPE_CHECKING:

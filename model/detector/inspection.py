@@ -2,24 +2,20 @@
 
 The inspector and the exporters ask for a frame under a variant and a set of what-ifs; this module
 does the work and remembers it. The backbone runs once per frame (its priors are kept in a bounded
-LRU), the what-ifs are applied to a copy, the decoder runs with a full :class:`DecoderTrace` (kept
-in a second bounded LRU, so flipping a toggle back costs nothing), and the last block's output is
-post-processed, matched to the ground truth and scored for the frame.
+LRU, :mod:`model.detector.lru`), the what-ifs (:mod:`model.detector.what_ifs`) are applied to a
+copy, the decoder runs with a full :class:`DecoderTrace` (kept in a second bounded LRU, so flipping
+a toggle back costs nothing), and the last block's output is post-processed, matched to the ground
+truth and scored for the frame. Runs over many frames go side by side on threads or forked
+processes (:mod:`model.detector.workers`).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import multiprocessing
 import os
-import pickle
-import signal
-import sys
 import threading
 import time
-from collections import OrderedDict, deque
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,6 +29,7 @@ from model.data.log import Frame, Log
 from model.detector.evaluation import FramePredictions, evaluate_frames
 from model.detector.interface import Detector, run_on_frame
 from model.detector.loading import load_detector
+from model.detector.lru import BoundedLRU
 from model.detector.matcher import HungarianMatcher, assign
 from model.detector.metrics3d import frame_outcomes
 from model.detector.postprocess import postprocess, top_predictions
@@ -40,10 +37,12 @@ from model.detector.targets import frame_targets, target_rows
 from model.detector.trace import DecoderTrace
 from model.detector.variants import SHOWN_VARIANTS
 from model.detector.variants import label as variant_label
+from model.detector.what_ifs import WhatIf, apply_what_ifs
+from model.detector.workers import can_fork, forked_frames, threaded_frames
 from model.detector.zoo import available
 from model.errors import UserError
-from model.priors.interface import Detections2D, PriorOutputs
-from model.priors.oracle import OracleKnobs, OracleSource
+from model.priors.interface import PriorOutputs
+from model.priors.oracle import OracleSource
 from model.priors.sources import BackboneSource
 
 #: Frames whose backbone priors stay in memory (about 3 MB each at 6 x 384 x 224).
@@ -55,213 +54,6 @@ TRACES = 96
 CACHE_BYTES = 1024 * 2**20
 #: Ground truth within this range (metres) is what the matcher pairs queries with, as in training.
 TARGET_RANGE = 60.0
-
-
-def payload_bytes(value) -> int:
-    """Bytes of the tensors and arrays reachable from ``value`` (dataclasses, dicts, lists,
-    tuples), each storage counted once: what holding ``value`` keeps in memory, near enough."""
-    seen: set[int] = set()
-    total = 0
-    stack = [value]
-    while stack:
-        v = stack.pop()
-        if isinstance(v, torch.Tensor):
-            storage = v.untyped_storage()
-            if storage.data_ptr() not in seen:
-                seen.add(storage.data_ptr())
-                total += storage.nbytes()
-        elif isinstance(v, np.ndarray):
-            base = v if v.base is None else v.base
-            if isinstance(base, np.ndarray) and id(base) not in seen:
-                seen.add(id(base))
-                total += base.nbytes
-        elif dataclasses.is_dataclass(v) and not isinstance(v, type):
-            stack.extend(getattr(v, f.name) for f in dataclasses.fields(v))
-        elif isinstance(v, dict):
-            stack.extend(v.values())
-        elif isinstance(v, (list, tuple)):
-            stack.extend(v)
-    return total
-
-
-class BoundedLRU:
-    """A dict that keeps its most recently used entries, at most ``capacity`` of them and at most
-    ``max_bytes`` of their :func:`payload_bytes`, and drops the rest (the newest entry always
-    stays, even alone over the budget)."""
-
-    def __init__(self, capacity: int, max_bytes: int | None = None):
-        if capacity < 1:
-            raise ValueError(f"capacity: expected at least 1, got {capacity}")
-        self.capacity = capacity
-        self.max_bytes = max_bytes
-        self.bytes = 0
-        self.evicted = 0  # bytes of the entries dropped so far
-        self._items: OrderedDict = OrderedDict()  # key -> (value, bytes)
-
-    def get(self, key):
-        if key not in self._items:
-            return None
-        self._items.move_to_end(key)
-        return self._items[key][0]
-
-    def put(self, key, value) -> None:
-        if key in self._items:
-            self.bytes -= self._items.pop(key)[1]
-        size = payload_bytes(value) if self.max_bytes is not None else 0
-        self._items[key] = (value, size)
-        self.bytes += size
-        while len(self._items) > 1 and (
-            len(self._items) > self.capacity or (self.max_bytes is not None and self.bytes > self.max_bytes)
-        ):
-            gone = self._items.popitem(last=False)[1][1]
-            self.bytes -= gone
-            self.evicted += gone
-
-    def __len__(self) -> int:
-        return len(self._items)
-
-
-_threads_lock = threading.Lock()
-#: Python's thread switch interval while frames are computed on threads (its default is 5 ms).
-#: Each torch operation gives up the interpreter lock and takes it back; with the default, a
-#: thread that runs Python meanwhile (the export's drawing and logging) keeps the others waiting
-#: for up to the whole interval each time, and the cores idle (docs/performance.md).
-FRAMES_SWITCH_INTERVAL_S = 0.001
-# Callers inside _one_thread_per_op, and torch's thread count and the switch interval before the first.
-_threads_users: list = [0, 0, 0.0]
-
-
-@contextmanager
-def _one_thread_per_op():
-    """Within: ``torch.set_num_threads(1)`` and a thread switch interval of at most
-    :data:`FRAMES_SWITCH_INTERVAL_S`; both are restored when the last of the callers that overlap
-    leaves."""
-    with _threads_lock:
-        if _threads_users[0] == 0:
-            _threads_users[1:] = torch.get_num_threads(), sys.getswitchinterval()
-            torch.set_num_threads(1)
-            sys.setswitchinterval(min(_threads_users[2], FRAMES_SWITCH_INTERVAL_S))
-        _threads_users[0] += 1
-    try:
-        yield
-    finally:
-        with _threads_lock:
-            _threads_users[0] -= 1
-            if _threads_users[0] == 0:
-                torch.set_num_threads(_threads_users[1])
-                sys.setswitchinterval(_threads_users[2])
-
-
-def _in_order(submit, items, most: int):
-    """``(item, its result)`` for ``items`` in order, where ``submit(item)`` starts the work and
-    returns its future: at most ``most`` are started ahead of the one waited for, and those not
-    yet running are cancelled when the caller stops early."""
-    pending: deque = deque()
-    upcoming = iter(items)
-    try:
-        for item in upcoming:
-            pending.append((item, submit(item)))
-            if len(pending) >= most:
-                break
-        while pending:
-            item, job = pending.popleft()
-            for more in upcoming:
-                pending.append((more, submit(more)))
-                break
-            yield item, job.result()
-    finally:
-        for _, job in pending:
-            job.cancel()
-
-
-#: Whether this system forks worker processes (``Inspection(frame_processes=True)``): Linux. Elsewhere
-#: the frames are computed on threads.
-FORKS = sys.platform.startswith("linux")
-#: What a forked worker computes from: (inspection, frames, variants, layers), set before the fork.
-_FORKED: tuple | None = None
-
-
-def _forked_start() -> None:
-    torch.set_num_threads(1)  # one core a worker, as the threads of Inspection.ahead
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle: it stops the workers
-
-
-def _forked_frame(i: int) -> bytes:
-    """In a worker: the results of frame ``i`` of the export, pickled for the parent (our own
-    objects, from process to process; never a file), their priors without the image features."""
-    inspection, frames, variants, layers = _FORKED
-    results = {v: inspection.run(frames[i], v, remember=False) for v in variants}
-    for result in results.values():
-        for k in range(len(result.trace.layers) if layers else 0):
-            result.layer_predictions(k)
-        result.priors = dataclasses.replace(result.priors, features=[])
-    return pickle.dumps(results, protocol=pickle.HIGHEST_PROTOCOL)
-
-
-@dataclass(frozen=True)
-class ManualBox:
-    """A 2D detection added by hand: ``xyxy`` pixels of ``camera``, class id, objectness."""
-
-    camera: str
-    xyxy: tuple[float, float, float, float]
-    class_id: int
-    score: float = 1.0
-
-
-@dataclass(frozen=True)
-class WhatIf:
-    """Inference-time changes to the priors the decoder sees (none by default).
-
-    ``blank_semantic`` / ``blank_depth``: the map is set to zero; ``drop_camera``: that camera's
-    2D boxes are removed; ``oracle``: the priors come from the ground-truth oracle with these
-    knobs instead of the backbone (the image features stay the backbone's); ``deleted``: (camera,
-    detection index) pairs removed from the source's boxes; ``added``: boxes added by hand.
-    """
-
-    blank_semantic: bool = False
-    blank_depth: bool = False
-    drop_camera: str | None = None
-    oracle: OracleKnobs | None = None
-    deleted: tuple[tuple[str, int], ...] = ()
-    added: tuple[ManualBox, ...] = ()
-
-
-def source_index(deleted: tuple[tuple[str, int], ...], camera: str, shown: int) -> int:
-    """The index among the source's boxes of ``camera`` of the ``shown``-th box left after the
-    ``deleted`` (camera, index) pairs were removed."""
-    index = shown
-    for gone in sorted({i for c, i in deleted if c == camera}):
-        if gone <= index:
-            index += 1
-    return index
-
-
-def apply_what_ifs(priors: PriorOutputs, cameras: tuple[str, ...], what: WhatIf) -> PriorOutputs:
-    """A copy of ``priors`` with ``what``'s blanking, dropping, deletions and additions applied
-    (``oracle`` is a choice of source, made before). Deleted indices refer to the source's boxes."""
-    for name in [what.drop_camera, *(c for c, _ in what.deleted), *(b.camera for b in what.added)]:
-        if name is not None and name not in cameras:
-            raise UserError(f"what-if: unknown camera {name!r}; expected one of {', '.join(cameras)}")
-    detections = []
-    for name, det in zip(cameras, priors.detections):
-        keep = torch.ones(len(det), dtype=torch.bool)
-        for cam, index in what.deleted:
-            if cam == name and 0 <= index < len(det):
-                keep[index] = False
-        if what.drop_camera == name:
-            keep[:] = False
-        added = [b for b in what.added if b.camera == name]
-        boxes = [det.boxes[keep].float(), torch.tensor([b.xyxy for b in added], dtype=torch.float32).reshape(-1, 4)]
-        classes = [det.classes[keep].long(), torch.tensor([b.class_id for b in added], dtype=torch.long)]
-        scores = [det.scores[keep].float(), torch.tensor([b.score for b in added], dtype=torch.float32)]
-        detections.append(Detections2D(torch.cat(boxes), torch.cat(classes), torch.cat(scores)))
-    return PriorOutputs(
-        features=priors.features,
-        detections=detections,
-        semantic=torch.zeros_like(priors.semantic) if what.blank_semantic else priors.semantic,
-        depth=torch.zeros_like(priors.depth) if what.blank_depth else priors.depth,
-        image_size=priors.image_size,
-    )
 
 
 @dataclass
@@ -372,7 +164,7 @@ class Inspection:
         ``cache_bytes``: the memory budget of the two caches together (:data:`CACHE_BYTES`);
         ``precision``: the backbone's arithmetic (``model.priors.sources.PRECISIONS``);
         ``frame_processes``: :meth:`ahead` computes its frames in forked worker processes instead
-        of threads, where the system forks (:data:`FORKS`) and this process runs no other thread
+        of threads, where the system forks (:data:`model.detector.workers.FORKS`) and this process runs no other thread
         then (as ``priorlens export``): a child inherits every lock another thread holds at the
         fork, and a server's threads (the inspector's) may hold torch's. Elsewhere, threads."""
         if cache_bytes < 1:
@@ -499,7 +291,7 @@ class Inspection:
         restored afterwards): the work is split across frames instead of within operations, which
         pays for these small networks (an export's frames per second, docs/performance.md), and
         torch leaves Python's lock while it computes; the threads hand that lock over sooner
-        meanwhile (:data:`FRAMES_SWITCH_INTERVAL_S`).
+        meanwhile (:data:`model.detector.workers.FRAMES_SWITCH_INTERVAL_S`).
 
         With ``frame_processes`` (the constructor), ``workers`` forked processes of one torch
         thread each compute the frames instead, and this process only receives them: the same
@@ -509,10 +301,6 @@ class Inspection:
         # Every frame in flight (the one being yielded and 2 * workers + 1 ahead) keeps its priors
         # in the LRU, so that each frame's backbone runs once for all the variants.
         workers = max(1, min(workers or cores or 1, (PRIOR_FRAMES - 2) // 2))
-        # Forked only with no other thread (whose locks a child would inherit) and no export forked already.
-        if self.frame_processes and FORKS and threading.active_count() == 1 and _FORKED is None:
-            yield from self._ahead_forked(frames, variants, workers, layers)
-            return
 
         def compute(frame: Frame) -> dict[str, FrameResult]:
             results = {v: self.run(frame, v, remember=False) for v in variants}
@@ -521,25 +309,19 @@ class Inspection:
                     result.layer_predictions(k)
             return results
 
-        with _one_thread_per_op(), ThreadPoolExecutor(workers, thread_name_prefix="priorlens-ahead") as pool:
-            yield from _in_order(lambda frame: pool.submit(compute, frame), frames, 2 * workers + 1)
-
-    def _ahead_forked(self, frames: list[Frame], variants: list[str], workers: int, layers: bool):
-        """:meth:`ahead` in forked worker processes (its docstring)."""
-        global _FORKED
+        if not (self.frame_processes and can_fork()):
+            yield from threaded_frames(compute, frames, workers)
+            return
         for variant in variants:
             self.model(variant)  # loaded here once, for every worker
-        _FORKED = (self, frames, variants, layers)  # what the workers inherit
-        pool = None
-        try:
-            fork = multiprocessing.get_context("fork")
-            pool = ProcessPoolExecutor(workers, mp_context=fork, initializer=_forked_start)
-            for i, results in _in_order(lambda i: pool.submit(_forked_frame, i), range(len(frames)), 2 * workers + 1):
-                yield frames[i], pickle.loads(results)
-        finally:
-            if pool is not None:
-                pool.shutdown(wait=True, cancel_futures=True)
-            _FORKED = None
+
+        def forked(frame: Frame) -> dict[str, FrameResult]:  # sent back without the image features
+            results = compute(frame)
+            for result in results.values():
+                result.priors = dataclasses.replace(result.priors, features=[])
+            return results
+
+        yield from forked_frames(forked, frames, workers)
 
     def priors(self, frame: Frame, what: WhatIf = WhatIf()) -> PriorOutputs:
         """The priors the decoder sees for ``frame`` under ``what``."""
