@@ -8,6 +8,7 @@ scratch entries whose process is no longer running (:func:`remove_stale`) before
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import tempfile
@@ -134,3 +135,9 @@ def publishing(final: str | os.PathLike) -> Iterator[Path]:
                 os.replace(entry, final / entry.name)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
+
+
+def atomic_write_json(path: str | os.PathLike, doc) -> None:
+    """Write ``doc`` as indented JSON (one space a level, a newline at the end) to ``path``
+    atomically (:func:`atomic_write_text`)."""
+    atomic_write_text(path, json.dumps(doc, indent=1) + "\n")

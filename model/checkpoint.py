@@ -27,7 +27,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load as load_safetensors
 from safetensors.torch import save as save_safetensors
 
-from model.atomic import atomic_write_bytes, atomic_write_text
+from model.atomic import atomic_write_bytes, atomic_write_json
 from model.errors import UserError
 from model.files import read_json, read_regular
 
@@ -117,7 +117,7 @@ def save_checkpoint(
         "history": history or {},
         "weights_sha256": hashlib.sha256(data).hexdigest(),
     }
-    atomic_write_text(meta, json.dumps(doc, indent=1) + "\n")
+    atomic_write_json(meta, doc)
     return weights
 
 

@@ -10,11 +10,10 @@ usage: python scripts/data_scale.py [--runs runs] [--checkpoints DIR]
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
-from model.atomic import atomic_write_text
+from model.atomic import atomic_write_json
 from model.checkpoint import checkpoint_paths
 from model.detector.evaluation import evaluate_detector
 from model.detector.loading import load_detector
@@ -63,7 +62,7 @@ def main() -> int:
         print(f"{variant:16s} {row['train_frames']:>5} frames  IoU 0.1 V {ap['vehicle']:.3f} H {ap['human']:.3f}")
     frames = sum(len(log) for log in logs)
     doc = {"test_frames": frames, "test_logs": len(logs), "points": rows}
-    atomic_write_text(a.out, json.dumps(doc, indent=1) + "\n")
+    atomic_write_json(a.out, doc)
     print(f"wrote {a.out}")
     return 0
 

@@ -9,10 +9,9 @@ usage: python scripts/depth_runs.py [--runs runs] [--logs LOG ...] [--out docs/d
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
-from model.atomic import atomic_write_text
+from model.atomic import atomic_write_json
 from model.detector.evaluation import evaluate_detector
 from model.detector.loading import load_detector
 from model.detector.variants import DEPTH_GUIDED, slug
@@ -44,7 +43,7 @@ def main() -> int:
         runs.append(row)
         ap = figures["ap_bev_iou_0.1"]
         print(f"{path}: {row['depth_points']} a ray, IoU 0.1 V {ap['vehicle']:.3f} H {ap['human']:.3f}")
-    atomic_write_text(a.out, json.dumps({"runs": runs}, indent=1) + "\n")
+    atomic_write_json(a.out, {"runs": runs})
     print(f"wrote {a.out}")
     return 0
 

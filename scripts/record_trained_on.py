@@ -8,9 +8,8 @@ usage: python scripts/record_trained_on.py --logs data/train CHECKPOINT [CHECKPO
 from __future__ import annotations
 
 import argparse
-import json
 
-from model.atomic import atomic_write_text
+from model.atomic import atomic_write_json
 from model.checkpoint import checkpoint_paths
 from model.data.domain import rig_record
 from model.data.log import open_logs
@@ -29,5 +28,5 @@ if __name__ == "__main__":
             frames = doc["history"]["train_frames"]
             raise SystemExit(f"{meta}: trained on {frames} frames, the logs hold {record['frames']}")
         doc.setdefault("history", {})["trained_on"] = record
-        atomic_write_text(meta, json.dumps(doc, indent=1) + "\n")
+        atomic_write_json(meta, doc)
         print(f"{meta}: trained_on {record}")

@@ -314,6 +314,29 @@ def write_tiny_trace(path: Path, log, layers: int = 2, queries: int = 3, **heade
     return write_traces(path, TraceHeader(**fields), traces)
 
 
+def write_ray_trace(path: Path, log, moved=(0.0, 0.0, 0.0), **header) -> tuple[Path, list[FrameTrace]]:
+    """A trace file at ``path`` of two layers of four queries on one ray of the log's first camera
+    (its optical axis, 5 to 20 m), the second layer's references ``moved``, for every frame of
+    ``log``; and the traces (``header``: fields of the :class:`TraceHeader` to set otherwise)."""
+    cam = log.rig.cameras[0]
+    centre, ahead = cam.T_ego_cam[:3, 3], cam.T_ego_cam[:3, 2]  # the optical axis in the ego frame
+    traces = []
+    for _ in log.frames:
+        ref = np.stack([centre + d * ahead for d in (5.0, 10.0, 15.0, 20.0)])  # (4, 3)
+        boxes = np.concatenate([ref, np.tile([4.0, 2.0, 1.5, 0.0], (4, 1))], axis=1)
+        scores = np.array([[0.1, 0.0], [0.9, 0.0], [0.2, 0.0], [0.05, 0.0]])
+        traces.append(
+            FrameTrace(
+                np.stack([ref, ref + moved]), np.stack([boxes, boxes]), np.stack([scores, scores]),
+                origin_kind=np.ones(4, np.int64), origin_camera=np.zeros(4, np.int64),
+                origin_source=np.zeros(4, np.int64), origin_step=np.arange(4),
+            )
+        )  # fmt: skip
+    ids = [{"log": log.name, "frame": f.index} for f in log.frames]
+    fields = {"classes": ["vehicle", "human"], "cameras": [cam.name], "frames": ids} | header
+    return write_traces(path, TraceHeader(**fields), traces), traces
+
+
 class PickledCall:
     """Pickles as a call of ``fn(*args)`` (what a hostile info file does)."""
 

@@ -9,13 +9,11 @@ from __future__ import annotations
 import json
 import re
 
-import numpy as np
 import pytest
 from playwright.sync_api import expect, sync_playwright
 
 from inspector.server import serve
 from model.data.log import LogFormatError, read_log
-from model.detector.trace_file import FrameTrace, TraceHeader, write_traces
 from tests.conftest import (
     CHROMIUM,
     CHROMIUM_ARGS,
@@ -27,7 +25,7 @@ from tests.conftest import (
     write_small_zoo,
     write_tiny_log,
 )
-from tests.support import truth_as_results
+from tests.support import truth_as_results, write_ray_trace
 
 pytestmark = IN_CHROMIUM
 
@@ -68,26 +66,6 @@ def _hostile_log(path, name: str) -> None:
     manifest.write_text(json.dumps(raw))
 
 
-def _trace(path, log) -> None:
-    """Two layers of four queries on one ray of the hostile camera, per frame of ``log``."""
-    cam = log.rig.cameras[0]
-    centre, ahead = cam.T_ego_cam[:3, 3], cam.T_ego_cam[:3, 2]
-    traces = []
-    for _ in log.frames:
-        ref = np.stack([centre + d * ahead for d in (5.0, 10.0, 15.0, 20.0)])  # (4, 3)
-        boxes = np.concatenate([ref, np.tile([4.0, 2.0, 1.5, 0.0], (4, 1))], axis=1)
-        scores = np.array([[0.1, 0.0], [0.9, 0.0], [0.2, 0.0], [0.05, 0.0]])
-        traces.append(
-            FrameTrace(
-                np.stack([ref, ref]), np.stack([boxes, boxes]), np.stack([scores, scores]),
-                origin_kind=np.ones(4, np.int64), origin_camera=np.zeros(4, np.int64),
-                origin_source=np.zeros(4, np.int64), origin_step=np.arange(4),
-            )
-        )  # fmt: skip
-    ids = [{"log": log.name, "frame": f.index} for f in log.frames]
-    write_traces(path, TraceHeader(["vehicle", "human"], [cam.name], ids, detector=DETECTOR), traces)
-
-
 @pytest.fixture
 def hostile(tmp_path):
     """The inspector on a folder of logs (the hostile one, a copy of it under a plain name, a
@@ -103,7 +81,7 @@ def hostile(tmp_path):
     log = read_log(logs / LOG_FOLDER)
     results = truth_as_results(log) | {"meta": {"use_camera": True, META: False}}  # meta holds booleans: a key
     (tmp_path / "results.json").write_text(json.dumps(results))
-    _trace(tmp_path / "trace.safetensors", log)
+    write_ray_trace(tmp_path / "trace.safetensors", log, detector=DETECTOR)
     zoo = write_small_zoo(tmp_path / "zoo", ("none", "feat,loc"))
     srv = serve(
         [str(logs)], zoo, host="127.0.0.1", port=free_port(), block=False,

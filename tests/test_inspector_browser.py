@@ -27,7 +27,7 @@ from tests.conftest import (
     wait_until,
     write_small_zoo,
 )
-from tests.support import callbacks_handled, truth_as_results
+from tests.support import callbacks_handled, truth_as_results, write_ray_trace
 
 pytestmark = IN_CHROMIUM
 
@@ -408,26 +408,9 @@ def test_a_trace_file_is_a_variant_with_its_layers_rays_and_clickable_queries(ti
     """A two-layer trace file with one ray of four queries in CAM_FRONT: the slider runs over its
     two layers, its ray is drawn, a click on a reference point selects that query and the Query
     tab says where it came from."""
-    from model.detector.trace_file import FrameTrace, TraceHeader, write_traces
-
     log = read_log(tiny_log)
-    cam = log.rig.cameras[0]
-    centre = cam.T_ego_cam[:3, 3]
-    ahead = cam.T_ego_cam[:3, 2]  # the camera's optical axis in the ego frame
-    traces = []
-    for _ in log.frames:
-        ref = np.stack([centre + d * ahead for d in (5.0, 10.0, 15.0, 20.0)])  # (4, 3)
-        boxes = np.concatenate([ref, np.tile([4.0, 2.0, 1.5, 0.0], (4, 1))], axis=1)
-        scores = np.array([[0.1, 0.0], [0.9, 0.0], [0.2, 0.0], [0.05, 0.0]])
-        traces.append(
-            FrameTrace(
-                np.stack([ref, ref + [0.5, 0, 0]]), np.stack([boxes, boxes]), np.stack([scores, scores]),
-                origin_kind=np.ones(4, np.int64), origin_camera=np.zeros(4, np.int64),
-                origin_source=np.zeros(4, np.int64), origin_step=np.arange(4),
-            )
-        )  # fmt: skip
-    ids = [{"log": log.name, "frame": f.index} for f in log.frames]
-    path = write_traces(tmp_path / "t.safetensors", TraceHeader(["vehicle", "human"], [cam.name], ids), traces)
+    centre = log.rig.cameras[0].T_ego_cam[:3, 3]
+    path, traces = write_ray_trace(tmp_path / "t.safetensors", log, moved=(0.5, 0.0, 0.0))
     zoo = write_small_zoo(tmp_path / "zoo", ("none", "feat,loc"))
     with inspector_in_chromium([str(tiny_log)], zoo, traces={"mine": str(path)}) as (page, view):
         assert view.shared.inspection.variants == ["none", "feat,loc", "mine"]

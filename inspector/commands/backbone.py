@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 from model.errors import UserError
@@ -61,7 +60,7 @@ def add_eval_backbone(sub: argparse._SubParsersAction) -> None:
 
 
 def run_eval_backbone(a: argparse.Namespace) -> int:
-    from model.atomic import atomic_write_text
+    from model.atomic import atomic_write_json
     from model.data.log import open_logs
     from model.data.synth.generate import preset_logs
     from model.priors.evaluation import evaluate_priors
@@ -78,7 +77,7 @@ def run_eval_backbone(a: argparse.Namespace) -> int:
     print("2D AP at IoU 0.5 (boxes under 8 px tall or under 20 % visible are ignored); depth within 0.5-60 m")
     print(format_figures(rows))
     if a.json:
-        atomic_write_text(a.json, json.dumps({name: f for name, f in rows}, indent=1) + "\n")
+        atomic_write_json(a.json, {name: f for name, f in rows})
         print(f"wrote {a.json}")
     return 0
 

@@ -223,7 +223,7 @@ def check_outputs(a: argparse.Namespace, flags=EVAL_OUTPUTS) -> None:
 
 
 def run_eval(a: argparse.Namespace) -> int:
-    from model.atomic import atomic_write_text
+    from model.atomic import atomic_write_json, atomic_write_text
     from model.data.log import open_logs
     from model.detector.evaluation import evaluate_detector
     from model.detector.loading import load_detector
@@ -246,7 +246,7 @@ def run_eval(a: argparse.Namespace) -> int:
     print(DETECTOR_HEADER)
     print(format_detector_figures(model.variant, figures))
     if a.json:
-        atomic_write_text(a.json, json.dumps(figures, indent=1) + "\n")
+        atomic_write_json(a.json, figures)
         print(f"wrote {a.json}")
     if a.dump_predictions:
         atomic_write_text(a.dump_predictions, json.dumps({"frames": dumps}) + "\n")
@@ -292,7 +292,7 @@ def write_decoder_traces(path: str, logs, traces: list, detector: str) -> None:
 def _eval_results(a: argparse.Namespace, logs) -> int:
     """The paper's two APs and nuScenes' of a results file's boxes on the frames of ``logs`` (the
     one evaluation, :func:`model.detector.evaluation.evaluate_frames`)."""
-    from model.atomic import atomic_write_text
+    from model.atomic import atomic_write_json
     from model.data.nuscenes.results import read_results
     from model.detector.evaluation import ap_figures, evaluate_frames, results_predictions
 
@@ -311,7 +311,7 @@ def _eval_results(a: argparse.Namespace, logs) -> int:
     )
     print("nuSc: nuScenes' AP (mean over 0.5, 1, 2, 4 m centre distance, 101 recall points, above 10 %)")
     if a.json:
-        atomic_write_text(a.json, json.dumps(figures, indent=1) + "\n")
+        atomic_write_json(a.json, figures)
         print(f"wrote {a.json}")
     return 0
 

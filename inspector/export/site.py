@@ -9,7 +9,6 @@ Layout: ``index.html``, ``recordings.json`` (title, recording, thumbnail, frames
 
 from __future__ import annotations
 
-import json
 import shutil
 from pathlib import Path
 
@@ -21,7 +20,7 @@ from inspector.export.naming import output_name
 from inspector.export.video import composite
 from inspector.export.viser_recording import record_logs
 from inspector.frame_view import DrawOptions
-from model.atomic import atomic_write_bytes, atomic_write_text, replace_directory, scratch_folder
+from model.atomic import atomic_write_bytes, atomic_write_json, replace_directory, scratch_folder
 from model.data.log import Log
 from model.detector.inspection import Inspection
 from model.detector.variants import label as variant_label
@@ -63,7 +62,7 @@ def export_web(
                 entry = {"title": title, "recording": f"recordings/{path.name}", "frames": len(log)}
                 entries.append(entry | {"thumbnail": f"thumbnails/{thumb.name}"})
                 recordings.append(path)
-        atomic_write_text(staging / "recordings.json", json.dumps(entries, indent=1) + "\n")
+        atomic_write_json(staging / "recordings.json", entries)
         staging.chmod(0o755)
         replace_directory(staging, out)
     except BaseException:

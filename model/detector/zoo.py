@@ -9,11 +9,10 @@ inspector read that folder.
 
 from __future__ import annotations
 
-import json
 import re
 from pathlib import Path
 
-from model.atomic import atomic_write_text
+from model.atomic import atomic_write_json
 from model.checkpoint import checkpoint_paths, save_half_copy
 from model.detector.variants import ALL_VARIANTS, BASELINES, EXTENSIONS, OVERFIT, SHOWN_VARIANTS, slug
 from model.errors import UserError
@@ -88,6 +87,6 @@ def ship(runs: str | Path, dest: str | Path) -> list[Path]:
         if not isinstance(doc, dict) or not isinstance(doc.get("history"), dict):
             raise UserError(f"{meta}: expected a JSON object with a 'history' of training losses")
         out = overfit_history_path(dest, priors)
-        atomic_write_text(out, json.dumps({"priors": priors, "history": doc["history"]}, indent=1) + "\n")
+        atomic_write_json(out, {"priors": priors, "history": doc["history"]})
         written.append(out)
     return written
