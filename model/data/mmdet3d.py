@@ -47,6 +47,7 @@ from model.data.nuscenes.tables import CAMERA_ORDER
 from model.errors import UserError, shown
 from model.files import inside
 from model.geometry import make_transform, rotation_from_wxyz, transform_points
+from model.naming import unique_names
 from model.safe_pickle import load_pickle
 
 #: The versions :func:`read_info` reads, by the key of their sample list.
@@ -328,8 +329,6 @@ def data_file(root: Path, name: str, where: str) -> Path:
 def import_info(info: str | Path, data_root: str | Path, out: Path, progress=None) -> list[Path]:
     """The logs of the info file ``info`` (images and sweeps under ``data_root``), written into
     ``out``: one a scene (or one for the whole file). Returns their folders."""
-    from model.naming import unique_names
-
     info, root = Path(info), Path(data_root)
     if not root.is_dir():
         raise UserError(f"--data-root: {root} is not a folder")
