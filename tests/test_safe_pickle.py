@@ -56,6 +56,62 @@ def test_an_object_array_is_refused(tmp_path):
     assert "\n" not in str(e.value)
 
 
+def _dtype_state_at(raw: bytes) -> int:
+    """The offset of the flags byte of the first pickled dtype state in ``raw`` (its elsize -1 and
+    alignment -1, then the flags)."""
+    ops = list(pickletools.genops(raw))
+    for k in range(len(ops) - 2):
+        if [(o.name, arg) for o, arg, _ in ops[k : k + 2]] == [("BININT", -1)] * 2 and ops[k + 2][0].name == "BININT1":
+            return ops[k + 2][2] + 1
+    raise AssertionError("no dtype state in the pickle")
+
+
+@pytest.mark.parametrize("flags", [1, 3, 63])
+def test_a_dtype_whose_pickled_flags_are_not_its_own_is_refused(tmp_path, flags):
+    """numpy's own dtype state would take these flags (1: it holds object references, and numpy
+    would read the array's bytes as pointers); the reader takes only a dtype's own state."""
+    for protocol in (2, 4):
+        raw = bytearray(pickle.dumps({"a": np.array([1.0, 2.0])}, protocol=protocol))
+        at = _dtype_state_at(bytes(raw))
+        assert raw[at - 1] == ord("K") and raw[at] == np.dtype("f8").__reduce__()[2][-1]
+        raw[at] = flags
+        path = tmp_path / f"flags{flags}-{protocol}.pkl"
+        path.write_bytes(bytes(raw))
+        with pytest.raises(UserError, match="dtype float64 whose pickled state is not its own") as e:
+            load_pickle(path)
+        assert "\n" not in str(e.value)
+
+
+class _ShortArray:
+    """Pickles as numpy pickles an array of four float64, with the bytes of three."""
+
+    def __reduce__(self):
+        state = (1, (4,), np.dtype("f8"), False, bytes(24))
+        return np.ndarray.__reduce__(np.zeros(1))[0], (np.ndarray, (0,), b"b"), state
+
+
+def test_an_array_is_made_only_from_its_checked_state(tmp_path):
+    """numpy.ndarray called by the pickle itself, and an array state whose bytes do not fill its
+    shape, are refused in one line; one array shared many times reads once."""
+    calls = [
+        (b"\x80\x04cnumpy\nndarray\n(K\x01\x85X\x01\x00\x00\x00OC\x08AAAAAAAAtR.", "not a readable pickle"),
+    ]
+    short = pickle.dumps(_ShortArray(), protocol=4)
+    calls.append((short, "with 24 bytes of float64"))
+    for k, (data, said) in enumerate(calls):
+        path = tmp_path / f"call{k}.pkl"
+        path.write_bytes(data)
+        with pytest.raises(UserError, match=said) as e:
+            load_pickle(path)
+        assert "\n" not in str(e.value)
+    shared = [np.eye(3)] * 1000
+    path = tmp_path / "shared.pkl"
+    path.write_bytes(pickle.dumps({"a": shared, "b": (shared[0], [shared[0]])}, protocol=4))
+    back = load_pickle(path)
+    assert all(a is back["a"][0] for a in back["a"]) and back["b"][0] is back["a"][0]
+    assert np.array_equal(back["b"][1][0], np.eye(3))
+
+
 def test_numeric_arrays_and_plain_containers_read_back(tmp_path):
     value = {"a": np.arange(6, dtype=np.float32).reshape(2, 3), "b": [1, 2.5, True, None, "x", b"\x00"], "c": (1,)}
     for protocol in (2, 4, 5):
