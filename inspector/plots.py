@@ -15,11 +15,13 @@ def line_plot(series: dict[str, tuple[np.ndarray, np.ndarray]], title: str, log_
     w, h = size
     img = np.full((h, w, 3), 255, np.uint8)
     left, right, top, bottom = 60, 150, 30, 40
-    xs = np.concatenate([x for x, _ in series.values()])
-    ys = np.concatenate([y for _, y in series.values()])
+    xs = np.concatenate([np.asarray(x, float) for x, _ in series.values()] or [np.zeros(0)])
+    ys = np.concatenate([np.asarray(y, float) for _, y in series.values()] or [np.zeros(0)])
     ys = np.log10(np.clip(ys, 1e-4, None)) if log_y else ys
+    seen = np.isfinite(xs) & np.isfinite(ys)  # a series of no value yet (all NaN) draws no line
+    xs, ys = (xs[seen], ys[seen]) if seen.any() else (np.zeros(1), np.zeros(1))
     x0, x1 = float(xs.min()), float(xs.max()) or 1.0
-    y0, y1 = float(np.nanmin(ys)), float(np.nanmax(ys))
+    y0, y1 = float(ys.min()), float(ys.max())
     if y1 - y0 < 1e-9:
         y1 = y0 + 1.0
 
@@ -38,8 +40,9 @@ def line_plot(series: dict[str, tuple[np.ndarray, np.ndarray]], title: str, log_
     cv2.putText(img, f"{x1:.0f}", (w - right - 20, h - 22), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (0, 0, 0), 1, cv2.LINE_AA)
     cv2.putText(img, title, (left, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
     for k, (name, (x, y)) in enumerate(series.items()):
+        x, y = np.asarray(x, float), np.asarray(y, float)
         yy = np.log10(np.clip(y, 1e-4, None)) if log_y else y
-        ok = np.isfinite(yy)
+        ok = np.isfinite(yy) & np.isfinite(x)
         pts = np.round(px(x[ok], yy[ok])).astype(np.int32)
         colour = PLOT_COLOURS[k % len(PLOT_COLOURS)]
         cv2.polylines(img, [pts], False, colour, 2 if len(pts) > 1 else 1, cv2.LINE_AA)

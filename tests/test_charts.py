@@ -61,3 +61,18 @@ def test_a_chart_without_lines_adds_no_element_and_ignores_values():
     chart = Chart(Gui(), "empty", "x", "y", [])
     chart.show(np.array([0.0, 1.0]), {})
     assert Gui.calls == 0 and chart.handle is None
+
+
+def test_a_png_plot_of_series_without_values_draws_the_others_and_no_line_for_them():
+    """A diagnose run of untrained decoders gives series of NaN only: the PNG plot still draws,
+    with the finite series' line and none for the empty one."""
+    from inspector.plots import PLOT_COLOURS, line_plot
+
+    x = np.arange(4.0)
+    both = line_plot({"empty": (x, np.full(4, np.nan)), "some": (x, np.array([0.1, 0.4, np.nan, 0.2]))}, "AP", False)
+    alone = line_plot({"empty": (x, np.full(4, np.nan))}, "AP", True)
+    colour = np.array(PLOT_COLOURS[1])
+    assert (np.abs(both.astype(int) - colour).sum(-1) == 0).sum() > 50  # the second series' line
+    empty = np.array(PLOT_COLOURS[0])
+    inside = alone[40:-50, 70:-160]  # the frame's inside, left of the legend
+    assert not (np.abs(inside.astype(int) - empty).sum(-1) == 0).any()  # no line for the empty one
