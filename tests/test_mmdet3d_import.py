@@ -207,6 +207,8 @@ def test_a_mutated_info_file_imports_or_fails_in_one_line_and_stays_inside(tmp_p
     (top / "secret.jpg").write_bytes((root / "log__CAM_FRONT__0.jpg").read_bytes())
     for _ in range(data.draw(st.integers(1, 3))):
         places = [p for p, _ in json_paths(doc) if p]
+        if not places:  # every key deleted already
+            break
         path = data.draw(st.sampled_from(places))
         parent = doc
         for key in path[:-1]:
