@@ -259,7 +259,7 @@ def focus_view(
 def bev_view(frame: Frame, drawn: ResultDrawables | None, options: DrawOptions, overlay: bool = False) -> np.ndarray:
     """The BEV of the frame: ground truth, the shown predictions (with ``overlay`` the compared
     variant's boxes too, in :data:`COMPARE_COLOR`), every query's predicted centre coloured by
-    score and the camera rays."""
+    score and the camera rays, each as ``options`` has it on or off."""
     empty7, empty3 = np.zeros((0, 7)), np.zeros((0, 3), np.uint8)
     if drawn is None:
         return draw_bev(
@@ -272,9 +272,11 @@ def bev_view(frame: Frame, drawn: ResultDrawables | None, options: DrawOptions, 
         boxes = np.concatenate([boxes, other])
         colors = np.concatenate([colors, np.tile(COMPARE_COLOR, (len(other), 1))])
     gt = frame.boxes if options.gt else empty7
+    queries = slice(None) if options.refs else slice(0)  # the query circles follow the reference points
+    rays = slice(None) if options.rays else slice(0)
     layers = bev_layers(
-        gt, frame.classes, boxes if options.pred else empty7, colors, lt.boxes[:, :3].numpy(),
-        lt.scores.max(1).values.numpy(), drawn.rays, drawn.ray_colors[:, 0],
+        gt, frame.classes, boxes if options.pred else empty7, colors, lt.boxes[queries, :3].numpy(),
+        lt.scores[queries].max(1).values.numpy(), drawn.rays[rays], drawn.ray_colors[rays, 0],
     )  # fmt: skip
     return draw_bev(layers)
 

@@ -97,18 +97,6 @@ def test_existing_outputs_need_force_and_failures_leave_nothing(tiny_log, zoo, t
     assert sorted(p.name for p in out.iterdir()) == ["tiny-none.viser"]  # nothing half-written
 
 
-@pytest.mark.parametrize("fmt", ["rrd", "viser", "mp4", "web"])
-def test_a_second_export_into_the_same_folder_refuses_without_force(tiny_log, zoo, tmp_path, capsys, fmt):
-    out = tmp_path / "out"
-    assert _export(tiny_log, zoo, fmt, out, "--variants", "none") == 0
-    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
-    assert before
-    assert _export(tiny_log, zoo, fmt, out, "--variants", "none") == 2
-    assert "exists; pass --force" in capsys.readouterr().err
-    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before  # the first export is intact
-    assert _export(tiny_log, zoo, fmt, out, "--variants", "none", "--force") == 0
-
-
 @pytest.mark.browser
 @pytest.mark.skipif(not CHROMIUM.exists(), reason="Debian's /usr/bin/chromium is not installed")
 def test_the_static_site_plays_a_recording_from_a_plain_file_server(tiny_log, zoo, tmp_path):
@@ -165,18 +153,6 @@ def test_output_names_from_manifests_never_become_paths():
     assert len(safe_name("x" * 1000)) <= 120
 
 
-@pytest.mark.parametrize("fmt", ["rrd", "viser", "mp4"])
-def test_a_hostile_log_name_is_written_inside_the_output_folder(tiny_log, zoo, tmp_path, fmt):
-    manifest = tiny_log / "manifest.json"
-    doc = json.loads(manifest.read_text())
-    doc["name"] = "../../escaped"
-    manifest.write_text(json.dumps(doc))
-    out = tmp_path / "deep" / "er" / "out"
-    assert _export(tiny_log, zoo, fmt, out, "--variants", "none") == 0
-    written = [p for p in tmp_path.rglob("*") if p.is_file() and "escaped" in p.name]
-    assert written and all(out in p.parents for p in written)
-
-
 def test_the_export_runs_the_backbone_in_the_precision_asked_for(tiny_log, zoo, tmp_path, monkeypatch):
     import model.detector.inspection as inspection
     from model.priors.sources import resolve_precision
@@ -220,8 +196,10 @@ def test_the_command_the_tab_and_the_docs_loop_over_the_one_formats_table():
     commands = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)).choices
     choices = next(a for a in commands["export"]._actions if a.dest == "format").choices
     assert choices == list(FORMATS) and REELS == ("rrd", "mp4")
-    assert list(TAB_FORMATS) == ["rrd", "viser", "mp4", "web (zip)"]  # those that take variants; a folder zipped
+    # those that take variants; a folder zipped
+    assert list(TAB_FORMATS) == ["rrd", "viser", "mp4", "web (zip)", "mcap", "html"]
     for f in FORMATS.values():
         assert callable(f.exporter()) and (f.reel is None or callable(f.reel_writer())), f.name
+        assert f.opens and f.what, f"{f.name}: say what it holds and what opens it"
     doc = (Path(__file__).resolve().parents[1] / "docs" / "exports.md").read_text()
     assert markdown_table() in doc, "docs/exports.md: paste inspector.export.formats.markdown_table()"

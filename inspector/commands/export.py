@@ -4,11 +4,13 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import time
 from pathlib import Path
 
 from inspector.commands.detector import add_precision
 from inspector.commands.list_flags import add_variants, variants_of
-from inspector.export.formats import FORMATS, INDEX, LOGS, REELS, output_paths
+from inspector.export.formats import FORMATS, INDEX, LOGS, REELS, names_the_file, output_paths
 from model.detector.zoo import SHIPPED
 from model.errors import UserError
 
@@ -23,33 +25,88 @@ def run_export(a: argparse.Namespace) -> int:
     fmt = FORMATS[a.format]
     logs = open_logs(a.logs)
     if a.failures is not None or fmt.reads == INDEX:
+        if a.frames is not None:
+            raise UserError("--frames: not with --failures INDEX (a reel takes the frames of its failures)")
         return _export_failures(a, logs)
-    given = (("--top", a.top), ("--variant", a.variant), ("--kind", a.kind), ("--results", a.results or None))
+    given = (("--top", a.top), ("--variant", a.variant), ("--kind", a.kind))
     reel_flags = [flag for flag, value in given if value is not None]
     if reel_flags:
         raise UserError(f"{reel_flags[0]}: only with --failures INDEX (a reel of its worst failures)")
+    plugged = _plugged(a, logs) if fmt.reads != LOGS else {}  # by the whole logs: a file may hold every frame
+    if a.frames is not None:
+        logs = [clip(log, a.frames) for log in logs]
     if fmt.reads == LOGS:
+        if a.results or a.traces:
+            raise UserError(f"--{'results' if a.results else 'traces'}: --format {fmt.name} writes the logs alone")
         return _export_logs_alone(fmt, logs, Path(a.out), a.force)
     found = list(available(a.checkpoints)) if Path(a.checkpoints).is_dir() else []
-    variants = variants_of(a.variants, found)
+    decoders = variants_of(a.variants, found)
+    variants = decoders + list(plugged)
     backbone = a.backbone or Path(a.checkpoints) / "backbone"
     # This process runs nothing else while it exports: its frames may be computed in forked workers.
+    checkpoints = a.checkpoints if found else {}
     inspection = (
-        Inspection(backbone, a.checkpoints, precision=a.backbone_precision, frame_processes=True) if variants else None
+        Inspection(backbone, checkpoints, plugged, precision=a.backbone_precision, frame_processes=True)
+        if variants
+        else None
     )
     out = Path(a.out)
-    if out.exists() and not out.is_dir():
+    if out.exists() and not out.is_dir() and not names_the_file(fmt, out):
         raise UserError(f"--out: {out} exists and is not a folder")
     existing = [p for p in output_paths(a.format, [log.name for log in logs], variants, out) if p.exists()]
     if existing and not a.force:
         raise UserError(f"--out: {existing[0]} exists; pass --force to overwrite")
     frames = sum(len(log) for log in logs) * max(1, len(variants) if fmt.per_variant else 1)
     tqdm.monitor_interval = 0  # no monitor thread: the frames may be computed in forked workers
+    start = time.perf_counter()
     with tqdm(total=frames, unit="frame", desc=f"export {a.format}") as bar:
         written = fmt.exporter()(logs, inspection, variants, out, progress=lambda: bar.update(1))
     for path in written:
         print(f"wrote {path}")
+    ran = ("the backbone and decoders" if decoders else "the backbone") if inspection is not None else None
+    print(rate_line(frames, time.perf_counter() - start, ran))
     return 0
+
+
+def frame_range(text: str) -> slice:
+    """``--frames START:END``: the frames at positions START to END - 1 of each log (either end may
+    be left out: ``:30``, ``100:``), as a slice."""
+    start, sep, end = text.partition(":")
+    try:
+        if not sep:
+            raise ValueError
+        first, last = (int(start) if start else None), (int(end) if end else None)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected START:END (positions, like 0:30 or 100:), got {text!r}") from None
+    if (first is not None and first < 0) or (last is not None and last < 0):
+        raise argparse.ArgumentTypeError(f"expected positions of 0 or more, got {text!r}")
+    return slice(first, last)
+
+
+def clip(log, frames: slice):
+    """``log`` with only the frames of ``--frames`` (one line where none is left)."""
+    kept = log.frames[frames]
+    if not kept:
+        raise UserError(f"--frames: {log.path} has {len(log)} frames, none at {frames.start or 0}:{frames.stop or ''}")
+    return dataclasses.replace(log, frames=kept)
+
+
+def rate_line(frames: int, seconds: float, ran: str | None) -> str:
+    """What an export says of its speed: the frames written, the time, the rate and which networks
+    ran for them (``ran`` None: none, as for the logs alone or results files without views)."""
+    rate = frames / seconds if seconds > 0 else float("inf")
+    what = f"ran {ran} on every frame" if ran else "no model run"
+    return f"exported {frames} frames in {seconds:.1f} s: {rate:.1f} frames/s ({what})"
+
+
+def _plugged(a: argparse.Namespace, logs) -> dict:
+    """The detectors of ``--results NAME=FILE`` and ``--traces NAME=FILE``, by their names, each
+    opened by its kind (model.detector.kinds) over ``logs``: exported as one more variant each."""
+    from inspector.commands.inspect import named_runs
+    from model.detector.kinds import files_by_kind, open_files
+
+    results, traces = named_runs(a.results, a.traces)
+    return open_files(files_by_kind(results=results, traces=traces), logs)
 
 
 def _export_logs_alone(fmt, logs, out: Path, force: bool) -> int:
@@ -60,9 +117,12 @@ def _export_logs_alone(fmt, logs, out: Path, force: bool) -> int:
         raise UserError(f"--out: {out} exists and is not a folder")
     if out.exists() and any(out.iterdir()) and not force:
         raise UserError(f"--out: {out} is not empty; pass --force to replace it")
-    with tqdm(total=sum(len(log) for log in logs), unit="frame", desc=f"export {fmt.name}") as bar:
+    frames = sum(len(log) for log in logs)
+    start = time.perf_counter()
+    with tqdm(total=frames, unit="frame", desc=f"export {fmt.name}") as bar:
         fmt.exporter()(logs, out, progress=lambda: bar.update(1))
     print(f"wrote {out} ({fmt.what}, {len(logs)} logs)")
+    print(rate_line(frames, time.perf_counter() - start, None))
     return 0
 
 
@@ -184,11 +244,28 @@ def add(sub: argparse._SubParsersAction) -> None:
         "--format", choices=list(FORMATS), required=True,
         help="; ".join(f"{f.name}: {f.what}" for f in FORMATS.values()),
     )  # fmt: skip
-    p.add_argument("--out", required=True, help="output folder (one file per log and variant; the site for web)")
+    p.add_argument(
+        "--out",
+        required=True,
+        help="output folder (a file per log and variant; the site for web); FILE.html for one html file",
+    )
     add_variants(p, alone="the logs alone")
     p.add_argument("--checkpoints", default=str(SHIPPED), help=f"folder of decoders (default: {SHIPPED})")
     p.add_argument("--backbone", default=None, help="backbone checkpoint (default: CHECKPOINTS/backbone)")
+    p.add_argument(
+        "--results", nargs="+", default=[], metavar="NAME=FILE.json",
+        help="nuScenes results files of any detector, each exported as one more variant (with --failures: "
+        "the results file a variant of the index was built from)",
+    )  # fmt: skip
+    p.add_argument(
+        "--traces", nargs="+", default=[], metavar="NAME=FILE.safetensors",
+        help="decoder trace files (docs/trace-format.md), each exported as one more variant",
+    )  # fmt: skip
     add_precision(p, "auto")
+    p.add_argument(
+        "--frames", type=frame_range, default=None, metavar="START:END",
+        help="only these frames of each log, by position (0:30, 100:); a shorter recording",
+    )  # fmt: skip
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     reels = p.add_argument_group("failure reels and CSV (docs/failures.md)")
     tables = " or ".join(f.name for f in FORMATS.values() if f.reads == INDEX)
@@ -201,6 +278,5 @@ def add(sub: argparse._SubParsersAction) -> None:
     )
     reels.add_argument("--variant", default=None, help="whose failures (default: the index's first variant)")
     reels.add_argument("--kind", default=None, help="missed (default), duplicate, class, localisation or background")
-    reels.add_argument("--results", nargs="+", default=[], metavar="NAME=FILE.json",
-                       help="the results file a variant of the index was built from (its boxes are drawn)")  # fmt: skip
+
     p.set_defaults(func=run_export)

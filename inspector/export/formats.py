@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from inspector.export.naming import output_name
+from model.errors import UserError
 
 #: What a format's ``export`` reads, and so its signature:
 #: the logs under decoder variants, ``(logs, inspection, variants, out, progress) -> [Path]``;
@@ -27,7 +28,10 @@ INDEX = "index"
 class Format:
     """One ``--format``: ``suffix`` None writes a folder; ``per_variant`` writes a file per log and
     variant (else one per log, every variant in it); ``reel`` (``(steps, path, progress) -> Path``)
-    writes the worst failures of ``--failures INDEX`` in this format."""
+    writes the worst failures of ``--failures INDEX`` in this format; ``to_file``: ``--out`` may
+    name the file itself (``--out FILE.html``) where the export writes one file; ``beside``: the
+    suffixes of the files written beside each file (``.layout.json``: a viewer's layout of it);
+    ``opens``: the viewer or tool that opens it."""
 
     name: str
     what: str
@@ -36,6 +40,10 @@ class Format:
     reads: str
     export: str
     reel: str | None = None
+    to_file: bool = False
+    beside: tuple[str, ...] = ()
+    #: What opens it.
+    opens: str = ""
 
     def exporter(self) -> Callable:
         return _load(self.export)
@@ -57,26 +65,42 @@ FORMATS: dict[str, Format] = {
         Format(
             "rrd", "a Rerun recording of each log, every variant in it", ".rrd", False, VARIANTS,
             "inspector.export.rrd:export_rrd", reel="inspector.export.failure_reel:write_reel_rrd",
+            opens="the Rerun viewer: `rerun FILE.rrd`",
         ),
         Format(
             "viser", "the inspector's 3D scene over each log, played by the viser client", ".viser", True, VARIANTS,
             "inspector.export.viser_recording:export_viser",
+            opens="the viser client, served: `index.html?playbackPath=FILE.viser`",
         ),
         Format(
             "mp4", "video of each log: the camera views with their overlays above the BEV", ".mp4", True, VARIANTS,
             "inspector.export.video:export_mp4", reel="inspector.export.failure_reel:write_reel_mp4",
+            opens="any video player",
         ),
         Format(
             "web", "a static site of .viser recordings with the viser client", None, True, VARIANTS,
             "inspector.export.site:export_web",
+            opens="any browser, from any static file server",
+        ),
+        Format(
+            "mcap", "an MCAP file of each log for Foxglove (Rerun reads it too), every variant in it, with a layout",
+            ".mcap", False, VARIANTS, "inspector.export.foxglove_mcap:export_mcap", beside=(".layout.json",),
+            opens="Foxglove (desktop or web), with its layout; Rerun: `rerun FILE.mcap`",
+        ),
+        Format(
+            "html", "one HTML file per log and variant that opens from disk: the viser client and the recording",
+            ".html", True, VARIANTS, "inspector.export.html_file:export_html", to_file=True,
+            opens="any browser, from disk (file://), no server",
         ),
         Format(
             "nuscenes", "the logs alone as a nuScenes dataroot (docs/nuscenes.md)", None, False, LOGS,
             "model.data.nuscenes.exporter:export_logs",
+            opens="the nuScenes devkit; `priorlens import nuscenes`",
         ),
         Format(
             "csv", "the tables of a failure index, with a header row (docs/failures.md)", ".csv", False, INDEX,
             "inspector.export.failure_csv:write_csv",
+            opens="a spreadsheet, DuckDB, pandas",
         ),
     )
 }  # fmt: skip
@@ -98,7 +122,20 @@ def output_paths(fmt: str, log_names: list[str], variants: list[str], out: Path)
     if f.suffix is None:
         return [out]
     names = variants if f.per_variant and variants else [None]
-    return [out / output_name(log, v, f.suffix) for log in log_names for v in names]
+    paths = [out / output_name(log, v, f.suffix) for log in log_names for v in names]
+    if names_the_file(f, out):
+        if len(paths) != 1:
+            raise UserError(
+                f"--out: {out} names one file, and {len(log_names)} logs under {len(names)} variants make "
+                f"{len(paths)}; pass a folder"
+            )
+        return [out]
+    return [out / output_name(log, v, s) for log in log_names for v in names for s in (f.suffix, *f.beside)]
+
+
+def names_the_file(f: Format, out: Path) -> bool:
+    """Whether ``--out`` is the file itself (``FILE.html``) rather than the folder to write into."""
+    return f.to_file and Path(out).suffix.lower() == f.suffix
 
 
 def output_pattern(f: Format) -> str:
@@ -107,14 +144,18 @@ def output_pattern(f: Format) -> str:
         return f"`<table>{f.suffix}` per table of the index"
     if f.suffix is None:
         return "`--out` itself, a folder"
-    return f"`<log>-<variant>{f.suffix}`" if f.per_variant else f"`<log>{f.suffix}`"
+    stem = "<log>-<variant>" if f.per_variant else "<log>"
+    return " and ".join(f"`{stem}{s}`" for s in (f.suffix, *f.beside))
 
 
 def markdown_table() -> str:
     """The table of formats in docs/exports.md (a test checks it is there)."""
-    rows = ["| `--format` | writes into `--out` | what | with `--failures INDEX` |", "|---|---|---|---|"]
+    rows = [
+        "| `--format` | writes into `--out` | what | opens with | with `--failures INDEX` |",
+        "|---|---|---|---|---|",
+    ]
     for f in FORMATS.values():
         reel = f"a reel of its worst failures, `failures-<variant>-<kind>{f.suffix}`"
         failures = reel if f.reel else ("required" if f.reads == INDEX else "-")
-        rows.append(f"| `{f.name}` | {output_pattern(f)} | {f.what} | {failures} |")
+        rows.append(f"| `{f.name}` | {output_pattern(f)} | {f.what} | {f.opens} | {failures} |")
     return "\n".join(rows) + "\n"

@@ -7,9 +7,12 @@ scene messages are serialised with the log's frame timing.
 from __future__ import annotations
 
 import socket
+from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 import viser
+from viser.infra import StateSerializer
 
 from inspector.export.formats import output_paths
 from inspector.frame_view import DrawOptions, result_drawables
@@ -20,6 +23,8 @@ from model.detector.inspection import Inspection, frames_and_results
 
 #: Playback period (seconds) between frames when a log's timestamps do not advance.
 DEFAULT_PERIOD = 0.5
+#: What a recording is turned into: ``.viser`` bytes (``serialize``), an HTML page (``as_html``).
+Recording = TypeVar("Recording")
 
 
 def free_port() -> int:
@@ -29,11 +34,19 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def record_logs(log: Log, inspection: Inspection | None, variants: list[str | None], progress=None) -> list[bytes]:
-    """The serialised recordings of ``log``, one under each of ``variants`` (None: the log alone),
-    made in one pass over the log so that each frame's backbone runs once for all of them: a
-    server with no clients per recording, whose scene messages are serialised with the log's
-    frame timing. ``progress()`` after each frame of each recording."""
+def record_logs(
+    log: Log,
+    inspection: Inspection | None,
+    variants: list[str | None],
+    progress=None,
+    finish: Callable[[StateSerializer], Recording] = StateSerializer.serialize,
+) -> list[Recording]:
+    """The recordings of ``log``, one under each of ``variants`` (None: the log alone), made in one
+    pass over the log so that each frame's backbone runs once for all of them: a server with no
+    clients per recording, whose scene messages are recorded with the log's frame timing and then
+    turned into what ``finish`` makes of its serializer (the ``.viser`` bytes by default, the
+    viser client's page with ``StateSerializer.as_html``). ``progress()`` after each frame of each
+    recording."""
     servers = []
     try:
         recordings = []
@@ -55,7 +68,7 @@ def record_logs(log: Log, inspection: Inspection | None, variants: list[str | No
                 serializer.insert_sleep(nxt if nxt > 0 else DEFAULT_PERIOD)
                 if progress:
                     progress()
-        return [serializer.serialize() for _, _, serializer in recordings]
+        return [finish(serializer) for _, _, serializer in recordings]
     finally:
         for server in servers:
             server.stop()
