@@ -82,13 +82,14 @@ def main() -> None:
 def _timed(f, log, inspection, variants: list[str]) -> tuple[float, int]:
     """Seconds to export ``log`` in format ``f`` (under ``variants``; the logs alone for a format
     of logs alone) into a fresh folder, and the bytes it wrote."""
+    export = f.exporter()  # imported before the clock starts (Rerun, OpenCV, viser take a second)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "out"
         start = time.perf_counter()
         if f.reads == LOGS:
-            f.exporter()([log], out)
+            export([log], out)
         else:
-            f.exporter()([log], inspection, variants, out)
+            export([log], inspection, variants, out)
         seconds = time.perf_counter() - start
         return seconds, sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
 

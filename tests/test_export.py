@@ -197,7 +197,7 @@ def test_the_command_the_tab_and_the_docs_loop_over_the_one_formats_table():
     choices = next(a for a in commands["export"]._actions if a.dest == "format").choices
     assert choices == list(FORMATS) and REELS == ("rrd", "mp4")
     # those that take variants; a folder zipped
-    assert list(TAB_FORMATS) == ["rrd", "viser", "mp4", "web (zip)", "mcap", "html"]
+    assert list(TAB_FORMATS) == ["rrd", "viser", "mp4", "web (zip)", "mcap (zip)", "html"]
     for f in FORMATS.values():
         assert callable(f.exporter()) and (f.reel is None or callable(f.reel_writer())), f.name
         assert f.opens and f.what, f"{f.name}: say what it holds and what opens it"

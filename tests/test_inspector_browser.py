@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -327,6 +328,13 @@ def test_the_export_button_downloads_a_recording_of_the_log(server, tmp_path):
 
             entities = {str(c.entity_path) for c in RrdReader(saved).stream()}
             assert "/world/ego/feat-loc-query/predictions" in entities  # the tab's variant
+            view.export_tab.format.value = "mcap (zip)"  # a file and its layout beside it: zipped
+            with page.expect_download(timeout=60_000) as download:
+                page.get_by_role("button", name="Export").click()
+            assert download.value.suggested_filename == "tiny-mcap.zip"
+            download.value.save_as(tmp_path / "tiny-mcap.zip")
+            with zipfile.ZipFile(tmp_path / "tiny-mcap.zip") as archive:
+                assert sorted(archive.namelist()) == ["tiny.layout.json", "tiny.mcap"]
         finally:
             browser.close()
 

@@ -55,8 +55,8 @@ class Format:
 
     @property
     def tab_label(self) -> str:
-        """The Export tab's name of it: a folder is sent zipped."""
-        return self.name if self.suffix is not None else f"{self.name} (zip)"
+        """The Export tab's name of it: a folder, or a file with others beside it, is sent zipped."""
+        return self.name if self.suffix is not None and not self.beside else f"{self.name} (zip)"
 
 
 FORMATS: dict[str, Format] = {

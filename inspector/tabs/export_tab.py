@@ -46,7 +46,7 @@ class ExportTab:
         try:
             with tempfile.TemporaryDirectory() as tmp:
                 written = fmt.exporter()([view.log], view.shared.inspection, variants, Path(tmp) / "export", progress)
-                if fmt.suffix is None:  # a folder: sent zipped
+                if fmt.suffix is None or fmt.beside:  # a folder, or a file and what lies beside it: zipped
                     stem = f"{safe_name(view.log.name)}-{fmt.name}"
                     archive = shutil.make_archive(str(Path(tmp) / stem), "zip", written[0].parent)
                     path = Path(archive)
