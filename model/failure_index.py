@@ -266,7 +266,8 @@ def _index_log(log: Log, detectors: dict[str, FrameDetector], unit: _Unit, progr
             progress()
 
     predict = {variant: _frame_predictions(detect) for variant, detect in detectors.items()}
-    evaluate_frames(log.frames, predict, add_rows, step if progress else None, FRAME_ERRORS, skip)
+    # The rows are taken frame by frame: no frame's evaluation is kept past its rows.
+    evaluate_frames(log.frames, predict, add_rows, step if progress else None, FRAME_ERRORS, skip, keep=False)
     for (variant, name), parts in tables.items():
         if parts:
             folder = unit.root / name / unit.folders[variant]

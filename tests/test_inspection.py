@@ -370,6 +370,10 @@ def test_the_five_callers_of_the_one_evaluation_give_the_same_figures_on_one_log
         assert [from_file[key][c] for c in ("vehicle", "human")] == pytest.approx(ours[key]["ap"].tolist(), abs=1e-6)
     diagnosed = localisation_errors(model, [log], lambda frame: inspection.priors(frame))["summary"]
     evaluation = evaluate_frames(log.frames, {"near": inspection.frame_predictions("near")})["near"]
+    seen = []  # without keep, each frame is handed on and none is held (a failure index's memory)
+    streamed = evaluate_frames(log.frames, {"near": inspection.frame_predictions("near")}, seen.append, keep=False)
+    assert streamed["near"].frames == [] and [s["near"].position for s in seen] == list(range(len(log)))
+    assert [s["near"].matches for s in seen][-1].keys() == evaluation.frames[-1].matches.keys()
     for band, band_ap in enumerate(evaluation.band_aps(DISTANCE_BANDS, BAND_MARGIN)):
         for c, name in enumerate(("vehicle", "human")):
             assert diagnosed[name]["bands"][band]["ap"] == pytest.approx(float(band_ap[c]), nan_ok=True), (band, name)

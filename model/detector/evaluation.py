@@ -140,6 +140,7 @@ def evaluate_frames(
     progress: Callable[[int, int], None] | None = None,
     skip: tuple[type[Exception], ...] = (),
     on_skip: Callable[[Frame, Exception], None] | None = None,
+    keep: bool = True,
 ) -> dict[str, Evaluation]:
     """Each of ``detectors`` (name -> ``predict(frame)``) on every frame of ``frames``: name ->
     its :class:`Evaluation`.
@@ -149,7 +150,9 @@ def evaluate_frames(
     frame's :class:`FrameEvaluation` of every detector, by name, as soon as they are made;
     ``progress(done, total)`` is called after each frame. A frame on which a detector or
     ``on_frame`` raises one of ``skip`` is left out for every detector and handed to
-    ``on_skip(frame, error)``; any other error propagates."""
+    ``on_skip(frame, error)``; any other error propagates. Without ``keep`` the evaluations hold
+    no frame (``on_frame`` has taken what it needs of each): memory stays that of one frame,
+    however long the log."""
     out = {name: Evaluation() for name in detectors}
     for position, frame in enumerate(frames):
         try:
@@ -163,7 +166,7 @@ def evaluate_frames(
             if on_skip is not None:
                 on_skip(frame, e)
         else:
-            for name, found in scored.items():
+            for name, found in scored.items() if keep else ():
                 out[name].frames.append(found)
         if progress is not None:
             progress(position + 1, len(frames))
