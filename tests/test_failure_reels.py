@@ -150,6 +150,8 @@ def test_bad_flags_and_a_stale_or_foreign_index_are_one_line(mined, tmp_path):
         (["--format", "viser", *ok], "--failures"),
         (["--format", "rrd"], "--variant"),  # no results file to draw the variant's boxes from
         (["--format", "rrd", "--results", f"other={results}"], "--results"),
+        (["--format", "rrd", "--frames", "0:1", *ok], "--frames"),  # a reel takes its failures' frames
+        (["--format", "rrd", "--traces", f"t={results}", *ok], "--traces"),
     ]
     for argv, flag in cases:
         rc, errors, _ = run_cli(["export", str(log), "--failures", str(index), "--out", str(out), *argv])

@@ -27,6 +27,8 @@ def run_export(a: argparse.Namespace) -> int:
     if a.failures is not None or fmt.reads == INDEX:
         if a.frames is not None:
             raise UserError("--frames: not with --failures INDEX (a reel takes the frames of its failures)")
+        if a.traces:
+            raise UserError("--traces: not with --failures INDEX (a reel runs a decoder or a --results file)")
         return _export_failures(a, logs)
     given = (("--top", a.top), ("--variant", a.variant), ("--kind", a.kind))
     reel_flags = [flag for flag, value in given if value is not None]
