@@ -112,13 +112,18 @@ def _viser_messages(recording: bytes) -> tuple[list, list[int]]:
 
 
 def _viser_kinds(recording: bytes) -> dict[str, int]:
-    """Bytes of points a frame sends to the scene nodes of predictions, reference points and rays
-    (the nodes' creation holds a placeholder point: not counted)."""
-    nodes = {"/ego/predictions": "pred", "/ego/reference_points": "refs", "/ego/rays": "rays"}
+    """Bytes of points the frames send to the scene nodes of predictions, reference points (of
+    every decoder block) and rays (the nodes' creation holds a placeholder point: not counted)."""
+    nodes = {
+        "pred": r"/ego/results/1/blocks/\d+/predictions", "refs": r"/ego/results/1/blocks/\d+/reference_points",
+        "rays": r"/ego/results/1/rays",
+    }  # fmt: skip
     messages, lengths = _viser_messages(recording)
     counts = dict.fromkeys(KINDS, 0)
     for _, message in messages:
-        kind = nodes.get(message.get("name")) if message.get("type") == "SceneNodeUpdateMessage" else None
+        name = message.get("name") or ""
+        kinds = [k for k, pattern in nodes.items() if re.fullmatch(pattern, name)]
+        kind = kinds[0] if kinds and message.get("type") == "SceneNodeUpdateMessage" else None
         points = (message.get("updates") or {}).get("points") if kind else None
         if isinstance(points, dict) and "__binary_index" in points:
             counts[kind] += lengths[points["__binary_index"]]
@@ -279,3 +284,18 @@ def test_every_format_names_its_files_safely_from_the_log_name(tiny_log, runs, t
     assert all(out in p.parents for p in named)
     if FORMATS[fmt].suffix is not None:  # its files are named from the log's name (a folder's are not)
         assert named
+
+
+def test_a_viser_recording_holds_every_decoder_block_and_shows_the_last(tiny_log, runs, tmp_path):
+    """The scene tree of the viser client (a .viser, the site, an HTML file) switches blocks."""
+    assert _export(tiny_log, runs, "viser", tmp_path / "out") == 0
+    messages, lengths = _viser_messages(next((tmp_path / "out").glob("*-traced.viser")).read_bytes())
+    drawn, visible = set(), {}
+    for _, message in messages:
+        found = re.fullmatch(r"/ego/results/1/blocks/(\d+)/reference_points", message.get("name") or "")
+        if found and message["type"] == "SceneNodeUpdateMessage" and "points" in message["updates"]:
+            drawn.add(int(found.group(1)))
+        if found and message["type"] == "SetSceneNodeVisibilityMessage":
+            visible[int(found.group(1))] = message["visible"]
+    assert drawn == {1, 2}  # the trace's two blocks
+    assert visible == {1: False, 2: True}

@@ -1,7 +1,8 @@
 """``.viser`` recordings: the inspector's 3D scene over a log's frames, played back by the viser
 client without a server (the static site in ``web/`` does this). The scene is drawn by the same
 :class:`~inspector.scene_nodes.SceneNodes` as a browser tab, into a server with no clients whose
-scene messages are serialised with the log's frame timing.
+scene messages are serialised with the log's frame timing. Every decoder block is drawn, the last
+one shown: the client's scene tree switches the others on (``/ego/results/1/blocks/<k>``).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import viser
 from viser.infra import StateSerializer
 
 from inspector.export.formats import output_paths
-from inspector.frame_view import DrawOptions, result_drawables
+from inspector.frame_view import DrawOptions, ResultDrawables, block_drawables, result_drawables
 from inspector.scene_nodes import SceneNodes
 from model.atomic import atomic_write_bytes
 from model.data.log import Log
@@ -32,6 +33,13 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def every_block(drawn: ResultDrawables | None, options: DrawOptions) -> list[ResultDrawables] | None:
+    """What each decoder block of ``drawn``'s result shows (None without a result)."""
+    if drawn is None:
+        return None
+    return [block_drawables(drawn, k, options) for k in range(len(drawn.result.trace.layers))]
 
 
 def record_logs(
@@ -55,16 +63,18 @@ def record_logs(
             servers.append(server)
             server.initial_camera.position = (-14.0, 0.0, 9.0)
             server.initial_camera.look_at = (8.0, 0.0, 0.0)
-            recordings.append((server, SceneNodes(server.scene, log.rig), server.get_scene_serializer()))
+            # One slot: every decoder block drawn, the last shown (the others switched on in the scene tree).
+            recordings.append((server, SceneNodes(server.scene, log.rig, slots=1), server.get_scene_serializer()))
         options = DrawOptions()
         shown = [v for v in variants if v]
-        for i, (frame, results) in enumerate(frames_and_results(inspection, log.frames, shown)):
+        for i, (frame, results) in enumerate(frames_and_results(inspection, log.frames, shown, layers=True)):
             images = [frame.image(c.name) for c in log.rig.cameras]
             nxt = log.frames[i + 1].timestamp - frame.timestamp if i + 1 < len(log) else DEFAULT_PERIOD
             for variant, (server, nodes, serializer) in zip(variants, recordings):
                 with server.atomic():
                     nodes.show_frame(frame, images, options)
-                    nodes.show_result(frame, result_drawables(frame, results.get(variant), options), options)
+                    drawn = result_drawables(frame, results.get(variant), options)
+                    nodes.show_result(frame, drawn, options, every_block(drawn, options))
                 serializer.insert_sleep(nxt if nxt > 0 else DEFAULT_PERIOD)
                 if progress:
                     progress()
