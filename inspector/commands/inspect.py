@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from inspector.commands.detector import add_precision
+from inspector.commands.list_flags import named_runs
 from model.detector.zoo import SAMPLE_LOGS, SHIPPED
 from model.errors import UserError
 
@@ -44,24 +45,6 @@ def add(sub: argparse._SubParsersAction) -> None:
     )
 
     p.set_defaults(func=run)
-
-
-def named_runs(results: list[str], traces: list[str]) -> tuple[dict[str, str], dict[str, str]]:
-    """``--results NAME=FILE ...`` and ``--traces NAME=FILE ...`` as name -> file, each name one
-    run's own (not one of our variants', not another run's)."""
-    from model.detector.variants import SHOWN_VARIANTS
-
-    named = {}
-    for flag, items, suffix in (("--results", results, "json"), ("--traces", traces, "safetensors")):
-        for item in items:
-            name, sep, path = item.partition("=")
-            if not sep or not name or not path:
-                raise UserError(f"{flag}: expected NAME=FILE.{suffix}, got {item!r}")
-            if name in named or name in SHOWN_VARIANTS:
-                raise UserError(f"{flag}: the name {name!r} is taken; give each run its own name")
-            named[name] = (flag, path)
-    pick = lambda which: {n: p for n, (flag, p) in named.items() if flag == which}  # noqa: E731
-    return pick("--results"), pick("--traces")
 
 
 def run(a: argparse.Namespace) -> int:

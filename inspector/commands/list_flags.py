@@ -1,7 +1,8 @@
 """The one syntax of the list flags: values separated by spaces, as the shell splits them
 (``--logs A B``, ``--results A=a.json B=b.json``, ``--variants none feat,loc,query``), since a
-variant's name holds commas and a run's is ``NAME=PATH``. ``--variants``, here, is parsed once
-for ``export``, ``mine`` and ``diagnose``.
+variant's name holds commas and a run's is ``NAME=PATH``. ``--variants`` is parsed here once for
+``export``, ``mine`` and ``diagnose``, and ``--results``/``--traces NAME=FILE`` for ``inspect``,
+``mine`` and ``export``.
 """
 
 from __future__ import annotations
@@ -49,3 +50,19 @@ def _table_name(text: str) -> str:
         return name_of(prior_names(text))
     except ValueError as e:
         raise UserError(str(e).replace("--priors", "--variants")) from None
+
+
+def named_runs(results: list[str], traces: list[str]) -> tuple[dict[str, str], dict[str, str]]:
+    """``--results NAME=FILE ...`` and ``--traces NAME=FILE ...`` as name -> file, each name one
+    run's own (not one of our variants', not another run's)."""
+    named = {}
+    for flag, items, suffix in (("--results", results, "json"), ("--traces", traces, "safetensors")):
+        for item in items:
+            name, sep, path = item.partition("=")
+            if not sep or not name or not path:
+                raise UserError(f"{flag}: expected NAME=FILE.{suffix}, got {item!r}")
+            if name in named or name in SHOWN_VARIANTS:
+                raise UserError(f"{flag}: the name {name!r} is taken; give each run its own name")
+            named[name] = (flag, path)
+    pick = lambda which: {n: p for n, (flag, p) in named.items() if flag == which}  # noqa: E731
+    return pick("--results"), pick("--traces")

@@ -87,7 +87,7 @@ def run(a: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
-    from inspector.commands.inspect import named_runs
+    from inspector.commands.list_flags import named_runs
     from model.data.log import open_logs
     from model.failure_index import FailureIndex, build_index, detector_specs, merge_indexes, read_manifest
 
