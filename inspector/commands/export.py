@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 from inspector.commands.detector import add_precision
-from inspector.commands.list_flags import add_variants, variants_of
+from inspector.commands.list_flags import add_variants, named_runs, variants_of
 from inspector.export.formats import FORMATS, INDEX, LOGS, REELS, names_the_file, output_paths
 from model.detector.zoo import SHIPPED
 from model.errors import UserError
@@ -104,7 +104,6 @@ def rate_line(frames: int, seconds: float, ran: str | None) -> str:
 def _plugged(a: argparse.Namespace, logs) -> dict:
     """The detectors of ``--results NAME=FILE`` and ``--traces NAME=FILE``, by their names, each
     opened by its kind (model.detector.kinds) over ``logs``: exported as one more variant each."""
-    from inspector.commands.list_flags import named_runs
     from model.detector.kinds import files_by_kind, open_files
 
     results, traces = named_runs(a.results, a.traces)
@@ -185,7 +184,6 @@ def _frame_run(a: argparse.Namespace, logs, variant: str, index):
     """How a reel runs ``variant`` on a failure's frame as the index did: its ``--results`` file,
     or its decoder under ``--checkpoints`` (the backbone in float32, as ``mine`` runs it); one
     line when the index was built from other files (``FailureIndex.check_keys``)."""
-    from inspector.commands.list_flags import named_runs
     from model.failure_index import DetectorSpec, decoder_detector, results_detector
 
     variants = [v.get("name") for v in index.manifest.get("variants", []) if isinstance(v, dict)]
@@ -280,5 +278,4 @@ def add(sub: argparse._SubParsersAction) -> None:
     )
     reels.add_argument("--variant", default=None, help="whose failures (default: the index's first variant)")
     reels.add_argument("--kind", default=None, help="missed (default), duplicate, class, localisation or background")
-
     p.set_defaults(func=run_export)

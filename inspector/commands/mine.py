@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from inspector.commands.list_flags import add_variants, variants_of
+from inspector.commands.list_flags import add_variants, named_runs, variants_of
 from model.errors import UserError
 
 
@@ -87,7 +87,6 @@ def run(a: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
-    from inspector.commands.list_flags import named_runs
     from model.data.log import open_logs
     from model.failure_index import FailureIndex, build_index, detector_specs, merge_indexes, read_manifest
 

@@ -42,7 +42,6 @@ class Format:
     reel: str | None = None
     to_file: bool = False
     beside: tuple[str, ...] = ()
-    #: What opens it.
     opens: str = ""
 
     def exporter(self) -> Callable:
@@ -122,15 +121,15 @@ def output_paths(fmt: str, log_names: list[str], variants: list[str], out: Path)
     if f.suffix is None:
         return [out]
     names = variants if f.per_variant and variants else [None]
-    paths = [out / output_name(log, v, f.suffix) for log in log_names for v in names]
+    files = [(log, v) for log in log_names for v in names]
     if names_the_file(f, out):
-        if len(paths) != 1:
+        if len(files) != 1:
             raise UserError(
                 f"--out: {out} names one file, and {len(log_names)} logs under {len(names)} variants make "
-                f"{len(paths)}; pass a folder"
+                f"{len(files)}; pass a folder"
             )
         return [out]
-    return [out / output_name(log, v, s) for log in log_names for v in names for s in (f.suffix, *f.beside)]
+    return [out / output_name(log, v, s) for log, v in files for s in (f.suffix, *f.beside)]
 
 
 def names_the_file(f: Format, out: Path) -> bool:
